@@ -1,0 +1,62 @@
+# cdpm_fk: one obvious way to run everything.
+#   make demo    simulated robot + fusion + live accuracy against ground truth
+#   make test    unit, node/topic, lint and colcon tests
+#   make bench   solver and node benchmarks (writes docs/benchmarks.md)
+#   make eval    the paper's simulation study (tables + figures under docs/)
+#   make colcon  colcon build of the package into build/colcon (install layout check)
+# Each target creates .venv from requirements.txt on first use and reuses it.
+
+SHELL := /bin/bash
+PYTHON_SYS ?= $(shell for p in python3.14 python3.13 python3.12 python3.11 python3; do \
+	  if command -v $$p >/dev/null 2>&1 && $$p -c 'import sys; sys.exit(sys.version_info < (3, 11))'; then \
+	    echo $$p; break; fi; done)
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+DURATION ?= 20
+ROBOT ?=
+PYTEST_ARGS ?=
+
+# DDS stays on loopback, on a private domain, with logs under an ignored folder.
+# Tests pick their own domain ids per test (test/conftest.py); this is the default
+# for the demo and benchmarks.
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+export ROS_DOMAIN_ID ?= 61
+export ROS_HOME := $(CURDIR)/.ros
+export ROS_LOG_DIR := $(CURDIR)/.ros/log
+export PYTHONPATH := $(CURDIR)$(if $(PYTHONPATH),:$(PYTHONPATH))
+export PYTHONDONTWRITEBYTECODE := 1
+
+.PHONY: venv demo test bench eval colcon lint clean
+
+venv: $(STAMP)
+
+$(STAMP): requirements.txt
+	@test -n "$(PYTHON_SYS)" || { echo "error: need Python >= 3.11 on PATH" >&2; exit 1; }
+	@test -x $(PY) || $(PYTHON_SYS) -m venv $(VENV)
+	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.txt
+	@touch $(STAMP)
+
+demo: $(STAMP)
+	$(PY) -m cdpm_fk.demo --duration $(DURATION) $(if $(ROBOT),--geometry-file $(ROBOT))
+
+test: $(STAMP)
+	$(PY) -m pytest test $(PYTEST_ARGS)
+
+lint: $(STAMP)
+	$(PY) -m pytest test/test_flake8.py test/test_pep257.py
+
+bench: $(STAMP)
+	$(PY) bench/run_all.py
+
+eval: $(STAMP)
+	$(PY) -m cdpm_fk.evaluate
+
+colcon: $(STAMP)
+	rm -rf build/colcon && mkdir -p build/colcon/src
+	mkdir -p build/colcon/src/cdpm_fk && tar -c --exclude=./.venv --exclude=./build --exclude=./.git --exclude=./.ros . | tar -x -C build/colcon/src/cdpm_fk
+	cd build/colcon && ../../$(VENV)/bin/colcon build --base-paths src
+	@echo "installed to build/colcon/install"
+
+clean:
+	rm -rf build .ros .pytest_cache

@@ -1,0 +1,32 @@
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'cdpm_fk'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
+    ],
+    install_requires=['setuptools', 'numpy', 'pyyaml', 'filterpy'],
+    zip_safe=True,
+    maintainer='cdpm_fk developers',
+    maintainer_email='cdpm_fk@example.com',
+    description='Forward kinematics of planar cable-driven parallel mechanisms '
+                'by fusion of cable lengths and cable angles.',
+    license='Apache-2.0',
+    extras_require={'test': ['pytest']},
+    entry_points={
+        'console_scripts': [
+            'fusion_node = cdpm_fk.fusion_node:main',
+            'sim_sensor_node = cdpm_fk.sim_sensor_node:main',
+            'accuracy_monitor = cdpm_fk.accuracy_monitor:main',
+        ],
+    },
+)
