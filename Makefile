@@ -8,7 +8,7 @@
 
 SHELL := /bin/bash
 PYTHON_SYS ?= $(shell for p in python3.14 python3.13 python3.12 python3.11 python3; do \
-	  if command -v $$p >/dev/null 2>&1 && $$p -c 'import sys; sys.exit(sys.version_info < (3, 11))'; then \
+	  if command -v $$p >/dev/null 2>&1 && $$p -c 'import sys; sys.exit(sys.version_info < (3, 11))' >/dev/null 2>&1; then \
 	    echo $$p; break; fi; done)
 VENV := .venv
 PY := $(VENV)/bin/python

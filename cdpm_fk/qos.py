@@ -1,0 +1,36 @@
+"""Named QoS profiles of every cdpm_fk topic (listed in the README).
+
+Sensor inputs use the sensor-data profile (best effort, volatile, keep last 5):
+a best-effort subscription also matches reliable publishers, so the fusion node
+accepts both.  Outputs that controllers consume are reliable.
+"""
+
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
+                       qos_profile_sensor_data)
+
+__all__ = ['SENSOR_IN_QOS', 'SENSOR_OUT_QOS', 'POSE_QOS', 'DIAGNOSTICS_QOS', 'sensor_in_qos']
+
+#: Subscriptions to cable_lengths / cable_angles (best effort: matches any publisher).
+SENSOR_IN_QOS = qos_profile_sensor_data
+
+#: The simulator's sensor and ground-truth publishers (reliable, depth 10).
+SENSOR_OUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                            reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.VOLATILE)
+
+#: pose / odom outputs (reliable, depth 10), per DESIGN.md.
+POSE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+#: /diagnostics (reliable, depth 10), as diagnostic_updater does.
+DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE)
+
+
+def sensor_in_qos(depth):
+    """Sensor-data QoS with a given history depth (parameter ``qos_depth``)."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(depth),
+                      reliability=ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.VOLATILE)
