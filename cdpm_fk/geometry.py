@@ -416,6 +416,22 @@ class Geometry:
         J_rho : ndarray, shape (..., n, 3) [m/m, m/m, m/rad]
         J_theta : ndarray, shape (..., n, 3) [rad/m, rad/m, rad/rad]
         """
+        return self.measurement_model(pose)[2:]
+
+    def measurement_model(self, pose):
+        """Predicted lengths, angles and their Jacobians in one pass.
+
+        Parameters
+        ----------
+        pose : array_like, shape (..., 3)
+
+        Returns
+        -------
+        rho : ndarray, shape (..., n) [m]
+        theta : ndarray, shape (..., n) [rad]
+        J_rho, J_theta : ndarray, shape (..., n, 3)
+            As in :meth:`measurement_jacobians`.
+        """
         pose = np.asarray(pose, dtype=float)
         c, s = np.cos(pose[..., 2:3]), np.sin(pose[..., 2:3])
         px, py = self.attachments[:, 0], self.attachments[:, 1]
@@ -425,9 +441,9 @@ class Geometry:
         rho = np.hypot(dx, dy)
         ux, uy = dx / rho, dy / rho
         # d P_i / d phi = E Q p'_i = (-qy, qx)
-        J_rho = np.stack([ux, uy, -ux * qy + uy * qx], axis=-1)
+        J_rho = np.stack([ux, uy, uy * qx - ux * qy], axis=-1)
         J_theta = np.stack([-uy, ux, uy * qy + ux * qx], axis=-1) / rho[..., None]
-        return J_rho, J_theta
+        return rho, np.arctan2(dy, dx), J_rho, J_theta
 
     # ------------------------------------------------------------------ sensors
     def arm_to_theta(self, arm_angles):

@@ -1,5 +1,8 @@
-# Default robot: a paper-like planar 3-cable suspended CDPM (Garant et al. 2017,
-# Sect. 6 uses a 3-cable robot whose exact numbers are not published).
+# Default robot: a paper-like planar 3-cable CDPM (Garant et al. 2017, Sect. 6 uses
+# a 3-cable robot whose numbers are not published): anchors at two top corners and
+# the bottom-right corner of a 2 m frame, a 0.4 m x 0.2 m platform.  Chosen so that
+# the three cable lines are never concurrent in the workspace (that would make both
+# the lengths-only and the angles-only problems singular).
 # Units: metres and radians; base frame REP-103 (x right, y up, z out of the plane).
 frame_id: cdpm_base
 sensors:
@@ -12,10 +15,10 @@ workspace:
 cables:
   - name: cable_1
     anchor: [0.0, 2.0]        # b_i [m], base frame
-    attachment: [-0.25, 0.0]  # p'_i [m], platform frame
+    attachment: [-0.2, 0.1]   # p'_i [m], platform frame
   - name: cable_2
     anchor: [2.0, 2.0]
-    attachment: [0.25, 0.0]
+    attachment: [0.2, 0.1]
   - name: cable_3
-    anchor: [1.0, 2.4]
-    attachment: [0.0, 0.2]
+    anchor: [2.0, 0.0]
+    attachment: [0.2, -0.1]

@@ -1,0 +1,66 @@
+"""Fisher information and the Cramer-Rao lower bound of the pose.
+
+Under independent Gaussian noise on the cable lengths (``sigma_rho,i``) and the
+cable angles (``sigma_theta,i``),
+
+.. math::
+    I(x) = J^T \\Sigma_z^{-1} J, \\qquad
+    J = \\partial [\\rho; \\theta] / \\partial (x, y, \\phi),
+
+and every unbiased estimator has ``Cov >= I^-1`` (NOTES.md).  No rclpy here.
+"""
+
+import numpy as np
+
+__all__ = ['fisher_information', 'cramer_rao_bound']
+
+
+def fisher_information(geometry, pose, *, length_stddev=None, angle_stddev=None,
+                       use_lengths=None, use_angles=None):
+    """Fisher information of the pose from the measurements in use.
+
+    Parameters
+    ----------
+    geometry : Geometry
+    pose : array_like, shape (3,) or (N, 3) [m, m, rad]
+    length_stddev, angle_stddev : float or array_like, shape (n,), optional
+        Default the geometry's.  ``np.inf`` drops that measurement.
+    use_lengths, use_angles : array_like of bool, shape (n,) or (N, n), optional
+        Which measurements are present (default all).
+
+    Returns
+    -------
+    ndarray, shape (3, 3) or (N, 3, 3) [1/m^2, 1/(m rad), 1/rad^2]
+    """
+    pose = np.asarray(pose, dtype=float)
+    sl = np.broadcast_to(geometry.length_stddev if length_stddev is None
+                         else np.asarray(length_stddev, dtype=float), (geometry.n,))
+    st = np.broadcast_to(geometry.angle_stddev if angle_stddev is None
+                         else np.asarray(angle_stddev, dtype=float), (geometry.n,))
+    if np.any(~(sl > 0)) or np.any(~(st > 0)):
+        raise ValueError('length_stddev and angle_stddev must be > 0')
+    J_rho, J_theta = geometry.measurement_jacobians(pose)
+    wl = 1.0 / sl ** 2 * (1.0 if use_lengths is None else np.asarray(use_lengths, float))
+    wa = 1.0 / st ** 2 * (1.0 if use_angles is None else np.asarray(use_angles, float))
+    return (np.einsum('...ki,...k,...kj->...ij', J_rho, np.broadcast_to(wl, J_rho.shape[:-1]),
+                      J_rho)
+            + np.einsum('...ki,...k,...kj->...ij', J_theta,
+                        np.broadcast_to(wa, J_theta.shape[:-1]), J_theta))
+
+
+def cramer_rao_bound(geometry, pose, *, length_stddev=None, angle_stddev=None,
+                     use_lengths=None, use_angles=None):
+    """Cramer-Rao lower bound on the covariance of any unbiased pose estimator.
+
+    Same parameters as :func:`fisher_information`; returns its inverse, shape
+    (3, 3) or (N, 3, 3) [m^2, m rad, rad^2]; NaN where the pose is unobservable
+    from the measurements in use.
+    """
+    info = fisher_information(geometry, pose, length_stddev=length_stddev,
+                              angle_stddev=angle_stddev, use_lengths=use_lengths,
+                              use_angles=use_angles)
+    out = np.full(info.shape, np.nan)
+    ok = np.linalg.cond(info) < 1e12
+    if np.any(ok):
+        out[ok] = np.linalg.inv(info[ok])   # the bound *is* the inverse information
+    return out

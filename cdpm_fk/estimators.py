@@ -1,0 +1,602 @@
+"""Forward-kinematics estimators of a planar CDPM: the paper's and the project's best.
+
+``estimate`` is the one entry point (API fixed in DESIGN.md).  Methods:
+
+``'lengths'``
+    Sect. 3: cable lengths only (all 3-RPR assembly modes for three cables,
+    weighted nonlinear least squares for more); see :mod:`cdpm_fk.lengths`.
+``'angles'``
+    Sect. 4: the closed-form angle-only least squares of Eq. (5)-(7), unweighted
+    as published, solved exactly on the unit circle (least-cost real root).
+``'three_components'``
+    Sect. 5.1: X and Y loop-closure components of one cable and the better
+    conditioned component of a second one; three equations, closed form.
+``'paper'``
+    Sect. 5.2 as published (Eq. 10b sign fixed): weighted loop closure in the
+    half-angle ``T = tan(phi/2)``, propagation-of-variance weights.  Kept as
+    the comparison point: it minimises ``(1 + T^2)^2`` times the weighted cost,
+    which biases phi toward 0 and breaks down near +-180 deg (NOTES.md).
+``'fusion'`` (default)
+    Maximum likelihood under Gaussian length and angle noise with per-cable
+    standard deviations, from every present measurement:
+
+    .. math::
+        \\hat x = \\arg\\min_x \\sum_i \\frac{(\\rho_i - \\rho_i(x))^2}{\\sigma_{\\rho,i}^2}
+        + \\frac{\\mathrm{wrap}(\\theta_i - \\theta_i(x))^2}{\\sigma_{\\theta,i}^2}
+
+    started from the exact global minimiser of the propagation-of-variance
+    weighted loop closure (no half-angle: :mod:`cdpm_fk.loop_closure`), then
+    Gauss-Newton on the raw residuals.  Its covariance is the inverse Fisher
+    information at the estimate (the Cramer-Rao bound, which it attains), and a
+    chi-square test with single-fault exclusion guards it (:mod:`cdpm_fk.integrity`).
+
+Every method accepts (n,) or (N, n) inputs, NaN = missing, and is vectorised
+over N.  No rclpy here.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import integrity
+from .geometry import wrap_angle
+from .loop_closure import (build_rows, minimise_on_circle, paper_half_angle_minimiser,
+                           pose_from_v, reduce_to_circle)
+
+__all__ = ['Estimate', 'estimate', 'METHODS', 'STATUSES']
+
+METHODS = ('lengths', 'angles', 'three_components', 'paper', 'fusion')
+#: ``ok``: consistent; ``excluded``: one gross fault found and excluded;
+#: ``inconsistent``: chi-square test failed and no single exclusion explains it
+#: (covariance inflated by chi2/dof); ``unobservable``: no pose (NaN).
+STATUSES = ('ok', 'excluded', 'inconsistent', 'unobservable')
+
+_STEP_TOL = 1e-6          # GN stops when dx^T I dx < tol: the step is < 0.1 % of a sigma
+_MAX_ITER = 12
+
+
+@dataclass(frozen=True, eq=False)
+class Estimate:
+    """Result of :func:`estimate`; arrays have a leading N axis for batch input.
+
+    Attributes
+    ----------
+    pose : ndarray, shape (3,) or (N, 3) [m, m, rad], base frame
+        ``(x, y, phi)``, phi in (-pi, pi]; NaN where not valid.
+    covariance : ndarray, shape (3, 3) or (N, 3, 3) [m^2, m^2 rad, rad^2]
+        Symmetric positive definite where valid; NaN elsewhere.
+    valid : bool or ndarray of bool, shape (N,)
+    status : str or ndarray of str, shape (N,)
+        One of :data:`STATUSES`.
+    chi2 : float or ndarray, shape (N,)
+        Sum of squared whitened residuals of the used measurements at the pose.
+    dof : int or ndarray, shape (N,)
+        Used measurements minus 3.
+    excluded_lengths, excluded_angles : ndarray of bool, shape (n,) or (N, n)
+        Measurements excluded by the fault test.
+    used_lengths, used_angles : ndarray of bool, shape (n,) or (N, n)
+        Measurements the estimate is computed from.
+    method : str
+    """
+
+    pose: np.ndarray
+    covariance: np.ndarray
+    valid: np.ndarray
+    status: np.ndarray
+    chi2: np.ndarray
+    dof: np.ndarray
+    excluded_lengths: np.ndarray
+    excluded_angles: np.ndarray
+    used_lengths: np.ndarray
+    used_angles: np.ndarray
+    method: str
+
+    def excluded_names(self, geometry):
+        """Names of the excluded measurements (single estimate), e.g. ``'cable_2/angle'``."""
+        if np.ndim(self.valid) != 0:
+            raise ValueError('excluded_names is for a single estimate; index the batch first')
+        return ([f'{nm}/length' for nm, e in zip(geometry.names, self.excluded_lengths) if e]
+                + [f'{nm}/angle' for nm, e in zip(geometry.names, self.excluded_angles) if e])
+
+
+# ----------------------------------------------------------------------- input
+def _per_cable_stddev(value, default, n, key):
+    if value is None:
+        return np.asarray(default, dtype=float)
+    a = np.asarray(value, dtype=float)
+    if a.ndim == 0:
+        a = np.full(n, float(a))
+    if a.shape != (n,):
+        raise ValueError(f'{key}: expected a scalar or shape ({n},), got shape {a.shape}')
+    if not np.all(np.isfinite(a)) or np.any(a <= 0.0):
+        raise ValueError(f'{key}: standard deviations must be finite and > 0, got {a.tolist()}')
+    return a
+
+
+def _measurements(values, n, key, single):
+    if values is None:
+        return None
+    a = np.asarray(values, dtype=float)
+    if a.ndim not in (1, 2) or a.shape[-1] != n:
+        raise ValueError(f'{key}: expected shape ({n},) or (N, {n}) for a {n}-cable robot, '
+                         f'got shape {a.shape}')
+    return a
+
+
+def _prepare(geometry, lengths, angles, length_stddev, angle_stddev, initial_guess):
+    n = geometry.n
+    L = _measurements(lengths, n, 'lengths', None)
+    T = _measurements(angles, n, 'angles', None)
+    shapes = {a.shape for a in (L, T) if a is not None}
+    if len(shapes) > 1:
+        raise ValueError(f'lengths and angles must have the same shape, got {sorted(shapes)}')
+    shape = shapes.pop() if shapes else (n,)
+    single = len(shape) == 1
+    N = 1 if single else shape[0]
+    L = np.full((N, n), np.nan) if L is None else L.reshape(N, n)
+    T = np.full((N, n), np.nan) if T is None else T.reshape(N, n)
+    ml = np.isfinite(L) & (L > 0.0)                     # zero/negative lengths are missing
+    ma = np.isfinite(T)
+    sl = _per_cable_stddev(length_stddev, geometry.length_stddev, n, 'length_stddev')
+    st = _per_cable_stddev(angle_stddev, geometry.angle_stddev, n, 'angle_stddev')
+    guess = None
+    if initial_guess is not None:
+        guess = np.asarray(initial_guess, dtype=float)
+        if guess.shape not in ((3,), (N, 3)):
+            raise ValueError(f'initial_guess: expected shape (3,) or ({N}, 3), '
+                             f'got {guess.shape}')
+        guess = np.broadcast_to(guess, (N, 3)).copy()
+    return single, np.where(ml, L, 0.0), np.where(ma, wrap_angle(np.where(ma, T, 0.0)), 0.0), \
+        ml, ma, sl, st, guess
+
+
+# ----------------------------------------------------------- linear algebra 3x3
+def _chol3(A):
+    """Cholesky factor entries of SPD (N, 3, 3) matrices and a positive-definite flag.
+
+    The flag also requires every pivot to keep a fraction > 1e-10 of its diagonal
+    (the information in that direction is not all explained by the others).
+    """
+    a11, a21, a31 = A[..., 0, 0], A[..., 1, 0], A[..., 2, 0]
+    a22, a32, a33 = A[..., 1, 1], A[..., 2, 1], A[..., 2, 2]
+    with np.errstate(invalid='ignore', divide='ignore'):
+        l11 = np.sqrt(a11)
+        l21, l31 = a21 / l11, a31 / l11
+        p22 = a22 - l21 * l21
+        l22 = np.sqrt(p22)
+        l32 = (a32 - l31 * l21) / l22
+        p33 = a33 - l31 * l31 - l32 * l32
+        l33 = np.sqrt(p33)
+        ok = (a11 > 0) & (p22 > 1e-10 * a22) & (p33 > 1e-10 * a33)
+    return np.stack([l11, l21, l31, l22, l32, l33]), ok
+
+
+def _chol3_solve(Lf, b):
+    l11, l21, l31, l22, l32, l33 = Lf
+    with np.errstate(invalid='ignore', divide='ignore'):
+        y1 = b[..., 0] / l11                           # L y = b
+        y2 = (b[..., 1] - l21 * y1) / l22
+        y3 = (b[..., 2] - l31 * y1 - l32 * y2) / l33
+        x3 = y3 / l33                                  # L^T x = y
+        x2 = (y2 - l32 * x3) / l22
+        x1 = (y1 - l21 * x2 - l31 * x3) / l11
+    return np.stack([x1, x2, x3], axis=-1)
+
+
+def _chol3_inverse(Lf):
+    """``A^-1 = L^-T L^-1`` from the Cholesky factor (covariance from information)."""
+    l11, l21, l31, l22, l32, l33 = Lf
+    with np.errstate(invalid='ignore', divide='ignore'):
+        m11, m22, m33 = 1.0 / l11, 1.0 / l22, 1.0 / l33  # M = L^-1 (lower)
+        m21 = -l21 * m11 * m22
+        m32 = -l32 * m22 * m33
+        m31 = -(l31 * m11 + l32 * m21) * m33
+    C = np.empty(l11.shape + (3, 3))
+    C[..., 0, 0] = m11 * m11 + m21 * m21 + m31 * m31     # (M^T M)_ij = sum_k M_ki M_kj
+    C[..., 1, 1] = m22 * m22 + m32 * m32
+    C[..., 2, 2] = m33 * m33
+    C[..., 0, 1] = C[..., 1, 0] = m21 * m22 + m31 * m32
+    C[..., 0, 2] = C[..., 2, 0] = m31 * m33
+    C[..., 1, 2] = C[..., 2, 1] = m32 * m33
+    return C
+
+
+# ------------------------------------------------------------ ML machinery
+class _Fit:
+    """Whitened residuals, Jacobian and information at a pose (batch)."""
+
+    __slots__ = ('x', 'r', 'J', 'A', 'chol', 'pd', 'chi2', 'm')
+
+
+def _evaluate(geometry, x, L, T, wl, wa):
+    """Whitened residuals ``r = W^1/2 (z - h(x))`` and Jacobian at poses x (N, 3).
+
+    ``wl``, ``wa`` (N, n) are ``1/sigma`` where used and 0 elsewhere.
+    """
+    rho, theta, J_rho, J_theta = geometry.measurement_model(x)
+    r = np.concatenate([(L - rho) * wl, wrap_angle(T - theta) * wa], axis=-1)
+    J = np.concatenate([J_rho * wl[..., None], J_theta * wa[..., None]], axis=-2)
+    return r, J
+
+
+def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER):
+    """Gauss-Newton on the raw measurement residuals from x0 (N, 3); batch, masked.
+
+    Rows stop (frozen, the last tiny step not applied, so that residuals and
+    information are those at the returned pose) once ``dx^T A dx < _STEP_TOL``.
+    """
+    x = np.array(x0, dtype=float)
+    active = np.all(np.isfinite(x), axis=-1)
+    x[~active] = 0.0
+    fit = _Fit()
+    for _ in range(max_iter):
+        r, J = _evaluate(geometry, x, L, T, wl, wa)
+        A = np.einsum('...mi,...mj->...ij', J, J)          # J^T J, information
+        b = np.einsum('...mi,...m->...i', J, r)            # J^T r
+        chol, pd = _chol3(A)
+        dx = _chol3_solve(chol, b)                         # (J^T J) dx = J^T r
+        step = np.einsum('...i,...i->...', dx, b)          # dx^T A dx
+        move = active & pd & ~(step < _STEP_TOL)
+        x[move] += dx[move]
+        x[..., 2] = wrap_angle(x[..., 2])
+        active = move
+        if not np.any(active):
+            break
+    fit.x, fit.r, fit.J, fit.A, fit.chol, fit.pd = x, r, J, A, chol, pd
+    fit.chi2 = np.einsum('...m,...m->...', r, r)
+    fit.m = np.count_nonzero(np.any(J != 0.0, axis=-1), axis=-1)
+    return fit
+
+
+def _weights(ml, ma, sl, st):
+    return np.where(ml, 1.0 / sl, 0.0), np.where(ma, 1.0 / st, 0.0)
+
+
+def _loop_closure_init(geometry, L, T, ml, ma, sl, st, guess):
+    """Global minimiser of the propagation-of-variance weighted loop closure.
+
+    Per cable (NOTES.md) ``Sigma_i = s_rho^2 u u^T + rho^2 s_theta^2 u_perp u_perp^T``:
+    the ``u`` row gets weight ``1/s_rho`` (needs rho and theta), the ``u_perp``
+    row ``1/(rho s_theta)`` (needs theta; for an angle-only cable rho is taken
+    from a first pass).  Returns candidate poses (N, 2, 3), a flag for two equal
+    minima (N,) and whether the problem was determined (N,).
+    """
+    both = ml & ma
+    angle_only = ma & ~ml
+    rho_w = np.where(ml, L, np.nan)
+    if np.any(angle_only):
+        if guess is not None:
+            rho_g = geometry.inverse_kinematics(guess)[0]
+        else:
+            centre = geometry.anchors.mean(axis=0)
+            rho_g = np.broadcast_to(np.hypot(*(geometry.anchors - centre).T), L.shape)
+        rho_w = np.where(ml, L, np.where(np.isfinite(rho_g), rho_g, 1.0))
+    w_along = np.where(both, 1.0 / sl, 0.0)
+    for _pass in range(2 if np.any(angle_only) else 1):
+        w_perp = np.where(ma, 1.0 / (np.maximum(rho_w, 1e-3) * st), 0.0)
+        sysm = reduce_to_circle(*build_rows(geometry, lengths=L, angles=T,
+                                            w_along=w_along, w_perp=w_perp))
+        v, two = minimise_on_circle(sysm.H, sysm.g)
+        cand = pose_from_v(sysm, v)                        # (N, 2, 3)
+        ok = sysm.ok & (sysm.rows >= 4)
+        if _pass == 0 and np.any(angle_only):
+            rho1 = geometry.inverse_kinematics(cand[:, 0])[0]
+            rho_w = np.where(ml, L, np.where(ok[:, None] & np.isfinite(rho1), rho1, rho_w))
+    return cand, two, ok
+
+
+def _pick_nearest(cand, guess):
+    """Index of the candidate pose (N, K, 3) nearest the guess (N, 3)."""
+    d = cand[..., :2] - guess[:, None, :2]
+    dphi = wrap_angle(cand[..., 2] - guess[:, None, 2])
+    cost = np.einsum('...i,...i->...', d, d) + (0.5 * dphi) ** 2   # 0.5 m per rad
+    return np.argmin(np.where(np.isfinite(cost), cost, np.inf), axis=-1)
+
+
+def _fusion(geometry, L, T, ml, ma, sl, st, guess):
+    wl, wa = _weights(ml, ma, sl, st)
+    cand, two, ok = _loop_closure_init(geometry, L, T, ml, ma, sl, st, guess)
+    x0 = cand[:, 0].copy()
+    x0[~ok] = np.nan
+    fit = _gauss_newton(geometry, x0, L, T, wl, wa)
+    # Two equal loop-closure minima (e.g. three angles only): refine the other and
+    # keep the lower likelihood cost (the guess breaks a tie).
+    # Undetermined loop closure (too few angles): start from the lengths-only
+    # solution and from the guess; keep the lower cost.
+    alt_rows = np.flatnonzero(ok & two)
+    redo = np.flatnonzero(~ok | ~fit.pd)
+    starts = []
+    if alt_rows.size:
+        starts.append((alt_rows, cand[alt_rows, 1]))
+    if redo.size:
+        if np.any(np.count_nonzero(ml[redo], axis=-1) >= 3):
+            from .lengths import solve_lengths
+            xl, okl = solve_lengths(geometry, np.where(ml[redo], L[redo], np.nan),
+                                    length_stddev=sl,
+                                    initial_guess=None if guess is None else guess[redo])
+            xl = np.where(okl[:, None], xl, np.nan)
+            starts.append((redo, xl))
+        if guess is not None:
+            starts.append((redo, guess[redo]))
+    for rows, xs in starts:
+        alt = _gauss_newton(geometry, xs, L[rows], T[rows], wl[rows], wa[rows])
+        better = alt.pd & (~fit.pd[rows] | (alt.chi2 < fit.chi2[rows] - 1e-9
+                                            * (1.0 + fit.chi2[rows])))
+        if guess is not None and alt_rows.size and rows is alt_rows:
+            tie = alt.pd & fit.pd[rows] & ~better & (
+                np.abs(alt.chi2 - fit.chi2[rows]) <= 1e-9 * (1.0 + fit.chi2[rows]))
+            pick = _pick_nearest(np.stack([fit.x[rows], alt.x], axis=1), guess[rows])
+            better |= tie & (pick == 1)
+        _replace(fit, rows[better], alt, np.flatnonzero(better))
+    return fit, wl, wa
+
+
+def _replace(fit, rows, alt, idx):
+    """Overwrite rows ``rows`` of ``fit`` with rows ``idx`` of ``alt``."""
+    for k in ('x', 'r', 'J', 'A', 'pd', 'chi2', 'm'):
+        getattr(fit, k)[rows] = getattr(alt, k)[idx]
+    fit.chol[:, rows] = alt.chol[:, idx]
+
+
+def _exclude_single_faults(geometry, fit, L, T, wl, wa, false_alarm_rate):
+    """Chi-square test; on failure exclude the largest normalised residual and re-test."""
+    n = L.shape[-1]
+    N = L.shape[0]
+    dof = fit.m - 3
+    thr = integrity.chi2_threshold(dof, false_alarm_rate)
+    status = np.where(fit.pd, 'ok', 'unobservable').astype('<U12')
+    excl = np.zeros((N, 2 * n), dtype=bool)
+    fail = fit.pd & (fit.chi2 > thr)
+    rows = np.flatnonzero(fail & (dof >= 2))
+    if rows.size:
+        A_inv = _chol3_inverse(fit.chol[:, rows])
+        w = integrity.normalised_residuals(fit.r[rows], fit.J[rows], A_inv)
+        j = np.argmax(np.abs(w), axis=-1)
+        wl2, wa2 = wl[rows].copy(), wa[rows].copy()
+        jl = j < n
+        wl2[np.flatnonzero(jl), j[jl]] = 0.0
+        wa2[np.flatnonzero(~jl), j[~jl] - n] = 0.0
+        alt = _gauss_newton(geometry, fit.x[rows], L[rows], T[rows], wl2, wa2)
+        thr2 = integrity.chi2_threshold(alt.m - 3, false_alarm_rate)
+        good = alt.pd & (alt.chi2 <= thr2)
+        keep = np.flatnonzero(good)
+        _replace(fit, rows[keep], alt, keep)
+        excl[rows[keep], j[keep]] = True
+        status[rows[keep]] = 'excluded'
+        wl[rows[keep]], wa[rows[keep]] = wl2[keep], wa2[keep]
+    inconsistent = fail & (status != 'excluded')
+    status[inconsistent] = 'inconsistent'
+    return status, excl, inconsistent
+
+
+# ----------------------------------------------------------- the paper's methods
+def _sandwich(Fx, Fz, var_z):
+    """Covariance of a least-squares / exactly determined estimator (first order).
+
+    For ``min ||F(x, z)||^2``: ``C = A^-1 Fx^T Fz S_z Fz^T Fx A^-1``, ``A = Fx^T Fx``.
+    """
+    A = np.einsum('...mi,...mj->...ij', Fx, Fx)
+    B = np.einsum('...mi,...mk->...ik', Fx, Fz)            # Fx^T Fz
+    mid = np.einsum('...ik,...k,...jk->...ij', B, var_z, B)
+    chol, pd = _chol3(A)
+    A_inv = _chol3_inverse(chol)
+    return A_inv @ mid @ A_inv, pd
+
+
+def _angles_method(geometry, L, T, ml, ma, sl, st, guess):
+    """Sect. 4: unweighted least squares of Eq. (4b), exact global minimum."""
+    zero = np.zeros_like(L)
+    sysm = reduce_to_circle(*build_rows(geometry, lengths=zero, angles=T, w_along=zero,
+                                        w_perp=ma.astype(float)))
+    v, two = minimise_on_circle(sysm.H, sysm.g)
+    cand = pose_from_v(sysm, v)                            # (N, 2, 3)
+    # Three angles give two exact solutions (two equal minima).  Eq. (4b) only puts
+    # P_i on the line through b_i while theta_i is the direction of a ray, so prefer
+    # a solution with rho_i = u_i^T (P_i - b_i) > 0 (Eq. 4a) for every cable; then
+    # the one nearest the guess; without a guess the one with the smaller |phi|.
+    d = geometry.platform_points(cand) - geometry.anchors  # (N, 2, n, 2)
+    rho = np.cos(T)[:, None] * d[..., 0] + np.sin(T)[:, None] * d[..., 1]
+    behind = np.count_nonzero((rho <= 0.0) & ma[:, None], axis=-1)   # (N, 2)
+    if guess is None:
+        near = np.argsort(np.argsort(np.abs(wrap_angle(cand[..., 2])), axis=-1), axis=-1)
+    else:
+        near = (np.arange(2)[None, :] != _pick_nearest(cand, guess)[:, None]).astype(int)
+    pick = np.argmin(np.where(two[:, None], 2 * behind + near, np.array([0, 1])), axis=-1)
+    x = np.take_along_axis(cand, pick[:, None, None], axis=1)[:, 0]
+    ok = sysm.ok & (sysm.rows >= 3)
+    # covariance: f_i = u_perp(theta_i)^T (b_i - Q p'_i - t); df/dx = -u_perp^T [I, E Q p']
+    # and df_i/dtheta_i = -u_i^T (b_i - Q p'_i - t) = rho_i at the solution.
+    P = geometry.platform_points(x)                        # (N, n, 2)
+    ux, uy = np.cos(T), np.sin(T)
+    c, s = np.cos(x[:, 2:3]), np.sin(x[:, 2:3])
+    px, py = geometry.attachments[:, 0], geometry.attachments[:, 1]
+    qx, qy = c * px - s * py, s * px + c * py
+    m = ma.astype(float)
+    Fx = -np.stack([-uy, ux, uy * qy + ux * qx], axis=-1) * m[..., None]
+    dd = P - geometry.anchors
+    Fz = np.einsum('...k,kl->...kl', (ux * dd[..., 0] + uy * dd[..., 1]) * m, np.eye(L.shape[1]))
+    cov, pd = _sandwich(Fx, Fz, np.broadcast_to(st ** 2, L.shape))
+    return x, cov, ok & pd, np.zeros_like(ml), ma
+
+
+def _three_components_method(geometry, L, T, ml, ma, sl, st, guess):
+    """Sect. 5.1: loop closure of cable i (x and y) and one component of cable j."""
+    N, n = L.shape
+    both = ml & ma
+    order = np.argsort(~both, axis=-1, kind='stable')     # cables with both first
+    i, j = order[:, 0], order[:, 1]
+    ok = np.count_nonzero(both, axis=-1) >= 2
+    rows = np.arange(N)
+    b, p = geometry.anchors, geometry.attachments
+    ui = np.stack([np.cos(T[rows, i]), np.sin(T[rows, i])], axis=-1)
+    uj = np.stack([np.cos(T[rows, j]), np.sin(T[rows, j])], axis=-1)
+    # w = b_j - b_i + rho_j u_j - rho_i u_i = Q (p'_j - p'_i)  (Eq. 2 of i minus j)
+    w = b[j] - b[i] + L[rows, j, None] * uj - L[rows, i, None] * ui
+    dp = p[j] - p[i]
+    R = np.hypot(dp[:, 0], dp[:, 1])
+    # component x: dpx c - dpy s = w_x ; component y: dpy c + dpx s = w_y
+    alpha = np.stack([dp[:, 0], dp[:, 1]], axis=-1)
+    beta = np.stack([-dp[:, 1], dp[:, 0]], axis=-1)
+    ratio = w / np.where(R > 0, R, 1.0)[:, None]
+    k = np.argmin(np.abs(ratio), axis=-1)                 # better conditioned component
+    ok &= R > 1e-9
+    base = np.arctan2(beta[rows, k], alpha[rows, k])
+    spread = np.arccos(np.clip(ratio[rows, k], -1.0, 1.0))
+    phis = np.stack([base + spread, base - spread], axis=-1)   # (N, 2)
+    cand = np.empty((N, 2, 3))
+    for a in range(2):
+        c, s = np.cos(phis[:, a]), np.sin(phis[:, a])
+        qi = np.stack([c * p[i, 0] - s * p[i, 1], s * p[i, 0] + c * p[i, 1]], axis=-1)
+        cand[:, a, :2] = b[i] + L[rows, i, None] * ui - qi  # t from cable i, Eq. (2)
+        cand[:, a, 2] = phis[:, a]
+    if guess is not None:
+        pick = _pick_nearest(cand, guess)
+    else:                                                  # the unused component decides
+        other = 1 - k
+        res = np.abs(np.stack([
+            np.where(other == 0, dp[:, 0] * np.cos(phis[:, a]) - dp[:, 1] * np.sin(phis[:, a]),
+                     dp[:, 1] * np.cos(phis[:, a]) + dp[:, 0] * np.sin(phis[:, a]))
+            - w[rows, other] for a in range(2)], axis=-1))
+        pick = np.argmin(res, axis=-1)
+    x = cand[rows, pick]
+    x[:, 2] = wrap_angle(x[:, 2])
+    # covariance: F = [r_i (2); (r_j)_k] = 0, r = b + rho u - Q p' - t
+    # dr/dt = -I, dr/dphi = -E Q p', dr/drho = u, dr/dtheta = rho u_perp
+    c, s = np.cos(x[:, 2]), np.sin(x[:, 2])
+    Fx = np.zeros((N, 3, 3))
+    Fz = np.zeros((N, 3, 4))
+    for row, (cab, comp, col) in enumerate(((i, 0, 0), (i, 1, 0), (j, k, 2))):
+        q = np.stack([c * p[cab, 0] - s * p[cab, 1], s * p[cab, 0] + c * p[cab, 1]], axis=-1)
+        eq = np.stack([-q[:, 1], q[:, 0]], axis=-1)        # E Q p'
+        u = np.stack([np.cos(T[rows, cab]), np.sin(T[rows, cab])], axis=-1)
+        uperp = np.stack([-u[:, 1], u[:, 0]], axis=-1)
+        comp = np.broadcast_to(comp, (N,))
+        Fx[rows, row, comp] = -1.0
+        Fx[:, row, 2] = -eq[rows, comp]
+        Fz[:, row, col] = u[rows, comp]
+        Fz[:, row, col + 1] = L[rows, cab] * uperp[rows, comp]
+    var_z = np.stack([sl[i] ** 2, st[i] ** 2, sl[j] ** 2, st[j] ** 2], axis=-1)
+    cov, pd = _sandwich(Fx, Fz, var_z)
+    used = np.zeros((N, n), dtype=bool)
+    used[rows, i] = used[rows, j] = True
+    return x, cov, ok & pd, used & ok[:, None], used & ok[:, None]
+
+
+def _paper_method(geometry, L, T, ml, ma, sl, st, guess):
+    """Sect. 5.2: half-angle weighted loop closure, propagation-of-variance weights."""
+    both = ml & ma
+    rho = np.where(both, L, 1.0)
+    sysm = reduce_to_circle(*build_rows(geometry, lengths=L, angles=T,
+                                        w_along=np.where(both, 1.0 / sl, 0.0),
+                                        w_perp=np.where(both, 1.0 / (rho * st), 0.0)))
+    Th = paper_half_angle_minimiser(sysm)                  # T = tan(phi / 2)
+    v = np.stack([1.0 - Th ** 2, 2.0 * Th], axis=-1) / (1.0 + Th ** 2)[:, None]   # Eq. (9)
+    x = pose_from_v(sysm, v)
+    ok = sysm.ok & (sysm.rows >= 4) & np.isfinite(Th)
+    return x, None, ok, both, both
+
+
+# ------------------------------------------------------------------- entry point
+def estimate(geometry, lengths=None, angles=None, *, length_stddev=None, angle_stddev=None,
+             method='fusion', initial_guess=None, fault_exclusion=True,
+             false_alarm_rate=1e-3):
+    """Estimate the platform pose from cable lengths and/or cable angles.
+
+    Parameters
+    ----------
+    geometry : Geometry
+    lengths : array_like, shape (n,) or (N, n) [m], optional
+        Cable lengths ``rho_i``; NaN (or non-finite, or <= 0) = missing.
+    angles : array_like, shape (n,) or (N, n) [rad], optional
+        Cable angles ``theta_i`` (base frame, already mapped from the sensor arm
+        angles with :meth:`Geometry.arm_to_theta`); NaN = missing.
+    length_stddev, angle_stddev : float or array_like, shape (n,) [m], [rad], optional
+        Per-cable standard deviations; default the geometry's (robot YAML).
+    method : {'fusion', 'lengths', 'angles', 'three_components', 'paper'}
+    initial_guess : array_like, shape (3,) or (N, 3), optional
+        Picks the assembly mode where several solutions fit the data equally
+        (three lengths only, three angles only); e.g. the previous estimate.
+    fault_exclusion : bool
+        ``'fusion'`` only: test the residual chi-square and exclude one gross
+        fault where redundancy allows.
+    false_alarm_rate : float
+        Probability of the chi-square test failing on fault-free data.
+
+    Returns
+    -------
+    Estimate
+
+    Raises
+    ------
+    ValueError
+        On wrong shapes, non-positive standard deviations or an unknown method.
+        Missing or non-finite measurement values never raise: unobservable
+        rows come back with ``valid = False`` and NaN.
+    """
+    if method not in METHODS:
+        raise ValueError(f'method: expected one of {METHODS}, got {method!r}')
+    if not 0.0 < false_alarm_rate < 1.0:
+        raise ValueError(f'false_alarm_rate: must be in (0, 1), got {false_alarm_rate!r}')
+    single, L, T, ml, ma, sl, st, guess = _prepare(geometry, lengths, angles, length_stddev,
+                                                   angle_stddev, initial_guess)
+    if guess is not None:
+        good_guess = np.all(np.isfinite(guess), axis=-1)
+        if not np.all(good_guess):
+            guess = None if not np.any(good_guess) else guess
+            if guess is not None:
+                guess[~good_guess] = 0.0
+    N, n = L.shape
+    excl = np.zeros((N, 2 * n), dtype=bool)
+    if method == 'fusion':
+        fit, wl, wa = _fusion(geometry, L, T, ml, ma, sl, st, guess)
+        if fault_exclusion:
+            status, excl, inconsistent = _exclude_single_faults(
+                geometry, fit, L, T, wl, wa, false_alarm_rate)
+        else:
+            status = np.where(fit.pd, 'ok', 'unobservable').astype('<U12')
+            inconsistent = np.zeros(N, dtype=bool)
+        x, valid = fit.x, fit.pd & (fit.m >= 3)
+        cov = _chol3_inverse(fit.chol)
+        dof = fit.m - 3
+        scale = np.where(inconsistent, fit.chi2 / np.maximum(dof, 1), 1.0)
+        cov = cov * np.maximum(scale, 1.0)[:, None, None]  # honest when inconsistent
+        chi2 = fit.chi2
+        used_l, used_a = (wl > 0), (wa > 0)
+    else:
+        if method == 'lengths':
+            from .lengths import solve_lengths
+            x, ok = solve_lengths(geometry, np.where(ml, L, np.nan), length_stddev=sl,
+                                  initial_guess=guess)
+            x = np.array(x, dtype=float).reshape(N, 3)
+            ok = np.asarray(ok, dtype=bool).reshape(N)
+            used_l, used_a, cov = ml & ok[:, None], np.zeros_like(ma), None
+        else:
+            impl = {'angles': _angles_method, 'three_components': _three_components_method,
+                    'paper': _paper_method}[method]
+            x, cov, ok, used_l, used_a = impl(geometry, L, T, ml, ma, sl, st, guess)
+        x = np.where(ok[:, None], x, 0.0)
+        wl, wa = _weights(used_l, used_a, sl, st)
+        r, J = _evaluate(geometry, x, L, T, wl, wa)
+        A = np.einsum('...mi,...mj->...ij', J, J)
+        chol, pd = _chol3(A)
+        if cov is None:
+            cov = _chol3_inverse(chol)                     # first-order covariance of ML
+        chi2 = np.einsum('...m,...m->...', r, r)
+        dof = np.count_nonzero(wl, axis=-1) + np.count_nonzero(wa, axis=-1) - 3
+        valid = ok & np.all(np.isfinite(x), axis=-1) & np.all(
+            np.isfinite(cov), axis=(-2, -1)) & (pd | (method == 'three_components'))
+        status = np.where(valid, 'ok', 'unobservable').astype('<U12')
+    valid = valid & np.all(np.isfinite(x), axis=-1) & np.all(np.isfinite(cov), axis=(-2, -1))
+    x = np.where(valid[:, None], x, np.nan)
+    x[:, 2] = wrap_angle(x[:, 2])
+    cov = np.where(valid[:, None, None], 0.5 * (cov + np.swapaxes(cov, -1, -2)), np.nan)
+    status = np.where(valid, status, 'unobservable')
+    chi2 = np.where(valid, chi2, np.nan)
+    used_l, used_a = used_l & valid[:, None], used_a & valid[:, None]
+    out = dict(pose=x, covariance=cov, valid=valid, status=status, chi2=chi2,
+               dof=np.where(valid, dof, 0), excluded_lengths=excl[:, :n],
+               excluded_angles=excl[:, n:], used_lengths=used_l, used_angles=used_a)
+    if single:
+        out = {k: (v[0] if k not in ('valid', 'status', 'chi2', 'dof') else v[0].item())
+               for k, v in out.items()}
+    return Estimate(method=method, **out)

@@ -1,0 +1,282 @@
+"""Exact global minimisers of loop-closure least-squares problems (Sect. 4, 5.2).
+
+The loop-closure residual of cable i (Eq. 2),
+
+.. math::
+    r_i = b_i + \\rho_i u_i - Q(\\phi) p'_i - t,
+    \\qquad u_i = (\\cos\\theta_i, \\sin\\theta_i),
+
+is linear in the platform position ``t`` and in ``v = (cos phi, sin phi)``
+because ``Q(phi) p'_i = P_i v`` with ``P_i = [[p'_x, -p'_y], [p'_y, p'_x]]``.
+Projected on ``u_i`` and ``u_perp,i = (-sin theta_i, cos theta_i)`` it gives two
+scalar rows per cable; the ``u_perp`` row is Eq. (4b) and does not contain
+``rho_i``, so a cable with only an angle still gives one row.  A weighted sum
+of squared rows is a quadratic ``||M z - d||^2`` in ``z = (t, v)``;
+eliminating ``t`` leaves
+
+.. math::
+    C(v) = v^T H v - 2 g^T v + c_0, \\qquad \\|v\\| = 1,
+
+whose global minimum on the unit circle is the trust-region sub-problem: the
+stationarity condition ``(H - lambda I) v = g`` with ``lambda <= lambda_min(H)``
+(the secular equation, NOTES.md).  No half-angle substitution, so no
+singularity at phi = +-pi and no pull toward phi = 0.
+
+Everything is vectorised over a leading batch axis N.  No rclpy here.
+"""
+
+import numpy as np
+
+__all__ = ['LinearSystem', 'build_rows', 'reduce_to_circle', 'minimise_on_circle',
+           'pose_from_v', 'paper_half_angle_minimiser']
+
+
+class LinearSystem:
+    """Normal equations of a loop-closure least-squares problem, ``t`` eliminated.
+
+    Attributes
+    ----------
+    H : ndarray, shape (N, 2, 2)
+    g : ndarray, shape (N, 2)
+    c0 : ndarray, shape (N,)
+        Reduced cost ``C(v) = v^T H v - 2 g^T v + c0``.
+    Ntt_inv : ndarray, shape (N, 2, 2)
+    Ntv : ndarray, shape (N, 2, 2)
+    ht : ndarray, shape (N, 2)
+        For back-substitution ``t = Ntt^-1 (ht - Ntv v)``.
+    rows : ndarray, shape (N,)
+        Number of non-zero rows (scalar equations) in each problem.
+    ok : ndarray of bool, shape (N,)
+        ``Ntt`` is well conditioned (``t`` can be eliminated).  Callers also
+        check ``rows``: 3 rows give finitely many exact solutions, at least 4 a
+        least-squares minimum.
+    """
+
+    __slots__ = ('H', 'g', 'c0', 'Ntt_inv', 'Ntv', 'ht', 'rows', 'ok')
+
+
+def build_rows(geometry, *, lengths, angles, w_along, w_perp):
+    """Weighted scalar loop-closure rows ``M z = d`` for every cable.
+
+    Parameters
+    ----------
+    geometry : Geometry
+    lengths : ndarray, shape (N, n) [m]
+        Measured ``rho_i``; only used where ``w_along > 0`` (may hold 0 there).
+    angles : ndarray, shape (N, n) [rad]
+        Measured ``theta_i``; rows of a cable are used only where its weights
+        are > 0 (entries may hold 0 where both weights are 0).
+    w_along, w_perp : ndarray, shape (N, n) [1/m]
+        Square roots of the weights of the ``u`` row (needs rho and theta) and of
+        the ``u_perp`` row (needs theta only); 0 drops the row.
+
+    Returns
+    -------
+    M : ndarray, shape (N, n, 2, 4)
+        Rows ``w a^T [I, P_i]`` with ``a`` in (``u``, ``u_perp``).
+    d : ndarray, shape (N, n, 2)
+        ``w a^T (b_i + rho_i u_i)``, the residual is ``d - M z``.
+    """
+    b = geometry.anchors                                   # (n, 2)
+    px, py = geometry.attachments[:, 0], geometry.attachments[:, 1]
+    ux, uy = np.cos(angles), np.sin(angles)                # (N, n)
+    # a^T P_i for a = u and a = u_perp, P_i = [[px, -py], [py, px]]
+    uP = (ux * px + uy * py, -ux * py + uy * px)
+    nP = (-uy * px + ux * py, uy * py + ux * px)
+    M = np.empty(angles.shape + (2, 4))
+    M[..., 0, 0], M[..., 0, 1], M[..., 0, 2], M[..., 0, 3] = ux, uy, uP[0], uP[1]
+    M[..., 1, 0], M[..., 1, 1], M[..., 1, 2], M[..., 1, 3] = -uy, ux, nP[0], nP[1]
+    d = np.empty(angles.shape + (2,))
+    d[..., 0] = ux * b[:, 0] + uy * b[:, 1] + lengths      # u^T b + rho   (u^T u = 1)
+    d[..., 1] = -uy * b[:, 0] + ux * b[:, 1]               # u_perp^T b    (u_perp^T u = 0)
+    w = np.stack([w_along, w_perp], axis=-1)               # (N, n, 2)
+    return M * w[..., None], d * w
+
+
+def reduce_to_circle(M, d):
+    """Eliminate ``t`` from ``||M z - d||^2`` (block Gaussian elimination).
+
+    Parameters
+    ----------
+    M : ndarray, shape (N, n, 2, 4)
+    d : ndarray, shape (N, n, 2)
+
+    Returns
+    -------
+    LinearSystem
+    """
+    N4 = np.einsum('...kri,...krj->...ij', M, M)           # M^T M, (N, 4, 4)
+    h = np.einsum('...kri,...kr->...i', M, d)              # M^T d, (N, 4)
+    dd = np.einsum('...kr,...kr->...', d, d)
+    Ntt, Ntv, Nvv = N4[..., :2, :2], N4[..., :2, 2:], N4[..., 2:, 2:]
+    ht, hv = h[..., :2], h[..., 2:]
+    det = Ntt[..., 0, 0] * Ntt[..., 1, 1] - Ntt[..., 0, 1] ** 2
+    scale = (Ntt[..., 0, 0] + Ntt[..., 1, 1]) ** 2
+    ok = det > 1e-12 * scale
+    det_safe = np.where(ok, det, 1.0)
+    Ntt_inv = np.empty_like(Ntt)
+    Ntt_inv[..., 0, 0] = Ntt[..., 1, 1] / det_safe
+    Ntt_inv[..., 1, 1] = Ntt[..., 0, 0] / det_safe
+    Ntt_inv[..., 0, 1] = Ntt_inv[..., 1, 0] = -Ntt[..., 0, 1] / det_safe
+    K = Ntt_inv @ Ntv                                      # Ntt^-1 Ntv, (N, 2, 2)
+    kt = np.einsum('...ij,...j->...i', Ntt_inv, ht)        # Ntt^-1 ht
+    sysm = LinearSystem()
+    sysm.H = Nvv - np.swapaxes(Ntv, -1, -2) @ K            # Nvv - Nvt Ntt^-1 Ntv
+    sysm.g = hv - np.einsum('...ji,...j->...i', Ntv, kt)   # hv - Nvt Ntt^-1 ht
+    sysm.c0 = dd - np.einsum('...i,...i->...', ht, kt)     # d^T d - ht^T Ntt^-1 ht
+    sysm.Ntt_inv, sysm.Ntv, sysm.ht = Ntt_inv, Ntv, ht
+    sysm.rows = np.count_nonzero(np.any(M != 0.0, axis=-1), axis=(-2, -1))
+    sysm.ok = ok
+    return sysm
+
+
+def minimise_on_circle(H, g, *, iterations=30):
+    """Global minimiser of ``v^T H v - 2 g^T v`` subject to ``||v|| = 1``.
+
+    In the eigenbasis of ``H`` (``h1 <= h2``, ``gamma = E^T g``) the minimiser is
+    ``v_k = gamma_k / (h_k - lambda)`` with the unique ``lambda <= h1`` solving the
+    secular equation
+
+    .. math::
+        \\frac{\\gamma_1^2}{\\mu^2} + \\frac{\\gamma_2^2}{(\\mu + \\delta)^2} = 1,
+        \\qquad \\mu = h_1 - \\lambda \\in [|\\gamma_1|, \\|\\gamma\\|],
+        \\quad \\delta = h_2 - h_1 .
+
+    It is solved by Newton's method on ``1/||v(mu)|| - 1`` (nearly linear in
+    ``mu``), safeguarded by bisection inside the bracket.  In the *hard case*
+    (``gamma_1 = 0`` and ``|gamma_2| < delta``) both ``v = (+-sqrt(1 - v_2^2), v_2)``
+    are minimisers; both are returned.
+
+    Parameters
+    ----------
+    H : ndarray, shape (N, 2, 2), symmetric
+    g : ndarray, shape (N, 2)
+
+    Returns
+    -------
+    v : ndarray, shape (N, 2, 2)
+        ``v[:, 0]`` the global minimiser (unit norm), ``v[:, 1]`` the second
+        minimiser in the hard case, else equal to ``v[:, 0]``.
+    two : ndarray of bool, shape (N,)
+        Whether the two differ (the problem has two equal minima).
+    """
+    a, b, c = H[..., 0, 0], H[..., 0, 1], H[..., 1, 1]
+    half_tr, half_diff = 0.5 * (a + c), 0.5 * (a - c)
+    r = np.hypot(half_diff, b)
+    h1 = half_tr - r                                       # eigenvalues h1 <= h2
+    delta = 2.0 * r
+    # eigenvector of h1: (b, h1 - a) or (h1 - c, b); pick the better conditioned
+    e1a = np.stack([b, h1 - a], axis=-1)
+    e1b = np.stack([h1 - c, b], axis=-1)
+    use_a = np.hypot(*np.moveaxis(e1a, -1, 0)) >= np.hypot(*np.moveaxis(e1b, -1, 0))
+    e1 = np.where(use_a[..., None], e1a, e1b)
+    n1 = np.hypot(e1[..., 0], e1[..., 1])
+    iso = n1 <= 1e-300                                     # H = h I: any basis will do
+    e1 = np.where(iso[..., None], np.array([1.0, 0.0]), e1 / np.where(iso, 1.0, n1)[..., None])
+    e2 = np.stack([-e1[..., 1], e1[..., 0]], axis=-1)
+    g1 = np.einsum('...i,...i->...', e1, g)
+    g2 = np.einsum('...i,...i->...', e2, g)
+    G1, G2 = g1 * g1, g2 * g2
+    gn = np.sqrt(G1 + G2)
+    lo, hi = np.abs(g1), gn
+    mu = hi.copy()
+    tiny = 1e-300
+    for _ in range(iterations):
+        m2 = np.maximum(mu + delta, tiny)
+        m1 = np.maximum(mu, tiny)
+        s = G1 / m1 ** 2 + G2 / m2 ** 2                    # ||v(mu)||^2
+        psi = 1.0 / np.sqrt(np.maximum(s, tiny)) - 1.0      # increasing in mu
+        ds = -2.0 * (G1 / m1 ** 3 + G2 / m2 ** 3)
+        dpsi = -0.5 * ds / np.maximum(s, tiny) ** 1.5
+        lo = np.where(psi < 0.0, mu, lo)
+        hi = np.where(psi > 0.0, mu, hi)
+        step = np.where(dpsi > 0.0, psi / np.where(dpsi > 0.0, dpsi, 1.0), 0.0)
+        new = mu - step
+        bad = ~((new > lo) & (new < hi))
+        mu = np.where(bad, 0.5 * (lo + hi), new)
+    v1 = np.where(mu > tiny, g1 / np.maximum(mu, tiny), 0.0)
+    v2 = g2 / np.maximum(mu + delta, tiny)
+    # hard case: the secular solution leaves ||v|| < 1; complete along e1.
+    # (gamma_1 is exactly 0 when H has rank 1, e.g. three rows only: two exact
+    # solutions; numerically it is then ~1e-16 |gamma|.)
+    rest = np.sqrt(np.clip(1.0 - v1 * v1 - v2 * v2, 0.0, None))
+    two = (rest > 1e-6) | ((np.abs(g1) <= 1e-10 * np.maximum(gn, tiny)) & (v2 * v2 < 1.0))
+    sign = np.where(g1 < 0.0, -1.0, 1.0)
+    va1 = np.where(two, sign * np.sqrt(np.clip(1.0 - v2 * v2, 0.0, None)), v1)
+    vb1 = np.where(two, -va1, va1)
+    va = va1[..., None] * e1 + v2[..., None] * e2
+    vb = vb1[..., None] * e1 + v2[..., None] * e2
+    v = np.stack([va, vb], axis=-2)
+    nv = np.hypot(v[..., 0], v[..., 1])
+    v = np.where(nv[..., None] > tiny, v / np.maximum(nv, tiny)[..., None],
+                 np.array([1.0, 0.0]))
+    return v, two
+
+
+def pose_from_v(sysm, v):
+    """Back-substitute ``t = Ntt^-1 (ht - Ntv v)``; return poses (..., 3).
+
+    ``v`` is (N, 2) or (N, K, 2) for K candidates per problem.
+    """
+    extra = v.ndim - sysm.ht.ndim
+    Ntt_inv, Ntv, ht = (a.reshape(a.shape[:1] + (1,) * extra + a.shape[1:])
+                        for a in (sysm.Ntt_inv, sysm.Ntv, sysm.ht))
+    t = np.einsum('...ij,...j->...i', Ntt_inv, ht - np.einsum('...ij,...j->...i', Ntv, v))
+    return np.concatenate([t, np.arctan2(v[..., 1:2], v[..., 0:1])], axis=-1)
+
+
+def circle_cost(sysm, v):
+    """Reduced cost ``C(v)`` for unit vectors ``v`` (..., 2)."""
+    Hv = np.einsum('...ij,...j->...i', sysm.H, v)
+    return np.einsum('...i,...i->...', v, Hv) - 2.0 * np.einsum(
+        '...i,...i->...', sysm.g, v) + sysm.c0
+
+
+def paper_half_angle_minimiser(sysm):
+    """Sect. 5.2 as published: minimise ``(1 + T^2)^2 C(v(T))`` over ``T = tan(phi/2)``.
+
+    The paper's residual is ``f_i = (1 + T^2) r_i`` (Eq. 10-11, with the sign of
+    ``2 P'_x T`` in Eq. 10b corrected, NOTES.md), so its cost is
+    ``(1 + T^2)^2`` times the loop-closure cost.  With ``x, y`` eliminated this is
+    the quartic
+
+    .. math::
+        K(T) = q^T H q - 2 (1 + T^2) g^T q + c_0 (1 + T^2)^2,
+        \\qquad q = (1 - T^2, 2 T),
+
+    whose derivative is the cubic the paper's quintic (Eq. 19) contains times
+    ``(1 + T^2)``.  Every real root of the cubic is a candidate; the one of least
+    cost is kept (the problem is not convex in T).
+
+    Returns
+    -------
+    T : ndarray, shape (N,)
+        NaN where no real root exists.
+    """
+    H, g, c0 = sysm.H, sysm.g, sysm.c0
+    H11, H12, H22, g1, g2 = H[..., 0, 0], H[..., 0, 1], H[..., 1, 1], g[..., 0], g[..., 1]
+    # q^T H q = H11 (1 - T^2)^2 + 4 H12 T (1 - T^2) + 4 H22 T^2
+    # (1 + T^2) g^T q = (1 + T^2) (g1 (1 - T^2) + 2 g2 T)
+    # coefficients of K(T), highest power first
+    k4 = H11 + 2.0 * g1 + c0
+    k3 = -4.0 * H12 - 4.0 * g2
+    k2 = -2.0 * H11 + 4.0 * H22 + 2.0 * c0
+    k1 = 4.0 * H12 - 4.0 * g2
+    k0 = H11 - 2.0 * g1 + c0
+    K = np.stack([k4, k3, k2, k1, k0], axis=-1)           # (N, 5)
+    dK = K[..., :4] * np.array([4.0, 3.0, 2.0, 1.0])     # cubic, (N, 4)
+    lead = dK[..., 0]
+    safe = np.where(np.abs(lead) > 0, lead, 1.0)
+    comp = np.zeros(lead.shape + (3, 3))
+    comp[..., 0, :] = -dK[..., 1:] / safe[..., None]
+    comp[..., 1, 0] = comp[..., 2, 1] = 1.0
+    roots = np.linalg.eigvals(comp)                      # (N, 3) complex
+    real = np.abs(roots.imag) <= 1e-7 * (1.0 + np.abs(roots.real))
+    Tr = np.where(real, roots.real, np.nan)
+    cost = np.zeros_like(Tr)
+    for k in range(5):                                   # Horner: K(T) at each root
+        cost = cost * Tr + K[..., k:k + 1]
+    cost = np.where(np.isfinite(cost), cost, np.inf)
+    best = np.argmin(cost, axis=-1)
+    T = np.take_along_axis(Tr, best[..., None], axis=-1)[..., 0]
+    return np.where(np.abs(lead) > 0, T, np.nan)
