@@ -424,9 +424,10 @@ def solve_lengths(geometry, lengths, *, length_stddev, initial_guess=None):
             \left(\frac{\lVert t + Q(\phi) p'_i - b_i \rVert - \rho_i}
                         {\sigma_i}\right)^2
 
-    by Gauss-Newton with a backtracking line search, started from every
-    assembly mode of the first three and of the last three present cables, and
-    from ``initial_guess``.
+    by Newton / Gauss-Newton with a backtracking line search, started from every
+    assembly mode of the first three and of the last three present cables (or,
+    where noise leaves neither triple an exact mode, from a grid of phi with a
+    linear estimate of t), and from ``initial_guess``.
 
     Branch choice, where several modes or minima exist:
 
@@ -516,7 +517,12 @@ def _solve_redundant(geometry, rho, present, sigma, triples, guess):
         modes, _ = _modes3(geometry.anchors[tri], geometry.attachments[tri],
                            np.take_along_axis(rho, tri, axis=1))
         starts.append(modes)
-    starts.append(_grid_starts(geometry, rho, present))
+    # grid starts only where no triple gave an exact mode (noisy, inconsistent triples)
+    no_mode = ~np.isfinite(np.concatenate(starts, axis=1)).all(axis=-1).any(axis=1)
+    grid = np.full((N, _GRID_STARTS, 3), np.nan)
+    if no_mode.any():
+        grid[no_mode] = _grid_starts(geometry, rho[no_mode], present[no_mode])
+    starts.append(grid)
     if guess is not None:
         starts.append(guess[:, None, :])
     X0 = np.concatenate(starts, axis=1)                               # (N, S, 3)

@@ -316,6 +316,23 @@ def test_redundant_matches_scipy(case, tol):
     np.testing.assert_allclose(single, pose[3], rtol=0, atol=1e-10)
 
 
+def test_redundant_without_any_exact_triple_mode():
+    # large noise: neither the first nor the last triple has an exact mode
+    rng = np.random.default_rng(14)
+    g = four_cable_generic()
+    X = random_poses(rng, 400, workspace=g.workspace, phi_max=0.5)
+    sigma = np.full(4, 0.05)
+    rho = g.inverse_kinematics(X)[0] + rng.normal(0, sigma, (400, 4))
+    none = (assembly_modes(g, rho, cables=(0, 1, 2))[1] == 0) \
+        & (assembly_modes(g, rho, cables=(1, 2, 3))[1] == 0)
+    assert none.sum() >= 5
+    pose, ok = solve_lengths(g, rho[none], length_stddev=sigma)
+    assert ok.all()
+    for i, row in enumerate(np.flatnonzero(none)):
+        ref = weighted_lsq(g, rho[row], sigma, X[row])
+        assert chi2(g, rho[row], sigma, pose[i]) <= chi2(g, rho[row], sigma, ref) + 1e-9
+
+
 def test_missing_patterns_in_one_batch():
     rng = np.random.default_rng(10)
     g = Geometry(anchors=[[0, 0], [1.5, -0.2], [3, 0], [3, 2], [1.5, 2.2], [0, 2]],
