@@ -1,0 +1,261 @@
+"""
+Simulated cable-length and cable-angle sensors as a ROS 2 node.
+
+Publishes (relative names, remappable; QoS per DESIGN.md):
+
+* ``cable_lengths`` (sensor_msgs/JointState): position = cable length [m],
+  names = the YAML's ``length_joint`` names.
+* ``cable_angles`` (sensor_msgs/JointState): position = sensor-arm angle [rad]
+  through the mount offset/sign, names = the YAML's ``angle_joint`` names.
+* ``ground_truth`` (geometry_msgs/PoseStamped): the true pose in the YAML's
+  ``frame_id``, with the same stamp as the two sensor messages.
+* ``markers`` (visualization_msgs/MarkerArray), if ``publish_markers``.
+
+Timer-driven at ``rate_hz``; every stamp is the node clock at the measurement
+(so ``use_sim_time`` works), plus ``angle_stamp_skew_s`` on the angle topic.
+The model lives in :mod:`cdpm_fk.simulation`; parameters are documented in
+docs/simulation.md and in their descriptors (``ros2 param describe``).
+
+"""
+
+from collections import deque
+import math
+import sys
+
+from geometry_msgs.msg import Point, PoseStamped
+import rclpy
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
+from sensor_msgs.msg import JointState
+from visualization_msgs.msg import Marker, MarkerArray
+
+from .geometry import default_geometry_file, Geometry
+from .qos import SENSOR_OUT_QOS
+from .simulation import _number, parse_faults, parse_trajectory, SensorModel, SensorSimulator
+
+__all__ = ['SimSensorNode', 'main', 'PARAMETERS']
+
+NODE_NAME = 'sim_sensor_node'
+
+#: name -> (default, description); numbers accept integers and doubles.
+PARAMETERS = {
+    'geometry_file': ('', 'Robot YAML (geometry + sensors); empty = the package default.'),
+    'rate_hz': (200.0, 'Sample rate of both sensor topics and ground_truth [Hz], (0, 10000].'),
+    'trajectory': ('lissajous', 'Trajectory "<kind> key=value ..." (static, circle, lissajous, '
+                                'waypoints); see docs/simulation.md.'),
+    'seed': (0, 'Seed of np.random.default_rng for noise and faults.'),
+    'length_stddev_m': (-1.0, 'Length noise stddev [m]; < 0 = the YAML\'s, 0 = noise-free.'),
+    'angle_stddev_rad': (-1.0, 'Cable-angle noise stddev [rad]; < 0 = the YAML\'s, 0 = off.'),
+    'length_quantum_m': (0.0, 'Reel-encoder resolution [m]; 0 = no quantisation.'),
+    'angle_quantum_rad': (0.0, 'Angle-encoder resolution [rad]; 0 = no quantisation.'),
+    'angle_backlash_rad': (0.0, 'Angle-sensor dead-band width [rad] (about 0.0175); 0 = off.'),
+    'length_latency_s': (0.0, 'Publication delay of cable_lengths after measurement [s].'),
+    'angle_latency_s': (0.0, 'Publication delay of cable_angles after measurement [s].'),
+    'angle_stamp_skew_s': (0.0, 'Offset added to the cable_angles stamps [s] (clock skew).'),
+    'faults': ('', 'Faults: a string list, or one string separated by ";". Each '
+                   '"<kind> <topic> [<cables>] key=value ..."; see docs/simulation.md.'),
+    'publish_markers': (False, 'Publish a MarkerArray of anchors, cables and platform.'),
+    'marker_rate_hz': (10.0, 'MarkerArray rate [Hz].'),
+}
+
+
+def yaw_to_quaternion(phi):
+    """Quaternion (x, y, z, w) of a rotation by ``phi`` [rad] about +Z."""
+    return 0.0, 0.0, math.sin(phi / 2.0), math.cos(phi / 2.0)
+
+
+class SimSensorNode(Node):
+    """
+    Simulated sensors of one robot; see the module docstring for the topics.
+
+    Parameters
+    ----------
+    node_name : str
+    lengths_topic, angles_topic, truth_topic, markers_topic : str
+        Topic names (relative by default, remappable).
+    **kwargs
+        Passed to :class:`rclpy.node.Node` (``context``, ``namespace``,
+        ``parameter_overrides``, ...).
+
+    Raises
+    ------
+    ValueError
+        On a bad parameter or robot YAML; the message names the parameter,
+        file, cable or key.
+
+    """
+
+    def __init__(self, *, node_name=NODE_NAME, lengths_topic='cable_lengths',
+                 angles_topic='cable_angles', truth_topic='ground_truth',
+                 markers_topic='markers', **kwargs):
+        super().__init__(node_name, **kwargs)
+        p = self._declare_and_read()
+        path = p['geometry_file'] or str(default_geometry_file())
+        self.geometry = Geometry.from_yaml(path)
+        g = self.geometry
+        self.rate_hz = _number(p['rate_hz'], 'parameter rate_hz', positive=True)
+        if self.rate_hz > 10000.0:
+            raise ValueError(f'parameter rate_hz: must be <= 10000, got {self.rate_hz}')
+        self.model = SensorModel.from_geometry(
+            g, **{k: p[k] for k in ('length_stddev_m', 'angle_stddev_rad', 'length_quantum_m',
+                                    'angle_quantum_rad', 'angle_backlash_rad',
+                                    'length_latency_s', 'angle_latency_s',
+                                    'angle_stamp_skew_s')})
+        trajectory = parse_trajectory(p['trajectory'], g)
+        faults = parse_faults(p['faults'], g)
+        seed = p['seed']
+        if isinstance(seed, bool) or not isinstance(seed, int):
+            raise ValueError(f'parameter seed: expected an integer, got {seed!r}')
+        self.sim = SensorSimulator(g, trajectory=trajectory, sensor_model=self.model,
+                                   faults=faults, seed=seed)
+        self._pub = {
+            'lengths': self.create_publisher(JointState, lengths_topic, SENSOR_OUT_QOS),
+            'angles': self.create_publisher(JointState, angles_topic, SENSOR_OUT_QOS),
+            'truth': self.create_publisher(PoseStamped, truth_topic, SENSOR_OUT_QOS),
+        }
+        self._delay_ns = {'lengths': int(round(self.model.length_latency_s * 1e9)),
+                          'angles': int(round(self.model.angle_latency_s * 1e9))}
+        self._skew_ns = int(round(self.model.angle_stamp_skew_s * 1e9))
+        self._queue = deque()                     # (due_ns, topic, msg), due_ns non-decreasing
+        self._t0_ns = None
+        self._last_sample = None
+        self.samples = 0
+        self._timer = self.create_timer(1.0 / self.rate_hz, self._tick)
+        self._marker_pub = None
+        if p['publish_markers']:
+            marker_rate = _number(p['marker_rate_hz'], 'parameter marker_rate_hz',
+                                  positive=True)
+            self._marker_pub = self.create_publisher(MarkerArray, markers_topic, 1)
+            self._marker_timer = self.create_timer(1.0 / marker_rate, self._publish_markers)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.get_logger().info(
+            f'simulating {g.n} cables from {path} at {self.rate_hz:g} Hz, '
+            f'trajectory {p["trajectory"]!r}, seed {seed}, {len(faults)} fault(s)')
+
+    # ------------------------------------------------------------- parameters
+    def _declare_and_read(self):
+        out = {}
+        for name, (default, text) in PARAMETERS.items():
+            if name == 'faults':
+                descriptor = ParameterDescriptor(description=text, dynamic_typing=True)
+            elif isinstance(default, float):
+                # dynamic so that '-p rate_hz:=100' (an integer) is accepted too
+                descriptor = ParameterDescriptor(description=text, dynamic_typing=True)
+            elif name == 'geometry_file':
+                descriptor = ParameterDescriptor(description=text, read_only=True,
+                                                 type=ParameterType.PARAMETER_STRING)
+            else:
+                descriptor = ParameterDescriptor(description=text)
+            value = self.declare_parameter(name, default, descriptor).value
+            out[name] = value
+        faults = out['faults']
+        if faults is None:
+            out['faults'] = ''
+        elif not isinstance(faults, str) and not (
+                isinstance(faults, (list, tuple)) and all(isinstance(f, str) for f in faults)):
+            raise ValueError(f'parameter faults: expected a string or a list of strings, '
+                             f'got {faults!r}')
+        for name in ('trajectory',):
+            if not isinstance(out[name], str):
+                raise ValueError(f'parameter {name}: expected a string, got {out[name]!r}')
+        return out
+
+    def _on_set_parameters(self, params):
+        for prm in params:
+            if prm.name in PARAMETERS:
+                return SetParametersResult(
+                    successful=False,
+                    reason=f'{prm.name} is read at start-up; restart {NODE_NAME} to change it')
+        return SetParametersResult(successful=True)
+
+    # ---------------------------------------------------------------- publish
+    def _joint_state(self, stamp_ns, names, values, present):
+        msg = JointState()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+        msg.name = [nm for nm, ok in zip(names, present) if ok]
+        msg.position = [float(v) for v, ok in zip(values, present) if ok]
+        return msg
+
+    def _tick(self):
+        now_ns = self.get_clock().now().nanoseconds
+        if self._t0_ns is None:
+            self._t0_ns = now_ns
+        s = self.sim.sample((now_ns - self._t0_ns) * 1e-9)
+        self._last_sample = s
+        self.samples += 1
+        g = self.geometry
+        truth = PoseStamped()
+        truth.header.stamp.sec, truth.header.stamp.nanosec = divmod(now_ns, 1_000_000_000)
+        truth.header.frame_id = g.frame_id
+        truth.pose.position.x, truth.pose.position.y = float(s.pose[0]), float(s.pose[1])
+        q = truth.pose.orientation
+        q.x, q.y, q.z, q.w = yaw_to_quaternion(float(s.pose[2]))
+        if s.lengths_published:
+            self._queue.append((now_ns + self._delay_ns['lengths'], 'lengths',
+                                self._joint_state(now_ns, g.length_joints, s.lengths,
+                                                  s.length_present)))
+        if s.angles_published:
+            self._queue.append((now_ns + self._delay_ns['angles'], 'angles',
+                                self._joint_state(now_ns + self._skew_ns, g.angle_joints,
+                                                  s.arm_angles, s.angle_present)))
+        self._pub['truth'].publish(truth)
+        if self._delay_ns['lengths'] != self._delay_ns['angles']:
+            self._queue = deque(sorted(self._queue, key=lambda item: item[0]))
+        while self._queue and self._queue[0][0] <= now_ns:
+            _, topic, msg = self._queue.popleft()
+            self._pub[topic].publish(msg)
+
+    def _publish_markers(self):
+        s = self._last_sample
+        if s is None:
+            return
+        g = self.geometry
+        stamp = self.get_clock().now().to_msg()
+        points = g.platform_points(s.pose)
+
+        def marker(mid, kind, scale, rgba, pts):
+            m = Marker()
+            m.header.frame_id, m.header.stamp = g.frame_id, stamp
+            m.ns, m.id, m.type, m.action = 'cdpm', mid, kind, Marker.ADD
+            m.pose.orientation.w = 1.0
+            m.scale.x = m.scale.y = m.scale.z = scale
+            m.color.r, m.color.g, m.color.b, m.color.a = rgba
+            m.points = [Point(x=float(x), y=float(y), z=0.0) for x, y in pts]
+            return m
+
+        cables = [xy for i in range(g.n) for xy in (g.anchors[i], points[i])]
+        msg = MarkerArray(markers=[
+            marker(0, Marker.SPHERE_LIST, 0.05, (0.2, 0.2, 0.9, 1.0), g.anchors),
+            marker(1, Marker.LINE_LIST, 0.01, (0.1, 0.1, 0.1, 1.0), cables),
+            marker(2, Marker.LINE_STRIP, 0.02, (0.9, 0.3, 0.1, 1.0),
+                   list(points) + [points[0]]),
+        ])
+        self._marker_pub.publish(msg)
+
+
+def main(args=None):
+    """Entry point of ``sim_sensor_node``: one error line and exit code 2 on bad input."""
+    try:
+        rclpy.init(args=args)
+    except Exception as e:  # noqa: BLE001 - e.g. a malformed --params-file
+        print(f'{NODE_NAME}: error: {e}'.splitlines()[0], file=sys.stderr)
+        sys.exit(2)
+    node = None
+    try:
+        node = SimSensorNode()
+        rclpy.spin(node)
+    except (ValueError, ParameterException) as e:
+        print(f'{NODE_NAME}: error: {e}', file=sys.stderr)
+        sys.exit(2)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()
