@@ -35,10 +35,12 @@ over N.  No rclpy here.
 """
 
 from dataclasses import dataclass
+import math
 
 import numpy as np
 
 from . import integrity
+from .fastpath import fusion_single
 from .geometry import wrap_angle
 from .loop_closure import (build_rows, minimise_on_circle, paper_half_angle_minimiser,
                            pose_from_v, reduce_to_circle)
@@ -496,6 +498,49 @@ def _paper_method(geometry, L, T, ml, ma, sl, st, guess):
     return x, None, ok, both, both
 
 
+# ------------------------------------------------------------------- fast path
+def _as_list(values, n):
+    """Python floats of a 1-D (n,) input, or None (then the vectorised path decides)."""
+    if values is None:
+        return [math.nan] * n
+    if isinstance(values, np.ndarray):
+        if values.shape != (n,) or values.dtype.kind != 'f':
+            return None
+        return values.tolist()
+    if isinstance(values, (list, tuple)) and len(values) == n and all(
+            type(v) is float for v in values):
+        return list(values)
+    return None
+
+
+def _fast_single(geometry, lengths, angles, length_stddev, angle_stddev, false_alarm_rate):
+    """Single-measurement ``'fusion'`` via :mod:`cdpm_fk.fastpath`, or None."""
+    n = geometry.n
+    L, T = _as_list(lengths, n), _as_list(angles, n)
+    if L is None or T is None:
+        return None
+    L = [v if (v > 0.0 and v != math.inf) else math.nan for v in L]   # NaN fails v > 0
+    T = [_wrap_scalar(v) if math.isfinite(v) else math.nan for v in T]
+    sl = (geometry.length_stddev if length_stddev is None else
+          _per_cable_stddev(length_stddev, geometry.length_stddev, n, 'length_stddev'))
+    st = (geometry.angle_stddev if angle_stddev is None else
+          _per_cable_stddev(angle_stddev, geometry.angle_stddev, n, 'angle_stddev'))
+    out = fusion_single(geometry, L, T, sl.tolist(), st.tolist(), step_tol=_STEP_TOL,
+                        max_iter=_MAX_ITER, false_alarm_rate=false_alarm_rate)
+    if out is None:
+        return None
+    pose, cov, chi2, m, used_l, used_a = out
+    no = np.zeros(n, dtype=bool)
+    return Estimate(pose=np.array(pose), covariance=np.array(cov), valid=True, status='ok',
+                    chi2=chi2, dof=m - 3, excluded_lengths=no, excluded_angles=no.copy(),
+                    used_lengths=np.array(used_l), used_angles=np.array(used_a),
+                    method='fusion')
+
+
+def _wrap_scalar(a):
+    return math.pi - (math.pi - a) % (2.0 * math.pi)
+
+
 # ------------------------------------------------------------------- entry point
 def estimate(geometry, lengths=None, angles=None, *, length_stddev=None, angle_stddev=None,
              method='fusion', initial_guess=None, fault_exclusion=True,
@@ -537,6 +582,11 @@ def estimate(geometry, lengths=None, angles=None, *, length_stddev=None, angle_s
         raise ValueError(f'method: expected one of {METHODS}, got {method!r}')
     if not 0.0 < false_alarm_rate < 1.0:
         raise ValueError(f'false_alarm_rate: must be in (0, 1), got {false_alarm_rate!r}')
+    if method == 'fusion' and fault_exclusion:
+        fast = _fast_single(geometry, lengths, angles, length_stddev, angle_stddev,
+                            false_alarm_rate)
+        if fast is not None:
+            return fast
     single, L, T, ml, ma, sl, st, guess = _prepare(geometry, lengths, angles, length_stddev,
                                                    angle_stddev, initial_guess)
     if guess is not None:

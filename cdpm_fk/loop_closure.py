@@ -130,7 +130,7 @@ def reduce_to_circle(M, d):
     return sysm
 
 
-def minimise_on_circle(H, g, *, iterations=30):
+def minimise_on_circle(H, g, *, iterations=60):
     """Global minimiser of ``v^T H v - 2 g^T v`` subject to ``||v|| = 1``.
 
     In the eigenbasis of ``H`` (``h1 <= h2``, ``gamma = E^T g``) the minimiser is
@@ -179,7 +179,9 @@ def minimise_on_circle(H, g, *, iterations=30):
     G1, G2 = g1 * g1, g2 * g2
     gn = np.sqrt(G1 + G2)
     lo, hi = np.abs(g1), gn
-    mu = hi.copy()
+    # Consistent data make the constraint nearly inactive (lambda ~ 0, the free
+    # minimiser H^-1 g has unit norm already): start Newton at mu = h1.
+    mu = np.clip(h1, lo, hi)
     tiny = 1e-300
     for _ in range(iterations):
         m2 = np.maximum(mu + delta, tiny)
@@ -194,6 +196,8 @@ def minimise_on_circle(H, g, *, iterations=30):
         new = mu - step
         bad = ~((new > lo) & (new < hi))
         mu = np.where(bad, 0.5 * (lo + hi), new)
+        if not np.any(np.abs(psi) > 1e-14):
+            break
     v1 = np.where(mu > tiny, g1 / np.maximum(mu, tiny), 0.0)
     v2 = g2 / np.maximum(mu + delta, tiny)
     # hard case: the secular solution leaves ||v|| < 1; complete along e1.

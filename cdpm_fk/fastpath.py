@@ -1,0 +1,254 @@
+"""Scalar fast path of the ``'fusion'`` estimator for one measurement set.
+
+The same algorithm as the vectorised path in :mod:`cdpm_fk.estimators`
+(weighted loop-closure global minimiser, then Gauss-Newton on the raw
+residuals, same stopping rule), written with Python floats: for a handful of
+cables, interpreter arithmetic is an order of magnitude cheaper than numpy's
+per-call dispatch on tiny arrays, which is what a 1 kHz node needs.
+
+It covers the common case only and returns ``None`` for anything else, so the
+caller falls back to the vectorised path, which is the reference: an
+angle-only cable, an undetermined or ambiguous loop closure, a non positive
+definite information matrix, or a failed chi-square test (fault exclusion).
+Tests check both paths agree to 1e-10.
+"""
+
+import math
+
+from .integrity import chi2_ppf
+
+__all__ = ['fusion_single']
+
+_TWO_PI = 2.0 * math.pi
+
+
+def _wrap(a):
+    """Wrap to (-pi, pi], the same formula as :func:`cdpm_fk.geometry.wrap_angle`."""
+    return math.pi - (math.pi - a) % _TWO_PI
+
+
+def _constants(geometry):
+    c = geometry.__dict__.get('_fast_constants')
+    if c is None:
+        c = (geometry.anchors[:, 0].tolist(), geometry.anchors[:, 1].tolist(),
+             geometry.attachments[:, 0].tolist(), geometry.attachments[:, 1].tolist())
+        object.__setattr__(geometry, '_fast_constants', c)   # cache on the frozen object
+    return c
+
+
+def fusion_single(geometry, L, T, sl, st, *, step_tol, max_iter, false_alarm_rate,
+                  newton_iterations=60):
+    """Fuse one set of lengths and angles (lists of floats, NaN = missing).
+
+    Parameters
+    ----------
+    geometry : Geometry
+    L, T : list of float, length n [m], [rad]
+        Lengths (> 0 or NaN) and cable angles (finite or NaN).
+    sl, st : list of float, length n [m], [rad]
+        Standard deviations.
+    step_tol, max_iter, false_alarm_rate
+        As in the vectorised path.
+
+    Returns
+    -------
+    tuple or None
+        ``(pose, covariance, chi2, m, used_l, used_a)`` with pose a 3-list,
+        covariance a 3x3 nested list, or None when the vectorised path must
+        decide (see the module docstring).
+    """
+    bx, by, px, py = _constants(geometry)
+    n = len(bx)
+    # -- 1. weighted loop-closure normal equations, z = (tx, ty, c, s) ------------
+    n00 = n01 = n02 = n03 = n11 = n12 = n13 = n22 = n23 = n33 = 0.0
+    h0 = h1 = h2 = h3 = dd = 0.0
+    rows = 0
+    used_l = [False] * n
+    used_a = [False] * n
+    for i in range(n):
+        th, rho = T[i], L[i]
+        has_a, has_l = th == th, rho == rho
+        used_l[i], used_a[i] = has_l, has_a
+        if not has_a:
+            continue
+        if not has_l:
+            return None                      # angle-only cable: weights need a first pass
+        c, s = math.cos(th), math.sin(th)
+        pxi, pyi = px[i], py[i]
+        for (w, m0, m1, m2, m3, d) in (
+                # u row, weight 1/s_rho:  u^T [I, P_i] z = u^T b + rho
+                (1.0 / sl[i], c, s, c * pxi + s * pyi, -c * pyi + s * pxi,
+                 c * bx[i] + s * by[i] + rho),
+                # u_perp row, weight 1/(rho s_theta):  Eq. (4b)
+                (1.0 / (max(rho, 1e-3) * st[i]), -s, c, -s * pxi + c * pyi, s * pyi + c * pxi,
+                 -s * bx[i] + c * by[i])):
+            m0, m1, m2, m3, d = w * m0, w * m1, w * m2, w * m3, w * d
+            n00 += m0 * m0
+            n01 += m0 * m1
+            n02 += m0 * m2
+            n03 += m0 * m3
+            n11 += m1 * m1
+            n12 += m1 * m2
+            n13 += m1 * m3
+            n22 += m2 * m2
+            n23 += m2 * m3
+            n33 += m3 * m3
+            h0 += m0 * d
+            h1 += m1 * d
+            h2 += m2 * d
+            h3 += m3 * d
+            dd += d * d
+            rows += 1
+    if rows < 4:
+        return None
+    det = n00 * n11 - n01 * n01
+    if not det > 1e-12 * (n00 + n11) ** 2:
+        return None
+    # -- 2. eliminate t: H = Nvv - Nvt Ntt^-1 Ntv, g = hv - Nvt Ntt^-1 ht ------
+    i00, i11, i01 = n11 / det, n00 / det, -n01 / det
+    k00 = i00 * n02 + i01 * n12                # K = Ntt^-1 Ntv
+    k01 = i00 * n03 + i01 * n13
+    k10 = i01 * n02 + i11 * n12
+    k11 = i01 * n03 + i11 * n13
+    H00 = n22 - (n02 * k00 + n12 * k10)
+    H01 = n23 - (n02 * k01 + n12 * k11)
+    H11 = n33 - (n03 * k01 + n13 * k11)
+    kt0 = i00 * h0 + i01 * h1                  # Ntt^-1 ht
+    kt1 = i01 * h0 + i11 * h1
+    g0 = h2 - (n02 * kt0 + n12 * kt1)
+    g1 = h3 - (n03 * kt0 + n13 * kt1)
+    # -- 3. global minimum on the unit circle (secular equation) -------------------
+    half_tr, half_diff = 0.5 * (H00 + H11), 0.5 * (H00 - H11)
+    r = math.hypot(half_diff, H01)
+    e_h1 = half_tr - r
+    delta = 2.0 * r
+    ea0, ea1 = H01, e_h1 - H00
+    eb0, eb1 = e_h1 - H11, H01
+    if math.hypot(ea0, ea1) >= math.hypot(eb0, eb1):
+        e0, e1 = ea0, ea1
+    else:
+        e0, e1 = eb0, eb1
+    ne = math.hypot(e0, e1)
+    if ne <= 1e-300:
+        e0, e1 = 1.0, 0.0
+    else:
+        e0, e1 = e0 / ne, e1 / ne
+    q1 = e0 * g0 + e1 * g1                     # gamma in the eigenbasis
+    q2 = -e1 * g0 + e0 * g1
+    G1, G2 = q1 * q1, q2 * q2
+    gn = math.sqrt(G1 + G2)
+    lo, hi = abs(q1), gn
+    tiny = 1e-300
+    mu = min(max(e_h1, lo), hi)
+    for _ in range(newton_iterations):
+        m1 = mu if mu > tiny else tiny
+        m2 = mu + delta
+        m2 = m2 if m2 > tiny else tiny
+        sq = G1 / (m1 * m1) + G2 / (m2 * m2)
+        sq = sq if sq > tiny else tiny
+        psi = 1.0 / math.sqrt(sq) - 1.0
+        dpsi = (G1 / m1 ** 3 + G2 / m2 ** 3) / sq ** 1.5
+        if psi < 0.0:
+            lo = mu
+        if psi > 0.0:
+            hi = mu
+        new = mu - psi / dpsi if dpsi > 0.0 else mu
+        mu = new if lo < new < hi else 0.5 * (lo + hi)
+        if not abs(psi) > 1e-14:
+            break
+    v1 = q1 / max(mu, tiny) if mu > tiny else 0.0
+    v2 = q2 / max(mu + delta, tiny)
+    if 1.0 - v1 * v1 - v2 * v2 > 1e-12 or (abs(q1) <= 1e-10 * max(gn, tiny) and v2 * v2 < 1.0):
+        return None                            # hard case: two equal minima
+    c_phi = v1 * e0 - v2 * e1
+    s_phi = v1 * e1 + v2 * e0
+    nv = math.hypot(c_phi, s_phi)
+    c_phi, s_phi = c_phi / nv, s_phi / nv
+    a0 = h0 - (n02 * c_phi + n03 * s_phi)      # t = Ntt^-1 (ht - Ntv v)
+    a1 = h1 - (n12 * c_phi + n13 * s_phi)
+    x, y, phi = i00 * a0 + i01 * a1, i01 * a0 + i11 * a1, math.atan2(s_phi, c_phi)
+    # -- 4. Gauss-Newton on the raw residuals ----------------------------------------
+    wl = [1.0 / sl[i] if used_l[i] else 0.0 for i in range(n)]
+    wa = [1.0 / st[i] if used_a[i] else 0.0 for i in range(n)]
+    for _ in range(max_iter):
+        c, s = math.cos(phi), math.sin(phi)
+        A00 = A01 = A02 = A11 = A12 = A22 = b0 = b1 = b2 = chi2 = 0.0
+        for i in range(n):
+            qx = c * px[i] - s * py[i]
+            qy = s * px[i] + c * py[i]
+            dx = x + qx - bx[i]
+            dy = y + qy - by[i]
+            rho = math.hypot(dx, dy)
+            ux, uy = dx / rho, dy / rho
+            w = wl[i]
+            if w:
+                j0, j1, j2 = w * ux, w * uy, w * (uy * qx - ux * qy)
+                res = (L[i] - rho) * w
+                A00 += j0 * j0
+                A01 += j0 * j1
+                A02 += j0 * j2
+                A11 += j1 * j1
+                A12 += j1 * j2
+                A22 += j2 * j2
+                b0 += j0 * res
+                b1 += j1 * res
+                b2 += j2 * res
+                chi2 += res * res
+            w = wa[i]
+            if w:
+                w = w / rho
+                j0, j1, j2 = -w * uy, w * ux, w * (uy * qy + ux * qx)
+                res = math.pi - (math.pi - T[i] + math.atan2(dy, dx)) % _TWO_PI  # wrap
+                res *= wa[i]
+                A00 += j0 * j0
+                A01 += j0 * j1
+                A02 += j0 * j2
+                A11 += j1 * j1
+                A12 += j1 * j2
+                A22 += j2 * j2
+                b0 += j0 * res
+                b1 += j1 * res
+                b2 += j2 * res
+                chi2 += res * res
+        # Cholesky of A (same pivot test as the vectorised path)
+        if not (A00 > 0.0):
+            return None
+        l11 = math.sqrt(A00)
+        l21, l31 = A01 / l11, A02 / l11
+        p22 = A11 - l21 * l21
+        if not p22 > 1e-10 * A11:
+            return None
+        l22 = math.sqrt(p22)
+        l32 = (A12 - l31 * l21) / l22
+        p33 = A22 - l31 * l31 - l32 * l32
+        if not p33 > 1e-10 * A22:
+            return None
+        l33 = math.sqrt(p33)
+        y1 = b0 / l11
+        y2 = (b1 - l21 * y1) / l22
+        y3 = (b2 - l31 * y1 - l32 * y2) / l33
+        d3 = y3 / l33
+        d2 = (y2 - l32 * d3) / l22
+        d1 = (y1 - l21 * d2 - l31 * d3) / l11
+        if d1 * b0 + d2 * b1 + d3 * b2 < step_tol:
+            break
+        x, y, phi = x + d1, y + d2, _wrap(phi + d3)
+    else:
+        return None                            # no convergence: let the reference decide
+    m = sum(1 for w in wl if w) + sum(1 for w in wa if w)
+    dof = m - 3
+    if dof >= 1 and chi2 > chi2_ppf(1.0 - false_alarm_rate, dof):
+        return None                            # fault detection / exclusion: vectorised
+    # covariance A^-1 = L^-T L^-1
+    i11_, i22_, i33_ = 1.0 / l11, 1.0 / l22, 1.0 / l33
+    i21_ = -l21 * i11_ * i22_
+    i32_ = -l32 * i22_ * i33_
+    i31_ = -(l31 * i11_ + l32 * i21_) * i33_
+    C00 = i11_ * i11_ + i21_ * i21_ + i31_ * i31_
+    C11 = i22_ * i22_ + i32_ * i32_
+    C22 = i33_ * i33_
+    C01 = i21_ * i22_ + i31_ * i32_
+    C02 = i31_ * i33_
+    C12 = i32_ * i33_
+    cov = [[C00, C01, C02], [C01, C11, C12], [C02, C12, C22]]
+    return [x, y, phi], cov, chi2, m, used_l, used_a
