@@ -55,6 +55,7 @@ STATUSES = ('ok', 'excluded', 'inconsistent', 'unobservable')
 
 _STEP_TOL = 1e-6          # GN stops when dx^T I dx < tol: the step is < 0.1 % of a sigma
 _MAX_ITER = 12
+_MIRROR_MARGIN = 25.0     # refine the mirror candidate too when it is this close
 
 
 @dataclass(frozen=True, eq=False)
@@ -221,32 +222,53 @@ def _evaluate(geometry, x, L, T, wl, wa):
     return r, J
 
 
+def _normal_equations(r, J):
+    """``A = J^T J`` (N, 3, 3) and ``b = J^T r`` (N, 3), by explicit sums (fast)."""
+    J0, J1, J2 = J[..., 0], J[..., 1], J[..., 2]
+    A = np.empty(r.shape[:-1] + (3, 3))
+    A[..., 0, 0] = (J0 * J0).sum(-1)
+    A[..., 1, 1] = (J1 * J1).sum(-1)
+    A[..., 2, 2] = (J2 * J2).sum(-1)
+    A[..., 0, 1] = A[..., 1, 0] = (J0 * J1).sum(-1)
+    A[..., 0, 2] = A[..., 2, 0] = (J0 * J2).sum(-1)
+    A[..., 1, 2] = A[..., 2, 1] = (J1 * J2).sum(-1)
+    b = np.stack([(J0 * r).sum(-1), (J1 * r).sum(-1), (J2 * r).sum(-1)], axis=-1)
+    return A, b
+
+
 def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER):
     """Gauss-Newton on the raw measurement residuals from x0 (N, 3); batch, masked.
 
     Rows stop (frozen, the last tiny step not applied, so that residuals and
-    information are those at the returned pose) once ``dx^T A dx < _STEP_TOL``.
+    information are those at the returned pose) once ``dx^T A dx < _STEP_TOL``;
+    later iterations only touch the rows still moving.
     """
+    N, n = L.shape
     x = np.array(x0, dtype=float)
-    active = np.all(np.isfinite(x), axis=-1)
-    x[~active] = 0.0
+    active = np.flatnonzero(np.all(np.isfinite(x), axis=-1))
+    x[np.setdiff1d(np.arange(N), active)] = 0.0
     fit = _Fit()
+    fit.r, fit.J = np.zeros((N, 2 * n)), np.zeros((N, 2 * n, 3))
+    fit.A, fit.chol = np.zeros((N, 3, 3)), np.full((6, N), np.nan)
+    fit.pd = np.zeros(N, dtype=bool)
     for _ in range(max_iter):
-        r, J = _evaluate(geometry, x, L, T, wl, wa)
-        A = np.einsum('...mi,...mj->...ij', J, J)          # J^T J, information
-        b = np.einsum('...mi,...m->...i', J, r)            # J^T r
+        if active.size == 0:
+            break
+        r, J = _evaluate(geometry, x[active], L[active], T[active], wl[active], wa[active])
+        A, b = _normal_equations(r, J)                     # J^T J, J^T r
         chol, pd = _chol3(A)
         dx = _chol3_solve(chol, b)                         # (J^T J) dx = J^T r
         step = np.einsum('...i,...i->...', dx, b)          # dx^T A dx
-        move = active & pd & ~(step < _STEP_TOL)
-        x[move] += dx[move]
-        x[..., 2] = wrap_angle(x[..., 2])
-        active = move
-        if not np.any(active):
-            break
-    fit.x, fit.r, fit.J, fit.A, fit.chol, fit.pd = x, r, J, A, chol, pd
-    fit.chi2 = np.einsum('...m,...m->...', r, r)
-    fit.m = np.count_nonzero(np.any(J != 0.0, axis=-1), axis=-1)
+        fit.r[active], fit.J[active], fit.A[active] = r, J, A
+        fit.chol[:, active], fit.pd[active] = chol, pd
+        move = pd & ~(step < _STEP_TOL)
+        rows = active[move]
+        x[rows] += dx[move]
+        x[rows, 2] = wrap_angle(x[rows, 2])
+        active = rows
+    fit.x = x
+    fit.chi2 = np.einsum('...m,...m->...', fit.r, fit.r)
+    fit.m = np.count_nonzero(np.any(fit.J != 0.0, axis=-1), axis=-1)
     return fit
 
 
@@ -260,8 +282,9 @@ def _loop_closure_init(geometry, L, T, ml, ma, sl, st, guess):
     Per cable (NOTES.md) ``Sigma_i = s_rho^2 u u^T + rho^2 s_theta^2 u_perp u_perp^T``:
     the ``u`` row gets weight ``1/s_rho`` (needs rho and theta), the ``u_perp``
     row ``1/(rho s_theta)`` (needs theta; for an angle-only cable rho is taken
-    from a first pass).  Returns candidate poses (N, 2, 3), a flag for two equal
-    minima (N,) and whether the problem was determined (N,).
+    from a first pass).  Returns candidate poses (N, 2, 3), a flag (N,) for rows
+    whose second candidate must be refined too, and whether the problem was
+    determined (N,).
     """
     both = ml & ma
     angle_only = ma & ~ml
@@ -278,13 +301,16 @@ def _loop_closure_init(geometry, L, T, ml, ma, sl, st, guess):
         w_perp = np.where(ma, 1.0 / (np.maximum(rho_w, 1e-3) * st), 0.0)
         sysm = reduce_to_circle(*build_rows(geometry, lengths=L, angles=T,
                                             w_along=w_along, w_perp=w_perp))
-        v, two = minimise_on_circle(sysm.H, sysm.g)
+        v, two, margin = minimise_on_circle(sysm.H, sysm.g)
         cand = pose_from_v(sysm, v)                        # (N, 2, 3)
         ok = sysm.ok & (sysm.rows >= 4)
         if _pass == 0 and np.any(angle_only):
             rho1 = geometry.inverse_kinematics(cand[:, 0])[0]
             rho_w = np.where(ml, L, np.where(ok[:, None] & np.isfinite(rho1), rho1, rho_w))
-    return cand, two, ok
+    # The loop closure is only a first-order model of the likelihood: where its
+    # minimum beats the mirror orientation by less than _MIRROR_MARGIN (chi-square
+    # units), refine both and let the likelihood decide.
+    return cand, two | (margin < _MIRROR_MARGIN), ok
 
 
 def _pick_nearest(cand, guess):
@@ -390,7 +416,7 @@ def _angles_method(geometry, L, T, ml, ma, sl, st, guess):
     zero = np.zeros_like(L)
     sysm = reduce_to_circle(*build_rows(geometry, lengths=zero, angles=T, w_along=zero,
                                         w_perp=ma.astype(float)))
-    v, two = minimise_on_circle(sysm.H, sysm.g)
+    v, two, _ = minimise_on_circle(sysm.H, sysm.g)
     cand = pose_from_v(sysm, v)                            # (N, 2, 3)
     # Three angles give two exact solutions (two equal minima).  Eq. (4b) only puts
     # P_i on the line through b_i while theta_i is the direction of a ray, so prefer
@@ -526,7 +552,8 @@ def _fast_single(geometry, lengths, angles, length_stddev, angle_stddev, false_a
     st = (geometry.angle_stddev if angle_stddev is None else
           _per_cable_stddev(angle_stddev, geometry.angle_stddev, n, 'angle_stddev'))
     out = fusion_single(geometry, L, T, sl.tolist(), st.tolist(), step_tol=_STEP_TOL,
-                        max_iter=_MAX_ITER, false_alarm_rate=false_alarm_rate)
+                        max_iter=_MAX_ITER, false_alarm_rate=false_alarm_rate,
+                        mirror_margin=_MIRROR_MARGIN)
     if out is None:
         return None
     pose, cov, chi2, m, used_l, used_a = out

@@ -37,7 +37,7 @@ def _constants(geometry):
 
 
 def fusion_single(geometry, L, T, sl, st, *, step_tol, max_iter, false_alarm_rate,
-                  newton_iterations=60):
+                  mirror_margin, newton_iterations=60):
     """Fuse one set of lengths and angles (lists of floats, NaN = missing).
 
     Parameters
@@ -47,7 +47,7 @@ def fusion_single(geometry, L, T, sl, st, *, step_tol, max_iter, false_alarm_rat
         Lengths (> 0 or NaN) and cable angles (finite or NaN).
     sl, st : list of float, length n [m], [rad]
         Standard deviations.
-    step_tol, max_iter, false_alarm_rate
+    step_tol, max_iter, false_alarm_rate, mirror_margin
         As in the vectorised path.
 
     Returns
@@ -118,7 +118,7 @@ def fusion_single(geometry, L, T, sl, st, *, step_tol, max_iter, false_alarm_rat
     g0 = h2 - (n02 * kt0 + n12 * kt1)
     g1 = h3 - (n03 * kt0 + n13 * kt1)
     # -- 3. global minimum on the unit circle (secular equation) -------------------
-    half_tr, half_diff = 0.5 * (H00 + H11), 0.5 * (H00 - H11)
+    half_tr, half_diff = 0.5 * (H00 + H11), 0.5 * (H00 - H11)   # eigen-decomposition of H
     r = math.hypot(half_diff, H01)
     e_h1 = half_tr - r
     delta = 2.0 * r
@@ -160,6 +160,8 @@ def fusion_single(geometry, L, T, sl, st, *, step_tol, max_iter, false_alarm_rat
     v2 = q2 / max(mu + delta, tiny)
     if 1.0 - v1 * v1 - v2 * v2 > 1e-12 or (abs(q1) <= 1e-10 * max(gn, tiny) and v2 * v2 < 1.0):
         return None                            # hard case: two equal minima
+    if 4.0 * abs(q1 * v1) < mirror_margin:
+        return None                            # the mirror orientation must be refined too
     c_phi = v1 * e0 - v2 * e1
     s_phi = v1 * e1 + v2 * e0
     nv = math.hypot(c_phi, s_phi)

@@ -155,10 +155,15 @@ def minimise_on_circle(H, g, *, iterations=60):
     Returns
     -------
     v : ndarray, shape (N, 2, 2)
-        ``v[:, 0]`` the global minimiser (unit norm), ``v[:, 1]`` the second
-        minimiser in the hard case, else equal to ``v[:, 0]``.
+        ``v[:, 0]`` the global minimiser (unit norm); ``v[:, 1]`` its mirror
+        ``(-v_1, v_2)`` in the eigenbasis: the second minimiser in the hard
+        case, and otherwise the start from which a second, local minimum is
+        reached when one exists (weakly determined ``e1`` component).
     two : ndarray of bool, shape (N,)
-        Whether the two differ (the problem has two equal minima).
+        Whether the problem has two equal minima (hard case).
+    margin : ndarray, shape (N,)
+        ``C(mirror) - C(v) = 4 |gamma_1 v_1|`` (0 in the hard case): how much
+        better the global minimum is than its mirror, in cost units.
     """
     a, b, c = H[..., 0, 0], H[..., 0, 1], H[..., 1, 1]
     half_tr, half_diff = 0.5 * (a + c), 0.5 * (a - c)
@@ -207,14 +212,15 @@ def minimise_on_circle(H, g, *, iterations=60):
     two = (rest > 1e-6) | ((np.abs(g1) <= 1e-10 * np.maximum(gn, tiny)) & (v2 * v2 < 1.0))
     sign = np.where(g1 < 0.0, -1.0, 1.0)
     va1 = np.where(two, sign * np.sqrt(np.clip(1.0 - v2 * v2, 0.0, None)), v1)
-    vb1 = np.where(two, -va1, va1)
+    vb1 = -va1          # the mirror across e2: the other local minimum when one exists
     va = va1[..., None] * e1 + v2[..., None] * e2
     vb = vb1[..., None] * e1 + v2[..., None] * e2
     v = np.stack([va, vb], axis=-2)
     nv = np.hypot(v[..., 0], v[..., 1])
     v = np.where(nv[..., None] > tiny, v / np.maximum(nv, tiny)[..., None],
                  np.array([1.0, 0.0]))
-    return v, two
+    margin = np.where(two, 0.0, 4.0 * np.abs(g1 * v1))
+    return v, two, margin
 
 
 def pose_from_v(sysm, v):

@@ -1,0 +1,299 @@
+"""Conversions between ROS messages and the arrays of the numpy core.
+
+Inbound: :class:`JointStateParser` turns the ``name`` / ``position`` fields of a
+``sensor_msgs/JointState`` into per-cable arrays (NaN = missing), matching joints
+by name in any order, ignoring extra joints and rejecting malformed messages by
+reason.  It works on plain sequences, so it is tested without rclpy.
+
+Outbound: :func:`covariance_6x6`, :func:`yaw_to_quaternion`,
+:func:`fill_pose_msg` and :func:`fill_odometry_msg` build the published
+messages.  Covariance layout (DESIGN.md): 6x6 row-major over
+``(x, y, z, rot x, rot y, rot z)``; the ``(x, y, yaw)`` block comes from the
+estimator, ``z``, roll and pitch get a small fixed variance on the diagonal
+(robot_localization's two_d_mode uses 1e-6), all their cross terms are 0.
+"""
+
+from dataclasses import dataclass
+import math
+from typing import Optional
+
+import numpy as np
+
+__all__ = [
+    'LENGTHS', 'ANGLES', 'MESSAGE_REJECT_REASONS', 'VALUE_REJECT_REASONS',
+    'ParsedJoints', 'JointStateParser', 'stamp_to_ns', 'ns_to_stamp',
+    'covariance_6x6', 'yaw_to_quaternion', 'quaternion_to_yaw', 'fill_pose_msg',
+    'fill_odometry_msg', 'POSE_INDEX',
+]
+
+#: Measurement kinds (also the stream index used by :mod:`cdpm_fk.pairing`).
+LENGTHS = 0
+ANGLES = 1
+
+#: Reasons a whole message is rejected (diagnostics key ``rejected.<reason>``).
+MESSAGE_REJECT_REASONS = (
+    'empty',            # no joint names
+    'size_mismatch',    # len(position) != len(name)
+    'duplicate_name',   # a known joint appears twice
+    'no_known_joint',   # none of the names belongs to this robot
+    'no_valid_value',   # every known joint carried an invalid value
+    'zero_stamp',       # header.stamp == 0
+    'future_stamp',     # stamp later than now + future_tolerance_s
+    'too_old',          # stamp older than now - max_stamp_age_s
+    'out_of_order',     # stamp not newer than the previous one on the topic
+)
+
+#: Reasons a single joint value is discarded (it becomes a missing measurement;
+#: diagnostics key ``rejected_values.<reason>``).
+VALUE_REJECT_REASONS = (
+    'nonfinite',            # NaN or +-inf
+    'length_out_of_range',  # length <= min_length_m or > max_length_m
+    'angle_out_of_range',   # |arm angle| > 2 pi
+)
+
+#: Indices of x, y, yaw in the 6x6 ROS covariance (x, y, z, rot x, rot y, rot z).
+POSE_INDEX = (0, 1, 5)
+
+_TWO_PI = 2.0 * math.pi
+
+
+def stamp_to_ns(stamp) -> int:
+    """Nanoseconds of a ``builtin_interfaces/Time`` [ns]."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def ns_to_stamp(t_ns: int, stamp):
+    """Write ``t_ns`` [ns] (>= 0) into the ``builtin_interfaces/Time`` ``stamp``; return it."""
+    stamp.sec, stamp.nanosec = divmod(int(t_ns), 1_000_000_000)
+    return stamp
+
+
+@dataclass
+class ParsedJoints:
+    """Result of :meth:`JointStateParser.parse`.
+
+    Attributes
+    ----------
+    lengths : ndarray, shape (n,) [m] or None
+        Cable lengths in the geometry's cable order, NaN where missing; None when
+        the message carries no length joint.
+    arm_angles : ndarray, shape (n,) [rad] or None
+        Sensor-arm angles (not yet mapped to theta), NaN where missing; None when
+        the message carries no angle joint.
+    reject : str or None
+        One of :data:`MESSAGE_REJECT_REASONS` when the message is unusable.
+    value_rejects : dict str -> int
+        Counts of discarded joint values by :data:`VALUE_REJECT_REASONS`.
+    """
+
+    lengths: Optional[np.ndarray] = None
+    arm_angles: Optional[np.ndarray] = None
+    reject: Optional[str] = None
+    value_rejects: Optional[dict] = None
+
+    @property
+    def combined(self) -> bool:
+        """True when the message holds both kinds of joint (no pairing needed)."""
+        return self.lengths is not None and self.arm_angles is not None
+
+
+class JointStateParser:
+    """Map JointState names/positions to per-cable length and arm-angle arrays.
+
+    Joints are matched by name (any order, unknown names ignored).  On the
+    lengths topic a name that is a length joint is a length; a name that is
+    only an angle joint is an angle (a combined message), and symmetrically on
+    the angles topic.  When a cable's length and angle joints share one name
+    (the default), the topic decides what it is.
+
+    Parameters
+    ----------
+    length_joints, angle_joints : sequence of str, length n
+        JointState names of each cable's length and arm angle
+        (``Geometry.length_joints`` / ``Geometry.angle_joints``).
+    min_length_m, max_length_m : float [m]
+        Plausible range of a cable length; values outside it (and non-finite
+        values) are discarded and counted.
+    max_abs_angle_rad : float [rad]
+        Largest plausible magnitude of an arm angle.
+    """
+
+    def __init__(self, length_joints, angle_joints, *, min_length_m=1e-6,
+                 max_length_m=math.inf, max_abs_angle_rad=_TWO_PI):
+        self.n = len(length_joints)
+        if len(angle_joints) != self.n:
+            raise ValueError('length_joints and angle_joints must have the same length')
+        self.min_length_m = float(min_length_m)
+        self.max_length_m = float(max_length_m)
+        self.max_abs_angle_rad = float(max_abs_angle_rad)
+        lj = {name: i for i, name in enumerate(length_joints)}
+        aj = {name: i for i, name in enumerate(angle_joints)}
+        # name -> (slot, cable); slot = i for lengths, n + i for angles
+        on_lengths = {name: i for name, i in lj.items()}
+        on_lengths.update({name: self.n + i for name, i in aj.items() if name not in lj})
+        on_angles = {name: self.n + i for name, i in aj.items()}
+        on_angles.update({name: i for name, i in lj.items() if name not in aj})
+        self._maps = {LENGTHS: on_lengths, ANGLES: on_angles}
+
+    def parse(self, names, positions, topic) -> ParsedJoints:
+        """Parse one message received on ``topic`` (:data:`LENGTHS` or :data:`ANGLES`).
+
+        Parameters
+        ----------
+        names : sequence of str
+            ``JointState.name``.
+        positions : sequence of float
+            ``JointState.position`` (lengths [m] / arm angles [rad]).
+        topic : int
+            Which input topic the message came from.
+
+        Returns
+        -------
+        ParsedJoints
+        """
+        m = len(names)
+        if m == 0:
+            return ParsedJoints(reject='empty')
+        if len(positions) != m:
+            return ParsedJoints(reject='size_mismatch')
+        lookup = self._maps[topic]
+        n = self.n
+        values = [math.nan] * (2 * n)
+        seen = [False] * (2 * n)
+        any_known = False
+        has = [False, False]
+        value_rejects = None
+        for k in range(m):
+            slot = lookup.get(names[k])
+            if slot is None:
+                continue
+            if seen[slot]:
+                return ParsedJoints(reject='duplicate_name')
+            seen[slot] = True
+            any_known = True
+            v = positions[k]
+            reason = None
+            if not math.isfinite(v):
+                reason = 'nonfinite'
+            elif slot < n:
+                if not (self.min_length_m < v <= self.max_length_m):
+                    reason = 'length_out_of_range'
+            elif abs(v) > self.max_abs_angle_rad:
+                reason = 'angle_out_of_range'
+            if reason is not None:
+                if value_rejects is None:
+                    value_rejects = {}
+                value_rejects[reason] = value_rejects.get(reason, 0) + 1
+                continue
+            values[slot] = v
+            has[slot >= n] = True
+        if not any_known:
+            return ParsedJoints(reject='no_known_joint')
+        if not (has[0] or has[1]):
+            return ParsedJoints(reject='no_valid_value', value_rejects=value_rejects)
+        arr = np.array(values, dtype=float)
+        return ParsedJoints(lengths=arr[:n] if has[0] else None,
+                            arm_angles=arr[n:] if has[1] else None,
+                            value_rejects=value_rejects)
+
+
+def covariance_6x6(cov3, fixed_variance):
+    """Embed an ``(x, y, phi)`` covariance in the ROS 6x6 pose covariance.
+
+    Parameters
+    ----------
+    cov3 : array_like, shape (3, 3) [m^2, m^2 rad, rad^2]
+        Covariance of ``(x, y, phi)``.
+    fixed_variance : float [m^2 for z, rad^2 for roll/pitch]
+        Diagonal entry of the axes fixed by construction (z, roll, pitch).
+
+    Returns
+    -------
+    ndarray, shape (36,)
+        Row-major ``(x, y, z, rot x, rot y, rot z)`` covariance.
+    """
+    c = np.zeros((6, 6))
+    c[np.ix_(POSE_INDEX, POSE_INDEX)] = cov3
+    c[2, 2] = c[3, 3] = c[4, 4] = fixed_variance
+    return c.reshape(36)
+
+
+def yaw_to_quaternion(phi):
+    """Quaternion ``(x, y, z, w)`` of a rotation by ``phi`` [rad] about +Z."""
+    half = 0.5 * phi
+    return 0.0, 0.0, math.sin(half), math.cos(half)
+
+
+def quaternion_to_yaw(q) -> float:
+    """Yaw [rad] of a quaternion message (or any object with x, y, z, w)."""
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def _fill_pose(pose_msg, pose3):
+    x, y, phi = (float(v) for v in pose3)
+    pose_msg.position.x = x
+    pose_msg.position.y = y
+    pose_msg.position.z = 0.0
+    o = pose_msg.orientation
+    o.x, o.y, o.z, o.w = yaw_to_quaternion(phi)
+
+
+def fill_pose_msg(msg, *, stamp_ns, frame_id, pose, covariance, fixed_variance):
+    """Fill a ``geometry_msgs/PoseWithCovarianceStamped`` in place and return it.
+
+    Parameters
+    ----------
+    msg : PoseWithCovarianceStamped
+    stamp_ns : int [ns]
+        Measurement time.
+    frame_id : str
+    pose : array_like, shape (3,) [m, m, rad]
+        ``(x, y, phi)`` of the platform in ``frame_id``.
+    covariance : array_like, shape (3, 3)
+        Covariance of ``pose``.
+    fixed_variance : float
+        Variance of z, roll and pitch (see :func:`covariance_6x6`).
+    """
+    ns_to_stamp(stamp_ns, msg.header.stamp)
+    msg.header.frame_id = frame_id
+    _fill_pose(msg.pose.pose, pose)
+    msg.pose.covariance = covariance_6x6(covariance, fixed_variance)
+    return msg
+
+
+def fill_odometry_msg(msg, *, stamp_ns, frame_id, child_frame_id, pose, velocity,
+                      covariance, fixed_variance):
+    """Fill a ``nav_msgs/Odometry`` in place and return it.
+
+    The twist is expressed in ``child_frame_id`` (the platform), as REP-105 and
+    nav_msgs/Odometry specify: ``v_body = Q(phi)^T v_base``.
+
+    Parameters
+    ----------
+    msg : nav_msgs.msg.Odometry
+    stamp_ns : int [ns]
+    frame_id, child_frame_id : str
+    pose : array_like, shape (3,) [m, m, rad], base frame
+    velocity : array_like, shape (3,) [m/s, m/s, rad/s], base frame
+        ``(vx, vy, omega)``.
+    covariance : array_like, shape (6, 6)
+        Covariance of the state ``(x, y, phi, vx, vy, omega)`` in the base frame.
+    fixed_variance : float
+        Variance of the fixed axes of pose and twist (z, roll, pitch).
+    """
+    P = np.asarray(covariance, dtype=float)
+    phi = float(pose[2])
+    c, s = math.cos(phi), math.sin(phi)
+    R_T = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])   # base -> platform
+    v_body = R_T @ np.asarray(velocity, dtype=float)
+    cov_twist = R_T @ P[3:, 3:] @ R_T.T       # first order, phi uncertainty neglected
+    ns_to_stamp(stamp_ns, msg.header.stamp)
+    msg.header.frame_id = frame_id
+    msg.child_frame_id = child_frame_id
+    _fill_pose(msg.pose.pose, pose)
+    msg.pose.covariance = covariance_6x6(P[:3, :3], fixed_variance)
+    t = msg.twist.twist
+    t.linear.x, t.linear.y, t.linear.z = float(v_body[0]), float(v_body[1]), 0.0
+    t.angular.x, t.angular.y, t.angular.z = 0.0, 0.0, float(v_body[2])
+    msg.twist.covariance = covariance_6x6(0.5 * (cov_twist + cov_twist.T), fixed_variance)
+    return msg

@@ -1,0 +1,537 @@
+"""fusion_node: cable lengths + cable angles in, platform pose with covariance out.
+
+A thin node over the numpy core: JointState -> arrays
+(:mod:`cdpm_fk.conversions`), lengths/angles pairing (:mod:`cdpm_fk.pairing`),
+:func:`cdpm_fk.estimate`, arrays -> ``PoseWithCovarianceStamped`` stamped with
+the measurement time; optional constant-velocity filter
+(:mod:`cdpm_fk.tracking`) with ``nav_msgs/Odometry``; ``/diagnostics`` at 1 Hz.
+Topics, parameters, pairing semantics and diagnostics keys: docs/fusion_node.md.
+
+Run: ``ros2 run cdpm_fk fusion_node --ros-args -p geometry_file:=robot.yaml`` or
+``python -m cdpm_fk.fusion_node``.
+"""
+
+import math
+import sys
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from nav_msgs.msg import Odometry
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from . import estimate as _core_estimate
+from .conversions import (ANGLES, fill_odometry_msg, fill_pose_msg, JointStateParser,
+                          LENGTHS, MESSAGE_REJECT_REASONS, VALUE_REJECT_REASONS)
+from .fusion_params import declare_and_read, ParameterError
+from .geometry import default_geometry_file, Geometry
+from .pairing import ApproximatePairer
+from .qos import DIAGNOSTICS_QOS, POSE_QOS, sensor_in_qos
+from .tracking import ConstantVelocityTracker
+
+__all__ = ['FusionNode', 'make_executor', 'main']
+
+_KIND_NAMES = ('cable_lengths', 'cable_angles')
+_NS = 1_000_000_000
+#: An initial guess older than this is not used to pick the assembly mode [s].
+_GUESS_MAX_AGE_S = 1.0
+
+
+def make_executor(context=None):
+    """``rclpy.experimental.EventsExecutor`` where present, else SingleThreadedExecutor.
+
+    Never a MultiThreadedExecutor: it starves this single-callback-group node.
+    """
+    try:
+        from rclpy.experimental import EventsExecutor
+    except ImportError:      # pragma: no cover - older rclpy
+        return SingleThreadedExecutor(context=context)
+    return EventsExecutor(context=context)
+
+
+class _Counters:
+    """Monotonic counters of the node (read by diagnostics and tests)."""
+
+    def __init__(self):
+        self.received = [0, 0]               # per input topic
+        self.accepted = [0, 0]
+        self.rejected = {r: 0 for r in MESSAGE_REJECT_REASONS}
+        self.rejected_values = {r: 0 for r in VALUE_REJECT_REASONS}
+        self.pairs_formed = 0
+        self.combined = 0                    # messages holding both kinds
+        self.single_kind = 0                 # estimates from one kind (other stale)
+        self.late = 0                        # estimates older than the last output
+        self.estimates = 0
+        self.invalid = 0                     # estimate not valid (unobservable)
+        self.estimator_errors = 0
+        self.bad_output = 0                  # non-finite / non-SPD output caught
+        self.published = 0
+        self.excluded = 0                    # estimates with a measurement excluded
+        self.inconsistent = 0
+        self.excluded_lengths = None         # per cable counts (set at start-up)
+        self.excluded_angles = None
+        self.resets = 0
+        self.solve_time_s_sum = 0.0
+        self.solve_time_s_max = 0.0
+        self.solves = 0
+
+
+class FusionNode(Node):
+    """Fuse cable lengths and cable angles into the platform pose.
+
+    Parameters
+    ----------
+    node_name : str
+    lengths_topic, angles_topic : str
+        Inputs (``sensor_msgs/JointState``).
+    pose_topic, odom_topic, diagnostics_topic : str
+        Outputs.
+    sensor_qos : QoSProfile, optional
+        Input QoS; default sensor data (best effort) with depth ``qos_depth``.
+    pose_qos, diagnostics_qos : QoSProfile
+    estimate_fn : callable, optional
+        Replaces :func:`cdpm_fk.estimate` (same signature); for tests.
+    **node_kwargs
+        Passed to :class:`rclpy.node.Node` (``context``, ``namespace``,
+        ``parameter_overrides``, ...).
+
+    Raises
+    ------
+    ParameterError
+        Invalid parameter or geometry file; one line naming the parameter or
+        the file, cable and key.  The node is destroyed before raising.
+    """
+
+    def __init__(self, node_name='fusion_node', *, lengths_topic='cable_lengths',
+                 angles_topic='cable_angles', pose_topic='pose', odom_topic='odom',
+                 diagnostics_topic='/diagnostics', sensor_qos=None, pose_qos=POSE_QOS,
+                 diagnostics_qos=DIAGNOSTICS_QOS, estimate_fn=None, **node_kwargs):
+        super().__init__(node_name, **node_kwargs)
+        try:
+            self._configure()
+        except ParameterError:
+            self.destroy_node()
+            raise
+        p = self.params
+        self._estimate = estimate_fn or _core_estimate
+        qos_in = sensor_qos if sensor_qos is not None else sensor_in_qos(p.qos_depth)
+        self._pose_msg = PoseWithCovarianceStamped()
+        self._odom_msg = Odometry()
+        self._pose_pub = self.create_publisher(PoseWithCovarianceStamped, pose_topic, pose_qos)
+        self._odom_pub = None
+        if p.use_filter and p.publish_odom:
+            self._odom_pub = self.create_publisher(Odometry, odom_topic, pose_qos)
+        self._diag_pub = self.create_publisher(DiagnosticArray, diagnostics_topic,
+                                               diagnostics_qos)
+        self._subs = [
+            self.create_subscription(JointState, lengths_topic,
+                                     lambda m: self._on_joint_state(m, LENGTHS), qos_in),
+            self.create_subscription(JointState, angles_topic,
+                                     lambda m: self._on_joint_state(m, ANGLES), qos_in),
+        ]
+        self._diag_timer = self.create_timer(p.diagnostics_period_s, self._publish_diagnostics)
+        self.get_logger().info(
+            f'fusing {lengths_topic!r} + {angles_topic!r} -> {pose_topic!r} for '
+            f'{self.geometry.n} cables from {self.geometry.source}, frame {self.frame_id!r}, '
+            f'slop {p.slop_s * 1e3:.3g} ms, filter {"on" if p.use_filter else "off"}')
+
+    # ------------------------------------------------------------------ set-up
+    def _configure(self):
+        p = declare_and_read(self)
+        path = p.geometry_file or str(default_geometry_file())
+        try:
+            g = Geometry.from_yaml(path)
+        except ValueError as e:
+            raise ParameterError(f'parameter geometry_file: {e}') from None
+        self.params = p
+        self.geometry = g
+        self.frame_id = p.frame_id or g.frame_id
+        self._length_stddev = p.length_stddev if p.length_stddev > 0 else None
+        self._angle_stddev = p.angle_stddev if p.angle_stddev > 0 else None
+        span = max(float(np.hypot(*(a - b))) for a in g.anchors for b in g.anchors)
+        self.max_length_m = p.max_length_m if p.max_length_m > 0 else 10.0 * span
+        self._parser = JointStateParser(g.length_joints, g.angle_joints,
+                                        max_length_m=self.max_length_m)
+        self._pairer = ApproximatePairer(round(p.slop_s * _NS),
+                                         queue_size=p.pairing_queue_size)
+        self.tracker = None
+        if p.use_filter:
+            self.tracker = ConstantVelocityTracker(
+                linear_accel_psd=p.filter_linear_accel_psd,
+                angular_accel_psd=p.filter_angular_accel_psd,
+                max_gap_s=max(p.stale_timeout_s, 0.1),
+                gate_chi2=p.filter_gate_chi2 or None)
+        self._future_ns = round(p.future_tolerance_s * _NS)
+        self._max_age_ns = round(p.max_stamp_age_s * _NS)
+        self._jump_ns = round(p.time_jump_reset_s * _NS)
+        self._stale_s = p.stale_timeout_s
+        self.counters = _Counters()
+        self.counters.excluded_lengths = [0] * g.n
+        self.counters.excluded_angles = [0] * g.n
+        self._last_stamp_ns = [None, None]       # per input topic
+        self._last_out_ns = -1
+        self._last_now_ns = 0
+        t0 = time.monotonic()
+        self._started_s = t0
+        self._last_valid_rx_s = [None, None]      # per kind: steady time of last valid data
+        self._last_pose = None
+        self._last_pose_ns = None
+        self._last_est = None                     # (status, chi2, dof, excluded names)
+        self._last_invalid_status = None
+        self._warned_at = {}
+        self._diag_prev = None
+
+    # ------------------------------------------------------------------ helpers
+    def _warn(self, key, text):
+        """Log a warning at most once per ``warn_period_s`` per ``key``."""
+        now = time.monotonic()
+        last = self._warned_at.get(key)
+        if last is None or now - last >= self.params.warn_period_s:
+            self._warned_at[key] = now
+            self.get_logger().warning(text)
+
+    def _reject(self, topic, reason):
+        self.counters.rejected[reason] += 1
+        self._warn('reject.' + reason, f'{_KIND_NAMES[topic]}: rejected message ({reason}); '
+                                       f'{self.counters.rejected[reason]} so far')
+
+    def reset(self, why):
+        """Forget pairing queues, stamp ordering, filter state and initial guess."""
+        self.counters.resets += 1
+        self._pairer.reset()
+        self._last_stamp_ns = [None, None]
+        self._last_out_ns = -1
+        self._last_pose = None
+        self._last_pose_ns = None
+        if self.tracker is not None:
+            self.tracker.reset()
+        self._warn('reset', f'reset: {why}')
+
+    def _stale(self, kind, now_s):
+        last = self._last_valid_rx_s[kind]
+        if last is None:
+            return now_s - self._started_s > self._stale_s
+        return now_s - last > self._stale_s
+
+    # ------------------------------------------------------------------ input
+    def _on_joint_state(self, msg, topic):
+        c = self.counters
+        c.received[topic] += 1
+        now_s = time.monotonic()
+        stamp = msg.header.stamp
+        stamp_ns = stamp.sec * _NS + stamp.nanosec
+        now_ns = self.get_clock().now().nanoseconds
+        if now_ns:
+            if now_ns < self._last_now_ns - self._jump_ns:
+                self.reset(f'node clock jumped back by {(self._last_now_ns - now_ns) / _NS:.3f} s')
+            self._last_now_ns = now_ns
+        if stamp_ns <= 0:
+            return self._reject(topic, 'zero_stamp')
+        if now_ns:
+            if stamp_ns > now_ns + self._future_ns:
+                return self._reject(topic, 'future_stamp')
+            if self._max_age_ns and stamp_ns < now_ns - self._max_age_ns:
+                return self._reject(topic, 'too_old')
+        last = self._last_stamp_ns[topic]
+        if last is not None and stamp_ns <= last:
+            if stamp_ns < last - self._jump_ns:
+                self.reset(f'{_KIND_NAMES[topic]} stamps jumped back by '
+                           f'{(last - stamp_ns) / _NS:.3f} s')
+            else:
+                return self._reject(topic, 'out_of_order')
+        parsed = self._parser.parse(msg.name, msg.position, topic)
+        if parsed.value_rejects:
+            for reason, k in parsed.value_rejects.items():
+                c.rejected_values[reason] += k
+            self._warn(f'value.{topic}',
+                       f'{_KIND_NAMES[topic]}: discarded invalid joint values '
+                       f'{dict(parsed.value_rejects)} (treated as missing)')
+        if parsed.reject is not None:
+            return self._reject(topic, parsed.reject)
+        self._last_stamp_ns[topic] = stamp_ns
+        c.accepted[topic] += 1
+        lengths, arms = parsed.lengths, parsed.arm_angles
+        if lengths is not None:
+            self._last_valid_rx_s[LENGTHS] = now_s
+        if arms is not None:
+            self._last_valid_rx_s[ANGLES] = now_s
+        if lengths is not None and arms is not None:
+            c.combined += 1
+            return self._process(stamp_ns, lengths, arms)
+        kind = LENGTHS if lengths is not None else ANGLES
+        if self._stale(1 - kind, now_s):
+            c.single_kind += 1
+            self._warn('single.' + str(kind),
+                       f'{_KIND_NAMES[1 - kind]}: no valid data for more than '
+                       f'{self._stale_s:g} s; estimating from {_KIND_NAMES[kind]} only')
+            return self._process(stamp_ns, lengths, arms)
+        try:
+            pair = self._pairer.add(kind, stamp_ns, lengths if kind == LENGTHS else arms)
+        except ValueError:     # older than the newest of its kind (other topic carried it)
+            return self._reject(topic, 'out_of_order')
+        if pair is not None:
+            c.pairs_formed += 1
+            self._process(pair[0], pair[1], pair[2])
+
+    # ------------------------------------------------------------------ estimate
+    def _process(self, stamp_ns, lengths, arm_angles):
+        c = self.counters
+        if stamp_ns <= self._last_out_ns:
+            c.late += 1
+            return
+        g = self.geometry
+        nan = np.full(g.n, np.nan)
+        L = lengths if lengths is not None else nan
+        T = g.arm_to_theta(arm_angles) if arm_angles is not None else nan
+        guess = None
+        if self._last_pose is not None and \
+                stamp_ns - self._last_pose_ns <= _GUESS_MAX_AGE_S * _NS:
+            guess = self._last_pose
+        t0 = time.perf_counter()
+        try:
+            with np.errstate(all='ignore'):
+                est = self._estimate(g, lengths=L, angles=T, length_stddev=self._length_stddev,
+                                     angle_stddev=self._angle_stddev,
+                                     method=self.params.method, initial_guess=guess)
+        except Exception as e:  # noqa: BLE001 - the node must survive any core failure
+            c.estimator_errors += 1
+            self._warn('estimator_error', f'estimator failed: {type(e).__name__}: {e}')
+            return
+        dt = time.perf_counter() - t0
+        c.solves += 1
+        c.solve_time_s_sum += dt
+        c.solve_time_s_max = max(c.solve_time_s_max, dt)
+        c.estimates += 1
+        if not est.valid:
+            c.invalid += 1
+            self._last_invalid_status = str(est.status)
+            self._warn('invalid', f'no pose at t={stamp_ns / _NS:.3f} s: estimate '
+                                  f'{est.status} from the data received')
+            return
+        pose = np.asarray(est.pose, dtype=float)
+        cov = np.asarray(est.covariance, dtype=float)
+        if not _finite_spd(pose, cov):
+            c.bad_output += 1
+            self._warn('bad_output', 'estimator returned a non-finite or non-SPD result; '
+                                     'not published')
+            return
+        self._record_estimate(est)
+        self._last_pose = pose
+        self._last_pose_ns = stamp_ns
+        tr = self.tracker
+        if tr is not None:
+            tr.update(stamp_ns / _NS, pose, cov)
+            P6 = tr.covariance
+            pose_f = tr.pose
+            if not _finite_spd(pose_f, P6[:3, :3]) or not np.all(np.isfinite(P6)):
+                c.bad_output += 1
+                tr.reset()
+                return
+            pose, cov = pose_f, P6[:3, :3]
+        fv = self.params.fixed_axis_variance
+        self._last_out_ns = stamp_ns
+        self._pose_pub.publish(fill_pose_msg(self._pose_msg, stamp_ns=stamp_ns,
+                                             frame_id=self.frame_id, pose=pose,
+                                             covariance=cov, fixed_variance=fv))
+        c.published += 1
+        if self._odom_pub is not None:
+            self._odom_pub.publish(fill_odometry_msg(
+                self._odom_msg, stamp_ns=stamp_ns, frame_id=self.frame_id,
+                child_frame_id=self.params.child_frame_id, pose=pose,
+                velocity=tr.velocity, covariance=P6, fixed_variance=fv))
+
+    def _record_estimate(self, est):
+        c = self.counters
+        status = str(est.status)
+        names = self.geometry.names
+        excluded = []
+        el = getattr(est, 'excluded_lengths', None)
+        ea = getattr(est, 'excluded_angles', None)
+        if status == 'excluded':
+            c.excluded += 1
+            for i in np.flatnonzero(el) if el is not None else ():
+                c.excluded_lengths[i] += 1
+                excluded.append(f'{names[i]} length')
+            for i in np.flatnonzero(ea) if ea is not None else ():
+                c.excluded_angles[i] += 1
+                excluded.append(f'{names[i]} angle')
+            self._warn('excluded', f'excluded as a gross fault: {", ".join(excluded)}')
+        elif status == 'inconsistent':
+            c.inconsistent += 1
+            self._warn('inconsistent', f'measurements inconsistent (chi2 {est.chi2:.1f} for '
+                                       f'{est.dof} dof); covariance inflated')
+        self._last_est = (status, float(getattr(est, 'chi2', math.nan)),
+                          int(getattr(est, 'dof', 0)), excluded)
+
+    # ------------------------------------------------------------------ diagnostics
+    def diagnostics_status(self):
+        """Build the node's ``DiagnosticStatus`` for the period since the last call."""
+        c = self.counters
+        now_s = time.monotonic()
+        snap = (now_s, list(c.received), c.published, c.pairs_formed, sum(c.rejected.values()),
+                sum(c.rejected_values.values()), list(self._pairer.dropped), c.invalid,
+                c.excluded, c.inconsistent, c.single_kind, c.solves, c.solve_time_s_sum)
+        prev = self._diag_prev or (self._started_s, [0, 0], 0, 0, 0, 0, [0, 0], 0, 0, 0, 0, 0,
+                                   0.0)
+        self._diag_prev = snap
+        period = max(now_s - prev[0], 1e-9)
+        rate_in = [(snap[1][k] - prev[1][k]) / period for k in (0, 1)]
+        rate_out = (snap[2] - prev[2]) / period
+        d_pairs = snap[3] - prev[3]
+        d_rej = snap[4] - prev[4]
+        d_rej_val = snap[5] - prev[5]
+        d_drop = [snap[6][k] - prev[6][k] for k in (0, 1)]
+        d_invalid = snap[7] - prev[7]
+        d_excl = snap[8] - prev[8]
+        d_incons = snap[9] - prev[9]
+        d_single = snap[10] - prev[10]
+        d_solves = snap[11] - prev[11]
+        solve_mean_ms = ((snap[12] - prev[12]) / d_solves * 1e3) if d_solves else math.nan
+        stale = [self._stale(k, now_s) for k in (0, 1)]
+        age = [(now_s - t) if t is not None else math.inf for t in self._last_valid_rx_s]
+
+        level, problems = DiagnosticStatus.OK, []
+
+        def raise_to(lvl, text):
+            nonlocal level
+            level = max(level, lvl)
+            problems.append(text)
+
+        published = snap[2] - prev[2]
+        if stale[0] and stale[1]:
+            raise_to(DiagnosticStatus.ERROR,
+                     'no valid cable_lengths or cable_angles data'
+                     + (f' for {min(age):.1f} s' if math.isfinite(min(age)) else ' yet'))
+        elif published == 0:
+            why = (f'estimates {self._last_invalid_status}' if d_invalid
+                   else 'waiting for pairs' if not any(stale) else 'no usable data')
+            raise_to(DiagnosticStatus.ERROR, f'no pose published in the last {period:.1f} s '
+                                             f'({why})')
+        elif any(stale):
+            k = 0 if stale[0] else 1
+            raise_to(DiagnosticStatus.WARN,
+                     f'{_KIND_NAMES[k]} silent'
+                     + (f' for {age[k]:.1f} s' if math.isfinite(age[k]) else '')
+                     + f'; estimating from {_KIND_NAMES[1 - k]} only')
+        if d_invalid and published:
+            raise_to(DiagnosticStatus.WARN, f'{d_invalid} estimates unobservable')
+        if d_excl:
+            names = self._last_est[3] if self._last_est else []
+            raise_to(DiagnosticStatus.WARN, f'gross fault excluded in {d_excl} estimates '
+                                            f'(last: {", ".join(names)})')
+        if d_incons:
+            raise_to(DiagnosticStatus.WARN, f'{d_incons} estimates failed the chi-square '
+                                            f'test (covariance inflated)')
+        if d_rej or d_rej_val:
+            raise_to(DiagnosticStatus.WARN, f'rejected {d_rej} messages and {d_rej_val} '
+                                            f'joint values')
+        if sum(d_drop) > 0.05 * max(d_pairs, 1) and not any(stale):
+            raise_to(DiagnosticStatus.WARN, f'{sum(d_drop)} messages dropped unpaired '
+                                            f'(check slop_s and the stamps)')
+        if level == DiagnosticStatus.OK:
+            message = (f'fusing cable lengths and angles: {rate_out:.0f} poses/s'
+                       if d_single == 0 else f'{rate_out:.0f} poses/s')
+        else:
+            message = '; '.join(problems)
+        message = message[0].upper() + message[1:]
+
+        status = DiagnosticStatus(level=level, name=f'{self.get_name()}: pose estimate',
+                                  hardware_id=self.geometry.source or 'cdpm',
+                                  message=message)
+        last = self._last_est or ('none', math.nan, 0, [])
+        mode = ('none' if stale[0] and stale[1] else
+                'lengths_only' if stale[1] else 'angles_only' if stale[0] else 'fusion')
+        values = [
+            ('mode', mode),
+            ('lengths_rate_hz', f'{rate_in[0]:.1f}'),
+            ('angles_rate_hz', f'{rate_in[1]:.1f}'),
+            ('pose_rate_hz', f'{rate_out:.1f}'),
+            ('lengths_age_s', f'{age[0]:.3f}'),
+            ('angles_age_s', f'{age[1]:.3f}'),
+            ('messages_received', f'{c.received[0]} {c.received[1]}'),
+            ('pairs_formed', str(c.pairs_formed)),
+            ('pairs_formed_period', str(d_pairs)),
+            ('combined_messages', str(c.combined)),
+            ('single_kind_estimates', str(c.single_kind)),
+            ('unpaired_dropped_lengths', str(self._pairer.dropped[0])),
+            ('unpaired_dropped_angles', str(self._pairer.dropped[1])),
+            ('late_dropped', str(c.late)),
+            ('poses_published', str(c.published)),
+            ('estimates_invalid', str(c.invalid)),
+            ('estimator_errors', str(c.estimator_errors)),
+            ('bad_output_caught', str(c.bad_output)),
+            ('last_status', last[0]),
+            ('chi2', f'{last[1]:.3f}'),
+            ('dof', str(last[2])),
+            ('excluded_estimates', str(c.excluded)),
+            ('inconsistent_estimates', str(c.inconsistent)),
+            ('excluded_last', ', '.join(last[3]) or 'none'),
+        ]
+        for i, name in enumerate(self.geometry.names):
+            values.append((f'excluded_lengths.{name}', str(c.excluded_lengths[i])))
+            values.append((f'excluded_angles.{name}', str(c.excluded_angles[i])))
+        values += [(f'rejected.{r}', str(k)) for r, k in c.rejected.items()]
+        values += [(f'rejected_values.{r}', str(k)) for r, k in c.rejected_values.items()]
+        values += [
+            ('solve_time_ms_mean', f'{solve_mean_ms:.3f}'),
+            ('solve_time_ms_max', f'{c.solve_time_s_max * 1e3:.3f}'),
+            ('resets', str(c.resets)),
+            ('filter', 'on' if self.tracker is not None else 'off'),
+        ]
+        if self.tracker is not None:
+            values.append(('filter_nis', f'{self.tracker.nis:.3f}'))
+        status.values = [KeyValue(key=k, value=v) for k, v in values]
+        return status
+
+    def _publish_diagnostics(self):
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.status = [self.diagnostics_status()]
+        self._diag_pub.publish(msg)
+
+
+def _finite_spd(pose, cov):
+    """True if ``pose`` (3,) is finite and ``cov`` (3, 3) is finite, symmetric and PD."""
+    if not (np.all(np.isfinite(pose)) and np.all(np.isfinite(cov))):
+        return False
+    if abs(cov[0, 1] - cov[1, 0]) > 1e-9 * (abs(cov[0, 0]) + abs(cov[1, 1])) + 1e-300:
+        return False
+    try:
+        np.linalg.cholesky(cov)
+    except np.linalg.LinAlgError:
+        return False
+    return True
+
+
+def main(args=None):
+    """Console script ``fusion_node``: returns the exit code (0 ok, 1 configuration error)."""
+    try:
+        rclpy.init(args=args)
+    except Exception as e:  # noqa: BLE001 - bad --ros-args: one line, no traceback
+        print(f'fusion_node: error: {e}', file=sys.stderr)
+        return 2
+    node = None
+    rc = 0
+    try:
+        node = FusionNode()
+        executor = make_executor()
+        executor.add_node(node)
+        executor.spin()
+    except ParameterError as e:
+        print(f'fusion_node: error: {e}', file=sys.stderr)
+        rc = 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return rc
+
+
+if __name__ == '__main__':
+    sys.exit(main())
