@@ -1,4 +1,5 @@
-"""Reproduce the paper's simulation study (Garant et al. 2017, Sect. 6) and extend it.
+"""
+Reproduce the paper's simulation study (Garant et al. 2017, Sect. 6) and extend it.
 
 Run ``python -m cdpm_fk.evaluate [--quick] [--out docs]`` (``make eval``).  It writes
 ``<out>/eval_results.md``, ``<out>/eval_results.json`` and PNG figures under
@@ -29,6 +30,7 @@ Protocol (Sect. 6, Fig. 4-5, Tables 1-2)
   and the ``median`` column and the per-position CRLB of that method show it.
 
 No rclpy here (core layer).
+
 """
 
 import argparse
@@ -59,7 +61,8 @@ CHI2_3_95 = 7.814727903251178            # 95 % quantile of chi-square with 3 do
 
 # --------------------------------------------------------------------- the study
 def grid_positions(geometry, *, nx, ny, margin=0.0):
-    """Grid of true positions over the geometry's workspace.
+    """
+    Grid of true positions over the geometry's workspace.
 
     Parameters
     ----------
@@ -73,6 +76,7 @@ def grid_positions(geometry, *, nx, ny, margin=0.0):
     Returns
     -------
     ndarray, shape (nx * ny, 2) [m], base frame
+
     """
     (x0, x1), (y0, y1) = geometry.workspace
     mx, my = margin * (x1 - x0), margin * (y1 - y0)
@@ -81,20 +85,28 @@ def grid_positions(geometry, *, nx, ny, margin=0.0):
 
 
 def simulate(geometry, poses, *, samples, length_stddev, angle_stddev, rng):
-    """Noisy measurements of every true pose.
+    """
+    Noisy measurements of every true pose.
 
     Parameters
     ----------
     geometry : Geometry
+        The robot.
     poses : ndarray, shape (P, 3) [m, m, rad]
+        True poses, base frame.
     samples : int
         Noisy samples per pose, S.
-    length_stddev, angle_stddev : float [m], [rad]
+    length_stddev : float [m]
+        Standard deviation of the cable-length noise.
+    angle_stddev : float [rad]
+        Standard deviation of the cable-angle noise.
     rng : numpy.random.Generator
+        Source of the noise.
 
     Returns
     -------
     lengths, angles : ndarray, shape (P, S, n) [m], [rad]
+
     """
     rho, theta = geometry.inverse_kinematics(poses)                 # (P, n)
     shape = (poses.shape[0], samples, geometry.n)
@@ -116,20 +128,23 @@ def _nees(est, true_pose):
     out = np.full(e.shape[:-1], np.nan)
     ok = est.valid & np.all(np.isfinite(est.covariance), axis=(-2, -1))
     if np.any(ok):
-        out[ok] = np.einsum('ki,ki->k', e[ok], np.linalg.solve(est.covariance[ok],
-                                                                 e[ok][..., None])[..., 0])
+        ew = np.linalg.solve(est.covariance[ok], e[ok][..., None])[..., 0]   # C^-1 e
+        out[ok] = np.einsum('ki,ki->k', e[ok], ew)
     return out
 
 
 def run_study(geometry, *, positions, orientations_deg=(0.0,), samples=150,
               length_stddev=LENGTH_STDDEV_M, angle_stddev=ANGLE_STDDEV_RAD,
               methods=METHODS, seed=0, angle_faults=None):
-    """Monte-Carlo study of the estimators over positions and orientations.
+    """
+    Monte-Carlo study of the estimators over positions and orientations.
 
     Parameters
     ----------
     geometry : Geometry
+        The robot.
     positions : array_like, shape (P0, 2) [m]
+        True positions, base frame.
     orientations_deg : sequence of float [deg]
         True orientations; every position is run at every orientation
         (P = P0 * len(orientations_deg) true poses).
@@ -141,6 +156,7 @@ def run_study(geometry, *, positions, orientations_deg=(0.0,), samples=150,
         Methods of :func:`cdpm_fk.estimate`; ``'fusion_noexcl'`` is ``'fusion'``
         with ``fault_exclusion=False``.
     seed : int
+        Seed of ``numpy.random.default_rng``.
     angle_faults : ndarray, shape (P, S, n) [rad], optional
         Added to the simulated angles (fault study).
 
@@ -152,6 +168,7 @@ def run_study(geometry, *, positions, orientations_deg=(0.0,), samples=150,
         sensor type (NaN where singular), and per method a dict with
         ``pos_err`` [m] and ``phi_err`` [rad] (P, S), ``valid`` (P, S),
         ``nees`` (P, S), ``pose`` (P, S, 3) and ``status`` (P, S).
+
     """
     rng = np.random.default_rng(seed)
     positions = np.asarray(positions, dtype=float).reshape(-1, 2)
@@ -200,7 +217,8 @@ def _rms(err, valid):
 
 
 def summarise(study, rows=None):
-    """Table 1 / Table 2 numbers, efficiency and consistency of a study.
+    """
+    Table 1 / Table 2 numbers, efficiency and consistency of a study.
 
     Parameters
     ----------
@@ -218,6 +236,7 @@ def summarise(study, rows=None):
         ``pos_eff`` / ``phi_eff`` (average over poses of RMS / CRLB std),
         ``nees_mean``, ``nees_median``, ``coverage95``; and ``crlb`` with the bound's
         ``pos_rms_cm`` (average of ``sqrt(trace)``) and ``phi_rms_deg``.
+
     """
     P = study['poses'].shape[0]
     rows = np.ones(P, dtype=bool) if rows is None else np.asarray(rows, dtype=bool)
@@ -254,13 +273,15 @@ def summarise(study, rows=None):
 
 
 def reductions(summary, fused='fusion'):
-    """Error reductions ``1 - fused / single`` [%], beside the paper's.
+    """
+    Error reductions ``1 - fused / single`` [%], beside the paper's.
 
     Returns
     -------
     dict
         ``{quantity: {'vs_lengths': ours, 'vs_angles': ours, 'paper_vs_lengths': ...,
         'paper_vs_angles': ...}}`` for the four table entries.
+
     """
     out = {}
     paper = {'pos_rms_cm': PAPER_TABLE1, 'pos_max_cm': PAPER_TABLE1,
@@ -279,7 +300,8 @@ def reductions(summary, fused='fusion'):
 def orientation_sweep(geometry, *, positions, orientations_deg, samples=100,
                       length_stddev=LENGTH_STDDEV_M, angle_stddev=ANGLE_STDDEV_RAD,
                       methods=('paper', 'fusion'), seed=1):
-    """Bias and RMS of the orientation versus the true orientation.
+    """
+    Bias and RMS of the orientation versus the true orientation.
 
     Returns
     -------
@@ -289,6 +311,7 @@ def orientation_sweep(geometry, *, positions, orientations_deg, samples=100,
         ``rms_deg`` (K,), ``pos_rms_cm`` (K,), ``valid`` (K,), ``gross`` (K,)
         (fraction of samples off by more than 10 CRLB standard deviations or
         not valid).
+
     """
     study = run_study(geometry, positions=positions, orientations_deg=orientations_deg,
                       samples=samples, length_stddev=length_stddev,
@@ -304,7 +327,8 @@ def orientation_sweep(geometry, *, positions, orientations_deg, samples=100,
         v = d['valid'].reshape(K, -1)
         fe = d['phi_err'].reshape(K, -1)
         pe = d['pos_err'].reshape(K, -1)
-        gross = ~d['valid'] | (np.abs(d['phi_err']) > 10 * np.sqrt(study['crlb'][:, 2, 2])[:, None])
+        sigma = np.sqrt(study['crlb'][:, 2, 2])[:, None]
+        gross = ~d['valid'] | (np.abs(d['phi_err']) > 10 * sigma)
         with np.errstate(all='ignore'):
             out[m] = {'bias_deg': np.rad2deg(np.nanmean(np.where(v, fe, np.nan), axis=1)),
                       'rms_deg': np.rad2deg(np.sqrt(np.nanmean(np.where(v, fe ** 2, np.nan),
@@ -318,7 +342,8 @@ def orientation_sweep(geometry, *, positions, orientations_deg, samples=100,
 
 def fault_study(geometry, *, positions, samples=100, fault_deg=10.0,
                 length_stddev=LENGTH_STDDEV_M, angle_stddev=ANGLE_STDDEV_RAD, seed=2):
-    """One angle outlier per sample (cable cycling over the samples).
+    """
+    One angle outlier per sample (cable cycling over the samples).
 
     Returns
     -------
@@ -328,6 +353,7 @@ def fault_study(geometry, *, positions, samples=100, fault_deg=10.0,
         only), ``faulty_cable`` (P, S) and per method ``summary``,
         ``detected`` (status not ``ok``) and ``correct`` (the faulty angle was
         the one excluded) fractions.
+
     """
     positions = np.asarray(positions, dtype=float)
     P, n = len(positions), geometry.n
@@ -346,9 +372,15 @@ def fault_study(geometry, *, positions, samples=100, fault_deg=10.0,
     for m in ('fusion_noexcl', 'fusion'):
         d = study['methods'][m]
         hit = np.take_along_axis(d['excluded_angles'], cable[..., None], axis=-1)[..., 0]
+        accepted = d['valid'] & np.isin(d['status'], ('ok', 'excluded'))
         out[m] = {'detected': float(np.mean(d['status'] != 'ok')),
                   'excluded': float(np.mean(d['status'] == 'excluded')),
-                  'correct': float(np.mean(hit & (d['status'] == 'excluded')))}
+                  'inconsistent': float(np.mean(d['status'] == 'inconsistent')),
+                  'correct': float(np.mean(hit & (d['status'] == 'excluded'))),
+                  'accepted': float(np.mean(accepted)),
+                  'accepted_pos_rms_cm': 100 * float(np.nanmean(_rms(d['pos_err'], accepted))),
+                  'accepted_pos_max_cm': 100 * float(np.max(d['pos_err'][accepted]))
+                  if np.any(accepted) else None}
     d = clean['methods']['fusion']
     out['clean_false_alarm'] = float(np.mean(d['status'] != 'ok'))
     return out
@@ -375,7 +407,8 @@ _COLOURS = {'lengths': 'tab:blue', 'angles': 'tab:orange', 'paper': 'tab:green',
 
 
 def figure_positions(study, geometry, path, zoom=4.0):
-    """Fig. 4 equivalent: estimated positions per method around the true ones.
+    """
+    Fig. 4 equivalent: estimated positions per method around the true ones.
 
     Errors are magnified by ``zoom`` around each true position (stated in the title).
     """
@@ -407,7 +440,8 @@ def figure_positions(study, geometry, path, zoom=4.0):
 
 
 def figure_orientation_spread(study, geometry, path, radius=None):
-    """Fig. 5 equivalent: sector of the orientation estimates at every position.
+    """
+    Fig. 5 equivalent: sector of the orientation estimates at every position.
 
     A wedge from the lowest to the highest orientation estimate (valid samples)
     is drawn around each true position, 0 deg pointing up as in the paper.
@@ -447,13 +481,15 @@ def figure_orientation_spread(study, geometry, path, radius=None):
 
 def crlb_maps(geometry, *, nx=70, ny=60, phi=0.0, length_stddev=LENGTH_STDDEV_M,
               angle_stddev=ANGLE_STDDEV_RAD):
-    """Cramer-Rao bound standard deviations on a fine workspace grid.
+    """
+    Cramer-Rao bound standard deviations on a fine workspace grid.
 
     Returns
     -------
     dict
         ``x`` (nx,), ``y`` (ny,) [m] and ``fused_pos_cm``, ``fused_phi_deg``,
         ``lengths_pos_cm``, ``angles_pos_cm``, shape (ny, nx); NaN where singular.
+
     """
     (x0, x1), (y0, y1) = geometry.workspace
     xs, ys = np.linspace(x0, x1, nx), np.linspace(y0, y1, ny)
@@ -534,6 +570,7 @@ def figure_sweep(sweep, path):
         axes[2].plot(phi, 100 * d['gross'], '.-', color=_COLOURS[m], label=m)
     axes[1].semilogy(phi, sweep['crlb_phi_deg'], 'k--', lw=1, label='CRLB')
     axes[0].axhline(0, color='k', lw=0.5)
+    axes[0].set_yscale('symlog', linthresh=0.5)
     axes[0].set_ylabel('orientation bias [deg]')
     axes[1].set_ylabel('orientation RMS [deg]')
     axes[2].set_ylabel('invalid or > 10 sigma [%]')
@@ -657,8 +694,8 @@ def _config(quick):
 
 def main(argv=None):
     """Command line: run the study, print the tables, write docs and figures."""
-    ap = argparse.ArgumentParser(prog='python -m cdpm_fk.evaluate', description=__doc__.split(
-        '\n')[0])
+    ap = argparse.ArgumentParser(prog='python -m cdpm_fk.evaluate',
+                                 description=__doc__.strip().split('\n')[0])
     ap.add_argument('--quick', action='store_true', help='reduced study (< 1 min)')
     ap.add_argument('--out', default='docs', help='output folder (default: docs)')
     ap.add_argument('--geometry-file', default=str(default_geometry_file()),
@@ -693,6 +730,11 @@ def main(argv=None):
     fault = fault_study(g, positions=grid_positions(g, nx=cfg['fault_grid'][0],
                                                     ny=cfg['fault_grid'][1]),
                         samples=cfg['fault_samples'], seed=args.seed + 2)
+    g4 = Geometry.from_yaml(Path(args.geometry_file).parent / 'four_cable_robot.yaml') \
+        if (Path(args.geometry_file).parent / 'four_cable_robot.yaml').is_file() else None
+    fault4 = None if g4 is None else fault_study(
+        g4, positions=grid_positions(g4, nx=cfg['fault_grid'][0], ny=cfg['fault_grid'][1]),
+        samples=cfg['fault_samples'], seed=args.seed + 3)
     maps = crlb_maps(g)
     if not args.no_figures:
         figure_positions(study, g, figs / 'fig4_positions.png')
@@ -705,7 +747,8 @@ def main(argv=None):
     cmd = 'python -m cdpm_fk.evaluate' + (' --quick' if args.quick else '') + \
         ('' if args.out == 'docs' else f' --out {args.out}')
     md = _report(g, args, cfg, study, s0, s_other, per_orientation, red0, red0_paper, sweep,
-                 fault, maps, cmd, elapsed)
+                 {'default robot (3 cables)': fault, 'four_cable_robot.yaml': fault4}, maps,
+                 cmd, elapsed)
     print(md)
     (out / 'eval_results.md').write_text(md + '\n')
     sweep_near = _sweep_extremes(sweep)
@@ -719,6 +762,9 @@ def main(argv=None):
                'sweep': sweep, 'sweep_extremes': sweep_near,
                'fault': {k: v for k, v in fault.items() if k not in ('study', 'clean',
                                                                      'faulty_cable')},
+               'fault_four_cable': None if fault4 is None else {
+                   k: v for k, v in fault4.items() if k not in ('study', 'clean',
+                                                                'faulty_cable')},
                'crlb_map_range': {k: [float(np.nanmin(v)), float(np.nanmax(v))]
                                   for k, v in maps.items() if k not in ('x', 'y')},
                'paper_table1': PAPER_TABLE1, 'paper_table2': PAPER_TABLE2}
@@ -741,11 +787,11 @@ def _sweep_extremes(sweep):
     return out
 
 
-def _report(g, args, cfg, study, s0, s_other, per_orientation, red0, red0_paper, sweep, fault,
+def _report(g, args, cfg, study, s0, s_other, per_orientation, red0, red0_paper, sweep, faults,
             maps, cmd, elapsed):
     P0 = cfg['nx'] * cfg['ny']
     ext = _sweep_extremes(sweep)
-    fs, cs = fault['summary'], fault['clean_summary']
+    fault0 = next(iter(faults.values()))
     lines = [
         '# Evaluation: the paper\'s simulation study (Garant et al. 2017, Sect. 6)', '',
         f'Command: `{cmd}` ({"quick" if args.quick else "full"} study, {elapsed:.0f} s). '
@@ -785,9 +831,11 @@ def _report(g, args, cfg, study, s0, s_other, per_orientation, red0, red0_paper,
         lines.append(f'| {m} | ' + ' | '.join(_f(r[m]['phi_rms_deg']) for r in
                                               per_orientation.values()) + ' |')
     lines += [
-        '', '## Consistency of the published covariance (all orientations)', '',
-        'NEES `e^T C^-1 e` of each method\'s own `.covariance` (3 dof: mean 3, median '
-        '2.37, 95 % inside the chi-square ellipsoid when honest).', '',
+        '', '## Consistency of the published covariance', '',
+        'NEES `e^T C^-1 e` of each method\'s own `.covariance` over every valid sample '
+        '(3 dof: mean 3, median 2.37, 95 % inside the chi-square ellipsoid when honest).', '',
+        'phi = 0:', '', consistency_markdown(s0), '',
+        'All orientations (0 and the others above):', '',
         consistency_markdown(summarise(study)), '',
         '## Orientation sweep -180..180 deg', '',
         f'{len(sweep["orientation_deg"])} orientations, {cfg["sweep_grid"][0]} x '
@@ -802,25 +850,36 @@ def _report(g, args, cfg, study, s0, s_other, per_orientation, red0, red0_paper,
                      f'| {e["max_rms_deg_near_180"]:.2f} | {100 * e["max_gross_near_180"]:.1f}% '
                      f'| {e["mean_rms_over_crlb"]:.3f} |')
     lines += [
-        '', f'## Fault study: one cable angle off by {fault["fault_deg"]:g} deg', '',
+        '', f'## Fault study: one cable angle off by {fault0["fault_deg"]:g} deg', '',
         f'{cfg["fault_grid"][0] * cfg["fault_grid"][1]} positions at phi = 0, '
-        f'{cfg["fault_samples"]} samples each, the faulty cable cycling over the samples.  '
-        'Fault exclusion: chi-square test at false-alarm rate 1e-3, exclusion of the '
-        'largest normalised residual.', '',
-        '| case | avg RMS position [cm] | avg RMS orientation [deg] | max position [cm] '
-        '| flagged | excluded the faulty angle |', '|---|---|---|---|---|---|',
-        f'| fusion, no fault | {cs["fusion"]["pos_rms_cm"]:.2f} '
-        f'| {cs["fusion"]["phi_rms_deg"]:.2f} | {cs["fusion"]["pos_max_cm"]:.2f} '
-        f'| {100 * fault["clean_false_alarm"]:.1f}% (false alarms) | — |',
-        f'| paper, fault | {fs["paper"]["pos_rms_cm"]:.2f} | {fs["paper"]["phi_rms_deg"]:.2f} '
-        f'| {fs["paper"]["pos_max_cm"]:.2f} | — | — |',
-        f'| fusion without exclusion, fault | {fs["fusion_noexcl"]["pos_rms_cm"]:.2f} '
-        f'| {fs["fusion_noexcl"]["phi_rms_deg"]:.2f} | {fs["fusion_noexcl"]["pos_max_cm"]:.2f} '
-        f'| — | — |',
-        f'| fusion with exclusion, fault | {fs["fusion"]["pos_rms_cm"]:.2f} '
-        f'| {fs["fusion"]["phi_rms_deg"]:.2f} | {fs["fusion"]["pos_max_cm"]:.2f} '
-        f'| {100 * fault["fusion"]["detected"]:.1f}% '
-        f'| {100 * fault["fusion"]["correct"]:.1f}% |',
+        f'{cfg["fault_samples"]} samples each, the faulty cable cycling over the samples, '
+        'paper noise.  Fault exclusion: chi-square test at false-alarm rate 1e-3, '
+        'exclusion of the largest normalised residual.  *accepted*: estimates with '
+        'status `ok` or `excluded` (an `inconsistent` estimate is still returned, with '
+        'a covariance inflated by chi2/dof).', '',
+        '| robot | case | avg RMS position [cm] | avg RMS orientation [deg] '
+        '| max position [cm] | flagged | excluded the faulty angle | accepted '
+        '| accepted: avg RMS / max [cm] |', '|---|---|---|---|---|---|---|---|---|']
+    for name, fault in faults.items():
+        if fault is None:
+            continue
+        fs, cs, cf = fault['summary'], fault['clean_summary'], fault['clean_false_alarm']
+        lines += [
+            f'| {name} | fusion, no fault | {cs["fusion"]["pos_rms_cm"]:.2f} '
+            f'| {cs["fusion"]["phi_rms_deg"]:.2f} | {cs["fusion"]["pos_max_cm"]:.2f} '
+            f'| {100 * cf:.1f}% (false alarms) | — | — | — |',
+            f'| {name} | paper, fault | {fs["paper"]["pos_rms_cm"]:.2f} '
+            f'| {fs["paper"]["phi_rms_deg"]:.2f} | {fs["paper"]["pos_max_cm"]:.2f} '
+            '| — | — | — | — |']
+        for m, label in (('fusion_noexcl', 'fusion without exclusion'),
+                         ('fusion', 'fusion with exclusion')):
+            f, r = fault[m], fs[m]
+            lines.append(
+                f'| {name} | {label}, fault | {r["pos_rms_cm"]:.2f} | {r["phi_rms_deg"]:.2f} '
+                f'| {r["pos_max_cm"]:.2f} | {100 * f["detected"]:.1f}% '
+                f'| {100 * f["correct"]:.1f}% | {100 * f["accepted"]:.1f}% '
+                f'| {_f(f["accepted_pos_rms_cm"])} / {_f(f["accepted_pos_max_cm"])} |')
+    lines += [
         '', '## Cramer-Rao bound over the workspace (phi = 0)', '',
         f'Fused position std {np.nanmin(maps["fused_pos_cm"]):.2f}-'
         f'{np.nanmax(maps["fused_pos_cm"]):.2f} cm, orientation std '
