@@ -497,7 +497,9 @@ def solve_lengths(geometry, lengths, *, length_stddev, initial_guess=None):
                 has = np.isfinite(guess[r]).all(axis=1)
                 score[has] = _guess_distance(modes[has], guess[r][has])
             pose[r], ok[r] = _pick(modes, score)
-        more = n_present > 3
+        # Noise can leave three lengths with no exact assembly mode (circles that
+        # no longer meet): fall back to the least-squares pose of those three.
+        more = (n_present > 3) | (three & ~ok)
         if more.any():
             r = np.flatnonzero(more)
             pose[r], ok[r] = _solve_redundant(geometry, rho[r], present[r], sigma,

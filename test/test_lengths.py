@@ -354,10 +354,8 @@ def test_missing_patterns_in_one_batch():
         sub, ok_sub = solve_lengths(g.subset(cols), rho[i, cols], length_stddev=sigma[cols],
                                     initial_guess=guess[i])
         assert ok_sub == ok[i]
-        if cols.size == 3:   # noisy triples may have no exact mode at all
-            assert ok[i] == (assembly_modes(g, rho[i], cables=cols)[1] > 0)
-        if not ok[i]:
-            continue
+        # noisy triples may have no exact mode: then the least-squares pose, still ok
+        assert ok[i]
         assert pose_distance(pose[i], sub) < 1e-10
         if cols.size == 3:   # exact: reproduces the three lengths
             rho_hat, _ = g.inverse_kinematics(pose[i])
@@ -394,10 +392,13 @@ def test_weight_scaling_changes_nothing():
 
 
 def test_similar_four_cable_robot_has_twins_and_guess_picks_one():
-    # four_cable_robot.yaml: platform similar to the base, so (x, y, phi) and a
-    # twin (x', y', -phi) have identical lengths; only a guess can tell them apart.
+    # A platform similar to the base rectangle (the 4-cable example before its
+    # platform became a trapezoid): (x, y, phi) and a twin (x', y', -phi) have
+    # identical lengths; only a guess can tell them apart.
     rng = np.random.default_rng(13)
-    g = Geometry.from_yaml(CONFIG / 'four_cable_robot.yaml')
+    g = Geometry(anchors=[[0.0, 0.0], [3.0, 0.0], [3.0, 2.0], [0.0, 2.0]],
+                 attachments=[[-0.15, -0.1], [0.15, -0.1], [0.15, 0.1], [-0.15, 0.1]],
+                 length_stddev=0.005, workspace=((0.6, 2.4), (0.5, 1.5)))
     X = random_poses(rng, 20, workspace=g.workspace, phi_max=0.5)
     X[:, 2] = np.sign(X[:, 2]) * np.maximum(np.abs(X[:, 2]), 0.1)
     rho, _ = g.inverse_kinematics(X)
