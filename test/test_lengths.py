@@ -357,8 +357,8 @@ def test_missing_patterns_in_one_batch():
         # noisy triples may have no exact mode: then the least-squares pose, still ok
         assert ok[i]
         assert pose_distance(pose[i], sub) < 1e-10
-        if cols.size == 3:   # exact: reproduces the three lengths
-            rho_hat, _ = g.inverse_kinematics(pose[i])
+        if cols.size == 3 and assembly_modes(g, rho[i], cables=cols)[1] > 0:
+            rho_hat, _ = g.inverse_kinematics(pose[i])   # exact: reproduces the lengths
             np.testing.assert_allclose(rho_hat[cols], rho[i, cols], rtol=0, atol=1e-9)
         else:
             assert pose_distance(pose[i], weighted_lsq(g, rho[i], sigma, X[i])) < 1e-8
