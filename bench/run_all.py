@@ -1,0 +1,72 @@
+#!/usr/bin/env python3
+"""
+Run every benchmark and combine the reports into docs/benchmarks.md (``make bench``).
+
+Runs ``bench/bench_solvers.py --out docs/bench_solvers.md`` and, when it exists,
+``bench/bench_node.py --out docs/bench_node.md``, each as a subprocess with this
+interpreter, then writes ``docs/benchmarks.md`` with both reports and the
+commands.  Usage: ``python bench/run_all.py [--quick] [--docs docs]``.
+"""
+
+import argparse
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def run(script, out, extra):
+    """Run one benchmark script; return (command string, return code, seconds)."""
+    cmd = [sys.executable, str(ROOT / 'bench' / script), '--out', str(out)] + extra
+    shown = ' '.join(['python', f'bench/{script}', '--out', str(out.relative_to(ROOT))
+                      if out.is_relative_to(ROOT) else str(out)] + extra)
+    print(f'$ {shown}', flush=True)
+    t0 = time.perf_counter()
+    rc = subprocess.call(cmd, cwd=ROOT)
+    return shown, rc, time.perf_counter() - t0
+
+
+def main(argv=None):
+    """Command line entry point."""
+    ap = argparse.ArgumentParser(description=__doc__.strip().split('\n')[0])
+    ap.add_argument('--quick', action='store_true', help='pass --quick to the benchmarks')
+    ap.add_argument('--docs', default=str(ROOT / 'docs'), help='output folder')
+    args = ap.parse_args(argv)
+    docs = Path(args.docs).resolve()
+    docs.mkdir(parents=True, exist_ok=True)
+    extra = ['--quick'] if args.quick else []
+    sections, failed = [], []
+    for script, name, title in (('bench_solvers.py', 'bench_solvers.md', 'Solvers'),
+                                ('bench_node.py', 'bench_node.md', 'Node')):
+        if not (ROOT / 'bench' / script).is_file():
+            sections.append((title, None, f'`bench/{script}` is not in the repository yet.'))
+            continue
+        out = docs / name
+        shown, rc, dt = run(script, out, extra)
+        if rc != 0:
+            failed.append(script)
+            body = f'`{shown}` failed (exit code {rc}) after {dt:.0f} s.'
+        else:
+            body = out.read_text() if out.is_file() else f'`{shown}` wrote no report.'
+        sections.append((title, shown, body))
+    lines = ['# Benchmarks', '',
+             'Regenerate with `make bench` (= `python bench/run_all.py'
+             + (' --quick' if args.quick else '') + '`), which runs:', '']
+    lines += [f'- `{shown}`' for _, shown, _ in sections if shown]
+    for title, shown, body in sections:
+        text = body.strip()
+        if text.startswith('# '):                          # demote the report's headings
+            text = '\n'.join(('#' + ln) if ln.startswith('#') else ln
+                             for ln in text.splitlines())
+        else:
+            text = f'## {title}\n\n{text}'
+        lines += ['', text]
+    (docs / 'benchmarks.md').write_text('\n'.join(lines) + '\n')
+    print(f'wrote {docs / "benchmarks.md"}')
+    return 1 if failed else 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
