@@ -394,6 +394,18 @@ def _plt():
     return plt
 
 
+def _save(fig, path, dpi):
+    """Save a figure as PNG, quantised to a 128-colour palette to keep files small."""
+    fig.savefig(path, dpi=dpi)
+    try:
+        from PIL import Image
+        with Image.open(path) as im:
+            small = im.convert('RGB').quantize(colors=128, method=Image.Quantize.MEDIANCUT)
+        small.save(path, optimize=True)
+    except Exception:  # noqa: BLE001 - Pillow missing or old: keep the full-colour PNG
+        pass
+
+
 def _robot(ax, geometry):
     b = geometry.anchors
     ax.plot(b[:, 0], b[:, 1], 'ks', ms=5)
@@ -406,7 +418,7 @@ _COLOURS = {'lengths': 'tab:blue', 'angles': 'tab:orange', 'paper': 'tab:green',
             'fusion': 'tab:red', 'fusion_noexcl': 'tab:purple'}
 
 
-def figure_positions(study, geometry, path, zoom=4.0):
+def figure_positions(study, geometry, path, zoom=3.0):
     """
     Fig. 4 equivalent: estimated positions per method around the true ones.
 
@@ -435,7 +447,7 @@ def figure_positions(study, geometry, path, zoom=4.0):
     fig.suptitle(f'Estimated positions, 150 samples/position, phi = 0, '
                  f'1.5 cm / 1.15 deg; errors x{zoom:g}', fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    _save(fig, path, 90)
     plt.close(fig)
 
 
@@ -475,7 +487,7 @@ def figure_orientation_spread(study, geometry, path, radius=None):
     fig.suptitle('Orientation estimates: sector from min to max over 150 samples, '
                  'true phi = 0 (up)', fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    _save(fig, path, 90)
     plt.close(fig)
 
 
@@ -527,7 +539,7 @@ def figure_crlb(maps, geometry, path):
     fig.suptitle('Cramer-Rao bound over the workspace, phi = 0, 1.5 cm / 1.15 deg',
                  fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=80)
+    _save(fig, path, 80)
     plt.close(fig)
 
 
@@ -554,7 +566,7 @@ def figure_efficiency(study, nx, ny, path):
     fig.suptitle(f'Fusion efficiency per position, {study["samples"]} samples, phi = 0 '
                  '(1.0 = the bound; Monte-Carlo spread ~ +-6%)', fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    _save(fig, path, 90)
     plt.close(fig)
 
 
@@ -581,11 +593,11 @@ def figure_sweep(sweep, path):
         ax.legend(fontsize=8)
     fig.suptitle("Orientation sweep: 'paper' (tan(phi/2), pull to 0) vs 'fusion'", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    _save(fig, path, 90)
     plt.close(fig)
 
 
-def figure_fault(fault, geometry, path, zoom=4.0):
+def figure_fault(fault, geometry, path, zoom=3.0):
     """Fault study: estimates with one 10 deg angle outlier, without / with exclusion."""
     plt = _plt()
     study = fault['study']
@@ -612,13 +624,16 @@ def figure_fault(fault, geometry, path, zoom=4.0):
     fig.suptitle(f'Fault study: one cable angle off by {fault["fault_deg"]:g} deg per sample; '
                  f'errors x{zoom:g}', fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    _save(fig, path, 90)
     plt.close(fig)
 
 
 # --------------------------------------------------------------------- reporting
 def _f(v, fmt='{:.2f}'):
     return '—' if v is None or not np.isfinite(v) else fmt.format(v)
+
+
+_LABEL = {'fusion_noexcl': 'fusion, `fault_exclusion=False`'}
 
 
 def table_markdown(summary, *, kind):
@@ -628,12 +643,13 @@ def table_markdown(summary, *, kind):
     lines = [f'| method | avg RMS [{unit}] | median RMS [{unit}] | max [{unit}] | '
              f'RMS / CRLB | valid | paper avg RMS | paper max |',
              '|---|---|---|---|---|---|---|---|']
-    for m in ('lengths', 'angles', 'paper', 'fusion', 'crlb'):
+    for m in ('lengths', 'angles', 'paper', 'fusion', 'fusion_noexcl', 'crlb'):
         r = summary.get(m)
         if r is None:
             continue
         p = paper.get(m, (None, None))
-        lines.append(f'| {m} | {_f(r[f"{kind}_rms_{unit}"])} | {_f(r[f"{kind}_median_{unit}"])} '
+        lines.append(f'| {_LABEL.get(m, m)} | {_f(r[f"{kind}_rms_{unit}"])} '
+                     f'| {_f(r[f"{kind}_median_{unit}"])} '
                      f'| {_f(r[f"{kind}_max_{unit}"])} | {_f(r[f"{kind}_eff"], "{:.3f}")} '
                      f'| {100 * r["valid"]:.1f}% | {_f(p[0])} | {_f(p[1])} |')
     return '\n'.join(lines)
@@ -643,12 +659,12 @@ def consistency_markdown(summary):
     """Markdown table of NEES mean / median and 95 % coverage per method."""
     lines = ['| method | NEES mean (3) | NEES median (2.37) | 95% coverage |',
              '|---|---|---|---|']
-    for m in ('lengths', 'angles', 'paper', 'fusion'):
+    for m in ('lengths', 'angles', 'paper', 'fusion', 'fusion_noexcl'):
         r = summary.get(m)
         if r is None:
             continue
         cov = None if r['coverage95'] is None else 100 * r['coverage95']
-        lines.append(f'| {m} | {_f(r["nees_mean"])} | {_f(r["nees_median"])} '
+        lines.append(f'| {_LABEL.get(m, m)} | {_f(r["nees_mean"])} | {_f(r["nees_median"])} '
                      f'| {_f(cov, "{:.1f}%")} |')
     return '\n'.join(lines)
 
@@ -713,7 +729,8 @@ def main(argv=None):
     figs.mkdir(parents=True, exist_ok=True)
     positions = grid_positions(g, nx=cfg['nx'], ny=cfg['ny'])
     study = run_study(g, positions=positions, orientations_deg=(0.0,) + cfg['orientations'],
-                      samples=cfg['samples'], seed=args.seed)
+                      samples=cfg['samples'], seed=args.seed,
+                      methods=METHODS + ('fusion_noexcl',))
     zero = np.abs(study['orientation_deg']) < 1e-9
     s0 = summarise(study, zero)
     s_other = summarise(study, ~zero)
@@ -806,7 +823,10 @@ def _report(g, args, cfg, study, s0, s_other, per_orientation, red0, red0_paper,
         'definition); max over all samples; invalid samples (no solution) are left out '
         'of the RMS and counted under *valid*.  `crlb` is the Cramer-Rao bound '
         '(`sqrt(trace)` of the position block, the RMS an efficient estimator would '
-        'reach).  The paper\'s fusion row is its Sect. 5.2 method, our `paper`.', '',
+        'reach).  The paper\'s fusion row is its Sect. 5.2 method, our `paper`.  '
+        '`fusion` is the default (chi-square test with single-fault exclusion at a '
+        'false-alarm rate of 1e-3); the extra row is the same maximum-likelihood '
+        'estimator without the exclusion step.', '',
         '## Table 1 equivalent: position error, phi = 0', '', table_markdown(s0, kind='pos'),
         '', '## Table 2 equivalent: orientation error, phi = 0', '',
         table_markdown(s0, kind='phi'), '',
