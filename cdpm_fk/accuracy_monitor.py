@@ -303,9 +303,12 @@ def format_summary(summary):
                      f'p50 {_f(1e3 * fused["latency_p50_s"], ".2f")} ms, '
                      f'p95 {_f(1e3 * fused["latency_p95_s"], ".2f")} ms, '
                      f'max {_f(1e3 * fused["latency_max_s"], ".2f")} ms')
-    lines.append(f'bound = Cramer-Rao at the true poses with the same measurements; '
-                 f'NEES expected 3.00, in 95% expected 95.0 %; '
-                 f'{summary.get("unmatched_poses", 0)} pose(s) without ground truth')
+    if 'truth_received' in summary:
+        lines.append(f'{fused.get("n", 0)} fused poses matched of '
+                     f'{summary["truth_received"]} ground-truth samples; '
+                     f'{summary.get("unmatched_poses", 0)} pose(s) without ground truth')
+    lines.append('bound = Cramer-Rao bound at the true poses for the measurements used; '
+                 'NEES expected 3.00, in 95% expected 95.0 %')
     return '\n'.join(lines)
 
 
@@ -318,9 +321,21 @@ try:  # the pure parts above stay importable without rclpy
     from rclpy.executors import ExternalShutdownException
     from rclpy.node import Node
     from rcl_interfaces.msg import ParameterDescriptor
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
-    from .qos import DIAGNOSTICS_QOS, POSE_QOS, SENSOR_IN_QOS, SENSOR_OUT_QOS
+    from .qos import DIAGNOSTICS_QOS
+
+    #: ground_truth and pose in: reliable like their publishers, but a deep history
+    #: (0.5 s at 200 Hz) so a busy monitor does not drop samples and skew the figures.
+    MONITOR_RELIABLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                                      reliability=ReliabilityPolicy.RELIABLE,
+                                      durability=DurabilityPolicy.VOLATILE)
+    #: cable_lengths / cable_angles in (baselines): best effort as DESIGN.md's sensor
+    #: inputs, deep for the same reason.
+    MONITOR_SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                                    reliability=ReliabilityPolicy.BEST_EFFORT,
+                                    durability=DurabilityPolicy.VOLATILE)
 except ImportError:  # pragma: no cover - rclpy missing: only the pure parts work
     Node = object
 
@@ -404,13 +419,17 @@ class AccuracyMonitor(Node):
         self._rows_base = []        # (lengths, theta, true_pose)
         self._t_start_ns = self.get_clock().now().nanoseconds
         self._matched_since = 0
-        self.create_subscription(PoseWithCovarianceStamped, pose_topic, self._on_pose, POSE_QOS)
-        self.create_subscription(PoseStamped, truth_topic, self._on_truth, SENSOR_OUT_QOS)
+        self._first_truth_ns = None
+        self.truth_received = 0
+        self.create_subscription(PoseWithCovarianceStamped, pose_topic, self._on_pose,
+                                 MONITOR_RELIABLE_QOS)
+        self.create_subscription(PoseStamped, truth_topic, self._on_truth,
+                                 MONITOR_RELIABLE_QOS)
         if methods:
             self.create_subscription(JointState, lengths_topic,
-                                     lambda m: self._on_joints('lengths', m), SENSOR_IN_QOS)
+                                     lambda m: self._on_joints('lengths', m), MONITOR_SENSOR_QOS)
             self.create_subscription(JointState, angles_topic,
-                                     lambda m: self._on_joints('angles', m), SENSOR_IN_QOS)
+                                     lambda m: self._on_joints('angles', m), MONITOR_SENSOR_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         diag_period = self._positive(p['diagnostics_period_s'], 'diagnostics_period_s')
         self.create_timer(diag_period, self._on_diagnostics)
@@ -440,6 +459,9 @@ class AccuracyMonitor(Node):
     # ------------------------------------------------------------- callbacks
     def _on_truth(self, msg):
         t = _stamp_ns(msg.header.stamp)
+        self.truth_received += 1
+        if self._first_truth_ns is None:
+            self._first_truth_ns = self.get_clock().now().nanoseconds
         pose = (msg.pose.position.x, msg.pose.position.y, _yaw(msg.pose.orientation))
         pair = self._fused.add_b(t, pose)
         if pair is not None:
@@ -520,17 +542,23 @@ class AccuracyMonitor(Node):
     def summary(self):
         """Summary dict of everything so far (see :func:`format_summary`)."""
         return {
-            'duration_s': (self.get_clock().now().nanoseconds - self._t_start_ns) * 1e-9,
+            'duration_s': self._elapsed_s(),
             'geometry_file': str(self.geometry.source),
+            'truth_received': self.truth_received,
             'fused': self.stats['fused'].summary(),
             'baselines': {m: self.stats[m].summary() for m in self.methods},
             'unmatched_poses': self._fused.dropped['a'] + self._fused.pending('a'),
         }
 
+    def _elapsed_s(self):
+        """Time since the first ground truth arrived [s] (0 before)."""
+        if self._first_truth_ns is None:
+            return 0.0
+        return (self.get_clock().now().nanoseconds - self._first_truth_ns) * 1e-9
+
     def _on_print(self):
         self.flush()
-        elapsed = (self.get_clock().now().nanoseconds - self._t_start_ns) * 1e-9
-        print(format_live(elapsed, self.summary()), flush=True)
+        print(format_live(self._elapsed_s(), self.summary()), flush=True)
 
     def _on_diagnostics(self):
         self.flush()
@@ -577,6 +605,8 @@ def main(args=None):
     node = None
     try:
         node = AccuracyMonitor()
+        # SingleThreadedExecutor: rclpy 7.1.6's EventsExecutor keeps a core busy even
+        # when idle and does not stop on SIGINT (measured; see docs/simulation.md)
         rclpy.spin(node)
     except (ValueError, ParameterException) as e:
         print(f'{NODE_NAME}: error: {e}', file=sys.stderr)

@@ -245,6 +245,8 @@ def main(args=None):
     node = None
     try:
         node = SimSensorNode()
+        # SingleThreadedExecutor: rclpy 7.1.6's EventsExecutor keeps a core busy even
+        # when idle and does not stop on SIGINT (measured; see docs/simulation.md)
         rclpy.spin(node)
     except (ValueError, ParameterException) as e:
         print(f'{NODE_NAME}: error: {e}', file=sys.stderr)
