@@ -96,6 +96,7 @@ class Child:
             stderr=self._log, text=True, start_new_session=True,
             preexec_fn=_die_with_parent if sys.platform.startswith('linux') else None)
         self.lines = queue.Queue()
+        self.killed = False
         if pipe_stdout:
             threading.Thread(target=self._read, daemon=True).start()
 
@@ -120,6 +121,7 @@ class Child:
                 self.popen.send_signal(signal.SIGINT)
                 self.popen.wait(timeout=timeout_s)
             except subprocess.TimeoutExpired:
+                self.killed = True
                 self.popen.kill()
                 self.popen.wait(timeout=timeout_s)
         self._log.close()
@@ -300,8 +302,9 @@ def run_demo(*, duration_s, geometry_file, rate_hz=200.0, seed=1, trajectory='li
             codes = _stop_all(children)
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
-        failed = [f'{c.name} (exit code {codes[c.name]})' for c in children
-                  if codes[c.name] not in (0, -signal.SIGINT, 130)]
+        failed = [f'{c.name} did not stop within {STOP_TIMEOUT_S:g} s of SIGINT (killed)'
+                  if c.killed else f'{c.name} exited with code {codes[c.name]}'
+                  for c in children if c.killed or codes[c.name] not in (0, -signal.SIGINT, 130)]
         if summary_file.is_file():
             summary = json.loads(summary_file.read_text())
         if summary is None:
