@@ -93,7 +93,7 @@ class ParsedJoints:
 
     @property
     def combined(self) -> bool:
-        """True when the message holds both kinds of joint (no pairing needed)."""
+        """Tell whether the message holds both kinds of joint (no pairing needed)."""
         return self.lengths is not None and self.arm_angles is not None
 
 
@@ -244,9 +244,11 @@ def fill_pose_msg(msg, *, stamp_ns, frame_id, pose, covariance, fixed_variance):
     Parameters
     ----------
     msg : PoseWithCovarianceStamped
+        Message to fill (reused between calls).
     stamp_ns : int [ns]
         Measurement time.
     frame_id : str
+        Frame of the pose (the robot base frame).
     pose : array_like, shape (3,) [m, m, rad]
         ``(x, y, phi)`` of the platform in ``frame_id``.
     covariance : array_like, shape (3, 3)
@@ -271,9 +273,15 @@ def fill_odometry_msg(msg, *, stamp_ns, frame_id, child_frame_id, pose, velocity
     Parameters
     ----------
     msg : nav_msgs.msg.Odometry
+        Message to fill (reused between calls).
     stamp_ns : int [ns]
-    frame_id, child_frame_id : str
+        Measurement time.
+    frame_id : str
+        Base frame (of the pose).
+    child_frame_id : str
+        Platform frame (of the twist).
     pose : array_like, shape (3,) [m, m, rad], base frame
+        ``(x, y, phi)``.
     velocity : array_like, shape (3,) [m/s, m/s, rad/s], base frame
         ``(vx, vy, omega)``.
     covariance : array_like, shape (6, 6)

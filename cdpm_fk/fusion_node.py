@@ -33,7 +33,7 @@ from .pairing import ApproximatePairer
 from .qos import DIAGNOSTICS_QOS, POSE_QOS, sensor_in_qos
 from .tracking import ConstantVelocityTracker
 
-__all__ = ['FusionNode', 'make_executor', 'main']
+__all__ = ['FusionNode', 'make_executor', 'spin', 'main']
 
 _KIND_NAMES = ('cable_lengths', 'cable_angles')
 _NS = 1_000_000_000
@@ -51,6 +51,18 @@ def make_executor(context=None):
     except ImportError:      # pragma: no cover - older rclpy
         return SingleThreadedExecutor(context=context)
     return EventsExecutor(context=context)
+
+
+def spin(executor, context=None, *, period_s=0.1):
+    """Spin ``executor`` until ``context`` (default: rclpy's) shuts down.
+
+    A loop of ``spin_once`` rather than ``executor.spin()``: with the rclpy 7.1.6
+    wheels, ``EventsExecutor.spin()`` busy-loops without firing timers and
+    ignores SIGINT, while ``spin_once(timeout_sec=...)`` works.
+    """
+    ctx = context if context is not None else rclpy.get_default_context()
+    while ctx.ok():
+        executor.spin_once(timeout_sec=period_s)
 
 
 class _Counters:
@@ -178,6 +190,8 @@ class FusionNode(Node):
         t0 = time.monotonic()
         self._started_s = t0
         self._last_valid_rx_s = [None, None]      # per kind: steady time of last valid data
+        self._first_rx_s = None                   # steady time of the first valid data
+        self._last_excluded = []                  # names of the last excluded measurements
         self._last_pose = None
         self._last_pose_ns = None
         self._last_est = None                     # (status, chi2, dof, excluded names)
@@ -213,8 +227,9 @@ class FusionNode(Node):
 
     def _stale(self, kind, now_s):
         last = self._last_valid_rx_s[kind]
-        if last is None:
-            return now_s - self._started_s > self._stale_s
+        if last is None:    # never seen: stale once the other kind has run alone too long
+            first = self._first_rx_s
+            return first is None or now_s - first > self._stale_s
         return now_s - last > self._stale_s
 
     # ------------------------------------------------------------------ input
@@ -254,6 +269,8 @@ class FusionNode(Node):
             return self._reject(topic, parsed.reject)
         self._last_stamp_ns[topic] = stamp_ns
         c.accepted[topic] += 1
+        if self._first_rx_s is None:
+            self._first_rx_s = now_s
         lengths, arms = parsed.lengths, parsed.arm_angles
         if lengths is not None:
             self._last_valid_rx_s[LENGTHS] = now_s
@@ -359,6 +376,7 @@ class FusionNode(Node):
             for i in np.flatnonzero(ea) if ea is not None else ():
                 c.excluded_angles[i] += 1
                 excluded.append(f'{names[i]} angle')
+            self._last_excluded = excluded
             self._warn('excluded', f'excluded as a gross fault: {", ".join(excluded)}')
         elif status == 'inconsistent':
             c.inconsistent += 1
@@ -420,7 +438,7 @@ class FusionNode(Node):
         if d_invalid and published:
             raise_to(DiagnosticStatus.WARN, f'{d_invalid} estimates unobservable')
         if d_excl:
-            names = self._last_est[3] if self._last_est else []
+            names = self._last_excluded
             raise_to(DiagnosticStatus.WARN, f'gross fault excluded in {d_excl} estimates '
                                             f'(last: {", ".join(names)})')
         if d_incons:
@@ -469,7 +487,7 @@ class FusionNode(Node):
             ('dof', str(last[2])),
             ('excluded_estimates', str(c.excluded)),
             ('inconsistent_estimates', str(c.inconsistent)),
-            ('excluded_last', ', '.join(last[3]) or 'none'),
+            ('excluded_last', ', '.join(self._last_excluded) or 'none'),
         ]
         for i, name in enumerate(self.geometry.names):
             values.append((f'excluded_lengths.{name}', str(c.excluded_lengths[i])))
@@ -495,7 +513,7 @@ class FusionNode(Node):
 
 
 def _finite_spd(pose, cov):
-    """True if ``pose`` (3,) is finite and ``cov`` (3, 3) is finite, symmetric and PD."""
+    """Check that ``pose`` (3,) is finite and ``cov`` (3, 3) finite, symmetric and PD."""
     if not (np.all(np.isfinite(pose)) and np.all(np.isfinite(cov))):
         return False
     if abs(cov[0, 1] - cov[1, 0]) > 1e-9 * (abs(cov[0, 0]) + abs(cov[1, 1])) + 1e-300:
@@ -520,7 +538,7 @@ def main(args=None):
         node = FusionNode()
         executor = make_executor()
         executor.add_node(node)
-        executor.spin()
+        spin(executor)
     except ParameterError as e:
         print(f'fusion_node: error: {e}', file=sys.stderr)
         rc = 1

@@ -78,7 +78,7 @@ class ApproximatePairer:
         self._newest = [None, None]
 
     def queued(self, stream) -> int:
-        """Number of items of ``stream`` waiting for a partner."""
+        """Count the items of ``stream`` waiting for a partner."""
         return len(self._queues[stream])
 
     def add(self, stream, stamp_ns, item):

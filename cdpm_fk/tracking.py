@@ -1,11 +1,11 @@
-"""Optional temporal filter: constant-velocity Kalman filter over (x, y, phi).
+r"""Optional temporal filter: constant-velocity Kalman filter over (x, y, phi).
 
 Pure numpy/filterpy core (no rclpy).  State and model:
 
 .. math::
-    s = (x, y, \\phi, v_x, v_y, \\omega), \\qquad
-    s_{k+1} = F(\\Delta t) s_k + w_k, \\qquad
-    F = \\begin{bmatrix} I_3 & \\Delta t I_3 \\\\ 0 & I_3 \\end{bmatrix},
+    s = (x, y, \phi, v_x, v_y, \omega), \qquad
+    s_{k+1} = F(\Delta t) s_k + w_k, \qquad
+    F = \begin{bmatrix} I_3 & \Delta t I_3 \\ 0 & I_3 \end{bmatrix},
 
 with white-noise acceleration of power spectral density ``q_j`` per axis, so
 per axis ``Q_j = q_j [[dt^3/3, dt^2/2], [dt^2/2, dt]]``.  The measurement is
@@ -109,7 +109,7 @@ class ConstantVelocityTracker:
 
     @property
     def initialized(self) -> bool:
-        """True once a measurement has been taken in."""
+        """Tell whether a measurement has been taken in since the last (re)start."""
         return self._t_s is not None
 
     def reset(self):
@@ -137,6 +137,7 @@ class ConstantVelocityTracker:
         t_s : float [s]
             Measurement time.
         pose : array_like, shape (3,) [m, m, rad]
+            Pose estimate ``(x, y, phi)`` (the measurement ``z``).
         covariance : array_like, shape (3, 3)
             Covariance of ``pose`` (the measurement noise ``R``).
 
@@ -180,15 +181,15 @@ class ConstantVelocityTracker:
 
     @property
     def pose(self):
-        """Filtered pose ``(x, y, phi)``, shape (3,) [m, m, rad]."""
+        """Return the filtered pose ``(x, y, phi)``, shape (3,) [m, m, rad]."""
         return self.kf.x[:3, 0].copy()
 
     @property
     def velocity(self):
-        """Filtered velocity ``(vx, vy, omega)``, shape (3,) [m/s, m/s, rad/s], base frame."""
+        """Return the filtered velocity ``(vx, vy, omega)`` [m/s, m/s, rad/s], base frame."""
         return self.kf.x[3:, 0].copy()
 
     @property
     def covariance(self):
-        """Covariance of the state ``(x, y, phi, vx, vy, omega)``, shape (6, 6)."""
+        """Return the covariance of the state ``(x, y, phi, vx, vy, omega)``, shape (6, 6)."""
         return self.kf.P.copy()
