@@ -53,7 +53,8 @@ METHODS = ('lengths', 'angles', 'three_components', 'paper', 'fusion')
 #: (covariance inflated by chi2/dof); ``unobservable``: no pose (NaN).
 STATUSES = ('ok', 'excluded', 'inconsistent', 'unobservable')
 
-_STEP_TOL = 1e-6          # GN stops when dx^T I dx < tol: the step is < 0.1 % of a sigma
+_REL_TOL, _ABS_TOL = 1e-10, 1e-20   # stop when dx^T H dx <= rel * chi2 + abs: the
+#                                     applied last step leaves ~1e-10 sigma (Newton)
 _MAX_ITER = 12
 _CHUNK_ROWS = 4096        # batch rows per vectorised pass
 _MIRROR_MARGIN = 25.0     # refine the mirror candidate too when it is this close
@@ -212,19 +213,46 @@ class _Fit:
     __slots__ = ('x', 'r', 'J', 'A', 'chol', 'pd', 'chi2', 'm')
 
 
-def _evaluate(geometry, x, L, T, wl, wa):
+def _evaluate(geometry, x, L, T, wl, wa, *, curvature=False):
     """Whitened residuals ``r = W^1/2 (z - h(x))`` and Jacobian at poses x (N, 3).
 
-    ``wl``, ``wa`` (N, n) are ``1/sigma`` where used and 0 elsewhere.
+    ``wl``, ``wa`` (N, n) are ``1/sigma`` where used and 0 elsewhere.  With
+    ``curvature`` also the second-order term of the cost Hessian,
+    ``S = sum_k r_k w_k d^2 h_k / dx^2`` (N, 3, 3), from
+
+    .. math::
+        \\nabla^2 \\rho_i = \\rho_i j_\\theta j_\\theta^T - (u_i \\cdot q_i) e_\\phi e_\\phi^T,
+        \\quad
+        \\nabla^2 \\theta_i = -(j_\\theta j_\\rho^T + j_\\rho j_\\theta^T) / \\rho_i
+        - (u_{\\perp i} \\cdot q_i / \\rho_i) e_\\phi e_\\phi^T
+
+    with ``q_i = Q p'_i``, ``j_rho``, ``j_theta`` the unwhitened Jacobian rows.
     """
     rho, theta, J_rho, J_theta = geometry.measurement_model(x)
-    r = np.concatenate([(L - rho) * wl, wrap_angle(T - theta) * wa], axis=-1)
+    rl = (L - rho) * wl
+    ra = wrap_angle(T - theta) * wa
+    r = np.concatenate([rl, ra], axis=-1)
     J = np.concatenate([J_rho * wl[..., None], J_theta * wa[..., None]], axis=-2)
-    return r, J
+    if not curvature:
+        return r, J
+    c, s = np.cos(x[..., 2:3]), np.sin(x[..., 2:3])
+    px, py = geometry.attachments[:, 0], geometry.attachments[:, 1]
+    qx, qy = c * px - s * py, s * px + c * py
+    ux, uy = J_rho[..., 0], J_rho[..., 1]
+    kl, ka = rl * wl, ra * wa                              # (z - h) / sigma^2
+    wt, wx = kl * rho, ka / rho
+    S = np.empty(x.shape[:-1] + (3, 3))
+    for i in range(3):
+        for j in range(i, 3):
+            tt = J_theta[..., i] * J_theta[..., j]
+            tr = J_theta[..., i] * J_rho[..., j] + J_rho[..., i] * J_theta[..., j]
+            S[..., i, j] = S[..., j, i] = (wt * tt - wx * tr).sum(-1)
+    S[..., 2, 2] -= (kl * (ux * qx + uy * qy) + wx * (ux * qy - uy * qx)).sum(-1)
+    return r, J, S
 
 
 def _normal_equations(r, J):
-    """``A = J^T J`` (N, 3, 3) and ``b = J^T r`` (N, 3), by explicit sums (fast)."""
+    """Compute ``A = J^T J`` (N, 3, 3) and ``b = J^T r`` (N, 3) by explicit sums."""
     J0, J1, J2 = J[..., 0], J[..., 1], J[..., 2]
     A = np.empty(r.shape[:-1] + (3, 3))
     A[..., 0, 0] = (J0 * J0).sum(-1)
@@ -238,11 +266,16 @@ def _normal_equations(r, J):
 
 
 def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER):
-    """Gauss-Newton on the raw measurement residuals from x0 (N, 3); batch, masked.
+    """Minimise the raw-residual chi-square from x0 (N, 3); batch, masked.
 
-    Rows stop (frozen, the last tiny step not applied, so that residuals and
-    information are those at the returned pose) once ``dx^T A dx < _STEP_TOL``;
-    later iterations only touch the rows still moving.
+    Newton steps on the full Hessian ``A - S`` (quadratic convergence: two or
+    three evaluations from the loop-closure start), Gauss-Newton steps on the
+    Fisher information ``A = J^T J`` where the full Hessian is not positive
+    definite, and step halving where the cost went up.  A row stops once its
+    step is negligible, ``dx^T (A - S) dx <= 1e-10 chi2 + 1e-20`` (invariant to a
+    common scaling of the standard deviations); that last step is applied and
+    residuals, Jacobian, information and chi-square are evaluated once more at
+    the returned pose.
     """
     N, n = L.shape
     x = np.array(x0, dtype=float)
@@ -252,23 +285,52 @@ def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER):
     fit.r, fit.J = np.zeros((N, 2 * n)), np.zeros((N, 2 * n, 3))
     fit.A, fit.chol = np.zeros((N, 3, 3)), np.full((6, N), np.nan)
     fit.pd = np.zeros(N, dtype=bool)
+    fit.chi2 = np.full(N, np.inf)
+    x_prev, dx_prev = x.copy(), np.zeros_like(x)
+    halvings = np.zeros(N, dtype=int)
     for _ in range(max_iter):
         if active.size == 0:
             break
-        r, J = _evaluate(geometry, x[active], L[active], T[active], wl[active], wa[active])
+        r, J, S = _evaluate(geometry, x[active], L[active], T[active], wl[active], wa[active],
+                            curvature=True)
+        chi2 = np.einsum('...m,...m->...', r, r)
+        # cost went up: halve the previous step and evaluate again
+        up = (chi2 > fit.chi2[active] * (1.0 + 1e-9) + 1e-20) & (halvings[active] < 30)
+        if np.any(up):
+            rows = active[up]
+            halvings[rows] += 1
+            x[rows] = x_prev[rows] + dx_prev[rows] * 0.5 ** halvings[rows][:, None]
+            x[rows, 2] = wrap_angle(x[rows, 2])
+            keep = ~up
+            active, r, J, S, chi2 = active[keep], r[keep], J[keep], S[keep], chi2[keep]
+            rest = rows
+        else:
+            rest = active[:0]
         A, b = _normal_equations(r, J)                     # J^T J, J^T r
         chol, pd = _chol3(A)
-        dx = _chol3_solve(chol, b)                         # (J^T J) dx = J^T r
-        step = np.einsum('...i,...i->...', dx, b)          # dx^T A dx
+        hess_chol, hess_pd = _chol3(A - S)                 # full Hessian of chi2 / 2
+        dx = np.where(hess_pd[:, None], _chol3_solve(hess_chol, b), _chol3_solve(chol, b))
+        step = np.einsum('...i,...i->...', dx, b)          # dx^T H dx
         fit.r[active], fit.J[active], fit.A[active] = r, J, A
         fit.chol[:, active], fit.pd[active] = chol, pd
-        move = pd & ~(step < _STEP_TOL)
-        rows = active[move]
-        x[rows] += dx[move]
+        fit.chi2[active] = chi2                            # compared after the next step
+        ok = pd & np.all(np.isfinite(dx), axis=-1)
+        rows = active[ok]
+        x_prev[rows], dx_prev[rows], halvings[rows] = x[rows], dx[ok], 0
+        x[rows] += dx[ok]
         x[rows, 2] = wrap_angle(x[rows, 2])
-        active = rows
+        done = step[ok] <= _REL_TOL * chi2[ok] + _ABS_TOL
+        active = np.concatenate([rows[~done], rest])
     fit.x = x
-    fit.chi2 = np.einsum('...m,...m->...', fit.r, fit.r)
+    # Information, residuals and chi-square at the returned pose itself, so that
+    # they do not depend on which iteration a row stopped at.
+    rows = np.flatnonzero(fit.pd)
+    if rows.size:
+        r, J = _evaluate(geometry, x[rows], L[rows], T[rows], wl[rows], wa[rows])
+        A, _ = _normal_equations(r, J)
+        chol, pd = _chol3(A)
+        fit.r[rows], fit.J[rows], fit.A[rows], fit.chol[:, rows], fit.pd[rows] = r, J, A, chol, pd
+        fit.chi2[rows] = np.einsum('...m,...m->...', r, r)
     fit.m = np.count_nonzero(np.any(fit.J != 0.0, axis=-1), axis=-1)
     return fit
 
@@ -304,14 +366,14 @@ def _loop_closure_init(geometry, L, T, ml, ma, sl, st, guess):
                                             w_along=w_along, w_perp=w_perp))
         v, two, margin = minimise_on_circle(sysm.H, sysm.g)
         cand = pose_from_v(sysm, v)                        # (N, 2, 3)
-        ok = sysm.ok & (sysm.rows >= 4)
+        ok = sysm.ok & (sysm.rows >= 3)                    # 3 rows: two exact solutions
         if _pass == 0 and np.any(angle_only):
             rho1 = geometry.inverse_kinematics(cand[:, 0])[0]
             rho_w = np.where(ml, L, np.where(ok[:, None] & np.isfinite(rho1), rho1, rho_w))
     # The loop closure is only a first-order model of the likelihood: where its
     # minimum beats the mirror orientation by less than _MIRROR_MARGIN (chi-square
     # units), refine both and let the likelihood decide.
-    return cand, two | (margin < _MIRROR_MARGIN), ok
+    return cand, two | (margin < _MIRROR_MARGIN) | (sysm.rows == 3), ok
 
 
 def _pick_nearest(cand, guess):
@@ -320,6 +382,19 @@ def _pick_nearest(cand, guess):
     dphi = wrap_angle(cand[..., 2] - guess[:, None, 2])
     cost = np.einsum('...i,...i->...', d, d) + (0.5 * dphi) ** 2   # 0.5 m per rad
     return np.argmin(np.where(np.isfinite(cost), cost, np.inf), axis=-1)
+
+
+def _preferred_mode(geometry, cand, T, ma):
+    """Index of the candidate (N, K, 3) to keep among exact solutions, without a guess.
+
+    Eq. (4b) only puts P_i on the line through b_i while theta_i is the direction
+    of a ray: prefer a solution with ``rho_i = u_i^T (P_i - b_i) > 0`` for every
+    measured angle (Eq. 4a), then the one with the smaller ``|phi|``.
+    """
+    d = geometry.platform_points(cand) - geometry.anchors  # (N, K, n, 2)
+    rho = np.cos(T)[:, None] * d[..., 0] + np.sin(T)[:, None] * d[..., 1]
+    behind = np.count_nonzero((rho <= 0.0) & ma[:, None], axis=-1)   # (N, K)
+    return np.argmin(behind * 10.0 + np.abs(wrap_angle(cand[..., 2])), axis=-1)
 
 
 def _fusion(geometry, L, T, ml, ma, sl, st, guess):
@@ -351,10 +426,12 @@ def _fusion(geometry, L, T, ml, ma, sl, st, guess):
         alt = _gauss_newton(geometry, xs, L[rows], T[rows], wl[rows], wa[rows])
         better = alt.pd & (~fit.pd[rows] | (alt.chi2 < fit.chi2[rows] - 1e-9
                                             * (1.0 + fit.chi2[rows])))
-        if guess is not None and alt_rows.size and rows is alt_rows:
+        if rows is alt_rows:      # equal fits (exactly determined): guess, else the rule
             tie = alt.pd & fit.pd[rows] & ~better & (
                 np.abs(alt.chi2 - fit.chi2[rows]) <= 1e-9 * (1.0 + fit.chi2[rows]))
-            pick = _pick_nearest(np.stack([fit.x[rows], alt.x], axis=1), guess[rows])
+            both = np.stack([fit.x[rows], alt.x], axis=1)
+            pick = (_pick_nearest(both, guess[rows]) if guess is not None
+                    else _preferred_mode(geometry, both, T[rows], ma[rows]))
             better |= tie & (pick == 1)
         _replace(fit, rows[better], alt, np.flatnonzero(better))
     return fit, wl, wa
@@ -419,18 +496,11 @@ def _angles_method(geometry, L, T, ml, ma, sl, st, guess):
                                         w_perp=ma.astype(float)))
     v, two, _ = minimise_on_circle(sysm.H, sysm.g)
     cand = pose_from_v(sysm, v)                            # (N, 2, 3)
-    # Three angles give two exact solutions (two equal minima).  Eq. (4b) only puts
-    # P_i on the line through b_i while theta_i is the direction of a ray, so prefer
-    # a solution with rho_i = u_i^T (P_i - b_i) > 0 (Eq. 4a) for every cable; then
-    # the one nearest the guess; without a guess the one with the smaller |phi|.
-    d = geometry.platform_points(cand) - geometry.anchors  # (N, 2, n, 2)
-    rho = np.cos(T)[:, None] * d[..., 0] + np.sin(T)[:, None] * d[..., 1]
-    behind = np.count_nonzero((rho <= 0.0) & ma[:, None], axis=-1)   # (N, 2)
-    if guess is None:
-        near = np.argsort(np.argsort(np.abs(wrap_angle(cand[..., 2])), axis=-1), axis=-1)
-    else:
-        near = (np.arange(2)[None, :] != _pick_nearest(cand, guess)[:, None]).astype(int)
-    pick = np.argmin(np.where(two[:, None], 2 * behind + near, np.array([0, 1])), axis=-1)
+    # Three angles give two exact solutions (two equal minima): the guess picks,
+    # else _preferred_mode.
+    pick = (_preferred_mode(geometry, cand, T, ma) if guess is None
+            else _pick_nearest(cand, guess))
+    pick = np.where(two, pick, 0)
     x = np.take_along_axis(cand, pick[:, None, None], axis=1)[:, 0]
     ok = sysm.ok & (sysm.rows >= 3)
     # covariance: f_i = u_perp(theta_i)^T (b_i - Q p'_i - t); df/dx = -u_perp^T [I, E Q p']
@@ -552,7 +622,8 @@ def _fast_single(geometry, lengths, angles, length_stddev, angle_stddev, false_a
           _per_cable_stddev(length_stddev, geometry.length_stddev, n, 'length_stddev'))
     st = (geometry.angle_stddev if angle_stddev is None else
           _per_cable_stddev(angle_stddev, geometry.angle_stddev, n, 'angle_stddev'))
-    out = fusion_single(geometry, L, T, sl.tolist(), st.tolist(), step_tol=_STEP_TOL,
+    out = fusion_single(geometry, L, T, sl.tolist(), st.tolist(), rel_tol=_REL_TOL,
+                        abs_tol=_ABS_TOL,
                         max_iter=_MAX_ITER, false_alarm_rate=false_alarm_rate,
                         mirror_margin=_MIRROR_MARGIN)
     if out is None:
@@ -606,6 +677,15 @@ def estimate(geometry, lengths=None, angles=None, *, length_stddev=None, angle_s
         Missing or non-finite measurement values never raise: unobservable
         rows come back with ``valid = False`` and NaN.
     """
+    # Missing rows carry NaN through the vectorised arithmetic by design (they are
+    # masked at the end): keep numpy's floating-point warnings out of callers' logs.
+    with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
+        return _estimate(geometry, lengths, angles, length_stddev, angle_stddev, method,
+                         initial_guess, fault_exclusion, false_alarm_rate)
+
+
+def _estimate(geometry, lengths, angles, length_stddev, angle_stddev, method, initial_guess,
+              fault_exclusion, false_alarm_rate):
     if method not in METHODS:
         raise ValueError(f'method: expected one of {METHODS}, got {method!r}')
     if not 0.0 < false_alarm_rate < 1.0:

@@ -27,6 +27,34 @@ def _wrap(a):
     return math.pi - (math.pi - a) % _TWO_PI
 
 
+def _chol3(a00, a01, a02, a11, a12, a22):
+    """Cholesky factor of a 3x3 SPD matrix, same pivot test as the vectorised path."""
+    if not a00 > 0.0:
+        return None
+    l11 = math.sqrt(a00)
+    l21, l31 = a01 / l11, a02 / l11
+    p22 = a11 - l21 * l21
+    if not p22 > 1e-10 * a11:
+        return None
+    l22 = math.sqrt(p22)
+    l32 = (a12 - l31 * l21) / l22
+    p33 = a22 - l31 * l31 - l32 * l32
+    if not p33 > 1e-10 * a22:
+        return None
+    return l11, l21, l31, l22, l32, math.sqrt(p33)
+
+
+def _solve3(chol, b0, b1, b2):
+    """Solve ``L L^T d = b`` (forward then back substitution)."""
+    l11, l21, l31, l22, l32, l33 = chol
+    y1 = b0 / l11
+    y2 = (b1 - l21 * y1) / l22
+    y3 = (b2 - l31 * y1 - l32 * y2) / l33
+    d3 = y3 / l33
+    d2 = (y2 - l32 * d3) / l22
+    return (y1 - l21 * d2 - l31 * d3) / l11, d2, d3
+
+
 def _constants(geometry):
     c = geometry.__dict__.get('_fast_constants')
     if c is None:
@@ -36,7 +64,119 @@ def _constants(geometry):
     return c
 
 
-def fusion_single(geometry, L, T, sl, st, *, step_tol, max_iter, false_alarm_rate,
+def _refine(x, y, phi, L, T, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_iter):
+    """Newton / Gauss-Newton on the raw residuals from one start (as ``_gauss_newton``).
+
+    Returns ``((x, y, phi), chi2, cholesky factor of the information)`` or None.
+    """
+    n = len(bx)
+    chi2_ref = math.inf
+    xp = yp = pp = dxp = dyp = dpp = 0.0
+    halvings = 0
+    for _ in range(max_iter):
+        c, s = math.cos(phi), math.sin(phi)
+        A00 = A01 = A02 = A11 = A12 = A22 = b0 = b1 = b2 = chi2 = 0.0
+        S00 = S01 = S02 = S11 = S12 = S22 = 0.0
+        for i in range(n):
+            qx = c * px[i] - s * py[i]
+            qy = s * px[i] + c * py[i]
+            dx = x + qx - bx[i]
+            dy = y + qy - by[i]
+            rho = math.hypot(dx, dy)
+            ux, uy = dx / rho, dy / rho
+            r0, r1, r2 = ux, uy, uy * qx - ux * qy          # j_rho
+            t0, t1, t2 = -uy / rho, ux / rho, (uy * qy + ux * qx) / rho   # j_theta
+            w = wl[i]
+            if w:
+                j0, j1, j2 = w * r0, w * r1, w * r2
+                res = (L[i] - rho) * w
+                A00 += j0 * j0
+                A01 += j0 * j1
+                A02 += j0 * j2
+                A11 += j1 * j1
+                A12 += j1 * j2
+                A22 += j2 * j2
+                b0 += j0 * res
+                b1 += j1 * res
+                b2 += j2 * res
+                chi2 += res * res
+                k = res * w * rho                            # d2 rho = rho jt jt^T - (u.q) e e^T
+                S00 += k * t0 * t0
+                S01 += k * t0 * t1
+                S02 += k * t0 * t2
+                S11 += k * t1 * t1
+                S12 += k * t1 * t2
+                S22 += k * t2 * t2 - res * w * (ux * qx + uy * qy)
+            w = wa[i]
+            if w:
+                j0, j1, j2 = w * t0, w * t1, w * t2
+                res = math.pi - (math.pi - T[i] + math.atan2(dy, dx)) % _TWO_PI  # wrap
+                res *= w
+                A00 += j0 * j0
+                A01 += j0 * j1
+                A02 += j0 * j2
+                A11 += j1 * j1
+                A12 += j1 * j2
+                A22 += j2 * j2
+                b0 += j0 * res
+                b1 += j1 * res
+                b2 += j2 * res
+                chi2 += res * res
+                k = res * w / rho                # d2 theta = -(jt jr^T + jr jt^T)/rho - ...
+                S00 -= k * 2.0 * t0 * r0
+                S01 -= k * (t0 * r1 + r0 * t1)
+                S02 -= k * (t0 * r2 + r0 * t2)
+                S11 -= k * 2.0 * t1 * r1
+                S12 -= k * (t1 * r2 + r1 * t2)
+                S22 -= k * 2.0 * t2 * r2 + k * (ux * qy - uy * qx)
+        if chi2 > chi2_ref * (1.0 + 1e-9) + 1e-20 and halvings < 30:
+            halvings += 1                        # cost went up: halve the previous step
+            f = 0.5 ** halvings
+            x, y, phi = xp + dxp * f, yp + dyp * f, _wrap(pp + dpp * f)
+            continue
+        fisher = _chol3(A00, A01, A02, A11, A12, A22)
+        if fisher is None:
+            return None
+        hess = _chol3(A00 - S00, A01 - S01, A02 - S02, A11 - S11, A12 - S12, A22 - S22)
+        d1, d2, d3 = _solve3(hess if hess is not None else fisher, b0, b1, b2)
+        step = d1 * b0 + d2 * b1 + d3 * b2
+        xp, yp, pp, dxp, dyp, dpp, halvings = x, y, phi, d1, d2, d3, 0
+        x, y, phi = x + d1, y + d2, _wrap(phi + d3)
+        if step <= rel_tol * chi2 + abs_tol:
+            break
+        chi2_ref = chi2
+    else:
+        return None                            # no convergence: let the reference decide
+    # information and chi-square at the returned pose (as the vectorised path)
+    c, s = math.cos(phi), math.sin(phi)
+    A00 = A01 = A02 = A11 = A12 = A22 = chi2 = 0.0
+    for i in range(n):
+        qx = c * px[i] - s * py[i]
+        qy = s * px[i] + c * py[i]
+        dx = x + qx - bx[i]
+        dy = y + qy - by[i]
+        rho = math.hypot(dx, dy)
+        ux, uy = dx / rho, dy / rho
+        for w, j0, j1, j2, res in (
+                (wl[i], ux, uy, uy * qx - ux * qy, L[i] - rho),
+                (wa[i], -uy / rho, ux / rho, (uy * qy + ux * qx) / rho,
+                 math.pi - (math.pi - T[i] + math.atan2(dy, dx)) % _TWO_PI)):
+            if w:
+                j0, j1, j2, res = w * j0, w * j1, w * j2, w * res
+                A00 += j0 * j0
+                A01 += j0 * j1
+                A02 += j0 * j2
+                A11 += j1 * j1
+                A12 += j1 * j2
+                A22 += j2 * j2
+                chi2 += res * res
+    fisher = _chol3(A00, A01, A02, A11, A12, A22)
+    if fisher is None:
+        return None
+    return (x, y, phi), chi2, fisher
+
+
+def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_alarm_rate,
                   mirror_margin, newton_iterations=60):
     """Fuse one set of lengths and angles (lists of floats, NaN = missing).
 
@@ -47,7 +187,7 @@ def fusion_single(geometry, L, T, sl, st, *, step_tol, max_iter, false_alarm_rat
         Lengths (> 0 or NaN) and cable angles (finite or NaN).
     sl, st : list of float, length n [m], [rad]
         Standard deviations.
-    step_tol, max_iter, false_alarm_rate, mirror_margin
+    rel_tol, abs_tol, max_iter, false_alarm_rate, mirror_margin
         As in the vectorised path.
 
     Returns
@@ -160,83 +300,27 @@ def fusion_single(geometry, L, T, sl, st, *, step_tol, max_iter, false_alarm_rat
     v2 = q2 / max(mu + delta, tiny)
     if 1.0 - v1 * v1 - v2 * v2 > 1e-12 or (abs(q1) <= 1e-10 * max(gn, tiny) and v2 * v2 < 1.0):
         return None                            # hard case: two equal minima
-    if 4.0 * abs(q1 * v1) < mirror_margin:
-        return None                            # the mirror orientation must be refined too
-    c_phi = v1 * e0 - v2 * e1
-    s_phi = v1 * e1 + v2 * e0
-    nv = math.hypot(c_phi, s_phi)
-    c_phi, s_phi = c_phi / nv, s_phi / nv
-    a0 = h0 - (n02 * c_phi + n03 * s_phi)      # t = Ntt^-1 (ht - Ntv v)
-    a1 = h1 - (n12 * c_phi + n13 * s_phi)
-    x, y, phi = i00 * a0 + i01 * a1, i01 * a0 + i11 * a1, math.atan2(s_phi, c_phi)
-    # -- 4. Gauss-Newton on the raw residuals ----------------------------------------
+    starts = []
+    # the global minimiser, and its mirror where the loop closure barely prefers it
+    for sign in ((1.0, -1.0) if 4.0 * abs(q1 * v1) < mirror_margin else (1.0,)):
+        c_phi = sign * v1 * e0 - v2 * e1
+        s_phi = sign * v1 * e1 + v2 * e0
+        nv = math.hypot(c_phi, s_phi)
+        c_phi, s_phi = c_phi / nv, s_phi / nv
+        a0 = h0 - (n02 * c_phi + n03 * s_phi)      # t = Ntt^-1 (ht - Ntv v)
+        a1 = h1 - (n12 * c_phi + n13 * s_phi)
+        starts.append((i00 * a0 + i01 * a1, i01 * a0 + i11 * a1, math.atan2(s_phi, c_phi)))
     wl = [1.0 / sl[i] if used_l[i] else 0.0 for i in range(n)]
     wa = [1.0 / st[i] if used_a[i] else 0.0 for i in range(n)]
-    for _ in range(max_iter):
-        c, s = math.cos(phi), math.sin(phi)
-        A00 = A01 = A02 = A11 = A12 = A22 = b0 = b1 = b2 = chi2 = 0.0
-        for i in range(n):
-            qx = c * px[i] - s * py[i]
-            qy = s * px[i] + c * py[i]
-            dx = x + qx - bx[i]
-            dy = y + qy - by[i]
-            rho = math.hypot(dx, dy)
-            ux, uy = dx / rho, dy / rho
-            w = wl[i]
-            if w:
-                j0, j1, j2 = w * ux, w * uy, w * (uy * qx - ux * qy)
-                res = (L[i] - rho) * w
-                A00 += j0 * j0
-                A01 += j0 * j1
-                A02 += j0 * j2
-                A11 += j1 * j1
-                A12 += j1 * j2
-                A22 += j2 * j2
-                b0 += j0 * res
-                b1 += j1 * res
-                b2 += j2 * res
-                chi2 += res * res
-            w = wa[i]
-            if w:
-                w = w / rho
-                j0, j1, j2 = -w * uy, w * ux, w * (uy * qy + ux * qx)
-                res = math.pi - (math.pi - T[i] + math.atan2(dy, dx)) % _TWO_PI  # wrap
-                res *= wa[i]
-                A00 += j0 * j0
-                A01 += j0 * j1
-                A02 += j0 * j2
-                A11 += j1 * j1
-                A12 += j1 * j2
-                A22 += j2 * j2
-                b0 += j0 * res
-                b1 += j1 * res
-                b2 += j2 * res
-                chi2 += res * res
-        # Cholesky of A (same pivot test as the vectorised path)
-        if not (A00 > 0.0):
-            return None
-        l11 = math.sqrt(A00)
-        l21, l31 = A01 / l11, A02 / l11
-        p22 = A11 - l21 * l21
-        if not p22 > 1e-10 * A11:
-            return None
-        l22 = math.sqrt(p22)
-        l32 = (A12 - l31 * l21) / l22
-        p33 = A22 - l31 * l31 - l32 * l32
-        if not p33 > 1e-10 * A22:
-            return None
-        l33 = math.sqrt(p33)
-        y1 = b0 / l11
-        y2 = (b1 - l21 * y1) / l22
-        y3 = (b2 - l31 * y1 - l32 * y2) / l33
-        d3 = y3 / l33
-        d2 = (y2 - l32 * d3) / l22
-        d1 = (y1 - l21 * d2 - l31 * d3) / l11
-        if d1 * b0 + d2 * b1 + d3 * b2 < step_tol:
-            break
-        x, y, phi = x + d1, y + d2, _wrap(phi + d3)
-    else:
-        return None                            # no convergence: let the reference decide
+    best = None
+    for x, y, phi in starts:
+        fit = _refine(x, y, phi, L, T, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_iter)
+        if fit is None:
+            return None                        # let the reference decide
+        if best is None or fit[1] < best[1] - 1e-9 * (1.0 + best[1]):
+            best = fit
+    (x, y, phi), chi2, fisher = best
+    l11, l21, l31, l22, l32, l33 = fisher
     m = sum(1 for w in wl if w) + sum(1 for w in wa if w)
     dof = m - 3
     if dof >= 1 and chi2 > chi2_ppf(1.0 - false_alarm_rate, dof):

@@ -72,9 +72,6 @@ def test_three_angles_two_exact_solutions_guess_picks():
         np.testing.assert_allclose(_pose_error(found.pose, pose), 0.0, atol=1e-9)
 
 
-@pytest.mark.xfail(strict=True, reason='fusion on three angles only: invalid without a guess '
-                   '(loop closure needs 4 rows), and 8.6e-6 rad off from a nearby guess (GN '
-                   'stops before the last step) while method="angles" is exact')
 @pytest.mark.parametrize('guess', [None, (0.05, 0.05, 0.1)])
 def test_fusion_three_angles_only_exact(guess):
     pose = np.array([1.0, 0.8, 0.1])
@@ -117,8 +114,6 @@ def test_batch_equals_single(robot, method):
 
 # ----------------------------------------------------------------------- subsets
 P0 = np.array([1.0, 0.8, 0.1])
-_GN_XFAIL = pytest.mark.xfail(strict=True, reason='fusion GN stops before its last step: '
-                              '1e-7..3e-5 off on noiseless determined subsets')
 L0, T0 = G3.inverse_kinematics(P0)
 
 
@@ -127,10 +122,10 @@ L0, T0 = G3.inverse_kinematics(P0)
     ((1, 1, 0), (1, 1, 1), True),                          # cable 3 has only its angle
     ((1, 1, 1), (1, 0, 0), True),                          # cables 2, 3 only their lengths
     ((1, 0, 0), (1, 1, 1), True),
-    pytest.param((0, 0, 0), (1, 1, 1), True, marks=_GN_XFAIL),
+    ((0, 0, 0), (1, 1, 1), True),
     ((1, 1, 1), (0, 0, 0), True),
-    pytest.param((1, 1, 0), (1, 0, 0), True, marks=_GN_XFAIL),   # exactly 3 measurements
-    pytest.param((0, 1, 1), (0, 0, 1), True, marks=_GN_XFAIL),
+    ((1, 1, 0), (1, 0, 0), True),                          # exactly 3 measurements
+    ((0, 1, 1), (0, 0, 1), True),
     ((1, 0, 0), (0, 0, 1), False),                         # two measurements
     ((0, 0, 0), (1, 1, 0), False),
     ((0, 0, 0), (0, 0, 0), False),
@@ -230,8 +225,6 @@ def test_fusion_common_stddev_scaling_at_documented_accuracy():
             np.testing.assert_allclose(b.chi2, a.chi2 / k ** 2, rtol=1e-3)
 
 
-@pytest.mark.xfail(strict=True, reason='GN stops once dx^T I dx < 1e-6 and does not apply the '
-                   'last step: the pose depends on the stddev scale at ~1e-4 rad')
 def test_fusion_common_stddev_scaling_exact():
     rng = np.random.default_rng(22)
     g, pose = G4, POSES['4cables'][0]
@@ -276,8 +269,6 @@ def test_fusion_is_the_ml_minimiser_at_documented_accuracy(robot):
     assert np.all(res[:, 2] >= res[:, 3] - 1e-9 * (1 + res[:, 3]))
 
 
-@pytest.mark.xfail(strict=True, reason='GN stopping rule (dx^T I dx < 1e-6, last step not '
-                   'applied) leaves ~1e-5 rad; the spec asks ~1e-7')
 @pytest.mark.parametrize('robot', ROBOTS)
 def test_fusion_equals_least_squares_to_1e7(robot):
     res = _ml_distances(ROBOTS[robot], 60, 30)
