@@ -1,0 +1,133 @@
+"""Tests of cdpm_fk.conversions: JointState <-> arrays, pose/odometry messages."""
+
+import math
+
+import numpy as np
+import pytest
+
+from cdpm_fk.conversions import (ANGLES, covariance_6x6, fill_odometry_msg, fill_pose_msg,
+                                 JointStateParser, LENGTHS, ns_to_stamp, quaternion_to_yaw,
+                                 stamp_to_ns, yaw_to_quaternion)
+
+NAMES = ('c1', 'c2', 'c3')
+
+
+@pytest.fixture
+def shared():
+    """Parser of a robot whose length and angle joints share the cable names."""
+    return JointStateParser(NAMES, NAMES, max_length_m=50.0)
+
+
+@pytest.fixture
+def distinct():
+    """Parser of a robot with separate reel_i / arm_i joint names."""
+    return JointStateParser(('reel_1', 'reel_2', 'reel_3'), ('arm_1', 'arm_2', 'arm_3'),
+                            max_length_m=50.0)
+
+
+def test_any_order_extra_joints_ignored(shared):
+    r = shared.parse(['extra', 'c3', 'c1', 'c2'], [9.0, 3.0, 1.0, 2.0], LENGTHS)
+    assert r.reject is None and r.arm_angles is None and not r.combined
+    np.testing.assert_array_equal(r.lengths, [1.0, 2.0, 3.0])
+    r = shared.parse(['c2'], [0.5], ANGLES)          # same names: the topic decides
+    assert r.lengths is None
+    np.testing.assert_array_equal(r.arm_angles, [np.nan, 0.5, np.nan])
+
+
+@pytest.mark.parametrize('names, positions, reason', [
+    ([], [], 'empty'),
+    ([], [1.0], 'empty'),
+    (['c1', 'c2'], [1.0], 'size_mismatch'),          # position shorter than name
+    (['c1'], [1.0, 2.0], 'size_mismatch'),
+    (['c1', 'c2', 'c1'], [1.0, 2.0, 3.0], 'duplicate_name'),
+    (['x', 'y', ''], [1.0, 2.0, 3.0], 'no_known_joint'),
+    (['c1', 'c2'], [math.nan, -1.0], 'no_valid_value'),
+])
+def test_message_rejects(shared, names, positions, reason):
+    assert shared.parse(names, positions, LENGTHS).reject == reason
+
+
+@pytest.mark.parametrize('topic, values, reason', [
+    (LENGTHS, [math.nan, 1.0, 1.0], 'nonfinite'),
+    (LENGTHS, [math.inf, 1.0, 1.0], 'nonfinite'),
+    (LENGTHS, [0.0, 1.0, 1.0], 'length_out_of_range'),
+    (LENGTHS, [-0.5, 1.0, 1.0], 'length_out_of_range'),
+    (LENGTHS, [5e-324, 1.0, 1.0], 'length_out_of_range'),   # denormal
+    (LENGTHS, [1e300, 1.0, 1.0], 'length_out_of_range'),
+    (ANGLES, [-math.inf, 0.1, 0.1], 'nonfinite'),
+    (ANGLES, [7.0, 0.1, 0.1], 'angle_out_of_range'),
+])
+def test_invalid_values_become_missing(shared, topic, values, reason):
+    r = shared.parse(list(NAMES), values, topic)
+    assert r.reject is None and r.value_rejects == {reason: 1}
+    arr = r.lengths if topic == LENGTHS else r.arm_angles
+    assert math.isnan(arr[0]) and np.all(np.isfinite(arr[1:]))
+
+
+@pytest.mark.parametrize('topic', [LENGTHS, ANGLES])
+def test_combined_message_on_either_topic(distinct, topic):
+    names = ['arm_2', 'reel_1', 'reel_2', 'reel_3', 'arm_1', 'arm_3']
+    r = distinct.parse(names, [0.2, 1.0, 2.0, 3.0, 0.1, 0.3], topic)
+    assert r.combined
+    np.testing.assert_array_equal(r.lengths, [1.0, 2.0, 3.0])
+    np.testing.assert_array_equal(r.arm_angles, [0.1, 0.2, 0.3])
+    # a message of the other kind on a topic is read by its names
+    r = distinct.parse(['arm_1'], [0.1], LENGTHS)
+    assert r.lengths is None and r.arm_angles[0] == 0.1
+
+
+def test_thousands_of_joints_are_fast_and_ignored(shared):
+    names = [f'j{k}' for k in range(5000)] + ['c1']
+    r = shared.parse(names, [1.0] * 5001, LENGTHS)
+    assert r.reject is None and r.lengths[0] == 1.0
+
+
+def test_stamp_round_trip():
+    from builtin_interfaces.msg import Time
+    t_ns = 1_700_000_000_123_456_789
+    assert stamp_to_ns(ns_to_stamp(t_ns, Time())) == t_ns
+
+
+def test_covariance_layout():
+    cov3 = np.array([[1.0, 0.1, 0.2], [0.1, 2.0, 0.3], [0.2, 0.3, 3.0]])
+    c = covariance_6x6(cov3, 1e-6).reshape(6, 6)
+    np.testing.assert_array_equal(c[np.ix_([0, 1, 5], [0, 1, 5])], cov3)
+    np.testing.assert_array_equal(np.diag(c)[2:5], [1e-6] * 3)
+    off = c.copy()
+    off[np.ix_([0, 1, 5], [0, 1, 5])] = 0
+    np.fill_diagonal(off, 0)
+    assert not off.any()
+    assert np.all(np.linalg.eigvalsh(c) > 0)
+
+
+@pytest.mark.parametrize('phi', [0.0, 0.5, -2.0, math.pi, -math.pi + 1e-9, 3.0])
+def test_quaternion_round_trip(phi):
+    from geometry_msgs.msg import Quaternion
+    q = Quaternion()
+    q.x, q.y, q.z, q.w = yaw_to_quaternion(phi)
+    assert math.isclose(math.hypot(q.z, q.w), 1.0)
+    d = quaternion_to_yaw(q) - phi
+    assert abs(math.atan2(math.sin(d), math.cos(d))) < 1e-12
+
+
+def test_fill_pose_and_odometry():
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from nav_msgs.msg import Odometry
+    cov3 = np.diag([1e-4, 2e-4, 3e-3])
+    m = fill_pose_msg(PoseWithCovarianceStamped(), stamp_ns=5_000_000_001, frame_id='base',
+                      pose=[1.0, 2.0, 0.5], covariance=cov3, fixed_variance=1e-6)
+    assert (m.header.stamp.sec, m.header.stamp.nanosec) == (5, 1)
+    assert m.header.frame_id == 'base' and m.pose.pose.position.x == 1.0
+    assert math.isclose(quaternion_to_yaw(m.pose.pose.orientation), 0.5)
+    assert m.pose.covariance[35] == 3e-3 and m.pose.covariance[14] == 1e-6
+    P = np.diag([1e-4, 2e-4, 3e-3, 0.01, 0.04, 0.09])
+    o = fill_odometry_msg(Odometry(), stamp_ns=1, frame_id='base', child_frame_id='plat',
+                          pose=[0.0, 0.0, math.pi / 2], velocity=[1.0, 0.0, 0.2],
+                          covariance=P, fixed_variance=1e-6)
+    assert o.child_frame_id == 'plat'
+    # base-frame +X velocity is platform -Y when the platform is turned by +90 deg
+    assert math.isclose(o.twist.twist.linear.x, 0.0, abs_tol=1e-12)
+    assert math.isclose(o.twist.twist.linear.y, -1.0)
+    assert o.twist.twist.angular.z == 0.2
+    tc = np.array(o.twist.covariance).reshape(6, 6)
+    np.testing.assert_allclose(np.diag(tc)[[0, 1, 5]], [0.04, 0.01, 0.09], atol=1e-15)
