@@ -455,7 +455,6 @@ class FusionNode(Node):
                        if d_single == 0 else f'{rate_out:.0f} poses/s')
         else:
             message = '; '.join(problems)
-        message = message[0].upper() + message[1:]
 
         status = DiagnosticStatus(level=level, name=f'{self.get_name()}: pose estimate',
                                   hardware_id=self.geometry.source or 'cdpm',
