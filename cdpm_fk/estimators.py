@@ -58,6 +58,8 @@ _REL_TOL, _ABS_TOL = 1e-10, 1e-20   # stop when dx^T H dx <= rel * chi2 + abs: t
 _MAX_ITER = 12
 _CHUNK_ROWS = 4096        # batch rows per vectorised pass
 _MIRROR_MARGIN = 25.0     # refine the mirror candidate too when it is this close
+_SAME_POSE_CHI2 = 16.27   # chi2_3(0.999): two exclusions giving poses this close agree
+_EXPLAIN_MARGIN = 9.0     # a rival exclusion fitting worse by this (likelihood 1:90) loses
 
 
 @dataclass(frozen=True, eq=False)
@@ -444,35 +446,79 @@ def _replace(fit, rows, alt, idx):
     fit.chol[:, rows] = alt.chol[:, idx]
 
 
-def _exclude_single_faults(geometry, fit, L, T, wl, wa, false_alarm_rate):
-    """Chi-square test; on failure exclude the largest normalised residual and re-test."""
+def _exclude_single_faults(geometry, fit, L, T, wl, wa, sl, st, guess, false_alarm_rate):
+    """Chi-square test; on failure find the one exclusion that explains it.
+
+    Every used, redundant measurement is excluded in turn and the estimate
+    re-solved (vectorised over rows and candidates).  The exclusion with the least
+    chi-square is kept when it passes the test with one degree of freedom less
+    and no rival does: a rival passes too, gives another pose (outside the best's
+    ``_SAME_POSE_CHI2`` ellipsoid) and fits within ``_EXPLAIN_MARGIN`` of the
+    best.  Otherwise the row is ``'inconsistent'``: its
+    covariance is scaled by chi2/dof and grows by the outer products of the
+    separations from the estimate of the candidates that pass (or of all of
+    them when none passes).
+    (Largest normalised residual alone picks the wrong measurement about 15 % of
+    the time on the 4-cable example at a 10 deg fault.)
+    """
     n = L.shape[-1]
     N = L.shape[0]
     dof = fit.m - 3
     thr = integrity.chi2_threshold(dof, false_alarm_rate)
     status = np.where(fit.pd, 'ok', 'unobservable').astype('<U12')
     excl = np.zeros((N, 2 * n), dtype=bool)
+    spread = np.zeros((N, 3, 3))
     fail = fit.pd & (fit.chi2 > thr)
     rows = np.flatnonzero(fail & (dof >= 2))
     if rows.size:
+        R, M = rows.size, 2 * n
         A_inv = _chol3_inverse(fit.chol[:, rows])
-        w = integrity.normalised_residuals(fit.r[rows], fit.J[rows], A_inv)
-        j = np.argmax(np.abs(w), axis=-1)
-        wl2, wa2 = wl[rows].copy(), wa[rows].copy()
-        jl = j < n
-        wl2[np.flatnonzero(jl), j[jl]] = 0.0
-        wa2[np.flatnonzero(~jl), j[~jl] - n] = 0.0
-        alt = _gauss_newton(geometry, fit.x[rows], L[rows], T[rows], wl2, wa2)
-        thr2 = integrity.chi2_threshold(alt.m - 3, false_alarm_rate)
-        good = alt.pd & (alt.chi2 <= thr2)
+        J = fit.J[rows]                                    # (R, M, 3)
+        Sjj = 1.0 - np.einsum('rmi,rij,rmj->rm', J, A_inv, J)
+        cand = np.any(J != 0.0, axis=-1) & (Sjj > 1e-6)    # used and redundant
+        # every candidate is solved from scratch without its measurement (the
+        # global loop-closure start, as any estimate with that value missing):
+        # a local re-solve from the faulty estimate can stay in the wrong basin
+        eye = np.eye(M, dtype=bool)
+        ml2 = (wl[rows] > 0)[:, None, :] & ~eye[None, :, :n]
+        ma2 = (wa[rows] > 0)[:, None, :] & ~eye[None, :, n:]
+        idx = np.repeat(rows, M)
+        ml2, ma2 = ml2.reshape(R * M, n), ma2.reshape(R * M, n)
+        alt, wl2, wa2 = _fusion(geometry, L[idx], T[idx], ml2, ma2, sl, st,
+                                None if guess is None else guess[idx])
+        chi2 = np.where(alt.pd & cand.ravel(), alt.chi2, np.inf).reshape(R, M)
+        j = np.argmin(chi2, axis=-1)                       # the exclusion that fits best
+        pick = np.arange(R) * M + j
+        thr2 = integrity.chi2_threshold(dof[rows] - 1, false_alarm_rate)
+        passing = chi2 <= thr2[:, None]                    # (R, M)
+        # identifiable: the best exclusion passes and every other one that passes
+        # gives the same pose (within the best's chi2_3(0.999) ellipsoid).  When
+        # explanations disagree the fault cannot be told apart: no exclusion, and
+        # the covariance grows to cover every explanation (solution separation).
+        xa = alt.x.reshape(R, M, 3)
+        d = xa - xa[np.arange(R), j][:, None, :]
+        d[..., 2] = wrap_angle(d[..., 2])
+        best_info = alt.A[pick]                            # (R, 3, 3)
+        agree = np.einsum('rmi,rij,rmj->rm', d, best_info, d) <= _SAME_POSE_CHI2
+        # (a disagreeing explanation that fits much worse, by more than
+        # _EXPLAIN_MARGIN in chi-square, does not count)
+        rival = passing & ~agree & (chi2 <= chi2[np.arange(R), j][:, None] + _EXPLAIN_MARGIN)
+        good = passing[np.arange(R), j] & ~np.any(rival, axis=-1)
+        sep = alt.x.reshape(R, M, 3) - fit.x[rows, None, :]
+        sep[..., 2] = wrap_angle(sep[..., 2])
+        # several explanations: cover those that pass; none: cover every candidate
+        cover = np.where(np.any(passing, axis=-1)[:, None], passing, np.isfinite(chi2))
+        sep = np.where(cover[..., None], sep, 0.0)
+        spread[rows] = np.einsum('rmi,rmj->rij', sep, sep)
         keep = np.flatnonzero(good)
-        _replace(fit, rows[keep], alt, keep)
+        spread[rows[keep]] = 0.0
+        _replace(fit, rows[keep], alt, pick[keep])
         excl[rows[keep], j[keep]] = True
         status[rows[keep]] = 'excluded'
-        wl[rows[keep]], wa[rows[keep]] = wl2[keep], wa2[keep]
+        wl[rows[keep]], wa[rows[keep]] = wl2[pick[keep]], wa2[pick[keep]]
     inconsistent = fail & (status != 'excluded')
     status[inconsistent] = 'inconsistent'
-    return status, excl, inconsistent
+    return status, excl, inconsistent, spread
 
 
 # ----------------------------------------------------------- the paper's methods
@@ -721,16 +767,17 @@ def _estimate(geometry, lengths, angles, length_stddev, angle_stddev, method, in
     if method == 'fusion':
         fit, wl, wa = _fusion(geometry, L, T, ml, ma, sl, st, guess)
         if fault_exclusion:
-            status, excl, inconsistent = _exclude_single_faults(
-                geometry, fit, L, T, wl, wa, false_alarm_rate)
+            status, excl, inconsistent, spread = _exclude_single_faults(
+                geometry, fit, L, T, wl, wa, sl, st, guess, false_alarm_rate)
         else:
             status = np.where(fit.pd, 'ok', 'unobservable').astype('<U12')
             inconsistent = np.zeros(N, dtype=bool)
+            spread = 0.0
         x, valid = fit.x, fit.pd & (fit.m >= 3)
         cov = _chol3_inverse(fit.chol)
         dof = fit.m - 3
         scale = np.where(inconsistent, fit.chi2 / np.maximum(dof, 1), 1.0)
-        cov = cov * np.maximum(scale, 1.0)[:, None, None]  # honest when inconsistent
+        cov = cov * np.maximum(scale, 1.0)[:, None, None] + spread  # honest when inconsistent
         chi2 = fit.chi2
         used_l, used_a = (wl > 0), (wa > 0)
     else:

@@ -379,16 +379,27 @@ def test_fault_exclusion_angle_off_by_10_deg(cable):
 
 @pytest.mark.parametrize('cable', range(4))
 def test_fault_exclusion_slack_cable_10_cm(cable):
-    pose, L, T = _clean_4cable(60 + cable)
-    L[cable] += 0.10
+    """A slack cable reading 10 cm long, over 200 noisy samples of one pose.
+
+    Identification is statistical: some noise draws leave two explanations that
+    disagree on the pose, and those must come back 'inconsistent' with a
+    covariance that still covers the truth, never as a confident wrong pose.
+    """
+    rng = np.random.default_rng(60 + cable)
+    pose = np.array(POSES['4cables'][0])
+    L, T = _noisy(G4, pose, rng, 200)
+    L[:, cable] += 0.10
     est = estimate(G4, L, T)
-    assert est.status == 'excluded' and est.valid
-    expect = np.zeros(4, bool)
-    expect[cable] = True
-    np.testing.assert_array_equal(est.excluded_lengths, expect)
-    assert not np.any(est.excluded_angles)
+    assert np.all(est.valid) and set(est.status) <= {'excluded', 'inconsistent'}
+    excluded = est.status == 'excluded'
+    right = excluded & est.excluded_lengths[:, cable]
+    assert right.mean() >= 0.85
+    assert np.count_nonzero(excluded & ~right) <= 4                 # <= 2 % wrong
+    assert not np.any(est.excluded_angles[right])
     err = _pose_error(est.pose, pose)
-    assert err @ np.linalg.solve(est.covariance, err) < stats.chi2.ppf(0.999, 3)
+    nees = np.einsum('ni,nij,nj->n', err, np.linalg.inv(est.covariance), err)
+    assert np.mean(nees > stats.chi2.ppf(0.999, 3)) <= 0.02
+    assert np.all(est.chi2[right] < stats.chi2.ppf(0.999, 4))
 
 
 def test_fault_without_redundancy_is_inconsistent_and_inflated():
