@@ -38,6 +38,8 @@ Nothing here imports rclpy or scipy.
 
 """
 
+import itertools
+
 import numpy as np
 
 from .geometry import wrap_angle
@@ -502,8 +504,14 @@ def solve_lengths(geometry, lengths, *, length_stddev, initial_guess=None):
         more = (n_present > 3) | (three & ~ok)
         if more.any():
             r = np.flatnonzero(more)
-            pose[r], ok[r] = _solve_redundant(geometry, rho[r], present[r], sigma,
-                                              [first3[r], last3[r]],
+            if n <= 5:
+                # every triple of cables (<= 10): the multi-start does not depend on
+                # the cable order; a triple with a missing cable gives no mode
+                triples = [np.broadcast_to(np.array(c), (r.size, 3))
+                           for c in itertools.combinations(range(n), 3)]
+            else:
+                triples = [first3[r], last3[r]]
+            pose[r], ok[r] = _solve_redundant(geometry, rho[r], present[r], sigma, triples,
                                               None if guess is None else guess[r])
     pose[ok, 2] = wrap_angle(pose[ok, 2])
     if single:

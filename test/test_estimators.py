@@ -162,11 +162,7 @@ def test_unobservable_input_never_raises(method):
 
 # ------------------------------------------------------------------- invariances
 @pytest.mark.parametrize('robot, method', [
-    (r, m) for r in ROBOTS for m in ('fusion', 'lengths', 'angles', 'paper')
-    if (r, m) != ('4cables', 'lengths')] + [pytest.param(
-        '4cables', 'lengths', marks=pytest.mark.xfail(
-            strict=True, reason='lengths.solve_lengths (n > 3) depends on the cable order: '
-            'one order stops at chi2 2.275, the other finds 2.184'))])
+    (r, m) for r in ROBOTS for m in ('fusion', 'lengths', 'angles', 'paper')])
 def test_invariant_under_cable_permutation(robot, method):
     g = ROBOTS[robot]
     rng = np.random.default_rng(20)
