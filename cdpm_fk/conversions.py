@@ -55,6 +55,9 @@ VALUE_REJECT_REASONS = (
 POSE_INDEX = (0, 1, 5)
 
 _TWO_PI = 2.0 * math.pi
+# row-major flat indices of the (x, y, yaw) block and of the z, roll, pitch diagonal
+_FLAT_POSE = np.array([6 * i + j for i in POSE_INDEX for j in POSE_INDEX])
+_FLAT_FIXED = np.array([6 * 2 + 2, 6 * 3 + 3, 6 * 4 + 4])
 
 
 def stamp_to_ns(stamp) -> int:
@@ -212,10 +215,10 @@ def covariance_6x6(cov3, fixed_variance):
     ndarray, shape (36,)
         Row-major ``(x, y, z, rot x, rot y, rot z)`` covariance.
     """
-    c = np.zeros((6, 6))
-    c[np.ix_(POSE_INDEX, POSE_INDEX)] = cov3
-    c[2, 2] = c[3, 3] = c[4, 4] = fixed_variance
-    return c.reshape(36)
+    c = np.zeros(36)
+    c[_FLAT_POSE] = np.asarray(cov3, dtype=float).reshape(9)
+    c[_FLAT_FIXED] = fixed_variance
+    return c
 
 
 def yaw_to_quaternion(phi):

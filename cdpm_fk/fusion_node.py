@@ -512,16 +512,28 @@ class FusionNode(Node):
 
 
 def _finite_spd(pose, cov):
-    """Check that ``pose`` (3,) is finite and ``cov`` (3, 3) finite, symmetric and PD."""
-    if not (np.all(np.isfinite(pose)) and np.all(np.isfinite(cov))):
+    """Check that ``pose`` (3,) is finite and ``cov`` (3, 3) finite, symmetric and PD.
+
+    Pure Python on 12 floats (an order of magnitude cheaper than numpy here):
+    symmetry to 1e-9 relative, then positive pivots of the Cholesky factorisation
+    (Schur complements).
+    """
+    p = pose.tolist()
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = cov.tolist()
+    for v in (*p, a00, a01, a02, a10, a11, a12, a20, a21, a22):
+        if not math.isfinite(v):
+            return False
+    tol = 1e-9 * (abs(a00) + abs(a11) + abs(a22))
+    if abs(a01 - a10) > tol or abs(a02 - a20) > tol or abs(a12 - a21) > tol:
         return False
-    if abs(cov[0, 1] - cov[1, 0]) > 1e-9 * (abs(cov[0, 0]) + abs(cov[1, 1])) + 1e-300:
+    if not a00 > 0.0:
         return False
-    try:
-        np.linalg.cholesky(cov)
-    except np.linalg.LinAlgError:
+    d1 = a11 - a01 * a01 / a00                 # pivots of the Cholesky factorisation
+    if not d1 > 0.0:
         return False
-    return True
+    s12 = a12 - a01 * a02 / a00
+    d2 = a22 - a02 * a02 / a00 - s12 * s12 / d1
+    return d2 > 0.0
 
 
 def main(args=None):

@@ -1,0 +1,298 @@
+#!/usr/bin/env python3
+"""
+Benchmark of fusion_node against a bare rclpy relay, in one run.
+
+Three processes per measurement: a publisher of ``cable_lengths`` /
+``cable_angles`` pairs at a fixed rate (stamped with the publish time), the node
+under test, and this script as the subscriber of ``pose`` in another process.
+Measured per subject: stamp-to-received latency at the subscriber (p50, p99),
+pairs lost (sent minus poses received), the subject's CPU use (psutil, % of one
+core) and the highest rate it sustains (>= 99 % of the pairs out, p99 latency
+under 5 ms).  The relay receives both JointState topics and publishes one
+PoseWithCovarianceStamped per angles message with the same stamp and the same
+executor; it is the floor that rclpy itself costs here.
+
+DDS stays on loopback (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) on a private
+domain (``--domain-id``, default 230), logs under a temporary folder.
+
+Usage::
+
+    .venv/bin/python bench/bench_node.py [--duration-s 10] [--out docs/bench_node.md]
+"""
+
+import argparse
+import os
+from pathlib import Path
+import subprocess
+import sys
+import tempfile
+import time
+
+REPO = Path(__file__).resolve().parent.parent
+NS = '/bench'
+
+
+def _isolate(domain_id, tmp):
+    """Loopback-only DDS on a private domain, logs under ``tmp``, before rclpy loads."""
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    os.environ['ROS_DOMAIN_ID'] = str(domain_id)
+    os.environ['ROS_HOME'] = str(Path(tmp) / 'ros_home')
+    os.environ['ROS_LOG_DIR'] = str(Path(tmp) / 'ros_log')
+    os.environ['PYTHONPATH'] = str(REPO) + os.pathsep + os.environ.get('PYTHONPATH', '')
+    sys.path.insert(0, str(REPO))
+
+
+# --------------------------------------------------------------------- child roles
+def run_publisher(rate_hz, duration_s):
+    """Publish lengths/angles pairs of a moving platform; print the count sent."""
+    import numpy as np
+    import rclpy
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+
+    from cdpm_fk import default_geometry_file, Geometry
+    from cdpm_fk.qos import SENSOR_OUT_QOS
+
+    rclpy.init()
+    node = Node('bench_publisher', namespace=NS)
+    pub_l = node.create_publisher(JointState, 'cable_lengths', SENSOR_OUT_QOS)
+    pub_a = node.create_publisher(JointState, 'cable_angles', SENSOR_OUT_QOS)
+    deadline = time.monotonic() + 20.0
+    while (pub_l.get_subscription_count() < 1 or pub_a.get_subscription_count() < 1) \
+            and time.monotonic() < deadline:
+        time.sleep(0.01)
+    time.sleep(0.5)                # let the subject's pose connection settle too
+    g = Geometry.from_yaml(default_geometry_file())
+    rng = np.random.default_rng(0)
+    count = int(rate_hz * duration_s)
+    k_t = np.arange(count) / rate_hz
+    poses = np.column_stack([1.0 + 0.3 * np.cos(k_t), 0.85 + 0.3 * np.sin(k_t),
+                             0.2 * np.sin(0.5 * k_t)])
+    L, T = g.inverse_kinematics(poses)
+    L = L + rng.normal(0.0, g.length_stddev, L.shape)
+    A = g.theta_to_arm(T + rng.normal(0.0, g.angle_stddev, T.shape))
+    ml, ma = JointState(), JointState()
+    ml.name, ma.name = list(g.length_joints), list(g.angle_joints)
+    clock = node.get_clock()
+    t0 = time.perf_counter()
+    for k in range(count):
+        wait = t0 + k / rate_hz - time.perf_counter()
+        if wait > 0:
+            time.sleep(wait)
+        stamp = clock.now().to_msg()
+        ml.header.stamp = stamp
+        ma.header.stamp = stamp
+        ml.position = L[k].tolist()
+        ma.position = A[k].tolist()
+        pub_l.publish(ml)
+        pub_a.publish(ma)
+    achieved = count / (time.perf_counter() - t0)
+    print(f'SENT {count} {achieved:.1f}', flush=True)
+    time.sleep(0.5)                # keep the writers alive while reliable data drains
+    node.destroy_node()
+    rclpy.try_shutdown()
+
+
+def run_relay():
+    """Bare rclpy relay: both JointState topics in, one pose per angles message out."""
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+
+    from cdpm_fk.fusion_node import make_executor, spin
+    from cdpm_fk.qos import POSE_QOS, sensor_in_qos
+
+    rclpy.init()
+    node = Node('bench_relay', namespace=NS)
+    pub = node.create_publisher(PoseWithCovarianceStamped, 'pose', POSE_QOS)
+    out = PoseWithCovarianceStamped()
+    out.header.frame_id = 'cdpm_base'
+
+    def on_angles(msg):
+        out.header.stamp = msg.header.stamp
+        out.pose.pose.position.x = msg.position[0]
+        pub.publish(out)
+
+    node.create_subscription(JointState, 'cable_lengths', lambda m: None, sensor_in_qos(10))
+    node.create_subscription(JointState, 'cable_angles', on_angles, sensor_in_qos(10))
+    executor = make_executor()
+    executor.add_node(node)
+    try:
+        spin(executor)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+# --------------------------------------------------------------------- measurement
+def measure(subject, rate_hz, duration_s, tmp):
+    """Run one subject at one rate; return a dict of figures."""
+    import numpy as np
+    import psutil
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    from cdpm_fk.fusion_node import make_executor
+
+    py = sys.executable
+    if subject == 'fusion_node':
+        argv = [py, '-m', 'cdpm_fk.fusion_node', '--ros-args', '-r', f'__ns:={NS}',
+                '-r', f'/diagnostics:={NS}/diagnostics', '-p', 'warn_period_s:=60.0']
+    else:
+        argv = [py, str(Path(__file__).resolve()), '--role', 'relay']
+    log = open(Path(tmp) / f'{subject}_{rate_hz}.log', 'w')
+    proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT)
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx)
+    node = Node('bench_subscriber', context=ctx)
+    stamps, latencies = [], []
+
+    def on_pose(msg):
+        now = time.time_ns()
+        st = msg.header.stamp
+        t = st.sec * 1_000_000_000 + st.nanosec
+        stamps.append(t)
+        latencies.append(now - t)
+
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
+                     reliability=ReliabilityPolicy.RELIABLE)
+    node.create_subscription(PoseWithCovarianceStamped, f'{NS}/pose', on_pose, qos)
+    executor = make_executor(context=ctx)
+    executor.add_node(node)
+    pub = None
+    try:
+        deadline = time.monotonic() + 30.0
+        while node.count_publishers(f'{NS}/pose') < 1 and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        pub = subprocess.Popen([py, str(Path(__file__).resolve()), '--role', 'publisher',
+                                '--rate-hz', str(rate_hz), '--duration-s', str(duration_s)],
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        ps = psutil.Process(proc.pid)
+        cpu0, wall0 = None, None
+        t_end = time.monotonic() + duration_s + 30.0
+        while pub.poll() is None and time.monotonic() < t_end:
+            executor.spin_once(timeout_sec=0.01)
+            if cpu0 is None and stamps:                  # the stream has started
+                c = ps.cpu_times()
+                cpu0, wall0 = c.user + c.system, time.monotonic()
+        c = ps.cpu_times()
+        cpu1, wall1 = c.user + c.system, time.monotonic()
+        drain = time.monotonic() + 1.0
+        while time.monotonic() < drain:
+            executor.spin_once(timeout_sec=0.01)
+        out = pub.communicate(timeout=10)[0]
+        sent_line = [ln for ln in out.splitlines() if ln.startswith('SENT')]
+        sent, achieved = (int(sent_line[0].split()[1]), float(sent_line[0].split()[2])) \
+            if sent_line else (0, 0.0)
+    finally:
+        if pub is not None and pub.poll() is None:
+            pub.kill()
+        proc.send_signal(2)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        log.close()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    lat_ms = np.array(latencies) / 1e6
+    received = len(set(stamps))
+    return dict(
+        subject=subject, rate_hz=rate_hz, sent=sent, achieved_hz=achieved, received=received,
+        lost=max(sent - received, 0),
+        p50_ms=float(np.percentile(lat_ms, 50)) if lat_ms.size else float('nan'),
+        p99_ms=float(np.percentile(lat_ms, 99)) if lat_ms.size else float('nan'),
+        cpu_pct=(100.0 * (cpu1 - cpu0) / (wall1 - wall0)) if cpu0 is not None else float('nan'),
+    )
+
+
+def sustained(r):
+    """Whether a run kept up: >= 99 % of the pairs out and p99 latency under 5 ms."""
+    return r['sent'] > 0 and r['received'] >= 0.99 * r['sent'] and r['p99_ms'] < 5.0
+
+
+def _ratio(a, b):
+    return f'{a / b:.2f}' if b else 'n/a'
+
+
+def report(base, sweep, duration_s):
+    """Markdown tables of the 1 kHz figures and the rate sweep."""
+    node, relay = base['fusion_node'], base['relay']
+    max_rate = {}
+    for subj in ('fusion_node', 'relay'):
+        ok = [r['rate_hz'] for r in list(base.values()) + sweep
+              if r['subject'] == subj and sustained(r)]
+        max_rate[subj] = max(ok) if ok else 0
+    lines = [
+        f'### fusion_node vs bare rclpy relay ({duration_s:g} s at 1 kHz pairs, '
+        f'{os.cpu_count()} cores)',
+        '',
+        '| figure | fusion_node | bare relay | ratio node/relay | target |',
+        '|---|---|---|---|---|',
+        f"| latency p50 [ms] | {node['p50_ms']:.3f} | {relay['p50_ms']:.3f} | "
+        f"{_ratio(node['p50_ms'], relay['p50_ms'])} | <= 0.3 |",
+        f"| latency p99 [ms] | {node['p99_ms']:.3f} | {relay['p99_ms']:.3f} | "
+        f"{_ratio(node['p99_ms'], relay['p99_ms'])} | <= 1 |",
+        f"| pairs lost | {node['lost']} of {node['sent']} | {relay['lost']} of "
+        f"{relay['sent']} | - | 0 |",
+        f"| CPU [% of one core] | {node['cpu_pct']:.1f} | {relay['cpu_pct']:.1f} | "
+        f"{_ratio(node['cpu_pct'], relay['cpu_pct'])} | <= 30 |",
+        f"| max sustained rate [Hz] | {max_rate['fusion_node']} | {max_rate['relay']} | "
+        f"{_ratio(max_rate['fusion_node'], max_rate['relay'])} | >= 5000 |",
+        '',
+        'Rate sweep (sustained: >= 99 % of pairs out and p99 < 5 ms):',
+        '',
+        '| subject | rate [Hz] | achieved by publisher [Hz] | sent | received | '
+        'p50 [ms] | p99 [ms] | CPU [%] | sustained |',
+        '|---|---|---|---|---|---|---|---|---|',
+    ]
+    for r in list(base.values()) + sweep:
+        lines.append(f"| {r['subject']} | {r['rate_hz']} | {r['achieved_hz']:.0f} | "
+                     f"{r['sent']} | {r['received']} | {r['p50_ms']:.3f} | "
+                     f"{r['p99_ms']:.3f} | {r['cpu_pct']:.1f} | "
+                     f"{'yes' if sustained(r) else 'no'} |")
+    return '\n'.join(lines) + '\n'
+
+
+def main(argv=None):
+    """Command line: run the benchmark (or one child role)."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    parser.add_argument('--role', choices=('bench', 'publisher', 'relay'), default='bench')
+    parser.add_argument('--rate-hz', type=float, default=1000.0)
+    parser.add_argument('--duration-s', type=float, default=10.0,
+                        help='seconds per 1 kHz measurement (the sweep uses a third)')
+    parser.add_argument('--rates', default='2000,5000',
+                        help='rates of the sustained-rate sweep [Hz]')
+    parser.add_argument('--domain-id', type=int, default=230)
+    parser.add_argument('--out', help='also write the markdown to this file')
+    args = parser.parse_args(argv)
+    if args.role == 'publisher':
+        return run_publisher(args.rate_hz, args.duration_s)
+    if args.role == 'relay':
+        return run_relay()
+    with tempfile.TemporaryDirectory(prefix='bench_node_') as tmp:
+        _isolate(args.domain_id, tmp)
+        base = {s: measure(s, 1000, args.duration_s, tmp) for s in ('fusion_node', 'relay')}
+        sweep = []
+        for rate in [int(r) for r in args.rates.split(',') if r]:
+            for s in ('fusion_node', 'relay'):
+                sweep.append(measure(s, rate, max(args.duration_s / 3.0, 2.0), tmp))
+    text = report(base, sweep, args.duration_s)
+    sys.stdout.write(text)
+    if args.out:
+        Path(args.out).write_text('# fusion_node benchmark\n\nCommand: `.venv/bin/python '
+                                  'bench/bench_node.py' + (f' --duration-s {args.duration_s:g}'
+                                                           if args.duration_s != 10 else '')
+                                  + f' --out {args.out}`\n\n' + text)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
