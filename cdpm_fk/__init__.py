@@ -1,4 +1,5 @@
-"""cdpm_fk: forward kinematics of planar cable-driven parallel mechanisms.
+"""
+cdpm_fk: forward kinematics of planar cable-driven parallel mechanisms.
 
 The core (this package minus the ``*_node`` / ROS glue modules) is pure numpy
 and never imports rclpy::

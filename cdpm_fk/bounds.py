@@ -1,11 +1,12 @@
-"""Fisher information and the Cramer-Rao lower bound of the pose.
+r"""
+Fisher information and the Cramer-Rao lower bound of the pose.
 
 Under independent Gaussian noise on the cable lengths (``sigma_rho,i``) and the
 cable angles (``sigma_theta,i``),
 
 .. math::
-    I(x) = J^T \\Sigma_z^{-1} J, \\qquad
-    J = \\partial [\\rho; \\theta] / \\partial (x, y, \\phi),
+    I(x) = J^T \Sigma_z^{-1} J, \qquad
+    J = \partial [\rho; \theta] / \partial (x, y, \phi),
 
 and every unbiased estimator has ``Cov >= I^-1`` (NOTES.md).  No rclpy here.
 """
@@ -17,7 +18,8 @@ __all__ = ['fisher_information', 'cramer_rao_bound']
 
 def fisher_information(geometry, pose, *, length_stddev=None, angle_stddev=None,
                        use_lengths=None, use_angles=None):
-    """Fisher information of the pose from the measurements in use.
+    """
+    Fisher information of the pose from the measurements in use.
 
     Parameters
     ----------
@@ -31,6 +33,7 @@ def fisher_information(geometry, pose, *, length_stddev=None, angle_stddev=None,
     Returns
     -------
     ndarray, shape (3, 3) or (N, 3, 3) [1/m^2, 1/(m rad), 1/rad^2]
+
     """
     pose = np.asarray(pose, dtype=float)
     sl = np.broadcast_to(geometry.length_stddev if length_stddev is None
@@ -50,7 +53,8 @@ def fisher_information(geometry, pose, *, length_stddev=None, angle_stddev=None,
 
 def cramer_rao_bound(geometry, pose, *, length_stddev=None, angle_stddev=None,
                      use_lengths=None, use_angles=None):
-    """Cramer-Rao lower bound on the covariance of any unbiased pose estimator.
+    """
+    Cramer-Rao lower bound on the covariance of any unbiased pose estimator.
 
     Same parameters as :func:`fisher_information`; returns its inverse, shape
     (3, 3) or (N, 3, 3) [m^2, m rad, rad^2]; NaN where the pose is unobservable

@@ -1,4 +1,5 @@
-"""Forward-kinematics estimators of a planar CDPM: the paper's and the project's best.
+r"""
+Forward-kinematics estimators of a planar CDPM: the paper's and the project's best.
 
 ``estimate`` is the one entry point (API fixed in DESIGN.md).  Methods:
 
@@ -21,8 +22,8 @@
     standard deviations, from every present measurement:
 
     .. math::
-        \\hat x = \\arg\\min_x \\sum_i \\frac{(\\rho_i - \\rho_i(x))^2}{\\sigma_{\\rho,i}^2}
-        + \\frac{\\mathrm{wrap}(\\theta_i - \\theta_i(x))^2}{\\sigma_{\\theta,i}^2}
+        \hat x = \arg\min_x \sum_i \frac{(\rho_i - \rho_i(x))^2}{\sigma_{\rho,i}^2}
+        + \frac{\mathrm{wrap}(\theta_i - \theta_i(x))^2}{\sigma_{\theta,i}^2}
 
     started from the exact global minimiser of the propagation-of-variance
     weighted loop closure (no half-angle: :mod:`cdpm_fk.loop_closure`), then
@@ -64,7 +65,8 @@ _EXPLAIN_MARGIN = 9.0     # a rival exclusion fitting worse by this (likelihood 
 
 @dataclass(frozen=True, eq=False)
 class Estimate:
-    """Result of :func:`estimate`; arrays have a leading N axis for batch input.
+    """
+    Result of :func:`estimate`; arrays have a leading N axis for batch input.
 
     Attributes
     ----------
@@ -84,6 +86,7 @@ class Estimate:
     used_lengths, used_angles : ndarray of bool, shape (n,) or (N, n)
         Measurements the estimate is computed from.
     method : str
+
     """
 
     pose: np.ndarray
@@ -159,7 +162,8 @@ def _prepare(geometry, lengths, angles, length_stddev, angle_stddev, initial_gue
 
 # ----------------------------------------------------------- linear algebra 3x3
 def _chol3(A):
-    """Cholesky factor entries of SPD (N, 3, 3) matrices and a positive-definite flag.
+    """
+    Cholesky factor entries of SPD (N, 3, 3) matrices and a positive-definite flag.
 
     The flag also requires every pivot to keep a fraction > 1e-10 of its diagonal
     (the information in that direction is not all explained by the others).
@@ -216,17 +220,18 @@ class _Fit:
 
 
 def _evaluate(geometry, x, L, T, wl, wa, *, curvature=False):
-    """Whitened residuals ``r = W^1/2 (z - h(x))`` and Jacobian at poses x (N, 3).
+    r"""
+    Whitened residuals ``r = W^1/2 (z - h(x))`` and Jacobian at poses x (N, 3).
 
     ``wl``, ``wa`` (N, n) are ``1/sigma`` where used and 0 elsewhere.  With
     ``curvature`` also the second-order term of the cost Hessian,
     ``S = sum_k r_k w_k d^2 h_k / dx^2`` (N, 3, 3), from
 
     .. math::
-        \\nabla^2 \\rho_i = \\rho_i j_\\theta j_\\theta^T - (u_i \\cdot q_i) e_\\phi e_\\phi^T,
-        \\quad
-        \\nabla^2 \\theta_i = -(j_\\theta j_\\rho^T + j_\\rho j_\\theta^T) / \\rho_i
-        - (u_{\\perp i} \\cdot q_i / \\rho_i) e_\\phi e_\\phi^T
+        \nabla^2 \rho_i = \rho_i j_\theta j_\theta^T - (u_i \cdot q_i) e_\phi e_\phi^T,
+        \quad
+        \nabla^2 \theta_i = -(j_\theta j_\rho^T + j_\rho j_\theta^T) / \rho_i
+        - (u_{\perp i} \cdot q_i / \rho_i) e_\phi e_\phi^T
 
     with ``q_i = Q p'_i``, ``j_rho``, ``j_theta`` the unwhitened Jacobian rows.
     """
@@ -268,7 +273,8 @@ def _normal_equations(r, J):
 
 
 def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER):
-    """Minimise the raw-residual chi-square from x0 (N, 3); batch, masked.
+    """
+    Minimise the raw-residual chi-square from x0 (N, 3); batch, masked.
 
     Newton steps on the full Hessian ``A - S`` (quadratic convergence: two or
     three evaluations from the loop-closure start), Gauss-Newton steps on the
@@ -342,7 +348,8 @@ def _weights(ml, ma, sl, st):
 
 
 def _loop_closure_init(geometry, L, T, ml, ma, sl, st, guess):
-    """Global minimiser of the propagation-of-variance weighted loop closure.
+    """
+    Global minimiser of the propagation-of-variance weighted loop closure.
 
     Per cable (NOTES.md) ``Sigma_i = s_rho^2 u u^T + rho^2 s_theta^2 u_perp u_perp^T``:
     the ``u`` row gets weight ``1/s_rho`` (needs rho and theta), the ``u_perp``
@@ -387,7 +394,8 @@ def _pick_nearest(cand, guess):
 
 
 def _preferred_mode(geometry, cand, T, ma):
-    """Index of the candidate (N, K, 3) to keep among exact solutions, without a guess.
+    """
+    Index of the candidate (N, K, 3) to keep among exact solutions, without a guess.
 
     Eq. (4b) only puts P_i on the line through b_i while theta_i is the direction
     of a ray: prefer a solution with ``rho_i = u_i^T (P_i - b_i) > 0`` for every
@@ -447,7 +455,8 @@ def _replace(fit, rows, alt, idx):
 
 
 def _exclude_single_faults(geometry, fit, L, T, wl, wa, sl, st, guess, false_alarm_rate):
-    """Chi-square test; on failure find the one exclusion that explains it.
+    """
+    Chi-square test; on failure find the one exclusion that explains it.
 
     Every used, redundant measurement is excluded in turn and the estimate
     re-solved (vectorised over rows and candidates).  The exclusion with the least
@@ -523,7 +532,8 @@ def _exclude_single_faults(geometry, fit, L, T, wl, wa, sl, st, guess, false_ala
 
 # ----------------------------------------------------------- the paper's methods
 def _sandwich(Fx, Fz, var_z):
-    """Covariance of a least-squares / exactly determined estimator (first order).
+    """
+    Covariance of a least-squares / exactly determined estimator (first order).
 
     For ``min ||F(x, z)||^2``: ``C = A^-1 Fx^T Fz S_z Fz^T Fx A^-1``, ``A = Fx^T Fx``.
     """
@@ -690,7 +700,8 @@ def _wrap_scalar(a):
 def estimate(geometry, lengths=None, angles=None, *, length_stddev=None, angle_stddev=None,
              method='fusion', initial_guess=None, fault_exclusion=True,
              false_alarm_rate=1e-3):
-    """Estimate the platform pose from cable lengths and/or cable angles.
+    """
+    Estimate the platform pose from cable lengths and/or cable angles.
 
     Parameters
     ----------
@@ -722,6 +733,7 @@ def estimate(geometry, lengths=None, angles=None, *, length_stddev=None, angle_s
         On wrong shapes, non-positive standard deviations or an unknown method.
         Missing or non-finite measurement values never raise: unobservable
         rows come back with ``valid = False`` and NaN.
+
     """
     # Missing rows carry NaN through the vectorised arithmetic by design (they are
     # masked at the end): keep numpy's floating-point warnings out of callers' logs.

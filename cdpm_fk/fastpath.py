@@ -1,4 +1,5 @@
-"""Scalar fast path of the ``'fusion'`` estimator for one measurement set.
+"""
+Scalar fast path of the ``'fusion'`` estimator for one measurement set.
 
 The same algorithm as the vectorised path in :mod:`cdpm_fk.estimators`
 (weighted loop-closure global minimiser, then Gauss-Newton on the raw
@@ -65,7 +66,8 @@ def _constants(geometry):
 
 
 def _refine(x, y, phi, L, T, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_iter):
-    """Newton / Gauss-Newton on the raw residuals from one start (as ``_gauss_newton``).
+    """
+    Newton / Gauss-Newton on the raw residuals from one start (as ``_gauss_newton``).
 
     Returns ``((x, y, phi), chi2, cholesky factor of the information)`` or None.
     """
@@ -178,7 +180,8 @@ def _refine(x, y, phi, L, T, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_iter)
 
 def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_alarm_rate,
                   mirror_margin, newton_iterations=60):
-    """Fuse one set of lengths and angles (lists of floats, NaN = missing).
+    """
+    Fuse one set of lengths and angles (lists of floats, NaN = missing).
 
     Parameters
     ----------
@@ -196,6 +199,7 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
         ``(pose, covariance, chi2, m, used_l, used_a)`` with pose a 3-list,
         covariance a 3x3 nested list, or None when the vectorised path must
         decide (see the module docstring).
+
     """
     bx, by, px, py = _constants(geometry)
     n = len(bx)

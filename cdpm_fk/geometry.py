@@ -1,4 +1,5 @@
-"""Robot geometry of a planar cable-driven parallel mechanism (CDPM).
+"""
+Robot geometry of a planar cable-driven parallel mechanism (CDPM).
 
 Conventions (Garant et al. 2017, Sect. 2; REP-103):
 
@@ -30,7 +31,8 @@ _MIN_ANCHOR_DISTANCE_M = 1e-6
 
 
 def wrap_angle(angle):
-    """Wrap angles to (-pi, pi].
+    """
+    Wrap angles to (-pi, pi].
 
     Parameters
     ----------
@@ -39,6 +41,7 @@ def wrap_angle(angle):
     Returns
     -------
     ndarray or float [rad], same shape, in (-pi, pi]
+
     """
     a = np.asarray(angle, dtype=float)
     w = np.pi - np.mod(np.pi - a, 2.0 * np.pi)   # maps to (-pi, pi]
@@ -46,7 +49,8 @@ def wrap_angle(angle):
 
 
 def default_geometry_file() -> Path:
-    """Return the path of the package's default robot YAML.
+    """
+    Return the path of the package's default robot YAML.
 
     Looked up in the colcon install first (``share/cdpm_fk/config`` through the
     ament index), then beside the source checkout (``<repo>/config``).
@@ -85,7 +89,8 @@ def _where(source, index=None, name=None, key=None):
 
 @dataclass(frozen=True, eq=False)
 class Geometry:
-    """Validated, immutable geometry and sensor model of a planar CDPM.
+    """
+    Validated, immutable geometry and sensor model of a planar CDPM.
 
     Parameters
     ----------
@@ -113,6 +118,7 @@ class Geometry:
     ------
     ValueError
         On any invalid value; the message names the source, cable and key.
+
     """
 
     anchors: np.ndarray
@@ -245,13 +251,15 @@ class Geometry:
     # --------------------------------------------------------------------- YAML
     @classmethod
     def from_yaml(cls, path):
-        """Load and validate the robot YAML (format in the README).
+        """
+        Load and validate the robot YAML (format in the README).
 
         Raises
         ------
         ValueError
             If the file cannot be read, is not YAML, or any key is missing or
             invalid; the message names the file, the cable and the key.
+
         """
         import yaml
         path = str(path)
@@ -359,11 +367,12 @@ class Geometry:
     # --------------------------------------------------------------- kinematics
     @property
     def n(self) -> int:
-        """Number of cables."""
+        """Return the number of cables."""
         return self.anchors.shape[0]
 
     def platform_points(self, pose):
-        """Attachment points in the base frame, ``P_i = t + Q(phi) p'_i``.
+        """
+        Attachment points in the base frame, ``P_i = t + Q(phi) p'_i``.
 
         Parameters
         ----------
@@ -372,6 +381,7 @@ class Geometry:
         Returns
         -------
         ndarray, shape (..., n, 2) [m], base frame
+
         """
         pose = np.asarray(pose, dtype=float)
         c, s = np.cos(pose[..., 2:3]), np.sin(pose[..., 2:3])     # (..., 1)
@@ -381,7 +391,8 @@ class Geometry:
         return np.stack([x, y], axis=-1)
 
     def inverse_kinematics(self, pose):
-        """Cable lengths and cable angles of a pose, Eq. (1) and (2).
+        """
+        Cable lengths and cable angles of a pose, Eq. (1) and (2).
 
         Parameters
         ----------
@@ -393,16 +404,18 @@ class Geometry:
             ``rho_i = |P_i - b_i|``.
         angles : ndarray, shape (..., n) [rad], in (-pi, pi]
             ``theta_i``, direction of ``P_i - b_i`` from the base X axis.
+
         """
         d = self.platform_points(pose) - self.anchors              # (..., n, 2)
         return np.hypot(d[..., 0], d[..., 1]), np.arctan2(d[..., 1], d[..., 0])
 
     def measurement_jacobians(self, pose):
-        """Jacobians of the lengths and angles with respect to the pose.
+        r"""
+        Jacobians of the lengths and angles with respect to the pose.
 
         .. math::
-            \\partial\\rho_i/\\partial(t, \\phi) = u_i^T [I, E Q p'_i], \\quad
-            \\partial\\theta_i/\\partial(t, \\phi) = u_{\\perp i}^T [I, E Q p'_i] / \\rho_i
+            \partial\rho_i/\partial(t, \phi) = u_i^T [I, E Q p'_i], \quad
+            \partial\theta_i/\partial(t, \phi) = u_{\perp i}^T [I, E Q p'_i] / \rho_i
 
         with ``u_i = (cos theta_i, sin theta_i)``, ``u_perp = (-sin, cos)`` and
         ``E`` the rotation by +90 degrees.
@@ -415,11 +428,13 @@ class Geometry:
         -------
         J_rho : ndarray, shape (..., n, 3) [m/m, m/m, m/rad]
         J_theta : ndarray, shape (..., n, 3) [rad/m, rad/m, rad/rad]
+
         """
         return self.measurement_model(pose)[2:]
 
     def measurement_model(self, pose):
-        """Predicted lengths, angles and their Jacobians in one pass.
+        """
+        Predicted lengths, angles and their Jacobians in one pass.
 
         Parameters
         ----------
@@ -431,6 +446,7 @@ class Geometry:
         theta : ndarray, shape (..., n) [rad]
         J_rho, J_theta : ndarray, shape (..., n, 3)
             As in :meth:`measurement_jacobians`.
+
         """
         pose = np.asarray(pose, dtype=float)
         c, s = np.cos(pose[..., 2:3]), np.sin(pose[..., 2:3])
@@ -457,7 +473,8 @@ class Geometry:
                           * self.angle_sign)
 
     def transformed(self, rotation_rad=0.0, translation=(0.0, 0.0)):
-        """The same robot with its base frame moved rigidly (for invariance tests).
+        """
+        Return the same robot with its base frame moved rigidly (for invariance tests).
 
         Anchors map as ``b -> R b + t``; mount offsets rotate with the frame.
         """
@@ -472,7 +489,7 @@ class Geometry:
                         angle_sign=self.angle_sign, source=self.source)
 
     def subset(self, order):
-        """The same robot with cables taken in ``order`` (permutation or subset)."""
+        """Return the same robot with cables taken in ``order`` (permutation or subset)."""
         idx = np.asarray(order, dtype=int)
         pick = (lambda t: tuple(t[i] for i in idx))
         return Geometry(anchors=self.anchors[idx], attachments=self.attachments[idx],

@@ -1,4 +1,5 @@
-"""Integrity of an estimate: residual chi-square test and single-fault exclusion.
+r"""
+Integrity of an estimate: residual chi-square test and single-fault exclusion.
 
 With whitened residuals ``r`` (m,) and whitened Jacobian ``J`` (m, 3) at a
 maximum-likelihood estimate, ``chi2 = r^T r`` follows a chi-square law with
@@ -7,7 +8,7 @@ redundancy left is explained, when possible, by one gross fault: the
 measurement with the largest normalised residual (Baarda's w-test)
 
 .. math::
-    w_j = r_j / \\sqrt{S_{jj}}, \\qquad S = I - J (J^T J)^{-1} J^T,
+    w_j = r_j / \sqrt{S_{jj}}, \qquad S = I - J (J^T J)^{-1} J^T,
 
 is excluded and the estimate recomputed; if the chi-square test then passes the
 exclusion is kept.  No rclpy and no scipy here.
@@ -90,7 +91,8 @@ def chi2_threshold(dof, false_alarm_rate):
 
 
 def normalised_residuals(r, J, A_inv):
-    """Baarda's normalised residuals ``w_j = r_j / sqrt(S_jj)``.
+    """
+    Baarda's normalised residuals ``w_j = r_j / sqrt(S_jj)``.
 
     Parameters
     ----------
@@ -105,6 +107,7 @@ def normalised_residuals(r, J, A_inv):
     -------
     w : ndarray, shape (N, m)
         0 where the measurement has no redundancy (``S_jj`` ~ 0) or is unused.
+
     """
     # S_jj = 1 - J_j A^-1 J_j^T, the redundancy number of measurement j
     Sjj = 1.0 - np.einsum('...mi,...ij,...mj->...m', J, A_inv, J)

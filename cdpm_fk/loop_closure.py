@@ -1,10 +1,11 @@
-"""Exact global minimisers of loop-closure least-squares problems (Sect. 4, 5.2).
+r"""
+Exact global minimisers of loop-closure least-squares problems (Sect. 4, 5.2).
 
 The loop-closure residual of cable i (Eq. 2),
 
 .. math::
-    r_i = b_i + \\rho_i u_i - Q(\\phi) p'_i - t,
-    \\qquad u_i = (\\cos\\theta_i, \\sin\\theta_i),
+    r_i = b_i + \rho_i u_i - Q(\phi) p'_i - t,
+    \qquad u_i = (\cos\theta_i, \sin\theta_i),
 
 is linear in the platform position ``t`` and in ``v = (cos phi, sin phi)``
 because ``Q(phi) p'_i = P_i v`` with ``P_i = [[p'_x, -p'_y], [p'_y, p'_x]]``.
@@ -15,7 +16,7 @@ of squared rows is a quadratic ``||M z - d||^2`` in ``z = (t, v)``;
 eliminating ``t`` leaves
 
 .. math::
-    C(v) = v^T H v - 2 g^T v + c_0, \\qquad \\|v\\| = 1,
+    C(v) = v^T H v - 2 g^T v + c_0, \qquad \|v\| = 1,
 
 whose global minimum on the unit circle is the trust-region sub-problem: the
 stationarity condition ``(H - lambda I) v = g`` with ``lambda <= lambda_min(H)``
@@ -32,7 +33,8 @@ __all__ = ['LinearSystem', 'build_rows', 'reduce_to_circle', 'minimise_on_circle
 
 
 class LinearSystem:
-    """Normal equations of a loop-closure least-squares problem, ``t`` eliminated.
+    """
+    Normal equations of a loop-closure least-squares problem, ``t`` eliminated.
 
     Attributes
     ----------
@@ -50,13 +52,15 @@ class LinearSystem:
         ``Ntt`` is well conditioned (``t`` can be eliminated).  Callers also
         check ``rows``: 3 rows give finitely many exact solutions, at least 4 a
         least-squares minimum.
+
     """
 
     __slots__ = ('H', 'g', 'c0', 'Ntt_inv', 'Ntv', 'ht', 'rows', 'ok')
 
 
 def build_rows(geometry, *, lengths, angles, w_along, w_perp):
-    """Weighted scalar loop-closure rows ``M z = d`` for every cable.
+    """
+    Weighted scalar loop-closure rows ``M z = d`` for every cable.
 
     Parameters
     ----------
@@ -76,6 +80,7 @@ def build_rows(geometry, *, lengths, angles, w_along, w_perp):
         Rows ``w a^T [I, P_i]`` with ``a`` in (``u``, ``u_perp``).
     d : ndarray, shape (N, n, 2)
         ``w a^T (b_i + rho_i u_i)``, the residual is ``d - M z``.
+
     """
     b = geometry.anchors                                   # (n, 2)
     px, py = geometry.attachments[:, 0], geometry.attachments[:, 1]
@@ -94,7 +99,8 @@ def build_rows(geometry, *, lengths, angles, w_along, w_perp):
 
 
 def reduce_to_circle(M, d):
-    """Eliminate ``t`` from ``||M z - d||^2`` (block Gaussian elimination).
+    """
+    Eliminate ``t`` from ``||M z - d||^2`` (block Gaussian elimination).
 
     Parameters
     ----------
@@ -104,6 +110,7 @@ def reduce_to_circle(M, d):
     Returns
     -------
     LinearSystem
+
     """
     N4 = np.einsum('...kri,...krj->...ij', M, M)           # M^T M, (N, 4, 4)
     h = np.einsum('...kri,...kr->...i', M, d)              # M^T d, (N, 4)
@@ -131,16 +138,17 @@ def reduce_to_circle(M, d):
 
 
 def minimise_on_circle(H, g, *, iterations=60):
-    """Global minimiser of ``v^T H v - 2 g^T v`` subject to ``||v|| = 1``.
+    r"""
+    Global minimiser of ``v^T H v - 2 g^T v`` subject to ``||v|| = 1``.
 
     In the eigenbasis of ``H`` (``h1 <= h2``, ``gamma = E^T g``) the minimiser is
     ``v_k = gamma_k / (h_k - lambda)`` with the unique ``lambda <= h1`` solving the
     secular equation
 
     .. math::
-        \\frac{\\gamma_1^2}{\\mu^2} + \\frac{\\gamma_2^2}{(\\mu + \\delta)^2} = 1,
-        \\qquad \\mu = h_1 - \\lambda \\in [|\\gamma_1|, \\|\\gamma\\|],
-        \\quad \\delta = h_2 - h_1 .
+        \frac{\gamma_1^2}{\mu^2} + \frac{\gamma_2^2}{(\mu + \delta)^2} = 1,
+        \qquad \mu = h_1 - \lambda \in [|\gamma_1|, \|\gamma\|],
+        \quad \delta = h_2 - h_1 .
 
     It is solved by Newton's method on ``1/||v(mu)|| - 1`` (nearly linear in
     ``mu``), safeguarded by bisection inside the bracket.  In the *hard case*
@@ -164,6 +172,7 @@ def minimise_on_circle(H, g, *, iterations=60):
     margin : ndarray, shape (N,)
         ``C(mirror) - C(v) = 4 |gamma_1 v_1|`` (0 in the hard case): how much
         better the global minimum is than its mirror, in cost units.
+
     """
     a, b, c = H[..., 0, 0], H[..., 0, 1], H[..., 1, 1]
     half_tr, half_diff = 0.5 * (a + c), 0.5 * (a - c)
@@ -224,7 +233,8 @@ def minimise_on_circle(H, g, *, iterations=60):
 
 
 def pose_from_v(sysm, v):
-    """Back-substitute ``t = Ntt^-1 (ht - Ntv v)``; return poses (..., 3).
+    """
+    Back-substitute ``t = Ntt^-1 (ht - Ntv v)``; return poses (..., 3).
 
     ``v`` is (N, 2) or (N, K, 2) for K candidates per problem.
     """
@@ -243,7 +253,8 @@ def circle_cost(sysm, v):
 
 
 def paper_half_angle_minimiser(sysm):
-    """Sect. 5.2 as published: minimise ``(1 + T^2)^2 C(v(T))`` over ``T = tan(phi/2)``.
+    r"""
+    Sect. 5.2 as published: minimise ``(1 + T^2)^2 C(v(T))`` over ``T = tan(phi/2)``.
 
     The paper's residual is ``f_i = (1 + T^2) r_i`` (Eq. 10-11, with the sign of
     ``2 P'_x T`` in Eq. 10b corrected, NOTES.md), so its cost is
@@ -252,7 +263,7 @@ def paper_half_angle_minimiser(sysm):
 
     .. math::
         K(T) = q^T H q - 2 (1 + T^2) g^T q + c_0 (1 + T^2)^2,
-        \\qquad q = (1 - T^2, 2 T),
+        \qquad q = (1 - T^2, 2 T),
 
     whose derivative is the cubic the paper's quintic (Eq. 19) contains times
     ``(1 + T^2)``.  Every real root of the cubic is a candidate; the one of least
@@ -262,6 +273,7 @@ def paper_half_angle_minimiser(sysm):
     -------
     T : ndarray, shape (N,)
         NaN where no real root exists.
+
     """
     H, g, c0 = sysm.H, sysm.g, sysm.c0
     H11, H12, H22, g1, g2 = H[..., 0, 0], H[..., 0, 1], H[..., 1, 1], g[..., 0], g[..., 1]

@@ -1,4 +1,5 @@
-"""Named QoS profiles of every cdpm_fk topic (listed in the README).
+"""
+Named QoS profiles of every cdpm_fk topic (listed in the README).
 
 Sensor inputs use the sensor-data profile (best effort, volatile, keep last 5):
 a best-effort subscription also matches reliable publishers, so the fusion node

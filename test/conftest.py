@@ -1,4 +1,5 @@
-"""Shared test fixtures: ROS isolation in one place.
+"""
+Shared test fixtures: ROS isolation in one place.
 
 Every ROS process or context a test starts runs with
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` (DDS never leaves loopback), a
@@ -35,13 +36,13 @@ def _domain_id():
 
 @pytest.fixture
 def ros_domain_id():
-    """A test-private ROS domain id."""
+    """Return a test-private ROS domain id."""
     return _domain_id()
 
 
 @pytest.fixture
 def ros_namespace(request):
-    """A namespace unique to this test (and this pytest process)."""
+    """Return a namespace unique to this test (and this pytest process)."""
     name = ''.join(ch if ch.isalnum() else '_' for ch in request.node.name)[:40]
     return f'/t{os.getpid()}_{next(_counter)}_{name}'
 
@@ -63,7 +64,7 @@ def ros_env(tmp_path, ros_domain_id):
 
 @pytest.fixture
 def ros_context(ros_domain_id):
-    """An rclpy Context of this test's own, on its private domain, shut down after."""
+    """Yield an rclpy Context of this test's own, on its private domain, shut down after."""
     rclpy = pytest.importorskip('rclpy')
     context = rclpy.context.Context()
     rclpy.init(context=context, domain_id=ros_domain_id)

@@ -56,7 +56,7 @@ def test_crlb_per_cable_stddev_and_batch():
 
 
 def _loewner_geq(A, B, rtol=1e-9):
-    """A >= B in the positive semi-definite order."""
+    """Test A >= B in the positive semi-definite order."""
     ev = np.linalg.eigvalsh(A - B)
     return ev.min() >= -rtol * np.abs(np.linalg.eigvalsh(A)).max()
 
@@ -119,7 +119,7 @@ def test_normalised_residuals_match_definition():
 
 # ----------------------------------------------------------------- loop closure
 def _paper_system(seed, geometry=G3, noise=1.0):
-    """A reduced loop-closure system from noisy measurements at random poses."""
+    """Build a reduced loop-closure system from noisy measurements at random poses."""
     rng = np.random.default_rng(seed)
     poses = np.column_stack([rng.uniform(0.7, 1.3, 8), rng.uniform(0.5, 1.2, 8),
                              rng.uniform(-3.0, 3.0, 8)])

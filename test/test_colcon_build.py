@@ -1,4 +1,5 @@
-"""Build the package with colcon into a temporary workspace and check the install.
+"""
+Build the package with colcon into a temporary workspace and check the install.
 
 This is what a robot PC does (``colcon build`` in a workspace, then ``ros2 run
 cdpm_fk fusion_node``): the console scripts must land in ``lib/cdpm_fk``, the

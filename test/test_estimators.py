@@ -203,7 +203,8 @@ def test_rigid_motion_of_the_base_frame(robot, method):
 
 
 def test_fusion_common_stddev_scaling_at_documented_accuracy():
-    """Scaling both stddevs by k: same ML pose, covariance times k^2.
+    """
+    Scaling both stddevs by k: same ML pose, covariance times k^2.
 
     Asserted to the accuracy the solver documents (steps < 0.1 % of a sigma).
     """
@@ -283,7 +284,8 @@ MC_N = 10000
 
 @pytest.mark.parametrize('robot, pose, scale', MC_CASES)
 def test_monte_carlo_fusion_nees_coverage_efficiency(robot, pose, scale):
-    """NEES mean ~ chi2(3N)/N, 95 % ellipsoid coverage, RMS within 3 % of the CRLB.
+    """
+    NEES mean ~ chi2(3N)/N, 95 % ellipsoid coverage, RMS within 3 % of the CRLB.
 
     The 4-cable robot is run at 0.3 x its YAML noise: at full noise its small
     platform makes phi so uncertain that even the exact ML (scipy) sits ~10 %
@@ -375,7 +377,8 @@ def test_fault_exclusion_angle_off_by_10_deg(cable):
 
 @pytest.mark.parametrize('cable', range(4))
 def test_fault_exclusion_slack_cable_10_cm(cable):
-    """A slack cable reading 10 cm long, over 200 noisy samples of one pose.
+    """
+    A slack cable reading 10 cm long, over 200 noisy samples of one pose.
 
     Identification is statistical: some noise draws leave two explanations that
     disagree on the pose, and those must come back 'inconsistent' with a
