@@ -305,8 +305,11 @@ def format_summary(summary):
                      f'max {_f(1e3 * fused["latency_max_s"], ".2f")} ms')
     if 'truth_received' in summary:
         lines.append(f'{fused.get("n", 0)} fused poses matched of '
-                     f'{summary["truth_received"]} ground-truth samples; '
-                     f'{summary.get("unmatched_poses", 0)} pose(s) without ground truth')
+                     f'{summary.get("truth_since_first_match", 0)} ground-truth samples '
+                     f'from the first match on ({summary["truth_received"]} in all); '
+                     f'{summary.get("unmatched_poses", 0)} pose(s) without ground truth'
+                     + (f' ({summary["poses_before_truth"]} more before the first ground '
+                        f'truth, not counted)' if summary.get('poses_before_truth') else ''))
     lines.append('bound = Cramer-Rao bound at the true poses for the measurements used; '
                  'NEES expected 3.00, in 95% expected 95.0 %')
     return '\n'.join(lines)
@@ -421,6 +424,9 @@ class AccuracyMonitor(Node):
         self._matched_since = 0
         self._first_truth_ns = None
         self.truth_received = 0
+        self.poses_before_truth = 0
+        self._first_match_ns = None
+        self.truth_since_first_match = 0
         self.create_subscription(PoseWithCovarianceStamped, pose_topic, self._on_pose,
                                  MONITOR_RELIABLE_QOS)
         self.create_subscription(PoseStamped, truth_topic, self._on_truth,
@@ -463,15 +469,25 @@ class AccuracyMonitor(Node):
         if self._first_truth_ns is None:
             self._first_truth_ns = self.get_clock().now().nanoseconds
         pose = (msg.pose.position.x, msg.pose.position.y, _yaw(msg.pose.orientation))
+        started = self._first_match_ns is not None
         pair = self._fused.add_b(t, pose)
         if pair is not None:
             self._rows_fused.append(pair[0] + (pose,))
+            if not started:
+                self._start_counting(t)
+        if started and t >= self._first_match_ns:
+            self.truth_since_first_match += 1
         if self.methods:
             pair = self._truth_for_sensors.add_b(t, pose)
             if pair is not None:
                 self._rows_base.append(pair[0] + (pose,))
 
     def _on_pose(self, msg):
+        if self._first_truth_ns is None:
+            # before the first ground truth (e.g. still discovering the simulator): no
+            # partner will come, so these are counted apart, not as unmatched
+            self.poses_before_truth += 1
+            return
         now_ns = self.get_clock().now().nanoseconds
         t = _stamp_ns(msg.header.stamp)
         c = np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6)[np.ix_(_XYYAW, _XYYAW)]
@@ -480,6 +496,14 @@ class AccuracyMonitor(Node):
         pair = self._fused.add_a(t, (pose, c, (now_ns - t) * 1e-9))
         if pair is not None:
             self._rows_fused.append(pair[0] + (pair[1],))
+            if self._first_match_ns is None:
+                self._start_counting(t)
+
+    def _start_counting(self, t):
+        """First matched pair at stamp ``t``: count ground truth from there on."""
+        self._first_match_ns = t
+        # this one plus the newer ones already waiting for their pose
+        self.truth_since_first_match = 1 + sum(1 for ts in self._fused._stamps['b'] if ts > t)
 
     def _on_joints(self, topic, msg):
         g = self.geometry
@@ -545,6 +569,8 @@ class AccuracyMonitor(Node):
             'duration_s': self._elapsed_s(),
             'geometry_file': str(self.geometry.source),
             'truth_received': self.truth_received,
+            'poses_before_truth': self.poses_before_truth,
+            'truth_since_first_match': self.truth_since_first_match,
             'fused': self.stats['fused'].summary(),
             'baselines': {m: self.stats[m].summary() for m in self.methods},
             'unmatched_poses': self._fused.dropped['a'] + self._fused.pending('a'),
@@ -563,7 +589,8 @@ class AccuracyMonitor(Node):
     def _on_diagnostics(self):
         self.flush()
         s = self.stats['fused'].summary()
-        st = DiagnosticStatus(name=f'{self.get_name()}: fused pose vs ground truth',
+        st = DiagnosticStatus(name=f'{self.get_fully_qualified_name()}: fused pose vs '
+                                   f'ground truth',
                               hardware_id=self.geometry.frame_id)
         if self._matched_since == 0:
             st.level, st.message = DiagnosticStatus.WARN, 'no matched pose/ground_truth pairs'
@@ -574,6 +601,9 @@ class AccuracyMonitor(Node):
         self._matched_since = 0
         st.values = [KeyValue(key=k, value=f'{v:.6g}' if isinstance(v, float) else str(v))
                      for k, v in s.items()]
+        st.values.append(KeyValue(key='truth_received', value=str(self.truth_received)))
+        st.values.append(KeyValue(key='truth_since_first_match',
+                                  value=str(self.truth_since_first_match)))
         for m in self.methods:
             b = self.stats[m].summary()
             st.values.append(KeyValue(key=f'{m}.position_rms_m',

@@ -146,11 +146,11 @@ class Probe:
     """
 
     def __init__(self, namespace, env):
+        from diagnostic_msgs.msg import DiagnosticArray
         import rclpy
-        from geometry_msgs.msg import PoseStamped
         from rclpy.executors import SingleThreadedExecutor
 
-        from .qos import SENSOR_OUT_QOS
+        from .qos import DIAGNOSTICS_QOS
         self._rclpy = rclpy
         self.namespace = namespace
         self.context = rclpy.context.Context()
@@ -159,12 +159,17 @@ class Probe:
                                       context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
-        self.truth_received = 0
-        self.node.create_subscription(PoseStamped, 'ground_truth', self._on_truth,
-                                      SENSOR_OUT_QOS)
+        self.monitor_matched = 0
+        self._status_name = f'{namespace}/accuracy_monitor: fused pose vs ground truth'
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics,
+                                      DIAGNOSTICS_QOS)
 
-    def _on_truth(self, msg):
-        self.truth_received += 1
+    def _on_diagnostics(self, msg):
+        for st in msg.status:
+            if st.name == self._status_name:
+                for kv in st.values:
+                    if kv.key == 'n':
+                        self.monitor_matched = int(kv.value)
 
     def __enter__(self):
         return self
@@ -253,7 +258,8 @@ def run_demo(*, duration_s, geometry_file, rate_hz=200.0, seed=1, trajectory='li
                   f'trajectory {trajectory!r}, seed {seed}; ROS_DOMAIN_ID='
                   f'{env["ROS_DOMAIN_ID"]}, namespace {namespace}', file=out, flush=True)
             monitor = Child('accuracy_monitor', [py, '-m', 'cdpm_fk.accuracy_monitor'] + ros_args
-                            + ['-p', f'summary_file:={summary_file}', '-p', 'print_period_s:=1.0'],
+                            + ['-p', f'summary_file:={summary_file}', '-p', 'print_period_s:=1.0',
+                               '-p', 'diagnostics_period_s:=0.25'],
                             env, tmp, pipe_stdout=True)
             children.append(monitor)
             fusion = Child('fusion_node', [py, '-m', fusion_module] + ros_args, env, tmp)
@@ -271,7 +277,11 @@ def run_demo(*, duration_s, geometry_file, rate_hz=200.0, seed=1, trajectory='li
                             + ros_args + sim_args, env, tmp)
                 children.append(sim)
                 print(f'  started {sim.name} (pid {sim.pid})', file=out, flush=True)
-                probe.wait(lambda: probe.truth_received > 0, 'ground_truth from the simulator',
+                # the clock starts at the monitor's first matched pose/ground_truth
+                # pair: DDS matching of the new simulator to the fusion node and to
+                # the monitor can take seconds (seen with fusion_node's EventsExecutor)
+                probe.wait(lambda: probe.monitor_matched > 0,
+                           'a fused pose matched to ground truth at the accuracy monitor',
                            children, STARTUP_TIMEOUT_S)
             while not monitor.lines.empty():        # drop the 'waiting' lines of start-up
                 monitor.lines.get_nowait()
