@@ -80,6 +80,7 @@ class _Counters:
         self.estimates = 0
         self.invalid = 0                     # estimate not valid (unobservable)
         self.estimator_errors = 0
+        self.internal_errors = 0             # exceptions caught in the input callback
         self.bad_output = 0                  # non-finite / non-SPD output caught
         self.published = 0
         self.excluded = 0                    # estimates with a measurement excluded
@@ -234,6 +235,14 @@ class FusionNode(Node):
 
     # ------------------------------------------------------------------ input
     def _on_joint_state(self, msg, topic):
+        try:
+            self._handle_joint_state(msg, topic)
+        except Exception as e:  # noqa: BLE001 - a bug must not take the node down
+            self.counters.internal_errors += 1
+            self._warn('internal_error', f'{_KIND_NAMES[topic]}: message dropped by an '
+                                         f'internal error: {type(e).__name__}: {e}')
+
+    def _handle_joint_state(self, msg, topic):
         c = self.counters
         c.received[topic] += 1
         now_s = time.monotonic()
@@ -480,6 +489,7 @@ class FusionNode(Node):
             ('poses_published', str(c.published)),
             ('estimates_invalid', str(c.invalid)),
             ('estimator_errors', str(c.estimator_errors)),
+            ('internal_errors', str(c.internal_errors)),
             ('bad_output_caught', str(c.bad_output)),
             ('last_status', last[0]),
             ('chi2', f'{last[1]:.3f}'),

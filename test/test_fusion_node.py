@@ -6,6 +6,7 @@ diagnostics that come out.  Every wait is bounded (``wait_for``).
 """
 
 import math
+import time
 
 from conftest import REPO, wait_for
 import numpy as np
@@ -270,7 +271,7 @@ def test_stale_angles_fall_back_to_lengths_then_error_when_all_silent(harness):
     assert h.wait_poses(1)
     fused_cov = pose_of(h.poses[0])[1]
     # angles go silent; lengths keep coming: paired until stale, then lengths only
-    assert wait_for(lambda: h.node._stale(1, __import__('time').monotonic()), 2.0,
+    assert wait_for(lambda: h.node._stale(1, time.monotonic()), 2.0,
                     spin=lambda: (h.publish_pose(pose, h.now_ns(), rng, angles=False),
                                   h.spin()))
     n = len(h.poses)
@@ -379,3 +380,43 @@ def test_bad_parameters_raise_one_clear_error(ros_context, ros_namespace, params
     with pytest.raises(ParameterError, match=match):
         FusionNode(context=ros_context, namespace=ros_namespace,
                    parameter_overrides=overrides)
+
+
+@pytest.mark.timeout(60)
+def test_seeded_garbage_never_crashes_or_publishes_non_finite(harness):
+    """1000 random malformed messages straight into the callback, then good data."""
+    h = harness(yaml=FOUR_YAML)
+    g = h.geometry
+    rng = np.random.default_rng(1234)
+    known = list(g.length_joints) + list(g.angle_joints)
+    specials = [math.nan, math.inf, -math.inf, 0.0, -1.0, 1e308, 5e-324, -5e-324, 1e-310,
+                7.0, -7.0, 1.0, 2.0]
+    now = h.now_ns()
+    for k in range(1000):
+        m = JointState()
+        n = int(rng.choice([0, 1, 4, 8, 9, 3000]))
+        names = [known[i] if i < len(known) else f'junk{i}'
+                 for i in rng.integers(0, len(known) + 3, n)]
+        m.name = names
+        size = n if rng.random() < 0.8 else int(rng.integers(0, n + 3))
+        m.position = [float(rng.choice(specials)) if rng.random() < 0.5
+                      else float(rng.uniform(-5, 5)) for _ in range(size)]
+        stamp = int(rng.choice([0, now, now + k * MS, now - 10 ** 10, now + 10 ** 11,
+                                h.now_ns()]))
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(max(stamp, 0), 10 ** 9)
+        h.node._on_joint_state(m, int(rng.integers(0, 2)))
+    c = h.node.counters
+    assert c.internal_errors == 0 and c.estimator_errors == 0
+    assert sum(c.rejected.values()) > 500
+    wait_for(lambda: False, 0.05, spin=h.spin)   # deliver what was published (checked below)
+    for msg in h.poses:
+        est, cov3, cov6 = pose_of(msg)
+        assert np.all(np.isfinite(est)) and np.all(np.isfinite(cov6))
+        assert np.all(np.linalg.eigvalsh(cov3) > 0)
+    n = len(h.poses)
+    truth = np.array([1.5, 1.0, 0.1])
+    t_good = time.monotonic()
+    assert wait_for(lambda: len(h.poses) > n and np.allclose(
+        pose_of(h.poses[-1])[0], truth, atol=0.05), 1.0,
+        spin=lambda: (h.publish_pose(truth, h.now_ns(), rng), h.spin()))
+    assert time.monotonic() - t_good < 1.0
