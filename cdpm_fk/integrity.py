@@ -80,14 +80,21 @@ def chi2_ppf(p, dof):
     return 0.5 * (lo + hi)
 
 
+@lru_cache(maxsize=64)
+def _threshold_table(false_alarm_rate, max_dof):
+    table = np.full(max_dof + 1, np.inf)
+    for k in range(1, max_dof + 1):
+        table[k] = chi2_ppf(1.0 - false_alarm_rate, k)
+    table.setflags(write=False)
+    return table
+
+
 def chi2_threshold(dof, false_alarm_rate):
     """Per-row chi-square thresholds for integer ``dof`` (N,); inf where dof < 1."""
-    dof = np.asarray(dof)
-    out = np.full(dof.shape, np.inf)
-    for k in np.unique(dof):
-        if k >= 1:
-            out[dof == k] = chi2_ppf(1.0 - false_alarm_rate, int(k))
-    return out
+    dof = np.asarray(dof, dtype=int)
+    top = int(dof.max(initial=0))
+    table = _threshold_table(float(false_alarm_rate), max(top, 16))
+    return table[np.clip(dof, 0, None)]
 
 
 def normalised_residuals(r, J, A_inv):
