@@ -54,8 +54,8 @@ METHODS = ('lengths', 'angles', 'three_components', 'paper', 'fusion')
 #: (covariance inflated by chi2/dof); ``unobservable``: no pose (NaN).
 STATUSES = ('ok', 'excluded', 'inconsistent', 'unobservable')
 
-_REL_TOL, _ABS_TOL = 1e-10, 1e-20   # stop when dx^T H dx <= rel * chi2 + abs: the
-#                                     applied last step leaves ~1e-10 sigma (Newton)
+_REL_TOL, _ABS_TOL = 1e-12, 1e-20   # stop when dx^T H dx <= rel * chi2 + abs: the
+#                                     applied last step leaves ~1e-11 sigma (Newton)
 _MAX_ITER = 12
 _CHUNK_ROWS = 4096        # batch rows per vectorised pass
 _MIRROR_MARGIN = 25.0     # refine the mirror candidate too when it is this close
@@ -280,7 +280,7 @@ def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER):
     three evaluations from the loop-closure start), Gauss-Newton steps on the
     Fisher information ``A = J^T J`` where the full Hessian is not positive
     definite, and step halving where the cost went up.  A row stops once its
-    step is negligible, ``dx^T (A - S) dx <= 1e-10 chi2 + 1e-20`` (invariant to a
+    step is negligible, ``dx^T (A - S) dx <= 1e-12 chi2 + 1e-20`` (invariant to a
     common scaling of the standard deviations); that last step is applied and
     residuals, Jacobian, information and chi-square are evaluated once more at
     the returned pose.

@@ -217,32 +217,41 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
             continue
         if not has_l:
             return None                      # angle-only cable: weights need a first pass
+        # the two rows of cable i, u^T [I, P_i] z = u^T b + rho (weight 1/s_rho) and
+        # u_perp^T [I, P_i] z = u_perp^T b (Eq. 4b, weight 1/(rho s_theta)), summed:
+        # N_i = [[W, W P], [P^T W, P^T W P]] with W = a u u^T + b u_perp u_perp^T
         c, s = math.cos(th), math.sin(th)
         pxi, pyi = px[i], py[i]
-        for (w, m0, m1, m2, m3, d) in (
-                # u row, weight 1/s_rho:  u^T [I, P_i] z = u^T b + rho
-                (1.0 / sl[i], c, s, c * pxi + s * pyi, -c * pyi + s * pxi,
-                 c * bx[i] + s * by[i] + rho),
-                # u_perp row, weight 1/(rho s_theta):  Eq. (4b)
-                (1.0 / (max(rho, 1e-3) * st[i]), -s, c, -s * pxi + c * pyi, s * pyi + c * pxi,
-                 -s * bx[i] + c * by[i])):
-            m0, m1, m2, m3, d = w * m0, w * m1, w * m2, w * m3, w * d
-            n00 += m0 * m0
-            n01 += m0 * m1
-            n02 += m0 * m2
-            n03 += m0 * m3
-            n11 += m1 * m1
-            n12 += m1 * m2
-            n13 += m1 * m3
-            n22 += m2 * m2
-            n23 += m2 * m3
-            n33 += m3 * m3
-            h0 += m0 * d
-            h1 += m1 * d
-            h2 += m2 * d
-            h3 += m3 * d
-            dd += d * d
-            rows += 1
+        wa2 = 1.0 / (sl[i] * sl[i])
+        wb = 1.0 / (max(rho, 1e-3) * st[i])
+        wb2 = wb * wb
+        W00 = wa2 * c * c + wb2 * s * s
+        W01 = (wa2 - wb2) * c * s
+        W11 = wa2 * s * s + wb2 * c * c
+        WP00 = W00 * pxi + W01 * pyi                  # W P, P = [[px, -py], [py, px]]
+        WP01 = W01 * pxi - W00 * pyi
+        WP10 = W01 * pxi + W11 * pyi
+        WP11 = W11 * pxi - W01 * pyi
+        du = c * bx[i] + s * by[i] + rho
+        dp = c * by[i] - s * bx[i]
+        ht0 = wa2 * c * du - wb2 * s * dp             # M^T d, t part
+        ht1 = wa2 * s * du + wb2 * c * dp
+        n00 += W00
+        n01 += W01
+        n11 += W11
+        n02 += WP00
+        n03 += WP01
+        n12 += WP10
+        n13 += WP11
+        n22 += pxi * WP00 + pyi * WP10                # P^T W P
+        n23 += pxi * WP01 + pyi * WP11
+        n33 += pxi * WP11 - pyi * WP01
+        h0 += ht0
+        h1 += ht1
+        h2 += pxi * ht0 + pyi * ht1                   # P^T ht
+        h3 += pxi * ht1 - pyi * ht0
+        dd += wa2 * du * du + wb2 * dp * dp
+        rows += 2
     if rows < 4:
         return None
     det = n00 * n11 - n01 * n01
