@@ -67,7 +67,9 @@ PARAMETERS = (
     ParamSpec('fixed_axis_variance', 1.0e-6,
               'Variance of z [m^2], roll and pitch [rad^2] in the published covariance.',
               1.0e-12, 1.0),
-    ParamSpec('qos_depth', 10, 'History depth of the sensor subscriptions.', 1, 1000),
+    ParamSpec('qos_depth', 50,
+              'History depth of the sensor subscriptions (absorbs stalls of a few ms at '
+              '1 kHz).', 1, 1000),
     ParamSpec('use_filter', False,
               'Publish the constant-velocity Kalman-filtered pose (and odom).'),
     ParamSpec('publish_odom', True,

@@ -104,7 +104,7 @@ class Harness:
         return wait_for(lambda: len(self.poses) >= count, timeout_s, spin=self.spin)
 
     def last_diag(self, timeout_s=3.0):
-        """The next /diagnostics status published from now on, as (level, message, dict)."""
+        """Wait for the next /diagnostics status; return (level, message, values dict)."""
         start = len(self.diags)
         assert wait_for(lambda: len(self.diags) > start, timeout_s, spin=self.spin)
         s = self.diags[-1].status[0]
