@@ -232,7 +232,7 @@ def report(base, sweep, duration_s):
         max_rate[subj] = max(ok) if ok else 0
     lines = [
         f'### fusion_node vs bare rclpy relay ({duration_s:g} s at 1 kHz pairs, '
-        f'{os.cpu_count()} cores)',
+        f'{os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at the end)',
         '',
         '| figure | fusion_node | bare relay | ratio node/relay | target |',
         '|---|---|---|---|---|',
