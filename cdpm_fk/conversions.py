@@ -1,4 +1,5 @@
-"""Conversions between ROS messages and the arrays of the numpy core.
+"""
+Conversions between ROS messages and the arrays of the numpy core.
 
 Inbound: :class:`JointStateParser` turns the ``name`` / ``position`` fields of a
 ``sensor_msgs/JointState`` into per-cable arrays (NaN = missing), matching joints
@@ -73,7 +74,8 @@ def ns_to_stamp(t_ns: int, stamp):
 
 @dataclass
 class ParsedJoints:
-    """Result of :meth:`JointStateParser.parse`.
+    """
+    Result of :meth:`JointStateParser.parse`.
 
     Attributes
     ----------
@@ -87,6 +89,7 @@ class ParsedJoints:
         One of :data:`MESSAGE_REJECT_REASONS` when the message is unusable.
     value_rejects : dict str -> int
         Counts of discarded joint values by :data:`VALUE_REJECT_REASONS`.
+
     """
 
     lengths: Optional[np.ndarray] = None
@@ -101,7 +104,8 @@ class ParsedJoints:
 
 
 class JointStateParser:
-    """Map JointState names/positions to per-cable length and arm-angle arrays.
+    """
+    Map JointState names/positions to per-cable length and arm-angle arrays.
 
     Joints are matched by name (any order, unknown names ignored).  On the
     lengths topic a name that is a length joint is a length; a name that is
@@ -119,6 +123,7 @@ class JointStateParser:
         values) are discarded and counted.
     max_abs_angle_rad : float [rad]
         Largest plausible magnitude of an arm angle.
+
     """
 
     def __init__(self, length_joints, angle_joints, *, min_length_m=1e-6,
@@ -139,7 +144,8 @@ class JointStateParser:
         self._maps = {LENGTHS: on_lengths, ANGLES: on_angles}
 
     def parse(self, names, positions, topic) -> ParsedJoints:
-        """Parse one message received on ``topic`` (:data:`LENGTHS` or :data:`ANGLES`).
+        """
+        Parse one message received on ``topic`` (:data:`LENGTHS` or :data:`ANGLES`).
 
         Parameters
         ----------
@@ -153,6 +159,7 @@ class JointStateParser:
         Returns
         -------
         ParsedJoints
+
         """
         m = len(names)
         if m == 0:
@@ -201,7 +208,8 @@ class JointStateParser:
 
 
 def covariance_6x6(cov3, fixed_variance):
-    """Embed an ``(x, y, phi)`` covariance in the ROS 6x6 pose covariance.
+    """
+    Embed an ``(x, y, phi)`` covariance in the ROS 6x6 pose covariance.
 
     Parameters
     ----------
@@ -214,6 +222,7 @@ def covariance_6x6(cov3, fixed_variance):
     -------
     ndarray, shape (36,)
         Row-major ``(x, y, z, rot x, rot y, rot z)`` covariance.
+
     """
     c = np.zeros(36)
     c[_FLAT_POSE] = np.asarray(cov3, dtype=float).reshape(9)
@@ -242,7 +251,8 @@ def _fill_pose(pose_msg, pose3):
 
 
 def fill_pose_msg(msg, *, stamp_ns, frame_id, pose, covariance, fixed_variance):
-    """Fill a ``geometry_msgs/PoseWithCovarianceStamped`` in place and return it.
+    """
+    Fill a ``geometry_msgs/PoseWithCovarianceStamped`` in place and return it.
 
     Parameters
     ----------
@@ -258,6 +268,7 @@ def fill_pose_msg(msg, *, stamp_ns, frame_id, pose, covariance, fixed_variance):
         Covariance of ``pose``.
     fixed_variance : float
         Variance of z, roll and pitch (see :func:`covariance_6x6`).
+
     """
     ns_to_stamp(stamp_ns, msg.header.stamp)
     msg.header.frame_id = frame_id
@@ -268,7 +279,8 @@ def fill_pose_msg(msg, *, stamp_ns, frame_id, pose, covariance, fixed_variance):
 
 def fill_odometry_msg(msg, *, stamp_ns, frame_id, child_frame_id, pose, velocity,
                       covariance, fixed_variance):
-    """Fill a ``nav_msgs/Odometry`` in place and return it.
+    """
+    Fill a ``nav_msgs/Odometry`` in place and return it.
 
     The twist is expressed in ``child_frame_id`` (the platform), as REP-105 and
     nav_msgs/Odometry specify: ``v_body = Q(phi)^T v_base``.
@@ -291,6 +303,7 @@ def fill_odometry_msg(msg, *, stamp_ns, frame_id, child_frame_id, pose, velocity
         Covariance of the state ``(x, y, phi, vx, vy, omega)`` in the base frame.
     fixed_variance : float
         Variance of the fixed axes of pose and twist (z, roll, pitch).
+
     """
     P = np.asarray(covariance, dtype=float)
     phi = float(pose[2])

@@ -1,4 +1,5 @@
-"""fusion_node: cable lengths + cable angles in, platform pose with covariance out.
+"""
+fusion_node: cable lengths + cable angles in, platform pose with covariance out.
 
 A thin node over the numpy core: JointState -> arrays
 (:mod:`cdpm_fk.conversions`), lengths/angles pairing (:mod:`cdpm_fk.pairing`),
@@ -42,7 +43,8 @@ _GUESS_MAX_AGE_S = 1.0
 
 
 def make_executor(context=None):
-    """``rclpy.experimental.EventsExecutor`` where present, else SingleThreadedExecutor.
+    """
+    ``rclpy.experimental.EventsExecutor`` where present, else SingleThreadedExecutor.
 
     Never a MultiThreadedExecutor: it starves this single-callback-group node.
     """
@@ -54,7 +56,8 @@ def make_executor(context=None):
 
 
 def spin(executor, context=None, *, period_s=0.1):
-    """Spin ``executor`` until ``context`` (default: rclpy's) shuts down.
+    """
+    Spin ``executor`` until ``context`` (default: rclpy's) shuts down.
 
     A loop of ``spin_once`` rather than ``executor.spin()``: with the rclpy 7.1.6
     wheels, ``EventsExecutor.spin()`` busy-loops without firing timers and
@@ -94,7 +97,8 @@ class _Counters:
 
 
 class FusionNode(Node):
-    """Fuse cable lengths and cable angles into the platform pose.
+    """
+    Fuse cable lengths and cable angles into the platform pose.
 
     Parameters
     ----------
@@ -117,6 +121,7 @@ class FusionNode(Node):
     ParameterError
         Invalid parameter or geometry file; one line naming the parameter or
         the file, cable and key.  The node is destroyed before raising.
+
     """
 
     def __init__(self, node_name='fusion_node', *, lengths_topic='cable_lengths',
@@ -522,7 +527,8 @@ class FusionNode(Node):
 
 
 def _finite_spd(pose, cov):
-    """Check that ``pose`` (3,) is finite and ``cov`` (3, 3) finite, symmetric and PD.
+    """
+    Check that ``pose`` (3,) is finite and ``cov`` (3, 3) finite, symmetric and PD.
 
     Pure Python on 12 floats (an order of magnitude cheaper than numpy here):
     symmetry to 1e-9 relative, then positive pivots of the Cholesky factorisation

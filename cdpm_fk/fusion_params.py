@@ -1,4 +1,5 @@
-"""Parameters of the fusion node, declared in one place.
+"""
+Parameters of the fusion node, declared in one place.
 
 :data:`PARAMETERS` is the table (name, default, type, range, description) the
 node declares with ``ParameterDescriptor`` s; every parameter is read-only (read
@@ -147,12 +148,14 @@ def _check(spec, value):
 
 
 def from_values(values=None) -> FusionParams:
-    """Validate a mapping of parameter values (defaults for the rest).
+    """
+    Validate a mapping of parameter values (defaults for the rest).
 
     Raises
     ------
     ParameterError
         Unknown name, wrong type or out-of-range value; the message names it.
+
     """
     values = dict(values or {})
     unknown = sorted(set(values) - set(_SPECS))
@@ -165,7 +168,8 @@ def from_values(values=None) -> FusionParams:
 
 
 def declare_and_read(node) -> FusionParams:
-    """Declare every parameter on ``node`` (read-only, with descriptors) and read them.
+    """
+    Declare every parameter on ``node`` (read-only, with descriptors) and read them.
 
     Values are validated here (type, range, choices), not by rclpy, so a wrong
     value gives one line naming the parameter rather than an exception
@@ -174,6 +178,7 @@ def declare_and_read(node) -> FusionParams:
     Raises
     ------
     ParameterError
+
     """
     from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                     ParameterType)

@@ -1,4 +1,5 @@
-"""Approximate-time pairing of two measurement streams (pure Python, no rclpy).
+"""
+Approximate-time pairing of two measurement streams (pure Python, no rclpy).
 
 The fusion node receives cable lengths and cable angles on two topics.
 :class:`ApproximatePairer` pairs them the way message_filters'
@@ -41,7 +42,8 @@ class Pair(tuple):
 
 
 class ApproximatePairer:
-    """Pair two ordered streams of stamped items within a tolerance.
+    """
+    Pair two ordered streams of stamped items within a tolerance.
 
     Parameters
     ----------
@@ -56,6 +58,7 @@ class ApproximatePairer:
         Pairs emitted since construction or :meth:`reset`.
     dropped : list of int, length 2
         Items per stream dropped without a partner.
+
     """
 
     def __init__(self, slop_ns, *, queue_size=10):
@@ -82,7 +85,8 @@ class ApproximatePairer:
         return len(self._queues[stream])
 
     def add(self, stream, stamp_ns, item):
-        """Offer an item of ``stream`` (0 or 1) with stamp ``stamp_ns`` [ns].
+        """
+        Offer an item of ``stream`` (0 or 1) with stamp ``stamp_ns`` [ns].
 
         Returns
         -------
@@ -94,6 +98,7 @@ class ApproximatePairer:
         ------
         ValueError
             If ``stamp_ns`` is not newer than the previous item of the stream.
+
         """
         newest = self._newest[stream]
         if newest is not None and stamp_ns <= newest:

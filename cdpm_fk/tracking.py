@@ -1,4 +1,5 @@
-r"""Optional temporal filter: constant-velocity Kalman filter over (x, y, phi).
+r"""
+Optional temporal filter: constant-velocity Kalman filter over (x, y, phi).
 
 Pure numpy/filterpy core (no rclpy).  State and model:
 
@@ -32,7 +33,8 @@ CHI2_3DOF_999 = 16.266
 
 
 def cv_process_noise(dt_s, accel_psd):
-    """Discrete process noise of a constant-velocity model.
+    """
+    Discrete process noise of a constant-velocity model.
 
     Parameters
     ----------
@@ -45,6 +47,7 @@ def cv_process_noise(dt_s, accel_psd):
     -------
     ndarray, shape (6, 6)
         ``Q`` for the state ``(x, y, phi, vx, vy, omega)``.
+
     """
     q = np.asarray(accel_psd, dtype=float)
     Q = np.zeros((6, 6))
@@ -56,7 +59,8 @@ def cv_process_noise(dt_s, accel_psd):
 
 
 class ConstantVelocityTracker:
-    """Constant-velocity Kalman filter over the planar pose (filterpy).
+    """
+    Constant-velocity Kalman filter over the planar pose (filterpy).
 
     Parameters
     ----------
@@ -84,6 +88,7 @@ class ConstantVelocityTracker:
         (chi-square, 3 dof, when the filter is consistent).
     restarts, gated : int
         Counters.
+
     """
 
     def __init__(self, *, linear_accel_psd=1.0, angular_accel_psd=1.0,
@@ -130,7 +135,8 @@ class ConstantVelocityTracker:
         self.restarts += 1
 
     def update(self, t_s, pose, covariance):
-        """Take in a pose estimate at time ``t_s``.
+        """
+        Take in a pose estimate at time ``t_s``.
 
         Parameters
         ----------
@@ -145,6 +151,7 @@ class ConstantVelocityTracker:
         -------
         bool
             False if the measurement was gated out (the state is the prediction).
+
         """
         z = np.asarray(pose, dtype=float)
         R = np.asarray(covariance, dtype=float)

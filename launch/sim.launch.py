@@ -1,4 +1,4 @@
-"""
+r"""
 Simulated robot + fusion + accuracy monitor, for machines with ROS 2 installed.
 
     ros2 launch cdpm_fk sim.launch.py

@@ -1,4 +1,5 @@
-"""In-process topic tests of fusion_node: own context, domain and namespace per test.
+"""
+In-process topic tests of fusion_node: own context, domain and namespace per test.
 
 A tester node publishes JointState built from ``Geometry.inverse_kinematics`` plus
 seeded noise and asserts on the poses, stamps, frames, covariances and

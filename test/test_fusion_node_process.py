@@ -1,4 +1,5 @@
-"""fusion_node as its own process, started the way ``ros2 run`` does.
+"""
+fusion_node as its own process, started the way ``ros2 run`` does.
 
 The console script ``fusion_node = cdpm_fk.fusion_node:main`` is emulated with the
 same two lines setuptools writes into ``lib/cdpm_fk/fusion_node``; ``python -m``
