@@ -328,6 +328,7 @@ try:  # the pure parts above stay importable without rclpy
     from sensor_msgs.msg import JointState
 
     from .qos import DIAGNOSTICS_QOS
+    from .spinning import make_executor, spin
 
     #: ground_truth and pose in: reliable like their publishers, but a deep history
     #: (0.5 s at 200 Hz) so a busy monitor does not drop samples and skew the figures.
@@ -635,9 +636,9 @@ def main(args=None):
     node = None
     try:
         node = AccuracyMonitor()
-        # SingleThreadedExecutor: rclpy 7.1.6's EventsExecutor keeps a core busy even
-        # when idle and does not stop on SIGINT (measured; see docs/simulation.md)
-        rclpy.spin(node)
+        executor = make_executor()         # EventsExecutor, spun with spin_once
+        executor.add_node(node)
+        spin(executor)
     except (ValueError, ParameterException) as e:
         print(f'{NODE_NAME}: error: {e}', file=sys.stderr)
         sys.exit(2)

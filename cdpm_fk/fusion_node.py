@@ -21,7 +21,7 @@ from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 import numpy as np
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
@@ -32,40 +32,15 @@ from .fusion_params import declare_and_read, ParameterError
 from .geometry import default_geometry_file, Geometry
 from .pairing import ApproximatePairer
 from .qos import DIAGNOSTICS_QOS, POSE_QOS, sensor_in_qos
+from .spinning import make_executor, spin
 from .tracking import ConstantVelocityTracker
 
-__all__ = ['FusionNode', 'make_executor', 'spin', 'main']
+__all__ = ['FusionNode', 'make_executor', 'spin', 'main']   # executors: cdpm_fk.spinning
 
 _KIND_NAMES = ('cable_lengths', 'cable_angles')
 _NS = 1_000_000_000
 #: An initial guess older than this is not used to pick the assembly mode [s].
 _GUESS_MAX_AGE_S = 1.0
-
-
-def make_executor(context=None):
-    """
-    ``rclpy.experimental.EventsExecutor`` where present, else SingleThreadedExecutor.
-
-    Never a MultiThreadedExecutor: it starves this single-callback-group node.
-    """
-    try:
-        from rclpy.experimental import EventsExecutor
-    except ImportError:      # pragma: no cover - older rclpy
-        return SingleThreadedExecutor(context=context)
-    return EventsExecutor(context=context)
-
-
-def spin(executor, context=None, *, period_s=0.1):
-    """
-    Spin ``executor`` until ``context`` (default: rclpy's) shuts down.
-
-    A loop of ``spin_once`` rather than ``executor.spin()``: with the rclpy 7.1.6
-    wheels, ``EventsExecutor.spin()`` busy-loops without firing timers and
-    ignores SIGINT, while ``spin_once(timeout_sec=...)`` works.
-    """
-    ctx = context if context is not None else rclpy.get_default_context()
-    while ctx.ok():
-        executor.spin_once(timeout_sec=period_s)
 
 
 class _Counters:

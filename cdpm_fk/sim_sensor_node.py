@@ -34,6 +34,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from .geometry import default_geometry_file, Geometry
 from .qos import SENSOR_OUT_QOS
 from .simulation import _number, parse_faults, parse_trajectory, SensorModel, SensorSimulator
+from .spinning import make_executor, spin
 
 __all__ = ['SimSensorNode', 'main', 'PARAMETERS']
 
@@ -245,9 +246,9 @@ def main(args=None):
     node = None
     try:
         node = SimSensorNode()
-        # SingleThreadedExecutor: rclpy 7.1.6's EventsExecutor keeps a core busy even
-        # when idle and does not stop on SIGINT (measured; see docs/simulation.md)
-        rclpy.spin(node)
+        executor = make_executor()         # EventsExecutor, spun with spin_once
+        executor.add_node(node)
+        spin(executor)
     except (ValueError, ParameterException) as e:
         print(f'{NODE_NAME}: error: {e}', file=sys.stderr)
         sys.exit(2)
