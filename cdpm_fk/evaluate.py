@@ -873,10 +873,11 @@ def _report(g, args, cfg, study, s0, s_other, per_orientation, red0, red0_paper,
         '', f'## Fault study: one cable angle off by {fault0["fault_deg"]:g} deg', '',
         f'{cfg["fault_grid"][0] * cfg["fault_grid"][1]} positions at phi = 0, '
         f'{cfg["fault_samples"]} samples each, the faulty cable cycling over the samples, '
-        'paper noise.  Fault exclusion: chi-square test at false-alarm rate 1e-3, '
-        'exclusion of the largest normalised residual.  *accepted*: estimates with '
-        'status `ok` or `excluded` (an `inconsistent` estimate is still returned, with '
-        'a covariance inflated by chi2/dof).', '',
+        'paper noise.  Fault exclusion: chi-square test at false-alarm rate 1e-3; '
+        'every single exclusion re-solved, the best kept when no disagreeing rival '
+        'explains the data too.  *accepted*: estimates with status `ok` or `excluded` '
+        '(an `inconsistent` estimate is still returned, with its covariance inflated '
+        'to cover the candidate explanations).', '',
         '| robot | case | avg RMS position [cm] | avg RMS orientation [deg] '
         '| max position [cm] | flagged | excluded the faulty angle | accepted '
         '| accepted: avg RMS / max [cm] |', '|---|---|---|---|---|---|---|---|---|']
