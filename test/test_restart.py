@@ -120,7 +120,7 @@ class System:
         return self.first_correct_after(after_s)
 
     def endpoints(self, what):
-        """GIDs of the publishers of the process ``what`` ('fusion' or 'sim') in the graph."""
+        """Return the endpoint GIDs of the publishers of ``what`` ('fusion' or 'sim')."""
         topic = f'{self.ns}/pose' if what == 'fusion' else f'{self.ns}/cable_lengths'
         return {bytes(i.endpoint_gid) for i in self.node.get_publishers_info_by_topic(topic)}
 
@@ -193,7 +193,6 @@ def test_sim_killed_and_restarted(system):
     old = s.endpoints('sim')
     s.sim.popen.kill()                                           # kill -9 mid-stream
     assert s.sim.popen.wait(timeout=10.0) == -9
-    t_kill = time.monotonic()
     # fusion: no data -> ERROR within stale time + a diagnostics period, still running
     assert wait_for(lambda: s.diags and s.diags[-1].status[0].level in (2, b'\x02'), 5.0,
                     spin=s.spin)
