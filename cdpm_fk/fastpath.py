@@ -71,7 +71,7 @@ def _refine(x, y, phi, L, T, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_iter)
 
     Returns ``((x, y, phi), chi2, cholesky factor of the information)`` or None.
     """
-    n = len(bx)
+    cables = list(zip(px, py, bx, by, L, T, wl, wa))    # one tuple per cable: no indexing
     chi2_ref = math.inf
     xp = yp = pp = dxp = dyp = dpp = 0.0
     halvings = 0
@@ -79,19 +79,19 @@ def _refine(x, y, phi, L, T, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_iter)
         c, s = math.cos(phi), math.sin(phi)
         A00 = A01 = A02 = A11 = A12 = A22 = b0 = b1 = b2 = chi2 = 0.0
         S00 = S01 = S02 = S11 = S12 = S22 = 0.0
-        for i in range(n):
-            qx = c * px[i] - s * py[i]
-            qy = s * px[i] + c * py[i]
-            dx = x + qx - bx[i]
-            dy = y + qy - by[i]
+        for pxi, pyi, bxi, byi, Li, Ti, wli, wai in cables:
+            qx = c * pxi - s * pyi
+            qy = s * pxi + c * pyi
+            dx = x + qx - bxi
+            dy = y + qy - byi
             rho = math.hypot(dx, dy)
             ux, uy = dx / rho, dy / rho
             r0, r1, r2 = ux, uy, uy * qx - ux * qy          # j_rho
             t0, t1, t2 = -uy / rho, ux / rho, (uy * qy + ux * qx) / rho   # j_theta
-            w = wl[i]
+            w = wli
             if w:
                 j0, j1, j2 = w * r0, w * r1, w * r2
-                res = (L[i] - rho) * w
+                res = (Li - rho) * w
                 A00 += j0 * j0
                 A01 += j0 * j1
                 A02 += j0 * j2
@@ -109,10 +109,10 @@ def _refine(x, y, phi, L, T, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_iter)
                 S11 += k * t1 * t1
                 S12 += k * t1 * t2
                 S22 += k * t2 * t2 - res * w * (ux * qx + uy * qy)
-            w = wa[i]
+            w = wai
             if w:
                 j0, j1, j2 = w * t0, w * t1, w * t2
-                res = math.pi - (math.pi - T[i] + math.atan2(dy, dx)) % _TWO_PI  # wrap
+                res = math.pi - (math.pi - Ti + math.atan2(dy, dx)) % _TWO_PI  # wrap
                 res *= w
                 A00 += j0 * j0
                 A01 += j0 * j1
@@ -152,17 +152,17 @@ def _refine(x, y, phi, L, T, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_iter)
     # information and chi-square at the returned pose (as the vectorised path)
     c, s = math.cos(phi), math.sin(phi)
     A00 = A01 = A02 = A11 = A12 = A22 = chi2 = 0.0
-    for i in range(n):
-        qx = c * px[i] - s * py[i]
-        qy = s * px[i] + c * py[i]
-        dx = x + qx - bx[i]
-        dy = y + qy - by[i]
+    for pxi, pyi, bxi, byi, Li, Ti, wli, wai in cables:
+        qx = c * pxi - s * pyi
+        qy = s * pxi + c * pyi
+        dx = x + qx - bxi
+        dy = y + qy - byi
         rho = math.hypot(dx, dy)
         ux, uy = dx / rho, dy / rho
         for w, j0, j1, j2, res in (
-                (wl[i], ux, uy, uy * qx - ux * qy, L[i] - rho),
-                (wa[i], -uy / rho, ux / rho, (uy * qy + ux * qx) / rho,
-                 math.pi - (math.pi - T[i] + math.atan2(dy, dx)) % _TWO_PI)):
+                (wli, ux, uy, uy * qx - ux * qy, Li - rho),
+                (wai, -uy / rho, ux / rho, (uy * qy + ux * qx) / rho,
+                 math.pi - (math.pi - Ti + math.atan2(dy, dx)) % _TWO_PI)):
             if w:
                 j0, j1, j2, res = w * j0, w * j1, w * j2, w * res
                 A00 += j0 * j0
