@@ -60,6 +60,7 @@ _MAX_ITER = 12
 _CHUNK_ROWS = 4096        # batch rows per vectorised pass
 _MIRROR_MARGIN = 25.0     # refine the mirror candidate too when it is this close
 _SAME_POSE_CHI2 = 16.27   # chi2_3(0.999): two exclusions giving poses this close agree
+_GUESS_MARGIN = 9.0       # a fit away from the guess must be better by this to win
 _EXPLAIN_MARGIN = 9.0     # a rival exclusion fitting worse by this (likelihood 1:90) loses
 
 
@@ -422,6 +423,13 @@ def _fusion(geometry, L, T, ml, ma, sl, st, guess):
     starts = []
     if alt_rows.size:
         starts.append((alt_rows, cand[alt_rows, 1]))
+    if guess is not None:
+        # one kind only (e.g. a topic silent): a twin pose may fit about as well as
+        # the one the guess (the previous pose) is in; refine from the guess too
+        one_kind = ~np.any(ml, axis=-1) | ~np.any(ma, axis=-1)
+        rows = np.flatnonzero(one_kind & ok & fit.pd)
+        if rows.size:
+            starts.append((rows, guess[rows]))
     if redo.size:
         if np.any(np.count_nonzero(ml[redo], axis=-1) >= 3):
             from .lengths import solve_lengths
@@ -436,6 +444,12 @@ def _fusion(geometry, L, T, ml, ma, sl, st, guess):
         alt = _gauss_newton(geometry, xs, L[rows], T[rows], wl[rows], wa[rows])
         better = alt.pd & (~fit.pd[rows] | (alt.chi2 < fit.chi2[rows] - 1e-9
                                             * (1.0 + fit.chi2[rows])))
+        if guess is not None:
+            # continuity: of two local fits, the one nearer the guess wins unless the
+            # other fits better by more than _GUESS_MARGIN (likelihood ratio 1:90)
+            nearer = _pick_nearest(np.stack([fit.x[rows], alt.x], axis=1), guess[rows]) == 1
+            margin = np.where(nearer, _GUESS_MARGIN, -_GUESS_MARGIN)
+            better = alt.pd & (~fit.pd[rows] | (alt.chi2 < fit.chi2[rows] + margin))
         if rows is alt_rows:      # equal fits (exactly determined): guess, else the rule
             tie = alt.pd & fit.pd[rows] & ~better & (
                 np.abs(alt.chi2 - fit.chi2[rows]) <= 1e-9 * (1.0 + fit.chi2[rows]))
@@ -666,7 +680,8 @@ def _as_list(values, n):
     return None
 
 
-def _fast_single(geometry, lengths, angles, length_stddev, angle_stddev, false_alarm_rate):
+def _fast_single(geometry, lengths, angles, length_stddev, angle_stddev, false_alarm_rate,
+                 has_guess):
     """Single-measurement ``'fusion'`` via :mod:`cdpm_fk.fastpath`, or None."""
     n = geometry.n
     L, T = _as_list(lengths, n), _as_list(angles, n)
@@ -681,7 +696,7 @@ def _fast_single(geometry, lengths, angles, length_stddev, angle_stddev, false_a
     out = fusion_single(geometry, L, T, sl.tolist(), st.tolist(), rel_tol=_REL_TOL,
                         abs_tol=_ABS_TOL,
                         max_iter=_MAX_ITER, false_alarm_rate=false_alarm_rate,
-                        mirror_margin=_MIRROR_MARGIN)
+                        mirror_margin=_MIRROR_MARGIN, single_start=has_guess)
     if out is None:
         return None
     pose, cov, chi2, m, used_l, used_a = out
@@ -750,7 +765,7 @@ def _estimate(geometry, lengths, angles, length_stddev, angle_stddev, method, in
         raise ValueError(f'false_alarm_rate: must be in (0, 1), got {false_alarm_rate!r}')
     if method == 'fusion' and fault_exclusion:
         fast = _fast_single(geometry, lengths, angles, length_stddev, angle_stddev,
-                            false_alarm_rate)
+                            false_alarm_rate, initial_guess is not None)
         if fast is not None:
             return fast
     single, L, T, ml, ma, sl, st, guess = _prepare(geometry, lengths, angles, length_stddev,

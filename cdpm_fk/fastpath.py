@@ -179,7 +179,7 @@ def _refine(x, y, phi, L, T, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_iter)
 
 
 def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_alarm_rate,
-                  mirror_margin, newton_iterations=60):
+                  mirror_margin, single_start=False, newton_iterations=60):
     """
     Fuse one set of lengths and angles (lists of floats, NaN = missing).
 
@@ -192,6 +192,9 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
         Standard deviations.
     rel_tol, abs_tol, max_iter, false_alarm_rate, mirror_margin
         As in the vectorised path.
+    single_start : bool
+        Return None where two starts would be refined (a guess is given and the
+        vectorised path must weigh it).
 
     Returns
     -------
@@ -315,7 +318,11 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
         return None                            # hard case: two equal minima
     starts = []
     # the global minimiser, and its mirror where the loop closure barely prefers it
-    for sign in ((1.0, -1.0) if 4.0 * abs(q1 * v1) < mirror_margin else (1.0,)):
+    # (with a guess that choice is the vectorised path's: single_start)
+    mirror = 4.0 * abs(q1 * v1) < mirror_margin
+    if mirror and single_start:
+        return None
+    for sign in ((1.0, -1.0) if mirror else (1.0,)):
         c_phi = sign * v1 * e0 - v2 * e1
         s_phi = sign * v1 * e1 + v2 * e0
         nv = math.hypot(c_phi, s_phi)
