@@ -269,6 +269,9 @@ class Geometry:
         except OSError as e:
             raise ValueError(f'{path}: cannot read robot geometry file: '
                              f'{e.strerror or e}') from None
+        except UnicodeDecodeError as e:
+            raise ValueError(f'{path}: robot geometry file is not UTF-8 text: byte {e.start} '
+                             f'cannot be decoded') from None
         try:
             data = yaml.safe_load(text)
         except yaml.YAMLError as e:

@@ -150,6 +150,13 @@ def test_yaml_missing_file(tmp_path):
         Geometry.from_yaml(path)
 
 
+def test_yaml_not_utf8(tmp_path):
+    path = tmp_path / 'binary.yaml'
+    path.write_bytes(b'frame_id: base\n\xff\xfe\x00garbage\n')
+    with pytest.raises(ValueError, match=r'binary\.yaml: robot geometry file is not UTF-8 text'):
+        Geometry.from_yaml(path)
+
+
 def test_yaml_valid_file_round_trip(tmp_path):
     robot = _robot()
     robot['cables'][1].update(length_stddev=0.02, angle_sign=-1, angle_offset=0.5,

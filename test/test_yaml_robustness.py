@@ -56,11 +56,7 @@ NODES = {'fusion_node': 'cdpm_fk.fusion_node', 'sim_sensor_node': 'cdpm_fk.sim_s
 
 
 @pytest.mark.timeout(60)
-@pytest.mark.parametrize('case', [
-    pytest.param(c, marks=pytest.mark.xfail(
-        strict=True, reason='Geometry.from_yaml lets UnicodeDecodeError through: the line '
-        "names neither the file nor the problem ('utf-8' codec can't decode ...)"))
-    if c == 'not_utf8' else c for c in CASES])
+@pytest.mark.parametrize('case', list(CASES))
 def test_malformed_yaml_stops_both_nodes_with_one_line(start_process, tmp_path, case):
     content, expect = CASES[case]
     path = tmp_path / 'robot.yaml'
