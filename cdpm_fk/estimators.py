@@ -430,6 +430,13 @@ def _fusion(geometry, L, T, ml, ma, sl, st, guess):
         rows = np.flatnonzero(one_kind & ok & fit.pd)
         if rows.size:
             starts.append((rows, guess[rows]))
+    if redo.size and guess is not None:
+        # tracking: a fit from the guess (the previous pose) that passes the
+        # chi-square test is kept without the global lengths-only search
+        near = _gauss_newton(geometry, guess[redo], L[redo], T[redo], wl[redo], wa[redo])
+        fine = near.pd & (near.chi2 <= integrity.chi2_threshold(near.m - 3, 1e-3))
+        _replace(fit, redo[fine], near, np.flatnonzero(fine))
+        redo = redo[~fine]
     if redo.size:
         if np.any(np.count_nonzero(ml[redo], axis=-1) >= 3):
             from .lengths import solve_lengths
