@@ -150,7 +150,7 @@ def soak(*, duration_s, rate_hz, geometry_file, tmp):
                 minute=len(minutes) + 1, truth_from=minute_start_truth,
                 truth_to=len(truth), diag_before=diag_at_minute, diag_after=dict(diag),
                 cpu_fusion=p_fusion.cpu_percent(None), cpu_sim=p_sim.cpu_percent(None),
-                rss_mb=p_fusion.memory_info().rss / 2 ** 20))
+                rss_mb=p_fusion.memory_info().rss / 2 ** 20, load=os.getloadavg()[0]))
             minute_start_truth = len(truth)
             diag_at_minute = dict(diag)
 
@@ -201,7 +201,10 @@ def soak(*, duration_s, rate_hz, geometry_file, tmp):
                          max_ms=float(lat.max()) if lat.size else float('nan'),
                          unpaired=delta('unpaired_dropped_lengths')
                          + delta('unpaired_dropped_angles'), late=delta('late_dropped'),
-                         cpu_fusion=m['cpu_fusion'], cpu_sim=m['cpu_sim'], rss_mb=m['rss_mb']))
+                         received=sum(int(x) for x in d1.get('messages_received', '0').split())
+                         - sum(int(x) for x in d0.get('messages_received', '0').split()),
+                         cpu_fusion=m['cpu_fusion'], cpu_sim=m['cpu_sim'], rss_mb=m['rss_mb'],
+                         load=m['load']))
     return dict(minutes=rows, rss=rss, diag=diag, rc=(rc_sim, rc_fusion),
                 truth_rate_hz=len(truth) / max((truth[-1] - truth[0]) * 1e-9, 1e-9))
 
@@ -241,15 +244,21 @@ def report(result, *, command, duration_s, rate_hz, geometry_file):
         f'estimator_errors {d.get("estimator_errors", "?")}',
         f'- exit codes after SIGINT: sim {result["rc"][0]}, fusion {result["rc"][1]}',
         '',
-        '| minute | samples | poses | lost | p50 [ms] | p99 [ms] | max [ms] | unpaired '
-        '| late | CPU fusion [%] | CPU sim [%] | RSS fusion [MB] |',
-        '|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|',
+        'Per minute: ground-truth samples, poses matched to them, lost (samples without a '
+        'pose), latency, JointState messages the fusion node received (both topics), its '
+        'unpaired and late drops, CPU (% of one core), RSS, and the 1-minute load average '
+        'of the machine.',
+        '',
+        '| minute | samples | poses | lost | p50 [ms] | p99 [ms] | max [ms] | received '
+        '| unpaired | late | CPU fusion [%] | CPU sim [%] | RSS fusion [MB] | load |',
+        '|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|',
     ]
     for r in rows:
         lines.append(f'| {r["minute"]} | {r["samples"]} | {r["poses"]} | {r["lost"]} | '
                      f'{r["p50_ms"]:.2f} | {r["p99_ms"]:.2f} | {r["max_ms"]:.1f} | '
-                     f'{r["unpaired"]} | {r["late"]} | {r["cpu_fusion"]:.0f} | '
-                     f'{r["cpu_sim"]:.0f} | {r["rss_mb"]:.1f} |')
+                     f'{r["received"]} | {r["unpaired"]} | {r["late"]} | '
+                     f'{r["cpu_fusion"]:.0f} | {r["cpu_sim"]:.0f} | {r["rss_mb"]:.1f} | '
+                     f'{r["load"]:.1f} |')
     lines += ['', 'RSS of the fusion node every 10 s [MB]:', '',
               '| t [s] | ' + ' | '.join(f'{t:g}' for t, _ in rss) + ' |',
               '|---' * (len(rss) + 1) + '|',
