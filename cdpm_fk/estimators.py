@@ -688,11 +688,11 @@ def _as_list(values, n):
 
 
 def _fast_single(geometry, lengths, angles, length_stddev, angle_stddev, false_alarm_rate,
-                 has_guess):
+                 guess):
     """Single-measurement ``'fusion'`` via :mod:`cdpm_fk.fastpath`, or None."""
     n = geometry.n
     L, T = _as_list(lengths, n), _as_list(angles, n)
-    if L is None or T is None:
+    if L is None or T is None or guess is False:
         return None
     L = [v if (v > 0.0 and v != math.inf) else math.nan for v in L]   # NaN fails v > 0
     T = [_wrap_scalar(v) if math.isfinite(v) else math.nan for v in T]
@@ -703,7 +703,8 @@ def _fast_single(geometry, lengths, angles, length_stddev, angle_stddev, false_a
     out = fusion_single(geometry, L, T, sl.tolist(), st.tolist(), rel_tol=_REL_TOL,
                         abs_tol=_ABS_TOL,
                         max_iter=_MAX_ITER, false_alarm_rate=false_alarm_rate,
-                        mirror_margin=_MIRROR_MARGIN, single_start=has_guess)
+                        mirror_margin=_MIRROR_MARGIN, guess=guess,
+                        guess_margin=_GUESS_MARGIN)
     if out is None:
         return None
     pose, cov, chi2, m, used_l, used_a = out
@@ -712,6 +713,17 @@ def _fast_single(geometry, lengths, angles, length_stddev, angle_stddev, false_a
                     chi2=chi2, dof=m - 3, excluded_lengths=no, excluded_angles=no.copy(),
                     used_lengths=np.array(used_l), used_angles=np.array(used_a),
                     method='fusion')
+
+
+def _guess_list(initial_guess):
+    """A finite (3,) guess as floats; None when absent or not finite; False otherwise."""
+    if initial_guess is None:
+        return None
+    try:
+        g = [float(v) for v in np.asarray(initial_guess, dtype=float).reshape(3)]
+    except (TypeError, ValueError):
+        return False                       # let the vectorised path raise or decide
+    return g if all(math.isfinite(v) for v in g) else None
 
 
 def _wrap_scalar(a):
@@ -772,7 +784,7 @@ def _estimate(geometry, lengths, angles, length_stddev, angle_stddev, method, in
         raise ValueError(f'false_alarm_rate: must be in (0, 1), got {false_alarm_rate!r}')
     if method == 'fusion' and fault_exclusion:
         fast = _fast_single(geometry, lengths, angles, length_stddev, angle_stddev,
-                            false_alarm_rate, initial_guess is not None)
+                            false_alarm_rate, _guess_list(initial_guess))
         if fast is not None:
             return fast
     single, L, T, ml, ma, sl, st, guess = _prepare(geometry, lengths, angles, length_stddev,

@@ -56,6 +56,12 @@ def _solve3(chol, b0, b1, b2):
     return (y1 - l21 * d2 - l31 * d3) / l11, d2, d3
 
 
+def _guess_distance(pose, guess):
+    """Distance used to pick the candidate nearest a guess (as ``_pick_nearest``)."""
+    dphi = _wrap(pose[2] - guess[2])
+    return (pose[0] - guess[0]) ** 2 + (pose[1] - guess[1]) ** 2 + (0.5 * dphi) ** 2
+
+
 def _constants(geometry):
     c = geometry.__dict__.get('_fast_constants')
     if c is None:
@@ -179,7 +185,7 @@ def _refine(x, y, phi, L, T, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_iter)
 
 
 def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_alarm_rate,
-                  mirror_margin, single_start=False, newton_iterations=60):
+                  mirror_margin, guess=None, guess_margin=9.0, newton_iterations=60):
     """
     Fuse one set of lengths and angles (lists of floats, NaN = missing).
 
@@ -192,9 +198,10 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
         Standard deviations.
     rel_tol, abs_tol, max_iter, false_alarm_rate, mirror_margin
         As in the vectorised path.
-    single_start : bool
-        Return None where two starts would be refined (a guess is given and the
-        vectorised path must weigh it).
+    guess : sequence of 3 float or None
+        Initial guess (previous pose): of the global minimiser and its mirror,
+        the one nearer the guess wins unless the other fits better by
+        ``guess_margin`` in chi-square (as the vectorised path).
 
     Returns
     -------
@@ -318,10 +325,7 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
         return None                            # hard case: two equal minima
     starts = []
     # the global minimiser, and its mirror where the loop closure barely prefers it
-    # (with a guess that choice is the vectorised path's: single_start)
     mirror = 4.0 * abs(q1 * v1) < mirror_margin
-    if mirror and single_start:
-        return None
     for sign in ((1.0, -1.0) if mirror else (1.0,)):
         c_phi = sign * v1 * e0 - v2 * e1
         s_phi = sign * v1 * e1 + v2 * e0
@@ -337,8 +341,15 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
         fit = _refine(x, y, phi, L, T, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_iter)
         if fit is None:
             return None                        # let the reference decide
-        if best is None or fit[1] < best[1] - 1e-9 * (1.0 + best[1]):
+        if best is None:
             best = fit
+        elif guess is None:
+            if fit[1] < best[1] - 1e-9 * (1.0 + best[1]):
+                best = fit
+        else:                                  # continuity, as estimators._fusion
+            nearer = _guess_distance(fit[0], guess) < _guess_distance(best[0], guess)
+            if fit[1] < best[1] + (guess_margin if nearer else -guess_margin):
+                best = fit
     (x, y, phi), chi2, fisher = best
     l11, l21, l31, l22, l32, l33 = fisher
     m = sum(1 for w in wl if w) + sum(1 for w in wa if w)
