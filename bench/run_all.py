@@ -5,7 +5,9 @@ Run every benchmark and combine the reports into docs/benchmarks.md (``make benc
 Runs ``bench/bench_solvers.py --out docs/bench_solvers.md`` and, when it exists,
 ``bench/bench_node.py --out docs/bench_node.md``, each as a subprocess with this
 interpreter, then writes ``docs/benchmarks.md`` with both reports and the
-commands.  Usage: ``python bench/run_all.py [--quick] [--docs docs]``.
+commands, and appends the last soak report (``docs/soak.md``, made by
+``bench/soak.py --duration-s 600 --out docs/soak.md``: ten minutes, so it is not
+rerun here).  Usage: ``python bench/run_all.py [--quick] [--docs docs]``.
 """
 
 import argparse
@@ -51,6 +53,9 @@ def main(argv=None):
         else:
             body = out.read_text() if out.is_file() else f'`{shown}` wrote no report.'
         sections.append((title, shown, body))
+    soak = docs / 'soak.md'
+    if soak.is_file():           # 10 minutes: not rerun here (bench/soak.py regenerates it)
+        sections.append(('Soak', None, soak.read_text()))
     lines = ['# Benchmarks', '',
              'Regenerate with `make bench` (= `python bench/run_all.py'
              + (' --quick' if args.quick else '') + '`), which runs:', '']
