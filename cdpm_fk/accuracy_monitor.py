@@ -22,7 +22,6 @@ import bisect
 from collections import deque
 import json
 import math
-import sys
 
 import numpy as np
 
@@ -319,16 +318,14 @@ def format_summary(summary):
 try:  # the pure parts above stay importable without rclpy
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
-    import rclpy
     from rclpy.exceptions import ParameterException
-    from rclpy.executors import ExternalShutdownException
     from rclpy.node import Node
     from rcl_interfaces.msg import ParameterDescriptor
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
     from .qos import DIAGNOSTICS_QOS
-    from .spinning import make_executor, spin
+    from .spinning import run_node
 
     #: ground_truth and pose in: reliable like their publishers, but a deep history
     #: (0.5 s at 200 Hz) so a busy monitor does not drop samples and skew the figures.
@@ -628,27 +625,8 @@ class AccuracyMonitor(Node):
 
 def main(args=None):
     """Entry point of ``accuracy_monitor``: table on SIGINT; one error line on bad input."""
-    try:
-        rclpy.init(args=args)
-    except Exception as e:  # noqa: BLE001 - e.g. a malformed --params-file
-        print(f'{NODE_NAME}: error: {e}'.splitlines()[0], file=sys.stderr)
-        sys.exit(2)
-    node = None
-    try:
-        node = AccuracyMonitor()
-        executor = make_executor()         # EventsExecutor, spun with spin_once
-        executor.add_node(node)
-        spin(executor)
-    except (ValueError, ParameterException) as e:
-        print(f'{NODE_NAME}: error: {e}', file=sys.stderr)
-        sys.exit(2)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.finish()
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(AccuracyMonitor, name=NODE_NAME, args=args, errors=(ValueError, ParameterException),
+             on_exit=lambda node: node.finish())
 
 
 if __name__ == '__main__':

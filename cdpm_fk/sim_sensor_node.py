@@ -20,12 +20,9 @@ docs/simulation.md and in their descriptors (``ros2 param describe``).
 
 from collections import deque
 import math
-import sys
 
 from geometry_msgs.msg import Point, PoseStamped
-import rclpy
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from sensor_msgs.msg import JointState
@@ -34,7 +31,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from .geometry import default_geometry_file, Geometry
 from .qos import SENSOR_OUT_QOS
 from .simulation import _number, parse_faults, parse_trajectory, SensorModel, SensorSimulator
-from .spinning import make_executor, spin
+from .spinning import run_node
 
 __all__ = ['SimSensorNode', 'main', 'PARAMETERS']
 
@@ -238,26 +235,7 @@ class SimSensorNode(Node):
 
 def main(args=None):
     """Entry point of ``sim_sensor_node``: one error line and exit code 2 on bad input."""
-    try:
-        rclpy.init(args=args)
-    except Exception as e:  # noqa: BLE001 - e.g. a malformed --params-file
-        print(f'{NODE_NAME}: error: {e}'.splitlines()[0], file=sys.stderr)
-        sys.exit(2)
-    node = None
-    try:
-        node = SimSensorNode()
-        executor = make_executor()         # EventsExecutor, spun with spin_once
-        executor.add_node(node)
-        spin(executor)
-    except (ValueError, ParameterException) as e:
-        print(f'{NODE_NAME}: error: {e}', file=sys.stderr)
-        sys.exit(2)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(SimSensorNode, name=NODE_NAME, args=args, errors=(ValueError, ParameterException))
 
 
 if __name__ == '__main__':

@@ -8,10 +8,12 @@ loop works and idles at well under 1 % of a core.  Never a MultiThreadedExecutor
 it starves these single-callback-group nodes.
 """
 
-import rclpy
-from rclpy.executors import SingleThreadedExecutor
+import sys
 
-__all__ = ['make_executor', 'spin']
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+__all__ = ['make_executor', 'spin', 'run_node']
 
 
 def make_executor(context=None):
@@ -38,3 +40,37 @@ def spin(executor, context=None, *, period_s=0.1):
     ctx = context if context is not None else rclpy.get_default_context()
     while ctx.ok():
         executor.spin_once(timeout_sec=period_s)
+
+
+def run_node(make_node, *, name, args=None, errors=(ValueError,), on_exit=None, exit_code=2):
+    """
+    Run a node the Jazzy way: init, spin until shutdown, destroy, ``try_shutdown``.
+
+    ``make_node()`` builds the node; an exception of type ``errors`` from it (a
+    bad parameter or robot YAML) prints one line ``<name>: error: ...`` on stderr
+    and exits with ``exit_code``, no traceback.  ``on_exit(node)`` runs before
+    the node is destroyed (e.g. to print a summary).  KeyboardInterrupt and
+    ExternalShutdownException end the spin quietly.
+    """
+    try:
+        rclpy.init(args=args)
+    except Exception as e:  # noqa: BLE001 - e.g. a malformed --params-file
+        print(f'{name}: error: {e}'.splitlines()[0], file=sys.stderr)
+        sys.exit(exit_code)
+    node = None
+    try:
+        node = make_node()
+        executor = make_executor()         # EventsExecutor, spun with spin_once
+        executor.add_node(node)
+        spin(executor)
+    except errors as e:
+        print(f'{name}: error: {e}', file=sys.stderr)
+        sys.exit(exit_code)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            if on_exit is not None:
+                on_exit(node)
+            node.destroy_node()
+        rclpy.try_shutdown()
