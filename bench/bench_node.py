@@ -28,18 +28,15 @@ import sys
 import tempfile
 import time
 
+from _isolation import isolate   # bench/ is on sys.path: scripts run from there
+
 REPO = Path(__file__).resolve().parent.parent
 NS = '/bench'
 
 
 def _isolate(domain_id, tmp):
     """Loopback-only DDS on a private domain, logs under ``tmp``, before rclpy loads."""
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    os.environ['ROS_DOMAIN_ID'] = str(domain_id)
-    os.environ['ROS_HOME'] = str(Path(tmp) / 'ros_home')
-    os.environ['ROS_LOG_DIR'] = str(Path(tmp) / 'ros_log')
-    os.environ['PYTHONPATH'] = str(REPO) + os.pathsep + os.environ.get('PYTHONPATH', '')
-    sys.path.insert(0, str(REPO))
+    isolate(domain_id, tmp)
 
 
 # --------------------------------------------------------------------- child roles
