@@ -716,7 +716,7 @@ def _fast_single(geometry, lengths, angles, length_stddev, angle_stddev, false_a
 
 
 def _guess_list(initial_guess):
-    """A finite (3,) guess as floats; None when absent or not finite; False otherwise."""
+    """Return a finite (3,) guess as floats; None when absent or not finite, else False."""
     if initial_guess is None:
         return None
     try:
