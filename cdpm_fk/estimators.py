@@ -696,23 +696,38 @@ def _fast_single(geometry, lengths, angles, length_stddev, angle_stddev, false_a
         return None
     L = [v if (v > 0.0 and v != math.inf) else math.nan for v in L]   # NaN fails v > 0
     T = [_wrap_scalar(v) if math.isfinite(v) else math.nan for v in T]
-    sl = (geometry.length_stddev if length_stddev is None else
-          _per_cable_stddev(length_stddev, geometry.length_stddev, n, 'length_stddev'))
-    st = (geometry.angle_stddev if angle_stddev is None else
-          _per_cable_stddev(angle_stddev, geometry.angle_stddev, n, 'angle_stddev'))
-    out = fusion_single(geometry, L, T, sl.tolist(), st.tolist(), rel_tol=_REL_TOL,
-                        abs_tol=_ABS_TOL,
-                        max_iter=_MAX_ITER, false_alarm_rate=false_alarm_rate,
-                        mirror_margin=_MIRROR_MARGIN, guess=guess,
-                        guess_margin=_GUESS_MARGIN)
+    default_sl, default_st = _stddev_lists(geometry)
+    sl = (default_sl if length_stddev is None else _per_cable_stddev(
+        length_stddev, geometry.length_stddev, n, 'length_stddev').tolist())
+    st = (default_st if angle_stddev is None else _per_cable_stddev(
+        angle_stddev, geometry.angle_stddev, n, 'angle_stddev').tolist())
+    try:
+        out = fusion_single(geometry, L, T, sl, st, rel_tol=_REL_TOL, abs_tol=_ABS_TOL,
+                            max_iter=_MAX_ITER, false_alarm_rate=false_alarm_rate,
+                            mirror_margin=_MIRROR_MARGIN, guess=guess,
+                            guess_margin=_GUESS_MARGIN)
+    except ArithmeticError:        # e.g. a platform point on an anchor: rho = 0
+        return None
     if out is None:
         return None
     pose, cov, chi2, m, used_l, used_a = out
-    no = np.zeros(n, dtype=bool)
-    return Estimate(pose=np.array(pose), covariance=np.array(cov), valid=True, status='ok',
-                    chi2=chi2, dof=m - 3, excluded_lengths=no, excluded_angles=no.copy(),
-                    used_lengths=np.array(used_l), used_angles=np.array(used_a),
-                    method='fusion')
+    # built without the dataclass __init__ (this is the 1 kHz path; 4 us saved)
+    est = object.__new__(Estimate)
+    est.__dict__.update(
+        pose=np.array(pose), covariance=np.array(cov), valid=True, status='ok', chi2=chi2,
+        dof=m - 3, excluded_lengths=np.zeros(n, dtype=bool),
+        excluded_angles=np.zeros(n, dtype=bool), used_lengths=np.array(used_l),
+        used_angles=np.array(used_a), method='fusion')
+    return est
+
+
+def _stddev_lists(geometry):
+    """Python lists of the geometry's standard deviations (cached on it)."""
+    c = geometry.__dict__.get('_stddev_lists')
+    if c is None:
+        c = (geometry.length_stddev.tolist(), geometry.angle_stddev.tolist())
+        object.__setattr__(geometry, '_stddev_lists', c)
+    return c
 
 
 def _guess_list(initial_guess):
@@ -769,6 +784,11 @@ def estimate(geometry, lengths=None, angles=None, *, length_stddev=None, angle_s
         rows come back with ``valid = False`` and NaN.
 
     """
+    if method == 'fusion' and fault_exclusion and 0.0 < false_alarm_rate < 1.0:
+        fast = _fast_single(geometry, lengths, angles, length_stddev, angle_stddev,
+                            false_alarm_rate, _guess_list(initial_guess))
+        if fast is not None:
+            return fast
     # Missing rows carry NaN through the vectorised arithmetic by design (they are
     # masked at the end): keep numpy's floating-point warnings out of callers' logs.
     with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
@@ -782,11 +802,6 @@ def _estimate(geometry, lengths, angles, length_stddev, angle_stddev, method, in
         raise ValueError(f'method: expected one of {METHODS}, got {method!r}')
     if not 0.0 < false_alarm_rate < 1.0:
         raise ValueError(f'false_alarm_rate: must be in (0, 1), got {false_alarm_rate!r}')
-    if method == 'fusion' and fault_exclusion:
-        fast = _fast_single(geometry, lengths, angles, length_stddev, angle_stddev,
-                            false_alarm_rate, _guess_list(initial_guess))
-        if fast is not None:
-            return fast
     single, L, T, ml, ma, sl, st, guess = _prepare(geometry, lengths, angles, length_stddev,
                                                    angle_stddev, initial_guess)
     if L.shape[0] > _CHUNK_ROWS:
