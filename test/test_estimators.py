@@ -432,3 +432,15 @@ def test_fault_free_false_alarm_rate():
     flagged = np.count_nonzero(est.status != 'ok')
     lo, hi = stats.binom.ppf([5e-4, 1 - 5e-4], 20000, 0.01)
     assert lo <= flagged <= hi
+
+
+def test_platform_point_on_an_anchor_does_not_raise():
+    """A cable of zero length (its platform point on its anchor): an estimate, no exception."""
+    g = G3
+    pose = np.array([0.2, 1.9, 0.0])                       # P_1 = b_1 exactly
+    L, T = g.inverse_kinematics(pose)
+    assert L[0] == 0.0
+    est = estimate(g, L, T)                                # no exception
+    assert est.valid in (True, False)
+    if est.valid:
+        assert np.all(np.isfinite(est.pose)) and np.all(np.isfinite(est.covariance))
