@@ -414,10 +414,12 @@ def _fusion(geometry, L, T, ml, ma, sl, st, guess):
     x0 = cand[:, 0].copy()
     x0[~ok] = np.nan
     fit = _gauss_newton(geometry, x0, L, T, wl, wa)
-    # Two equal loop-closure minima (e.g. three angles only): refine the other and
-    # keep the lower likelihood cost (the guess breaks a tie).
-    # Undetermined loop closure (too few angles): start from the lengths-only
-    # solution and from the guess; keep the lower cost.
+    # More starts where one is not enough, each refined and compared below:
+    # - two equal or nearly equal loop-closure minima (three angles only, or the
+    #   mirror orientation): the other one;
+    # - one kind of measurement only, with a guess: the guess (twin poses);
+    # - undetermined loop closure (too few angles): the guess, and where the fit
+    #   from it fails the chi-square test, the global lengths-only solution.
     alt_rows = np.flatnonzero(ok & two)
     redo = np.flatnonzero(~ok | ~fit.pd)
     starts = []
@@ -434,19 +436,16 @@ def _fusion(geometry, L, T, ml, ma, sl, st, guess):
         # tracking: a fit from the guess (the previous pose) that passes the
         # chi-square test is kept without the global lengths-only search
         near = _gauss_newton(geometry, guess[redo], L[redo], T[redo], wl[redo], wa[redo])
+        took = np.flatnonzero(near.pd)               # these rows had no fit at all
+        _replace(fit, redo[took], near, took)
         fine = near.pd & (near.chi2 <= integrity.chi2_threshold(near.m - 3, 1e-3))
-        _replace(fit, redo[fine], near, np.flatnonzero(fine))
         redo = redo[~fine]
-    if redo.size:
-        if np.any(np.count_nonzero(ml[redo], axis=-1) >= 3):
-            from .lengths import solve_lengths
-            xl, okl = solve_lengths(geometry, np.where(ml[redo], L[redo], np.nan),
-                                    length_stddev=sl,
-                                    initial_guess=None if guess is None else guess[redo])
-            xl = np.where(okl[:, None], xl, np.nan)
-            starts.append((redo, xl))
-        if guess is not None:
-            starts.append((redo, guess[redo]))
+    if redo.size and np.any(np.count_nonzero(ml[redo], axis=-1) >= 3):
+        from .lengths import solve_lengths
+        xl, okl = solve_lengths(geometry, np.where(ml[redo], L[redo], np.nan),
+                                length_stddev=sl,
+                                initial_guess=None if guess is None else guess[redo])
+        starts.append((redo, np.where(okl[:, None], xl, np.nan)))
     for rows, xs in starts:
         alt = _gauss_newton(geometry, xs, L[rows], T[rows], wl[rows], wa[rows])
         better = alt.pd & (~fit.pd[rows] | (alt.chi2 < fit.chi2[rows] - 1e-9
