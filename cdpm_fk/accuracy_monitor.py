@@ -321,22 +321,11 @@ try:  # the pure parts above stay importable without rclpy
     from rclpy.exceptions import ParameterException
     from rclpy.node import Node
     from rcl_interfaces.msg import ParameterDescriptor
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
-    from .qos import DIAGNOSTICS_QOS
+    from .qos import DIAGNOSTICS_QOS, MONITOR_IN_QOS, MONITOR_SENSOR_QOS
     from .spinning import run_node
 
-    #: ground_truth and pose in: reliable like their publishers, but a deep history
-    #: (0.5 s at 200 Hz) so a busy monitor does not drop samples and skew the figures.
-    MONITOR_RELIABLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
-                                      reliability=ReliabilityPolicy.RELIABLE,
-                                      durability=DurabilityPolicy.VOLATILE)
-    #: cable_lengths / cable_angles in (baselines): best effort as DESIGN.md's sensor
-    #: inputs, deep for the same reason.
-    MONITOR_SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
-                                    reliability=ReliabilityPolicy.BEST_EFFORT,
-                                    durability=DurabilityPolicy.VOLATILE)
 except ImportError:  # pragma: no cover - rclpy missing: only the pure parts work
     Node = object
 
@@ -426,9 +415,9 @@ class AccuracyMonitor(Node):
         self._first_match_ns = None
         self.truth_since_first_match = 0
         self.create_subscription(PoseWithCovarianceStamped, pose_topic, self._on_pose,
-                                 MONITOR_RELIABLE_QOS)
+                                 MONITOR_IN_QOS)
         self.create_subscription(PoseStamped, truth_topic, self._on_truth,
-                                 MONITOR_RELIABLE_QOS)
+                                 MONITOR_IN_QOS)
         if methods:
             self.create_subscription(JointState, lengths_topic,
                                      lambda m: self._on_joints('lengths', m), MONITOR_SENSOR_QOS)

@@ -406,6 +406,14 @@ def _save(fig, path, dpi):
         pass
 
 
+def _workspace_axes(ax, geometry, margin_m=0.25):
+    """Set equal-aspect axes spanning the workspace plus a margin [m]."""
+    ax.set_aspect('equal')
+    (x0, x1), (y0, y1) = geometry.workspace
+    ax.set_xlim(x0 - margin_m, x1 + margin_m)
+    ax.set_ylim(y0 - margin_m, y1 + margin_m)
+
+
 def _robot(ax, geometry):
     b = geometry.anchors
     ax.plot(b[:, 0], b[:, 1], 'ks', ms=5)
@@ -440,10 +448,7 @@ def figure_positions(study, geometry, path, zoom=3.0):
         r = summarise(study, sel)[m]
         ax.set_title(f'{m}: avg RMS {r["pos_rms_cm"]:.2f} cm, valid {100 * r["valid"]:.0f}%',
                      fontsize=9)
-        ax.set_aspect('equal')
-        (x0, x1), (y0, y1) = geometry.workspace
-        ax.set_xlim(x0 - 0.25, x1 + 0.25)
-        ax.set_ylim(y0 - 0.25, y1 + 0.25)
+        _workspace_axes(ax, geometry)
     fig.suptitle(f'Estimated positions, 150 samples/position, phi = 0, '
                  f'1.5 cm / 1.15 deg; errors x{zoom:g}', fontsize=10)
     fig.tight_layout()
@@ -617,10 +622,7 @@ def figure_fault(fault, geometry, path, zoom=3.0):
         _robot(ax, geometry)
         rms = 100 * np.nanmean(_rms(d['pos_err'], v))
         ax.set_title(f'{title}: avg RMS {rms:.2f} cm', fontsize=9)
-        ax.set_aspect('equal')
-        (x0, x1), (y0, y1) = geometry.workspace
-        ax.set_xlim(x0 - 0.25, x1 + 0.25)
-        ax.set_ylim(y0 - 0.25, y1 + 0.25)
+        _workspace_axes(ax, geometry)
     fig.suptitle(f'Fault study: one cable angle off by {fault["fault_deg"]:g} deg per sample; '
                  f'errors x{zoom:g}', fontsize=10)
     fig.tight_layout()

@@ -9,7 +9,8 @@ accepts both.  Outputs that controllers consume are reliable.
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
                        qos_profile_sensor_data)
 
-__all__ = ['SENSOR_IN_QOS', 'SENSOR_OUT_QOS', 'POSE_QOS', 'DIAGNOSTICS_QOS', 'sensor_in_qos']
+__all__ = ['SENSOR_IN_QOS', 'SENSOR_OUT_QOS', 'POSE_QOS', 'DIAGNOSTICS_QOS', 'MONITOR_IN_QOS',
+           'MONITOR_SENSOR_QOS', 'sensor_in_qos']
 
 #: Subscriptions to cable_lengths / cable_angles (best effort: matches any publisher).
 SENSOR_IN_QOS = qos_profile_sensor_data
@@ -28,6 +29,20 @@ POSE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                              reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.VOLATILE)
+
+
+#: accuracy_monitor's ground_truth and pose inputs: reliable like their publishers,
+#: but a deep history (0.5 s at 200 Hz) so a busy monitor does not drop samples and
+#: skew its figures.
+MONITOR_IN_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                            reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.VOLATILE)
+
+#: accuracy_monitor's cable_lengths / cable_angles inputs (baselines): best effort
+#: like the fusion node's sensor inputs, deep for the same reason.
+MONITOR_SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                                reliability=ReliabilityPolicy.BEST_EFFORT,
+                                durability=DurabilityPolicy.VOLATILE)
 
 
 def sensor_in_qos(depth):
