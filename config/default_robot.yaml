@@ -1,8 +1,9 @@
 # Default robot: a paper-like planar 3-cable CDPM (Garant et al. 2017, Sect. 6 uses
 # a 3-cable robot whose numbers are not published): anchors at two top corners and
 # the bottom-right corner of a 2 m frame, a 0.4 m x 0.2 m platform.  Chosen so that
-# the three cable lines are never concurrent in the workspace (that would make both
-# the lengths-only and the angles-only problems singular).
+# at phi = 0 the three cable lines are concurrent nowhere in the workspace (where
+# they are, as at some larger rotations, lengths only and angles only are both
+# singular; the fusion is not).
 # Units: metres and radians; base frame REP-103 (x right, y up, z out of the plane).
 frame_id: cdpm_base
 sensors:
