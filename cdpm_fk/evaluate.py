@@ -414,6 +414,15 @@ def _workspace_axes(ax, geometry, margin_m=0.25):
     ax.set_ylim(y0 - margin_m, y1 + margin_m)
 
 
+def _scatter_panel(ax, geometry, true, pose, valid, zoom, colour):
+    """Plot estimated positions around their true ones, errors magnified ``zoom`` times."""
+    shown = true[:, None, :2] + zoom * (pose[..., :2] - true[:, None, :2])
+    ax.scatter(shown[valid][:, 0], shown[valid][:, 1], s=1.0, c=colour, alpha=0.35,
+               linewidths=0, rasterized=True)
+    ax.plot(true[:, 0], true[:, 1], 'k+', ms=7, mew=1.2)
+    _robot(ax, geometry)
+
+
 def _robot(ax, geometry):
     b = geometry.anchors
     ax.plot(b[:, 0], b[:, 1], 'ks', ms=5)
@@ -439,12 +448,8 @@ def figure_positions(study, geometry, path, zoom=3.0):
     for ax, m in zip(axes.ravel(), METHODS):
         d = study['methods'][m]
         p = d['pose'][sel]
-        shown = true[:, None, :2] + zoom * (p[..., :2] - true[:, None, :2])
         v = d['valid'][sel]
-        ax.scatter(shown[v][:, 0], shown[v][:, 1], s=1.0, c=_COLOURS[m], alpha=0.35,
-                   linewidths=0, rasterized=True)
-        ax.plot(true[:, 0], true[:, 1], 'k+', ms=7, mew=1.2)
-        _robot(ax, geometry)
+        _scatter_panel(ax, geometry, true, p, v, zoom, _COLOURS[m])
         r = summarise(study, sel)[m]
         ax.set_title(f'{m}: avg RMS {r["pos_rms_cm"]:.2f} cm, valid {100 * r["valid"]:.0f}%',
                      fontsize=9)
@@ -615,11 +620,7 @@ def figure_fault(fault, geometry, path, zoom=3.0):
     fig, axes = plt.subplots(2, 2, figsize=(8.4, 8.0), sharex=True, sharey=True)
     for ax, (m, d, title) in zip(axes.ravel(), panels):
         v = d['valid']
-        shown = true[:, None, :2] + zoom * (d['pose'][..., :2] - true[:, None, :2])
-        ax.scatter(shown[v][:, 0], shown[v][:, 1], s=1.0, c=_COLOURS[m], alpha=0.35,
-                   linewidths=0, rasterized=True)
-        ax.plot(true[:, 0], true[:, 1], 'k+', ms=7, mew=1.2)
-        _robot(ax, geometry)
+        _scatter_panel(ax, geometry, true, d['pose'], v, zoom, _COLOURS[m])
         rms = 100 * np.nanmean(_rms(d['pos_err'], v))
         ax.set_title(f'{title}: avg RMS {rms:.2f} cm', fontsize=9)
         _workspace_axes(ax, geometry)
