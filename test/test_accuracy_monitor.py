@@ -149,9 +149,12 @@ def test_monitor_node_matches_by_stamp_and_writes_the_summary(
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import JointState
 
-    from cdpm_fk.qos import DIAGNOSTICS_QOS, POSE_QOS, SENSOR_OUT_QOS
+    from cdpm_fk.qos import DIAGNOSTICS_QOS
+
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     g = Geometry.from_yaml(CONFIG / 'default_robot.yaml')
+    N, W = 200, 20                                         # measured, warm-up samples
     summary_file = tmp_path / 'summary.json'
     proc = start_process([sys.executable, '-m', 'cdpm_fk.accuracy_monitor', '--ros-args',
                           '-r', f'__ns:={ros_namespace}', '-p', f'summary_file:={summary_file}',
@@ -162,10 +165,17 @@ def test_monitor_node_matches_by_stamp_and_writes_the_summary(
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(node)
     try:
-        pubs = {'truth': node.create_publisher(PoseStamped, 'ground_truth', SENSOR_OUT_QOS),
-                'pose': node.create_publisher(PoseWithCovarianceStamped, 'pose', POSE_QOS),
-                'lengths': node.create_publisher(JointState, 'cable_lengths', SENSOR_OUT_QOS),
-                'angles': node.create_publisher(JointState, 'cable_angles', SENSOR_OUT_QOS)}
+        # Reliable writers that keep every sample.  On this loopback Fast DDS sometimes
+        # completes the reader side of a match late (the monitor idles while the first
+        # samples go missing and the rest trickle in): the first W samples are a
+        # warm-up with the same constant error, so the figures below are exact for
+        # whichever of them arrive, and at least the N after them must all match.
+        keep_all = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=N + W + 10,
+                              reliability=ReliabilityPolicy.RELIABLE)
+        pubs = {'truth': node.create_publisher(PoseStamped, 'ground_truth', keep_all),
+                'pose': node.create_publisher(PoseWithCovarianceStamped, 'pose', keep_all),
+                'lengths': node.create_publisher(JointState, 'cable_lengths', keep_all),
+                'angles': node.create_publisher(JointState, 'cable_angles', keep_all)}
         diags = []
         node.create_subscription(DiagnosticArray, '/diagnostics', diags.append,
                                  DIAGNOSTICS_QOS)
@@ -175,11 +185,10 @@ def test_monitor_node_matches_by_stamp_and_writes_the_summary(
         assert wait_for(lambda: all(p.get_subscription_count() > 0 for p in pubs.values()),
                         20.0, spin=spin), proc.output()
         rng = np.random.default_rng(2)
-        N = 200
         err = np.array([0.006, -0.008, 0.02])              # a constant error: 1 cm, 0.02 rad
         cov = np.diag([1e-4, 1e-4, 4e-4])
         t0 = node.get_clock().now().nanoseconds
-        for k in range(N):
+        for k in range(W + N):
             # paced at 200 Hz like the simulator (the monitor's QoS keeps 5-10 messages)
             t = t0 + k * 5_000_000
             wait_for(lambda: node.get_clock().now().nanoseconds >= t, 1.0, spin=spin)
@@ -225,7 +234,7 @@ def test_monitor_node_matches_by_stamp_and_writes_the_summary(
     assert proc.stop() == 0
     summary = json.loads(summary_file.read_text())
     fused = summary['fused']
-    assert fused['n'] == N and summary['unmatched_poses'] == 0
+    assert N <= fused['n'] <= N + W and summary['unmatched_poses'] == 0
     assert fused['position_rms_m'] == pytest.approx(0.01, rel=1e-6)
     assert fused['orientation_rms_rad'] == pytest.approx(0.02, rel=1e-6)
     assert fused['nees_mean'] == pytest.approx(0.36 + 0.64 + 1.0, rel=1e-6)
