@@ -43,8 +43,8 @@ import numpy as np
 from . import integrity
 from .fastpath import fusion_single
 from .geometry import wrap_angle
-from .loop_closure import (build_rows, minimise_on_circle, paper_half_angle_minimiser,
-                           pose_from_v, reduce_to_circle)
+from .loop_closure import (minimise_on_circle, paper_half_angle_minimiser, pose_from_v,
+                           reduce_weighted)
 
 __all__ = ['Estimate', 'estimate', 'METHODS', 'STATUSES']
 
@@ -62,6 +62,7 @@ _MIRROR_MARGIN = 25.0     # refine the mirror candidate too when it is this clos
 _SAME_POSE_CHI2 = 16.27   # chi2_3(0.999): two exclusions giving poses this close agree
 _GUESS_MARGIN = 9.0       # a fit away from the guess must be better by this to win
 _EXPLAIN_MARGIN = 9.0     # a rival exclusion fitting worse by this (likelihood 1:90) loses
+_SAME_MINIMUM = 1e-6      # two fits this close (d^T A d, i.e. 1e-3 sigma) are one minimum
 
 
 @dataclass(frozen=True, eq=False)
@@ -162,6 +163,20 @@ def _prepare(geometry, lengths, angles, length_stddev, angle_stddev, initial_gue
 
 
 # ----------------------------------------------------------- linear algebra 3x3
+def _chol3_entries(a00, a01, a02, a11, a12, a22):
+    """Cholesky factor (6, N) of SPD matrices given by their upper entries, and a PD flag."""
+    with np.errstate(invalid='ignore', divide='ignore'):
+        l11 = np.sqrt(a00)
+        l21, l31 = a01 / l11, a02 / l11
+        p22 = a11 - l21 * l21
+        l22 = np.sqrt(p22)
+        l32 = (a12 - l31 * l21) / l22
+        p33 = a22 - l31 * l31 - l32 * l32
+        l33 = np.sqrt(p33)
+        ok = (a00 > 0) & (p22 > 1e-10 * a11) & (p33 > 1e-10 * a22)
+    return np.stack([l11, l21, l31, l22, l32, l33]), ok
+
+
 def _chol3(A):
     """
     Cholesky factor entries of SPD (N, 3, 3) matrices and a positive-definite flag.
@@ -169,30 +184,26 @@ def _chol3(A):
     The flag also requires every pivot to keep a fraction > 1e-10 of its diagonal
     (the information in that direction is not all explained by the others).
     """
-    a11, a21, a31 = A[..., 0, 0], A[..., 1, 0], A[..., 2, 0]
-    a22, a32, a33 = A[..., 1, 1], A[..., 2, 1], A[..., 2, 2]
-    with np.errstate(invalid='ignore', divide='ignore'):
-        l11 = np.sqrt(a11)
-        l21, l31 = a21 / l11, a31 / l11
-        p22 = a22 - l21 * l21
-        l22 = np.sqrt(p22)
-        l32 = (a32 - l31 * l21) / l22
-        p33 = a33 - l31 * l31 - l32 * l32
-        l33 = np.sqrt(p33)
-        ok = (a11 > 0) & (p22 > 1e-10 * a22) & (p33 > 1e-10 * a33)
-    return np.stack([l11, l21, l31, l22, l32, l33]), ok
+    return _chol3_entries(A[..., 0, 0], A[..., 1, 0], A[..., 2, 0], A[..., 1, 1],
+                          A[..., 2, 1], A[..., 2, 2])
 
 
 def _chol3_solve(Lf, b):
+    """Solve ``L L^T x = b`` for factors (6, N) and right-hand sides b (3, N)."""
     l11, l21, l31, l22, l32, l33 = Lf
     with np.errstate(invalid='ignore', divide='ignore'):
-        y1 = b[..., 0] / l11                           # L y = b
-        y2 = (b[..., 1] - l21 * y1) / l22
-        y3 = (b[..., 2] - l31 * y1 - l32 * y2) / l33
+        y1 = b[0] / l11                                # L y = b
+        y2 = (b[1] - l21 * y1) / l22
+        y3 = (b[2] - l31 * y1 - l32 * y2) / l33
         x3 = y3 / l33                                  # L^T x = y
         x2 = (y2 - l32 * x3) / l22
         x1 = (y1 - l21 * x2 - l31 * x3) / l11
-    return np.stack([x1, x2, x3], axis=-1)
+    return np.stack([x1, x2, x3])
+
+
+def _sym3(A6):
+    """Symmetric (N, 3, 3) matrices from their upper entries (6, N) (00 01 02 11 12 22)."""
+    return A6[[0, 1, 2, 1, 3, 4, 2, 4, 5]].T.reshape(-1, 3, 3)
 
 
 def _chol3_inverse(Lf):
@@ -215,9 +226,9 @@ def _chol3_inverse(Lf):
 
 # ------------------------------------------------------------ ML machinery
 class _Fit:
-    """Whitened residuals, Jacobian and information at a pose (batch)."""
+    """Pose, information (6, N upper entries) and its Cholesky factor, chi-square (batch)."""
 
-    __slots__ = ('x', 'r', 'J', 'A', 'chol', 'pd', 'chi2', 'm')
+    __slots__ = ('x', 'A', 'chol', 'pd', 'chi2', 'm')
 
 
 def _evaluate(geometry, x, L, T, wl, wa, *, curvature=False):
@@ -273,74 +284,131 @@ def _normal_equations(r, J):
     return A, b
 
 
+def _newton_terms(geometry, x, Lt, cos_t, sin_t, wlt, wat):
+    r"""
+    Chi-square, gradient, information and full Hessian at poses x (N, 3) in one pass.
+
+    Measurements come cable-major (n, N): lengths ``Lt``, the cosine ``cos_t`` and
+    sine ``sin_t`` of the angles, and weights ``wlt``, ``wat`` equal to ``1/sigma``
+    where used and 0 elsewhere.  With the
+    whitened residuals ``e`` and Jacobian ``J`` of :func:`_evaluate` this returns
+    ``chi2 = e^T e``, ``b = J^T e`` (3, N), the upper entries (6, N) of the
+    Fisher information ``A = J^T J`` and of the Hessian ``A - S`` of ``chi2 / 2``,
+    where ``S = sum_k e_k w_k d^2 h_k / dx^2`` from
+
+    .. math::
+        \nabla^2 \rho_i = \rho_i j_\theta j_\theta^T - (u_i \cdot q_i) e_\phi e_\phi^T,
+        \quad
+        \nabla^2 \theta_i = -(j_\theta j_\rho^T + j_\rho j_\theta^T) / \rho_i
+        - (u_{\perp i} \cdot q_i / \rho_i) e_\phi e_\phi^T
+
+    (``q_i = Q p'_i``; ``j_rho = (u, u_perp . E q)``, ``j_theta = (u_perp, u . q) / rho``).
+    Entry order of the 6-vectors: 00, 01, 02, 11, 12, 22.
+    """
+    c, s = np.cos(x[:, 2]), np.sin(x[:, 2])
+    px, py = geometry.attachments[:, 0:1], geometry.attachments[:, 1:2]    # (n, 1)
+    qx = c * px - s * py                                   # Q p'_i, (n, N)
+    qy = s * px + c * py
+    dx = qx + (x[:, 0] - geometry.anchors[:, 0:1])
+    dy = qy + (x[:, 1] - geometry.anchors[:, 1:2])
+    rho = np.sqrt(dx * dx + dy * dy)                       # (np.hypot is 10x slower)
+    inv = 1.0 / rho
+    ux, uy = dx * inv, dy * inv
+    jr = uy * qx - ux * qy                                 # d rho / d phi
+    jt = ux * qx + uy * qy                                 # rho d theta / d phi = u . q
+    el = (Lt - rho) * wlt                                  # whitened residuals
+    # wrap(theta_meas - theta) as the angle from u to u_meas: no wrap, one atan2
+    ea = np.arctan2(sin_t * ux - cos_t * uy, cos_t * ux + sin_t * uy) * wat
+    fl = el * wlt                                          # (z - h) / sigma^2, lengths
+    fa = ea * wat * inv                                    # ... angles, over rho
+    al = wlt * wlt                                         # J^T J weights: lengths
+    be = wat * wat * inv * inv                             # ... angles (1 / rho^2 in J)
+    g, h = fl * inv, fa * inv
+    uxx, uyy, uxy = ux * ux, uy * uy, ux * uy
+    chi2 = (el * el + ea * ea).sum(0)
+    b = np.stack([(fl * ux - fa * uy).sum(0), (fl * uy + fa * ux).sum(0),
+                  (fl * jr + fa * jt).sum(0)])
+    a00 = al * uxx + be * uyy
+    a01 = (al - be) * uxy
+    a02 = al * ux * jr - be * uy * jt
+    a11 = al * uyy + be * uxx
+    a12 = al * uy * jr + be * ux * jt
+    a22 = al * jr * jr + be * jt * jt
+    # S: lengths g j^T j over j = rho j_theta, angles -h (j j_rho^T + j_rho j^T)
+    s00 = g * uyy + 2.0 * h * uxy
+    s01 = -g * uxy - h * (uxx - uyy)
+    s02 = -g * uy * jt - h * (ux * jt - uy * jr)
+    s11 = g * uxx - 2.0 * h * uxy
+    s12 = g * ux * jt - h * (uy * jt + ux * jr)
+    s22 = g * jt * jt - 2.0 * h * jt * jr - fl * jt + fa * jr
+    A = np.stack([a00.sum(0), a01.sum(0), a02.sum(0), a11.sum(0), a12.sum(0), a22.sum(0)])
+    S = np.stack([s00.sum(0), s01.sum(0), s02.sum(0), s11.sum(0), s12.sum(0), s22.sum(0)])
+    return chi2, b, A, A - S
+
+
 def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER):
     """
     Minimise the raw-residual chi-square from x0 (N, 3); batch, masked.
 
-    Newton steps on the full Hessian ``A - S`` (quadratic convergence: two or
-    three evaluations from the loop-closure start), Gauss-Newton steps on the
-    Fisher information ``A = J^T J`` where the full Hessian is not positive
-    definite, and step halving where the cost went up.  A row stops once its
-    step is negligible, ``dx^T (A - S) dx <= 1e-12 chi2 + 1e-20`` (invariant to a
-    common scaling of the standard deviations); that last step is applied and
-    residuals, Jacobian, information and chi-square are evaluated once more at
-    the returned pose.
+    Newton steps on the full Hessian ``A - S`` (quadratic convergence: two
+    evaluations from the loop-closure start for most rows), Gauss-Newton steps
+    on the Fisher information ``A = J^T J`` where the full Hessian is not
+    positive definite, and step halving where the cost went up.  A row stops
+    once its step is small, ``dx^T (A - S) dx <= _REL_TOL chi2 + _ABS_TOL``
+    (invariant to a common scaling of the standard deviations); that last step
+    is applied, and the information and chi-square reported are those of the
+    last evaluation, one step (of at most ``1e-4 sqrt(chi2)`` standard
+    deviations) before the returned pose.  Rows are processed cable-major
+    ``(n, N)`` and the finished ones dropped each iteration.
     """
     N, n = L.shape
     x = np.array(x0, dtype=float)
-    active = np.flatnonzero(np.all(np.isfinite(x), axis=-1))
-    x[np.setdiff1d(np.arange(N), active)] = 0.0
+    live = np.all(np.isfinite(x), axis=-1)
+    x[~live] = 0.0
     fit = _Fit()
-    fit.r, fit.J = np.zeros((N, 2 * n)), np.zeros((N, 2 * n, 3))
-    fit.A, fit.chol = np.zeros((N, 3, 3)), np.full((6, N), np.nan)
+    fit.x = x
+    fit.A, fit.chol = np.zeros((6, N)), np.full((6, N), np.nan)
     fit.pd = np.zeros(N, dtype=bool)
     fit.chi2 = np.full(N, np.inf)
-    x_prev, dx_prev = x.copy(), np.zeros_like(x)
-    halvings = np.zeros(N, dtype=int)
+    fit.m = np.count_nonzero(wl, axis=-1) + np.count_nonzero(wa, axis=-1)
+    idx = np.flatnonzero(live)                             # rows still iterating
+    xa = x[idx]
+    Lt, Tt, wlt, wat = (np.ascontiguousarray(a[idx].T) for a in (L, T, wl, wa))
+    cos_t, sin_t = np.cos(Tt), np.sin(Tt)
+    ref = np.full(idx.size, np.inf)                        # chi2 before the last step
+    xp, dxp = xa.copy(), np.zeros_like(xa)
+    halvings = np.zeros(idx.size, dtype=int)
     for _ in range(max_iter):
-        if active.size == 0:
+        if idx.size == 0:
             break
-        r, J, S = _evaluate(geometry, x[active], L[active], T[active], wl[active], wa[active],
-                            curvature=True)
-        chi2 = np.einsum('...m,...m->...', r, r)
+        chi2, b, A, Hs = _newton_terms(geometry, xa, Lt, cos_t, sin_t, wlt, wat)
         # cost went up: halve the previous step and evaluate again
-        up = (chi2 > fit.chi2[active] * (1.0 + 1e-9) + 1e-20) & (halvings[active] < 30)
+        up = (chi2 > ref * (1.0 + 1e-9) + 1e-20) & (halvings < 30)
+        chol, pd = _chol3_entries(*A)
+        hess_chol, hess_pd = _chol3_entries(*Hs)           # full Hessian of chi2 / 2
+        dx = np.where(hess_pd, _chol3_solve(hess_chol, b), _chol3_solve(chol, b))
+        step = (dx * b).sum(0)                             # dx^T H dx
+        ok = ~up & pd & np.all(np.isfinite(dx), axis=0)
+        stay = up.copy()
         if np.any(up):
-            rows = active[up]
-            halvings[rows] += 1
-            x[rows] = x_prev[rows] + dx_prev[rows] * 0.5 ** halvings[rows][:, None]
-            x[rows, 2] = wrap_angle(x[rows, 2])
-            keep = ~up
-            active, r, J, S, chi2 = active[keep], r[keep], J[keep], S[keep], chi2[keep]
-            rest = rows
-        else:
-            rest = active[:0]
-        A, b = _normal_equations(r, J)                     # J^T J, J^T r
-        chol, pd = _chol3(A)
-        hess_chol, hess_pd = _chol3(A - S)                 # full Hessian of chi2 / 2
-        dx = np.where(hess_pd[:, None], _chol3_solve(hess_chol, b), _chol3_solve(chol, b))
-        step = np.einsum('...i,...i->...', dx, b)          # dx^T H dx
-        fit.r[active], fit.J[active], fit.A[active] = r, J, A
-        fit.chol[:, active], fit.pd[active] = chol, pd
-        fit.chi2[active] = chi2                            # compared after the next step
-        ok = pd & np.all(np.isfinite(dx), axis=-1)
-        rows = active[ok]
-        x_prev[rows], dx_prev[rows], halvings[rows] = x[rows], dx[ok], 0
-        x[rows] += dx[ok]
-        x[rows, 2] = wrap_angle(x[rows, 2])
-        done = step[ok] <= _REL_TOL * chi2[ok] + _ABS_TOL
-        active = np.concatenate([rows[~done], rest])
-    fit.x = x
-    # Information, residuals and chi-square at the returned pose itself, so that
-    # they do not depend on which iteration a row stopped at.
-    rows = np.flatnonzero(fit.pd)
-    if rows.size:
-        r, J = _evaluate(geometry, x[rows], L[rows], T[rows], wl[rows], wa[rows])
-        A, _ = _normal_equations(r, J)
-        chol, pd = _chol3(A)
-        fit.r[rows], fit.J[rows], fit.A[rows], fit.chol[:, rows], fit.pd[rows] = r, J, A, chol, pd
-        fit.chi2[rows] = np.einsum('...m,...m->...', r, r)
-    fit.m = np.count_nonzero(np.any(fit.J != 0.0, axis=-1), axis=-1)
+            halvings[up] += 1
+            f = 0.5 ** halvings[up]
+            xa[up] = xp[up] + dxp[up] * f[:, None]
+            xa[up, 2] = wrap_angle(xa[up, 2])
+        new = ~up
+        rows = idx[new]                                    # evaluated: record the fit
+        fit.A[:, rows], fit.chol[:, rows] = A[:, new], chol[:, new]
+        fit.pd[rows], fit.chi2[rows] = pd[new], chi2[new]
+        if np.any(ok):
+            xp[ok], dxp[ok], halvings[ok], ref[ok] = xa[ok], dx[:, ok].T, 0, chi2[ok]
+            xa[ok] += dx[:, ok].T
+            xa[ok, 2] = wrap_angle(xa[ok, 2])
+            stay |= ok & ~(step <= _REL_TOL * chi2 + _ABS_TOL)
+        x[idx] = xa
+        if not np.all(stay):
+            idx, xa, xp, dxp, halvings, ref = (idx[stay], xa[stay], xp[stay], dxp[stay],
+                                               halvings[stay], ref[stay])
+            Lt, cos_t, sin_t, wlt, wat = (a[:, stay] for a in (Lt, cos_t, sin_t, wlt, wat))
     return fit
 
 
@@ -372,8 +440,7 @@ def _loop_closure_init(geometry, L, T, ml, ma, sl, st, guess):
     w_along = np.where(both, 1.0 / sl, 0.0)
     for _pass in range(2 if np.any(angle_only) else 1):
         w_perp = np.where(ma, 1.0 / (np.maximum(rho_w, 1e-3) * st), 0.0)
-        sysm = reduce_to_circle(*build_rows(geometry, lengths=L, angles=T,
-                                            w_along=w_along, w_perp=w_perp))
+        sysm = reduce_weighted(geometry, lengths=L, angles=T, w_along=w_along, w_perp=w_perp)
         v, two, margin = minimise_on_circle(sysm.H, sysm.g)
         cand = pose_from_v(sysm, v)                        # (N, 2, 3)
         ok = sysm.ok & (sysm.rows >= 3)                    # 3 rows: two exact solutions
@@ -463,15 +530,29 @@ def _fusion(geometry, L, T, ml, ma, sl, st, guess):
             pick = (_pick_nearest(both, guess[rows]) if guess is not None
                     else _preferred_mode(geometry, both, T[rows], ma[rows]))
             better |= tie & (pick == 1)
+        # the same minimum reached twice (within 1e-3 sigma): keep the first fit
+        d = alt.x - fit.x[rows]
+        d[:, 2] = wrap_angle(d[:, 2])
+        same = fit.pd[rows] & (_mahalanobis2(fit.chol[:, rows], d) <= _SAME_MINIMUM)
+        better &= ~same
         _replace(fit, rows[better], alt, np.flatnonzero(better))
     return fit, wl, wa
 
 
+def _mahalanobis2(chol, d):
+    """``d^T A d`` for information factors ``A = L L^T`` (6, N) and offsets d (N, 3)."""
+    l11, l21, l31, l22, l32, l33 = chol
+    e0 = l11 * d[:, 0] + l21 * d[:, 1] + l31 * d[:, 2]        # L^T d
+    e1 = l22 * d[:, 1] + l32 * d[:, 2]
+    e2 = l33 * d[:, 2]
+    return e0 * e0 + e1 * e1 + e2 * e2
+
+
 def _replace(fit, rows, alt, idx):
     """Overwrite rows ``rows`` of ``fit`` with rows ``idx`` of ``alt``."""
-    for k in ('x', 'r', 'J', 'A', 'pd', 'chi2', 'm'):
+    for k in ('x', 'pd', 'chi2', 'm'):
         getattr(fit, k)[rows] = getattr(alt, k)[idx]
-    fit.chol[:, rows] = alt.chol[:, idx]
+    fit.A[:, rows], fit.chol[:, rows] = alt.A[:, idx], alt.chol[:, idx]
 
 
 def _exclude_single_faults(geometry, fit, L, T, wl, wa, sl, st, guess, false_alarm_rate):
@@ -502,7 +583,7 @@ def _exclude_single_faults(geometry, fit, L, T, wl, wa, sl, st, guess, false_ala
     if rows.size:
         R, M = rows.size, 2 * n
         A_inv = _chol3_inverse(fit.chol[:, rows])
-        J = fit.J[rows]                                    # (R, M, 3)
+        J = _evaluate(geometry, fit.x[rows], L[rows], T[rows], wl[rows], wa[rows])[1]
         Sjj = 1.0 - np.einsum('rmi,rij,rmj->rm', J, A_inv, J)
         cand = np.any(J != 0.0, axis=-1) & (Sjj > 1e-6)    # used and redundant
         # every candidate is solved from scratch without its measurement (the
@@ -527,7 +608,7 @@ def _exclude_single_faults(geometry, fit, L, T, wl, wa, sl, st, guess, false_ala
         xa = alt.x.reshape(R, M, 3)
         d = xa - xa[np.arange(R), j][:, None, :]
         d[..., 2] = wrap_angle(d[..., 2])
-        best_info = alt.A[pick]                            # (R, 3, 3)
+        best_info = _sym3(alt.A[:, pick])                  # (R, 3, 3)
         agree = np.einsum('rmi,rij,rmj->rm', d, best_info, d) <= _SAME_POSE_CHI2
         # (a disagreeing explanation that fits much worse, by more than
         # _EXPLAIN_MARGIN in chi-square, does not count)
@@ -568,8 +649,8 @@ def _sandwich(Fx, Fz, var_z):
 def _angles_method(geometry, L, T, ml, ma, sl, st, guess):
     """Sect. 4: unweighted least squares of Eq. (4b), exact global minimum."""
     zero = np.zeros_like(L)
-    sysm = reduce_to_circle(*build_rows(geometry, lengths=zero, angles=T, w_along=zero,
-                                        w_perp=ma.astype(float)))
+    sysm = reduce_weighted(geometry, lengths=zero, angles=T, w_along=zero,
+                           w_perp=ma.astype(float))
     v, two, _ = minimise_on_circle(sysm.H, sysm.g)
     cand = pose_from_v(sysm, v)                            # (N, 2, 3)
     # Three angles give two exact solutions (two equal minima): the guess picks,
@@ -661,9 +742,9 @@ def _paper_method(geometry, L, T, ml, ma, sl, st, guess):
     """Sect. 5.2: half-angle weighted loop closure, propagation-of-variance weights."""
     both = ml & ma
     rho = np.where(both, L, 1.0)
-    sysm = reduce_to_circle(*build_rows(geometry, lengths=L, angles=T,
-                                        w_along=np.where(both, 1.0 / sl, 0.0),
-                                        w_perp=np.where(both, 1.0 / (rho * st), 0.0)))
+    sysm = reduce_weighted(geometry, lengths=L, angles=T,
+                           w_along=np.where(both, 1.0 / sl, 0.0),
+                           w_perp=np.where(both, 1.0 / (rho * st), 0.0))
     Th = paper_half_angle_minimiser(sysm)                  # T = tan(phi / 2)
     v = np.stack([1.0 - Th ** 2, 2.0 * Th], axis=-1) / (1.0 + Th ** 2)[:, None]   # Eq. (9)
     x = pose_from_v(sysm, v)
@@ -704,7 +785,7 @@ def _fast_single(geometry, lengths, angles, length_stddev, angle_stddev, false_a
         out = fusion_single(geometry, L, T, sl, st, rel_tol=_REL_TOL, abs_tol=_ABS_TOL,
                             max_iter=_MAX_ITER, false_alarm_rate=false_alarm_rate,
                             mirror_margin=_MIRROR_MARGIN, guess=guess,
-                            guess_margin=_GUESS_MARGIN)
+                            guess_margin=_GUESS_MARGIN, same_minimum=_SAME_MINIMUM)
     except ArithmeticError:        # e.g. a platform point on an anchor: rho = 0
         return None
     if out is None:

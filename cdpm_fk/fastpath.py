@@ -56,6 +56,16 @@ def _solve3(chol, b0, b1, b2):
     return (y1 - l21 * d2 - l31 * d3) / l11, d2, d3
 
 
+def _mahalanobis2(chol, a, b):
+    """``d^T A d`` for ``d = a - b`` (poses) and the information factor ``A = L L^T``."""
+    l11, l21, l31, l22, l32, l33 = chol
+    d0, d1, d2 = a[0] - b[0], a[1] - b[1], _wrap(a[2] - b[2])
+    e0 = l11 * d0 + l21 * d1 + l31 * d2
+    e1 = l22 * d1 + l32 * d2
+    e2 = l33 * d2
+    return e0 * e0 + e1 * e1 + e2 * e2
+
+
 def _guess_distance(pose, guess):
     """Distance used to pick the candidate nearest a guess (as ``_pick_nearest``)."""
     dphi = _wrap(pose[2] - guess[2])
@@ -71,13 +81,16 @@ def _constants(geometry):
     return c
 
 
-def _refine(x, y, phi, L, T, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_iter):
+def _refine(x, y, phi, L, cT, sT, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_iter):
     """
     Newton / Gauss-Newton on the raw residuals from one start (as ``_gauss_newton``).
 
-    Returns ``((x, y, phi), chi2, cholesky factor of the information)`` or None.
+    ``cT``, ``sT`` are the cosines and sines of the measured angles.  Returns
+    ``((x, y, phi), chi2, cholesky factor of the information)`` or None; chi2 and
+    the information are those of the last evaluation, before the last
+    (negligible) step, as in the vectorised path.
     """
-    cables = list(zip(px, py, bx, by, L, T, wl, wa))    # one tuple per cable: no indexing
+    cables = list(zip(px, py, bx, by, L, cT, sT, wl, wa))   # one tuple per cable
     chi2_ref = math.inf
     xp = yp = pp = dxp = dyp = dpp = 0.0
     halvings = 0
@@ -85,58 +98,61 @@ def _refine(x, y, phi, L, T, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_iter)
         c, s = math.cos(phi), math.sin(phi)
         A00 = A01 = A02 = A11 = A12 = A22 = b0 = b1 = b2 = chi2 = 0.0
         S00 = S01 = S02 = S11 = S12 = S22 = 0.0
-        for pxi, pyi, bxi, byi, Li, Ti, wli, wai in cables:
+        for pxi, pyi, bxi, byi, Li, cTi, sTi, wli, wai in cables:
             qx = c * pxi - s * pyi
             qy = s * pxi + c * pyi
             dx = x + qx - bxi
             dy = y + qy - byi
-            rho = math.hypot(dx, dy)
+            rho = math.sqrt(dx * dx + dy * dy)
             ux, uy = dx / rho, dy / rho
-            r0, r1, r2 = ux, uy, uy * qx - ux * qy          # j_rho
-            t0, t1, t2 = -uy / rho, ux / rho, (uy * qy + ux * qx) / rho   # j_theta
+            r2 = uy * qx - ux * qy                  # j_rho = (ux, uy, r2)
+            t2 = ux * qx + uy * qy                  # j_theta = (-uy, ux, t2) / rho
             w = wli
             if w:
-                j0, j1, j2 = w * r0, w * r1, w * r2
                 res = (Li - rho) * w
-                A00 += j0 * j0
-                A01 += j0 * j1
-                A02 += j0 * j2
-                A11 += j1 * j1
-                A12 += j1 * j2
-                A22 += j2 * j2
-                b0 += j0 * res
-                b1 += j1 * res
-                b2 += j2 * res
                 chi2 += res * res
-                k = res * w * rho                            # d2 rho = rho jt jt^T - (u.q) e e^T
-                S00 += k * t0 * t0
-                S01 += k * t0 * t1
-                S02 += k * t0 * t2
-                S11 += k * t1 * t1
-                S12 += k * t1 * t2
-                S22 += k * t2 * t2 - res * w * (ux * qx + uy * qy)
+                a = w * w
+                f = res * w
+                A00 += a * ux * ux
+                A01 += a * ux * uy
+                A02 += a * ux * r2
+                A11 += a * uy * uy
+                A12 += a * uy * r2
+                A22 += a * r2 * r2
+                b0 += f * ux
+                b1 += f * uy
+                b2 += f * r2
+                k = f / rho                         # d2 rho = rho jt jt^T - (u.q) e e^T
+                S00 += k * uy * uy
+                S01 -= k * ux * uy
+                S02 -= k * uy * t2
+                S11 += k * ux * ux
+                S12 += k * ux * t2
+                S22 += k * t2 * t2 - f * t2
             w = wai
             if w:
-                j0, j1, j2 = w * t0, w * t1, w * t2
-                res = math.pi - (math.pi - Ti + math.atan2(dy, dx)) % _TWO_PI  # wrap
-                res *= w
-                A00 += j0 * j0
-                A01 += j0 * j1
-                A02 += j0 * j2
-                A11 += j1 * j1
-                A12 += j1 * j2
-                A22 += j2 * j2
-                b0 += j0 * res
-                b1 += j1 * res
-                b2 += j2 * res
+                # wrap(theta_meas - theta): the angle from u to u_meas
+                res = math.atan2(sTi * ux - cTi * uy, cTi * ux + sTi * uy) * w
                 chi2 += res * res
-                k = res * w / rho                # d2 theta = -(jt jr^T + jr jt^T)/rho - ...
-                S00 -= k * 2.0 * t0 * r0
-                S01 -= k * (t0 * r1 + r0 * t1)
-                S02 -= k * (t0 * r2 + r0 * t2)
-                S11 -= k * 2.0 * t1 * r1
-                S12 -= k * (t1 * r2 + r1 * t2)
-                S22 -= k * 2.0 * t2 * r2 + k * (ux * qy - uy * qx)
+                irho = 1.0 / rho
+                a = w * w * irho * irho
+                f = res * w * irho
+                A00 += a * uy * uy
+                A01 -= a * ux * uy
+                A02 -= a * uy * t2
+                A11 += a * ux * ux
+                A12 += a * ux * t2
+                A22 += a * t2 * t2
+                b0 -= f * uy
+                b1 += f * ux
+                b2 += f * t2
+                k = f * irho                        # d2 theta = -(jt jr^T + jr jt^T)/rho - ...
+                S00 += 2.0 * k * ux * uy
+                S01 -= k * (ux * ux - uy * uy)
+                S02 -= k * (ux * t2 - uy * r2)
+                S11 -= 2.0 * k * ux * uy
+                S12 -= k * (uy * t2 + ux * r2)
+                S22 += f * r2 - 2.0 * k * t2 * r2
         if chi2 > chi2_ref * (1.0 + 1e-9) + 1e-20 and halvings < 30:
             halvings += 1                        # cost went up: halve the previous step
             f = 0.5 ** halvings
@@ -151,41 +167,14 @@ def _refine(x, y, phi, L, T, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_iter)
         xp, yp, pp, dxp, dyp, dpp, halvings = x, y, phi, d1, d2, d3, 0
         x, y, phi = x + d1, y + d2, _wrap(phi + d3)
         if step <= rel_tol * chi2 + abs_tol:
-            break
+            return (x, y, phi), chi2, fisher
         chi2_ref = chi2
-    else:
-        return None                            # no convergence: let the reference decide
-    # information and chi-square at the returned pose (as the vectorised path)
-    c, s = math.cos(phi), math.sin(phi)
-    A00 = A01 = A02 = A11 = A12 = A22 = chi2 = 0.0
-    for pxi, pyi, bxi, byi, Li, Ti, wli, wai in cables:
-        qx = c * pxi - s * pyi
-        qy = s * pxi + c * pyi
-        dx = x + qx - bxi
-        dy = y + qy - byi
-        rho = math.hypot(dx, dy)
-        ux, uy = dx / rho, dy / rho
-        for w, j0, j1, j2, res in (
-                (wli, ux, uy, uy * qx - ux * qy, Li - rho),
-                (wai, -uy / rho, ux / rho, (uy * qy + ux * qx) / rho,
-                 math.pi - (math.pi - Ti + math.atan2(dy, dx)) % _TWO_PI)):
-            if w:
-                j0, j1, j2, res = w * j0, w * j1, w * j2, w * res
-                A00 += j0 * j0
-                A01 += j0 * j1
-                A02 += j0 * j2
-                A11 += j1 * j1
-                A12 += j1 * j2
-                A22 += j2 * j2
-                chi2 += res * res
-    fisher = _chol3(A00, A01, A02, A11, A12, A22)
-    if fisher is None:
-        return None
-    return (x, y, phi), chi2, fisher
+    return None                                # no convergence: let the reference decide
 
 
 def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_alarm_rate,
-                  mirror_margin, guess=None, guess_margin=9.0, newton_iterations=60):
+                  mirror_margin, guess=None, guess_margin=9.0, same_minimum=1e-6,
+                  newton_iterations=60):
     """
     Fuse one set of lengths and angles (lists of floats, NaN = missing).
 
@@ -202,6 +191,8 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
         Initial guess (previous pose): of the global minimiser and its mirror,
         the one nearer the guess wins unless the other fits better by
         ``guess_margin`` in chi-square (as the vectorised path).
+    same_minimum : float
+        Two fits closer than this (``d^T A d``) are one minimum: the first is kept.
 
     Returns
     -------
@@ -219,6 +210,8 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
     rows = 0
     used_l = [False] * n
     used_a = [False] * n
+    cT = [0.0] * n
+    sT = [0.0] * n
     for i in range(n):
         th, rho = T[i], L[i]
         has_a, has_l = th == th, rho == rho
@@ -231,6 +224,7 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
         # u_perp^T [I, P_i] z = u_perp^T b (Eq. 4b, weight 1/(rho s_theta)), summed:
         # N_i = [[W, W P], [P^T W, P^T W P]] with W = a u u^T + b u_perp u_perp^T
         c, s = math.cos(th), math.sin(th)
+        cT[i], sT[i] = c, s
         pxi, pyi = px[i], py[i]
         wa2 = 1.0 / (sl[i] * sl[i])
         wb = 1.0 / (max(rho, 1e-3) * st[i])
@@ -298,19 +292,22 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
         e0, e1 = e0 / ne, e1 / ne
     q1 = e0 * g0 + e1 * g1                     # gamma in the eigenbasis
     q2 = -e1 * g0 + e0 * g1
-    G1, G2 = q1 * q1, q2 * q2
-    gn = math.sqrt(G1 + G2)
-    lo, hi = abs(q1), gn
+    gn = math.sqrt(q1 * q1 + q2 * q2)
+    a1, a2 = abs(q1), abs(q2)
+    lo, hi = a1, gn
     tiny = 1e-300
     mu = min(max(e_h1, lo), hi)
     for _ in range(newton_iterations):
         m1 = mu if mu > tiny else tiny
         m2 = mu + delta
         m2 = m2 if m2 > tiny else tiny
-        sq = G1 / (m1 * m1) + G2 / (m2 * m2)
+        r1, r2 = a1 / m1, a2 / m2                  # |v_k(mu)|: no underflow
+        p1, p2 = r1 * r1, r2 * r2
+        sq = p1 + p2
         sq = sq if sq > tiny else tiny
-        psi = 1.0 / math.sqrt(sq) - 1.0
-        dpsi = (G1 / m1 ** 3 + G2 / m2 ** 3) / sq ** 1.5
+        rs = 1.0 / math.sqrt(sq)
+        psi = rs - 1.0
+        dpsi = (p1 / m1 + p2 / m2) * rs / sq
         if psi < 0.0:
             lo = mu
         if psi > 0.0:
@@ -338,11 +335,13 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
     wa = [1.0 / st[i] if used_a[i] else 0.0 for i in range(n)]
     best = None
     for x, y, phi in starts:
-        fit = _refine(x, y, phi, L, T, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_iter)
+        fit = _refine(x, y, phi, L, cT, sT, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_iter)
         if fit is None:
             return None                        # let the reference decide
         if best is None:
             best = fit
+        elif _mahalanobis2(best[2], best[0], fit[0]) <= same_minimum:
+            pass                               # the same minimum twice: keep the first
         elif guess is None:
             if fit[1] < best[1] - 1e-9 * (1.0 + best[1]):
                 best = fit

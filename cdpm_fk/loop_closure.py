@@ -28,7 +28,8 @@ Everything is vectorised over a leading batch axis N.  No rclpy here.
 
 import numpy as np
 
-__all__ = ['LinearSystem', 'build_rows', 'reduce_to_circle', 'minimise_on_circle',
+__all__ = ['LinearSystem', 'build_rows', 'reduce_to_circle', 'reduce_weighted',
+           'minimise_on_circle',
            'pose_from_v', 'paper_half_angle_minimiser']
 
 
@@ -137,6 +138,64 @@ def reduce_to_circle(M, d):
     return sysm
 
 
+def reduce_weighted(geometry, *, lengths, angles, w_along, w_perp):
+    """
+    Build the reduced system of ``reduce_to_circle(*build_rows(...))`` by sums over cables.
+
+    Per cable, the two weighted rows add ``[[W, W P_i], [P_i^T W, P_i^T W P_i]]``
+    to ``M^T M`` with ``W = a u u^T + c u_perp u_perp^T`` (``a = w_along^2``,
+    ``c = w_perp^2``); the arrays are cable-major and no (N, n, 2, 4) row stack
+    is formed (four times faster).  Arguments as :func:`build_rows`.
+
+    Returns
+    -------
+    LinearSystem
+
+    """
+    T = np.ascontiguousarray(angles.T)                     # (n, N), rows contiguous
+    c, s = np.cos(T), np.sin(T)
+    wa2, wb2 = np.ascontiguousarray(w_along.T) ** 2, np.ascontiguousarray(w_perp.T) ** 2
+    px, py = geometry.attachments[:, 0:1], geometry.attachments[:, 1:2]    # (n, 1)
+    bx, by = geometry.anchors[:, 0:1], geometry.anchors[:, 1:2]
+    cc, ss, cs = c * c, s * s, c * s
+    W00 = wa2 * cc + wb2 * ss
+    W01 = (wa2 - wb2) * cs
+    W11 = wa2 * ss + wb2 * cc
+    WP00, WP01 = W00 * px + W01 * py, W01 * px - W00 * py    # W P, P = [[px, -py], [py, px]]
+    WP10, WP11 = W01 * px + W11 * py, W11 * px - W01 * py
+    du = c * bx + s * by + np.ascontiguousarray(lengths.T)                      # u^T b + rho
+    dp = c * by - s * bx                                   # u_perp^T b
+    au, bp = wa2 * du, wb2 * dp
+    ht0, ht1 = c * au - s * bp, s * au + c * bp            # W-weighted right-hand side
+    n00, n01, n11 = W00.sum(0), W01.sum(0), W11.sum(0)
+    n02, n03, n12, n13 = WP00.sum(0), WP01.sum(0), WP10.sum(0), WP11.sum(0)
+    n22 = (px * WP00 + py * WP10).sum(0)                   # P^T W P
+    n23 = (px * WP01 + py * WP11).sum(0)
+    n33 = (px * WP11 - py * WP01).sum(0)
+    h0, h1 = ht0.sum(0), ht1.sum(0)
+    h2, h3 = (px * ht0 + py * ht1).sum(0), (px * ht1 - py * ht0).sum(0)
+    dd = (au * du + bp * dp).sum(0)
+    det = n00 * n11 - n01 * n01
+    ok = det > 1e-12 * (n00 + n11) ** 2
+    det = np.where(ok, det, 1.0)
+    i00, i11, i01 = n11 / det, n00 / det, -n01 / det
+    k00, k01 = i00 * n02 + i01 * n12, i00 * n03 + i01 * n13    # K = Ntt^-1 Ntv
+    k10, k11 = i01 * n02 + i11 * n12, i01 * n03 + i11 * n13
+    kt0, kt1 = i00 * h0 + i01 * h1, i01 * h0 + i11 * h1        # Ntt^-1 ht
+    H01 = n23 - (n02 * k01 + n12 * k11)
+    sysm = LinearSystem()
+    sysm.H = np.stack([n22 - (n02 * k00 + n12 * k10), H01,
+                       H01, n33 - (n03 * k01 + n13 * k11)], axis=-1).reshape(-1, 2, 2)
+    sysm.g = np.stack([h2 - (n02 * kt0 + n12 * kt1), h3 - (n03 * kt0 + n13 * kt1)], axis=-1)
+    sysm.c0 = dd - (h0 * kt0 + h1 * kt1)
+    sysm.Ntt_inv = np.stack([i00, i01, i01, i11], axis=-1).reshape(-1, 2, 2)
+    sysm.Ntv = np.stack([n02, n03, n12, n13], axis=-1).reshape(-1, 2, 2)
+    sysm.ht = np.stack([h0, h1], axis=-1)
+    sysm.rows = np.count_nonzero(w_along, axis=-1) + np.count_nonzero(w_perp, axis=-1)
+    sysm.ok = ok
+    return sysm
+
+
 def minimise_on_circle(H, g, *, iterations=60):
     r"""
     Global minimiser of ``v^T H v - 2 g^T v`` subject to ``||v|| = 1``.
@@ -176,42 +235,54 @@ def minimise_on_circle(H, g, *, iterations=60):
     """
     a, b, c = H[..., 0, 0], H[..., 0, 1], H[..., 1, 1]
     half_tr, half_diff = 0.5 * (a + c), 0.5 * (a - c)
-    r = np.hypot(half_diff, b)
+    r = np.sqrt(half_diff * half_diff + b * b)             # (np.hypot is 10x slower)
     h1 = half_tr - r                                       # eigenvalues h1 <= h2
     delta = 2.0 * r
     # eigenvector of h1: (b, h1 - a) or (h1 - c, b); pick the better conditioned
-    e1a = np.stack([b, h1 - a], axis=-1)
-    e1b = np.stack([h1 - c, b], axis=-1)
-    use_a = np.hypot(*np.moveaxis(e1a, -1, 0)) >= np.hypot(*np.moveaxis(e1b, -1, 0))
-    e1 = np.where(use_a[..., None], e1a, e1b)
-    n1 = np.hypot(e1[..., 0], e1[..., 1])
+    ea1, eb0 = h1 - a, h1 - c
+    use_a = b * b + ea1 * ea1 >= eb0 * eb0 + b * b
+    e10, e11 = np.where(use_a, b, eb0), np.where(use_a, ea1, b)
+    n1 = np.sqrt(e10 * e10 + e11 * e11)
     iso = n1 <= 1e-300                                     # H = h I: any basis will do
-    e1 = np.where(iso[..., None], np.array([1.0, 0.0]), e1 / np.where(iso, 1.0, n1)[..., None])
-    e2 = np.stack([-e1[..., 1], e1[..., 0]], axis=-1)
-    g1 = np.einsum('...i,...i->...', e1, g)
-    g2 = np.einsum('...i,...i->...', e2, g)
+    n1 = np.where(iso, 1.0, n1)
+    e10, e11 = np.where(iso, 1.0, e10 / n1), np.where(iso, 0.0, e11 / n1)
+    e1 = np.stack([e10, e11], axis=-1)
+    e2 = np.stack([-e11, e10], axis=-1)
+    g1 = e10 * g[..., 0] + e11 * g[..., 1]
+    g2 = e10 * g[..., 1] - e11 * g[..., 0]
     G1, G2 = g1 * g1, g2 * g2
     gn = np.sqrt(G1 + G2)
-    lo, hi = np.abs(g1), gn
+    tiny = 1e-300
     # Consistent data make the constraint nearly inactive (lambda ~ 0, the free
     # minimiser H^-1 g has unit norm already): start Newton at mu = h1.
-    mu = np.clip(h1, lo, hi)
-    tiny = 1e-300
+    mu = np.clip(h1, np.abs(g1), gn)
+    # Newton iterations on the rows not yet converged (each row stops after the
+    # update in which |psi| <= 1e-14, as the scalar path does)
+    idx = np.arange(mu.size)
+    a1, a2, da, lo, hi, mua = np.abs(g1).ravel(), np.abs(g2).ravel(), delta.ravel(), \
+        np.abs(g1).ravel(), gn.ravel(), mu.ravel().copy()
+    mu_flat = mu.reshape(-1).copy()
     for _ in range(iterations):
-        m2 = np.maximum(mu + delta, tiny)
-        m1 = np.maximum(mu, tiny)
-        s = G1 / m1 ** 2 + G2 / m2 ** 2                    # ||v(mu)||^2
-        psi = 1.0 / np.sqrt(np.maximum(s, tiny)) - 1.0      # increasing in mu
-        ds = -2.0 * (G1 / m1 ** 3 + G2 / m2 ** 3)
-        dpsi = -0.5 * ds / np.maximum(s, tiny) ** 1.5
-        lo = np.where(psi < 0.0, mu, lo)
-        hi = np.where(psi > 0.0, mu, hi)
-        step = np.where(dpsi > 0.0, psi / np.where(dpsi > 0.0, dpsi, 1.0), 0.0)
-        new = mu - step
-        bad = ~((new > lo) & (new < hi))
-        mu = np.where(bad, 0.5 * (lo + hi), new)
-        if not np.any(np.abs(psi) > 1e-14):
+        if idx.size == 0:
             break
+        m1 = np.maximum(mua, tiny)
+        m2 = np.maximum(mua + da, tiny)
+        r1, r2 = a1 / m1, a2 / m2                          # |v_k(mu)|: no underflow
+        q1, q2 = r1 * r1, r2 * r2
+        sq = np.maximum(q1 + q2, tiny)                     # ||v(mu)||^2
+        rs = 1.0 / np.sqrt(sq)
+        psi = rs - 1.0                                     # increasing in mu
+        dpsi = (q1 / m1 + q2 / m2) * rs / sq
+        lo = np.where(psi < 0.0, mua, lo)
+        hi = np.where(psi > 0.0, mua, hi)
+        new = mua - np.where(dpsi > 0.0, psi / np.where(dpsi > 0.0, dpsi, 1.0), 0.0)
+        mua = np.where((new > lo) & (new < hi), new, 0.5 * (lo + hi))
+        mu_flat[idx] = mua
+        more = ~(np.abs(psi) <= 1e-14)
+        if not np.all(more):
+            idx, a1, a2, da, lo, hi, mua = (
+                t[more] for t in (idx, a1, a2, da, lo, hi, mua))
+    mu = mu_flat.reshape(mu.shape)
     v1 = np.where(mu > tiny, g1 / np.maximum(mu, tiny), 0.0)
     v2 = g2 / np.maximum(mu + delta, tiny)
     # hard case: the secular solution leaves ||v|| < 1; complete along e1.
@@ -225,7 +296,7 @@ def minimise_on_circle(H, g, *, iterations=60):
     va = va1[..., None] * e1 + v2[..., None] * e2
     vb = vb1[..., None] * e1 + v2[..., None] * e2
     v = np.stack([va, vb], axis=-2)
-    nv = np.hypot(v[..., 0], v[..., 1])
+    nv = np.sqrt(v[..., 0] ** 2 + v[..., 1] ** 2)
     v = np.where(nv[..., None] > tiny, v / np.maximum(nv, tiny)[..., None],
                  np.array([1.0, 0.0]))
     margin = np.where(two, 0.0, 4.0 * np.abs(g1 * v1))

@@ -9,7 +9,8 @@ from scipy import stats
 from cdpm_fk import cramer_rao_bound, fisher_information, Geometry, wrap_angle
 from cdpm_fk import integrity
 from cdpm_fk.loop_closure import (build_rows, circle_cost, minimise_on_circle,
-                                  paper_half_angle_minimiser, reduce_to_circle)
+                                  paper_half_angle_minimiser, reduce_to_circle,
+                                  reduce_weighted)
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config'
 G3 = Geometry.from_yaml(CONFIG / 'default_robot.yaml')
@@ -214,3 +215,26 @@ def test_minimise_on_circle_is_the_global_minimiser():
         c_hat = vk @ H[k] @ vk - 2 * g[k] @ vk
         assert np.hypot(*vk) == pytest.approx(1.0, abs=1e-12)
         assert c_hat <= c_grid.min() + 1e-9 * (1 + abs(c_grid.min()))
+
+
+@pytest.mark.parametrize('geometry', [G3, G4], ids=['3cables', '4cables'])
+def test_reduce_weighted_equals_the_row_stack_reduction(geometry):
+    """Explicit per-cable sums give the same reduced system as the (N, n, 2, 4) row stack."""
+    rng = np.random.default_rng(11)
+    N, n = 64, geometry.n
+    L = rng.uniform(0.5, 2.5, (N, n))
+    T = rng.uniform(-np.pi, np.pi, (N, n))
+    w_along = rng.uniform(0.1, 50.0, (N, n)) * (rng.random((N, n)) > 0.2)
+    w_perp = rng.uniform(0.1, 50.0, (N, n)) * (rng.random((N, n)) > 0.2)
+    ref = reduce_to_circle(*build_rows(geometry, lengths=L, angles=T, w_along=w_along,
+                                       w_perp=w_perp))
+    fast = reduce_weighted(geometry, lengths=L, angles=T, w_along=w_along, w_perp=w_perp)
+    np.testing.assert_array_equal(fast.rows, ref.rows)
+    np.testing.assert_array_equal(fast.ok, ref.ok)
+    for name in ('H', 'g', 'Ntt_inv', 'Ntv', 'ht'):
+        a, b = getattr(fast, name), getattr(ref, name)
+        scale = np.max(np.abs(b), axis=tuple(range(1, b.ndim)), keepdims=True) + 1.0
+        np.testing.assert_allclose(a / scale, b / scale, rtol=0, atol=1e-12, err_msg=name)
+    # c0 = d^T d - ht^T Ntt^-1 ht cancels: compare on the scale of d^T d
+    dd = np.sum((w_along ** 2 + w_perp ** 2) * (L + 3.0) ** 2, axis=-1)
+    np.testing.assert_allclose(fast.c0 / dd, ref.c0 / dd, rtol=0, atol=1e-14)

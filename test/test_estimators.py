@@ -233,6 +233,45 @@ def test_fusion_common_stddev_scaling_exact():
     np.testing.assert_allclose(b.covariance, 9 * a.covariance, rtol=1e-6)
 
 
+# ------------------------------------------------------------- Newton kernel
+@pytest.mark.parametrize('robot', ROBOTS)
+def test_newton_terms_match_finite_differences(robot):
+    """chi2, gradient, information and full Hessian of the batch kernel, vs numerics."""
+    from cdpm_fk.estimators import _newton_terms, _sym3
+    g = ROBOTS[robot]
+    rng = np.random.default_rng(12)
+    N = 8
+    poses = np.array([POSES[robot][k % 3] for k in range(N)], dtype=float)
+    L, T = _noisy(g, poses[0], rng, N, scale=5.0)          # far from the poses: curvature
+    x = poses + rng.normal(0.0, [0.05, 0.05, 0.3], (N, 3))
+    wl = np.where(rng.random((N, g.n)) < 0.8, 1.0 / g.length_stddev, 0.0)
+    wa = np.where(rng.random((N, g.n)) < 0.8, 1.0 / g.angle_stddev, 0.0)
+
+    def chi2(xk, k):
+        rho, th = g.inverse_kinematics(xk)
+        r = np.concatenate([(L[k] - rho) * wl[k], wrap_angle(T[k] - th) * wa[k]])
+        return r @ r
+
+    c, b, A6, H6 = _newton_terms(g, x, L.T.copy(), np.cos(T).T.copy(), np.sin(T).T.copy(),
+                                 wl.T.copy(), wa.T.copy())
+    A, H = _sym3(A6), _sym3(H6)
+    rho, th, J_rho, J_theta = g.measurement_model(x)
+    J = np.concatenate([J_rho * wl[..., None], J_theta * wa[..., None]], axis=1)
+    np.testing.assert_allclose(A, np.einsum('nmi,nmj->nij', J, J), rtol=1e-12, atol=1e-9)
+    h, eye = 1e-4, np.eye(3)
+    for k in range(N):
+        assert c[k] == pytest.approx(chi2(x[k], k), rel=1e-12)
+        grad = np.array([(chi2(x[k] + h * e, k) - chi2(x[k] - h * e, k)) / (2 * h)
+                         for e in eye])
+        hess = np.array([[(chi2(x[k] + h * (ei + ej), k) - chi2(x[k] + h * (ei - ej), k)
+                           - chi2(x[k] - h * (ei - ej), k) + chi2(x[k] - h * (ei + ej), k))
+                          / (4 * h * h) for ej in eye] for ei in eye])
+        scale = np.abs(hess).max()
+        np.testing.assert_allclose(b[:, k], -0.5 * grad, rtol=0, atol=1e-6 * scale)
+        np.testing.assert_allclose(H[k], 0.5 * hess, rtol=0, atol=1e-6 * scale)
+        assert np.abs(H[k] - A[k]).max() > 1e-3 * scale    # the curvature term matters here
+
+
 # ------------------------------------------------------------- ML optimality
 def _ml_reference(g, L, T, x0, sl, st):
     def residuals(x):
