@@ -63,6 +63,7 @@ _SAME_POSE_CHI2 = 16.27   # chi2_3(0.999): two exclusions giving poses this clos
 _GUESS_MARGIN = 9.0       # a fit away from the guess must be better by this to win
 _EXPLAIN_MARGIN = 9.0     # a rival exclusion fitting worse by this (likelihood 1:90) loses
 _SAME_MINIMUM = 1e-6      # two fits this close (d^T A d, i.e. 1e-3 sigma) are one minimum
+_JOIN = 1.0               # a second start stepping this close to the first fit joins it
 
 
 @dataclass(frozen=True, eq=False)
@@ -228,7 +229,7 @@ def _chol3_inverse(Lf):
 class _Fit:
     """Pose, information (6, N upper entries) and its Cholesky factor, chi-square (batch)."""
 
-    __slots__ = ('x', 'A', 'chol', 'pd', 'chi2', 'm')
+    __slots__ = ('x', 'A', 'chol', 'pd', 'chi2', 'm', 'joined')
 
 
 def _evaluate(geometry, x, L, T, wl, wa, *, curvature=False):
@@ -346,7 +347,7 @@ def _newton_terms(geometry, x, Lt, cos_t, sin_t, wlt, wat):
     return chi2, b, A, A - S
 
 
-def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER):
+def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER, target=None):
     """
     Minimise the raw-residual chi-square from x0 (N, 3); batch, masked.
 
@@ -360,6 +361,10 @@ def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER):
     last evaluation, one step (of at most ``1e-4 sqrt(chi2)`` standard
     deviations) before the returned pose.  Rows are processed cable-major
     ``(n, N)`` and the finished ones dropped each iteration.
+
+    With ``target = (x, chol)``, a fit already found for each row (pose and
+    information factor), a row that steps to within ``_JOIN`` (``d^T A d``)
+    of it stops and is flagged ``joined``: it is running into the same minimum.
     """
     N, n = L.shape
     x = np.array(x0, dtype=float)
@@ -371,7 +376,9 @@ def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER):
     fit.pd = np.zeros(N, dtype=bool)
     fit.chi2 = np.full(N, np.inf)
     fit.m = np.count_nonzero(wl, axis=-1) + np.count_nonzero(wa, axis=-1)
+    fit.joined = np.zeros(N, dtype=bool)
     idx = np.flatnonzero(live)                             # rows still iterating
+    tx, tchol = (None, None) if target is None else (target[0][idx], target[1][:, idx])
     xa = x[idx]
     Lt, Tt, wlt, wat = (np.ascontiguousarray(a[idx].T) for a in (L, T, wl, wa))
     cos_t, sin_t = np.cos(Tt), np.sin(Tt)
@@ -403,12 +410,21 @@ def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER):
             xp[ok], dxp[ok], halvings[ok], ref[ok] = xa[ok], dx[:, ok].T, 0, chi2[ok]
             xa[ok] += dx[:, ok].T
             xa[ok, 2] = wrap_angle(xa[ok, 2])
-            stay |= ok & ~(step <= _REL_TOL * chi2 + _ABS_TOL)
+            go = ok & ~(step <= _REL_TOL * chi2 + _ABS_TOL)
+            if tx is not None:
+                d = xa - tx
+                d[:, 2] = wrap_angle(d[:, 2])
+                near = ok & (_mahalanobis2(tchol, d) <= _JOIN)
+                fit.joined[idx[near]] = True
+                go &= ~near
+            stay |= go
         x[idx] = xa
         if not np.all(stay):
             idx, xa, xp, dxp, halvings, ref = (idx[stay], xa[stay], xp[stay], dxp[stay],
                                                halvings[stay], ref[stay])
             Lt, cos_t, sin_t, wlt, wat = (a[:, stay] for a in (Lt, cos_t, sin_t, wlt, wat))
+            if tx is not None:
+                tx, tchol = tx[stay], tchol[:, stay]
     return fit
 
 
@@ -514,7 +530,8 @@ def _fusion(geometry, L, T, ml, ma, sl, st, guess):
                                 initial_guess=None if guess is None else guess[redo])
         starts.append((redo, np.where(okl[:, None], xl, np.nan)))
     for rows, xs in starts:
-        alt = _gauss_newton(geometry, xs, L[rows], T[rows], wl[rows], wa[rows])
+        alt = _gauss_newton(geometry, xs, L[rows], T[rows], wl[rows], wa[rows],
+                            target=(fit.x[rows], fit.chol[:, rows]))
         better = alt.pd & (~fit.pd[rows] | (alt.chi2 < fit.chi2[rows] - 1e-9
                                             * (1.0 + fit.chi2[rows])))
         if guess is not None:
@@ -530,11 +547,12 @@ def _fusion(geometry, L, T, ml, ma, sl, st, guess):
             pick = (_pick_nearest(both, guess[rows]) if guess is not None
                     else _preferred_mode(geometry, both, T[rows], ma[rows]))
             better |= tie & (pick == 1)
-        # the same minimum reached twice (within 1e-3 sigma): keep the first fit
+        # the same minimum reached twice (within 1e-3 sigma, or the second run went
+        # within 1 sigma of the first fit): keep the first fit
         d = alt.x - fit.x[rows]
         d[:, 2] = wrap_angle(d[:, 2])
         same = fit.pd[rows] & (_mahalanobis2(fit.chol[:, rows], d) <= _SAME_MINIMUM)
-        better &= ~same
+        better &= ~(same | alt.joined)
         _replace(fit, rows[better], alt, np.flatnonzero(better))
     return fit, wl, wa
 
@@ -785,7 +803,8 @@ def _fast_single(geometry, lengths, angles, length_stddev, angle_stddev, false_a
         out = fusion_single(geometry, L, T, sl, st, rel_tol=_REL_TOL, abs_tol=_ABS_TOL,
                             max_iter=_MAX_ITER, false_alarm_rate=false_alarm_rate,
                             mirror_margin=_MIRROR_MARGIN, guess=guess,
-                            guess_margin=_GUESS_MARGIN, same_minimum=_SAME_MINIMUM)
+                            guess_margin=_GUESS_MARGIN, same_minimum=_SAME_MINIMUM,
+                            join=_JOIN)
     except ArithmeticError:        # e.g. a platform point on an anchor: rho = 0
         return None
     if out is None:

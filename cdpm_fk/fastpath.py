@@ -21,6 +21,7 @@ from .integrity import chi2_ppf
 __all__ = ['fusion_single']
 
 _TWO_PI = 2.0 * math.pi
+_JOINED = 'joined'          # _refine: the start ran into the target fit's minimum
 
 
 def _wrap(a):
@@ -81,14 +82,17 @@ def _constants(geometry):
     return c
 
 
-def _refine(x, y, phi, L, cT, sT, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_iter):
+def _refine(x, y, phi, L, cT, sT, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_iter,
+            target=None, join=1.0):
     """
     Newton / Gauss-Newton on the raw residuals from one start (as ``_gauss_newton``).
 
     ``cT``, ``sT`` are the cosines and sines of the measured angles.  Returns
     ``((x, y, phi), chi2, cholesky factor of the information)`` or None; chi2 and
     the information are those of the last evaluation, before the last
-    (negligible) step, as in the vectorised path.
+    (negligible) step, as in the vectorised path.  With ``target``, a fit
+    ``(pose, chi2, chol)`` found already, it returns ``_JOINED`` as soon as a
+    step lands within ``join`` (``d^T A d``) of the target's pose.
     """
     cables = list(zip(px, py, bx, by, L, cT, sT, wl, wa))   # one tuple per cable
     chi2_ref = math.inf
@@ -166,6 +170,8 @@ def _refine(x, y, phi, L, cT, sT, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_
         step = d1 * b0 + d2 * b1 + d3 * b2
         xp, yp, pp, dxp, dyp, dpp, halvings = x, y, phi, d1, d2, d3, 0
         x, y, phi = x + d1, y + d2, _wrap(phi + d3)
+        if target is not None and _mahalanobis2(target[2], (x, y, phi), target[0]) <= join:
+            return _JOINED
         if step <= rel_tol * chi2 + abs_tol:
             return (x, y, phi), chi2, fisher
         chi2_ref = chi2
@@ -174,7 +180,7 @@ def _refine(x, y, phi, L, cT, sT, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_
 
 def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_alarm_rate,
                   mirror_margin, guess=None, guess_margin=9.0, same_minimum=1e-6,
-                  newton_iterations=60):
+                  join=1.0, newton_iterations=60):
     """
     Fuse one set of lengths and angles (lists of floats, NaN = missing).
 
@@ -193,6 +199,9 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
         ``guess_margin`` in chi-square (as the vectorised path).
     same_minimum : float
         Two fits closer than this (``d^T A d``) are one minimum: the first is kept.
+    join : float
+        A second start whose iterate comes this close (``d^T A d``) to the first
+        fit is stopped: it runs into the same minimum.
 
     Returns
     -------
@@ -335,9 +344,12 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
     wa = [1.0 / st[i] if used_a[i] else 0.0 for i in range(n)]
     best = None
     for x, y, phi in starts:
-        fit = _refine(x, y, phi, L, cT, sT, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_iter)
+        fit = _refine(x, y, phi, L, cT, sT, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_iter,
+                      target=best, join=join)
         if fit is None:
             return None                        # let the reference decide
+        if fit is _JOINED:
+            continue
         if best is None:
             best = fit
         elif _mahalanobis2(best[2], best[0], fit[0]) <= same_minimum:
