@@ -57,7 +57,7 @@ STATUSES = ('ok', 'excluded', 'inconsistent', 'unobservable')
 _REL_TOL, _ABS_TOL = 1e-12, 1e-20   # stop when dx^T H dx <= rel * chi2 + abs: the
 #                                     applied last step leaves ~1e-11 sigma (Newton)
 _MAX_ITER = 12
-_CHUNK_ROWS = 4096        # batch rows per vectorised pass
+_CHUNK_ROWS = 8192        # batch rows per vectorised pass
 _MIRROR_MARGIN = 25.0     # refine the mirror candidate too when it is this close
 _SAME_POSE_CHI2 = 16.27   # chi2_3(0.999): two exclusions giving poses this close agree
 _GUESS_MARGIN = 9.0       # a fit away from the guess must be better by this to win
@@ -375,7 +375,7 @@ def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER, target=None):
     fit.A, fit.chol = np.zeros((6, N)), np.full((6, N), np.nan)
     fit.pd = np.zeros(N, dtype=bool)
     fit.chi2 = np.full(N, np.inf)
-    fit.m = np.count_nonzero(wl, axis=-1) + np.count_nonzero(wa, axis=-1)
+    fit.m = (wl > 0.0).sum(-1) + (wa > 0.0).sum(-1)
     fit.joined = np.zeros(N, dtype=bool)
     idx = np.flatnonzero(live)                             # rows still iterating
     tx, tchol = (None, None) if target is None else (target[0][idx], target[1][:, idx])
@@ -904,8 +904,9 @@ def _estimate(geometry, lengths, angles, length_stddev, angle_stddev, method, in
     single, L, T, ml, ma, sl, st, guess = _prepare(geometry, lengths, angles, length_stddev,
                                                    angle_stddev, initial_guess)
     if L.shape[0] > _CHUNK_ROWS:
-        # Rows are independent: chunks keep the working set in cache (about 1.7x
-        # faster at N = 1e5) and give the same numbers as one call.
+        # Rows are independent: chunks bound the working set (smaller ones pay
+        # numpy's per-call overhead more often, larger ones leave the cache) and
+        # give the same numbers as one call.
         parts = [estimate(geometry, np.where(ml, L, np.nan)[k:k + _CHUNK_ROWS],
                           np.where(ma, T, np.nan)[k:k + _CHUNK_ROWS],
                           length_stddev=sl, angle_stddev=st, method=method,

@@ -191,7 +191,7 @@ def reduce_weighted(geometry, *, lengths, angles, w_along, w_perp):
     sysm.Ntt_inv = np.stack([i00, i01, i01, i11], axis=-1).reshape(-1, 2, 2)
     sysm.Ntv = np.stack([n02, n03, n12, n13], axis=-1).reshape(-1, 2, 2)
     sysm.ht = np.stack([h0, h1], axis=-1)
-    sysm.rows = np.count_nonzero(w_along, axis=-1) + np.count_nonzero(w_perp, axis=-1)
+    sysm.rows = (wa2 > 0.0).sum(0) + (wb2 > 0.0).sum(0)
     sysm.ok = ok
     return sysm
 
@@ -312,8 +312,14 @@ def pose_from_v(sysm, v):
     extra = v.ndim - sysm.ht.ndim
     Ntt_inv, Ntv, ht = (a.reshape(a.shape[:1] + (1,) * extra + a.shape[1:])
                         for a in (sysm.Ntt_inv, sysm.Ntv, sysm.ht))
-    t = np.einsum('...ij,...j->...i', Ntt_inv, ht - np.einsum('...ij,...j->...i', Ntv, v))
-    return np.concatenate([t, np.arctan2(v[..., 1:2], v[..., 0:1])], axis=-1)
+    v0, v1 = v[..., 0], v[..., 1]
+    a0 = ht[..., 0] - (Ntv[..., 0, 0] * v0 + Ntv[..., 0, 1] * v1)
+    a1 = ht[..., 1] - (Ntv[..., 1, 0] * v0 + Ntv[..., 1, 1] * v1)
+    out = np.empty(v.shape[:-1] + (3,))
+    out[..., 0] = Ntt_inv[..., 0, 0] * a0 + Ntt_inv[..., 0, 1] * a1
+    out[..., 1] = Ntt_inv[..., 1, 0] * a0 + Ntt_inv[..., 1, 1] * a1
+    out[..., 2] = np.arctan2(v1, v0)
+    return out
 
 
 def circle_cost(sysm, v):
