@@ -64,6 +64,8 @@ _GUESS_MARGIN = 9.0       # a fit away from the guess must be better by this to 
 _EXPLAIN_MARGIN = 9.0     # a rival exclusion fitting worse by this (likelihood 1:90) loses
 _SAME_MINIMUM = 1e-6      # two fits this close (d^T A d, i.e. 1e-3 sigma) are one minimum
 _JOIN = 1.0               # a second start stepping this close to the first fit joins it
+_PROFILE_K = np.arange(-8.0, 9.0)   # lengths only: profile at phi_hat + k sigma_phi
+_PROFILE_ITER = 4
 
 
 @dataclass(frozen=True, eq=False)
@@ -649,6 +651,46 @@ def _exclude_single_faults(geometry, fit, L, T, wl, wa, sl, st, guess, false_ala
     return status, excl, inconsistent, spread
 
 
+def _profile_inflation(geometry, x, cov, L, wl, chi2):
+    r"""
+    Covariance growth (N, 3, 3) for a lengths-only cost that is not quadratic in phi.
+
+    Along the profile ``chi2_p(phi) = min_t chi2(t, phi)`` (``t`` re-fitted by
+    Gauss-Newton at ``phi_hat + k sigma_phi``, k in ``_PROFILE_K``) the points
+    ``x_k`` and their likelihood weights ``w_k = exp(-(chi2_p - chi2) / 2)``
+    give the second moment ``M = sum w_k d_k d_k^T / sum w_k`` of the valley
+    about the estimate (``d_k = x_k - x_hat``), curvature and flat stretches
+    included.  The covariance keeps its spread across the valley,
+    ``C - sigma_phi^2 c c^T`` with ``c = C e_phi / sigma_phi^2``, and takes
+    ``M`` along it; the growth ``M - sigma_phi^2 c c^T`` is returned where it
+    enlarges the phi variance (for a quadratic cost it is ~0).
+    """
+    sphi2 = cov[:, 2, 2]
+    col = cov[:, :, 2] / sphi2[:, None]                    # d x / d phi, conditional mean
+    dphi = _PROFILE_K[None, :] * np.sqrt(sphi2)[:, None]   # (N, K)
+    xs = x[:, None, :] + dphi[..., None] * col[:, None, :]  # (N, K, 3)
+    Lk, wk = L[:, None, :], wl[:, None, :]
+    for _ in range(_PROFILE_ITER):                          # Gauss-Newton in t, phi fixed
+        rho, _, J_rho, _ = geometry.measurement_model(xs)
+        r = (Lk - rho) * wk
+        J = J_rho[..., :2] * wk[..., None]                  # (N, K, n, 2)
+        A = np.einsum('...mi,...mj->...ij', J, J)
+        b = np.einsum('...mi,...m->...i', J, r)
+        det = A[..., 0, 0] * A[..., 1, 1] - A[..., 0, 1] ** 2
+        det = np.where(det > 0.0, det, np.inf)
+        xs[..., 0] += (A[..., 1, 1] * b[..., 0] - A[..., 0, 1] * b[..., 1]) / det
+        xs[..., 1] += (A[..., 0, 0] * b[..., 1] - A[..., 0, 1] * b[..., 0]) / det
+    rho = geometry.inverse_kinematics(xs)[0]
+    delta = np.sum(((Lk - rho) * wk) ** 2, axis=-1) - chi2[:, None]
+    w = np.exp(-0.5 * np.clip(np.nan_to_num(delta, nan=np.inf), 0.0, None))
+    d = xs - x[:, None, :]
+    d[..., 2] = dphi
+    M = np.einsum('nk,nki,nkj->nij', w, d, d) / w.sum(axis=-1)[:, None, None]
+    grow = M - sphi2[:, None, None] * np.einsum('ni,nj->nij', col, col)
+    keep = np.isfinite(grow).all(axis=(-2, -1)) & (M[:, 2, 2] > sphi2)
+    return np.where(keep[:, None, None], np.nan_to_num(grow), 0.0)
+
+
 # ----------------------------------------------------------- the paper's methods
 def _sandwich(Fx, Fz, var_z):
     """
@@ -936,6 +978,12 @@ def _estimate(geometry, lengths, angles, length_stddev, angle_stddev, method, in
             spread = 0.0
         x, valid = fit.x, fit.pd & (fit.m >= 3)
         cov = _chol3_inverse(fit.chol)
+        # lengths only (one redundant length or more): the cost can be far from
+        # quadratic in phi (4 cables barely fix it); cover its valley
+        rows = np.flatnonzero(fit.pd & ~np.any(wa > 0.0, axis=-1) & ((wl > 0.0).sum(-1) >= 4))
+        if rows.size:
+            cov[rows] += _profile_inflation(geometry, fit.x[rows], cov[rows], L[rows],
+                                            wl[rows], fit.chi2[rows])
         dof = fit.m - 3
         scale = np.where(inconsistent, fit.chi2 / np.maximum(dof, 1), 1.0)
         cov = cov * np.maximum(scale, 1.0)[:, None, None] + spread  # honest when inconsistent

@@ -507,8 +507,7 @@ def solve_lengths(geometry, lengths, *, length_stddev, initial_guess=None):
             if n <= 5:
                 # every triple of cables (<= 10): the multi-start does not depend on
                 # the cable order; a triple with a missing cable gives no mode
-                triples = [np.broadcast_to(np.array(c), (r.size, 3))
-                           for c in itertools.combinations(range(n), 3)]
+                triples = _all_triples(n, r.size)
             else:
                 triples = [first3[r], last3[r]]
             pose[r], ok[r] = _solve_redundant(geometry, rho[r], present[r], sigma, triples,
@@ -521,6 +520,22 @@ def solve_lengths(geometry, lengths, *, length_stddev, initial_guess=None):
 
 def _solve_redundant(geometry, rho, present, sigma, triples, guess):
     """Multi-start weighted Gauss-Newton for rows with more than three lengths."""
+    X_all, cost = _redundant_minima(geometry, rho, present, sigma, triples, guess)
+    score = cost
+    if guess is not None:
+        has = np.isfinite(guess).all(axis=1)
+        best = cost.min(axis=1, keepdims=True)
+        near = np.where(cost <= best + CHI2_MARGIN, _guess_distance(X_all, guess), np.inf)
+        score = np.where(has[:, None], near, cost)
+    return _pick(X_all, score)
+
+
+def _all_triples(n, rows):
+    return [np.broadcast_to(np.array(c), (rows, 3)) for c in itertools.combinations(range(n), 3)]
+
+
+def _redundant_minima(geometry, rho, present, sigma, triples, guess):
+    """Refined multi-start poses (N, S, 3) and their chi-square (N, S)."""
     N, n = rho.shape
     starts = []
     for tri in triples:
@@ -551,13 +566,7 @@ def _solve_redundant(geometry, rho, present, sigma, triples, guess):
     X_all = np.full((N, S, 3), np.nan)
     X_all[live] = X
     X_all[..., 2] = wrap_angle(X_all[..., 2])
-    score = cost
-    if guess is not None:
-        has = np.isfinite(guess).all(axis=1)
-        best = cost.min(axis=1, keepdims=True)
-        near = np.where(cost <= best + CHI2_MARGIN, _guess_distance(X_all, guess), np.inf)
-        score = np.where(has[:, None], near, cost)
-    return _pick(X_all, score)
+    return X_all, cost
 
 
 def _grid_starts(geometry, rho, present, n_phi=_GRID_STARTS):

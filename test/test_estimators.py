@@ -349,6 +349,49 @@ def test_monte_carlo_fusion_nees_coverage_efficiency(robot, pose, scale):
     assert np.all(np.abs(ratio - 1.0) < 0.03), ratio
 
 
+def test_lengths_only_four_cables_covariance_covers_the_flat_phi_valley():
+    """
+    Lengths only on the 4-cable robot: far from Gaussian in phi, still honest.
+
+    The local inverse information alone puts ~1.2 % of the errors above NEES
+    16.27 (chi2_3 at 0.999); the profile-likelihood covariance keeps it below
+    1 %, close to the 0.3 % at which the truth itself has chi2 - chi2_min above
+    16.27, and the 95 % ellipsoid holds at least 95 %.
+    """
+    rng = np.random.default_rng(21)
+    N = 2000
+    poses = np.column_stack([rng.uniform(*G4.workspace[0], N), rng.uniform(*G4.workspace[1], N),
+                             rng.uniform(-0.5, 0.5, N)])
+    L = G4.inverse_kinematics(poses)[0] + G4.length_stddev * rng.standard_normal((N, 4))
+    est = estimate(G4, L, None, initial_guess=poses)
+    assert np.all(est.valid) and np.mean(est.status == 'ok') > 0.99   # 1e-3 false alarms
+    err = _pose_error(est.pose, poses)
+    nees = np.einsum('ni,nij,nj->n', err, np.linalg.inv(est.covariance), err)
+    assert np.mean(nees > 16.27) < 0.01
+    assert np.mean(nees <= stats.chi2.ppf(0.95, 3)) >= 0.95
+    assert 2.0 < nees.mean() < 4.0
+    # the growth is where the cost is flat: the median phi deviation stays useful
+    assert np.median(np.sqrt(est.covariance[:, 2, 2])) < 0.2
+
+
+def test_lengths_only_near_quadratic_cost_keeps_the_inverse_information():
+    """Eight lengths fix phi well: the profile adds (almost) nothing to the CRLB."""
+    n = 8
+    ang = 2 * np.pi * np.arange(n) / n
+    g = Geometry(anchors=2.0 * np.column_stack([np.cos(ang), np.sin(ang)]),
+                 attachments=0.3 * np.column_stack([np.cos(ang + 0.4), np.sin(ang + 0.4)]),
+                 length_stddev=0.002)
+    pose = np.array([0.1, -0.2, 0.3])
+    rng = np.random.default_rng(22)
+    L = g.inverse_kinematics(pose)[0] + 0.002 * rng.standard_normal((50, n))
+    est = estimate(g, L, None, initial_guess=pose)
+    ok = est.status == 'ok'                                # (a chi2 false alarm inflates)
+    assert np.count_nonzero(ok) >= 45
+    crlb = cramer_rao_bound(g, est.pose[ok], use_angles=np.zeros(n))
+    scale = np.abs(crlb).max(axis=(-2, -1))[:, None, None]
+    np.testing.assert_allclose(est.covariance[ok] / scale, crlb / scale, rtol=0, atol=0.02)
+
+
 @pytest.mark.parametrize('robot, pose, scale', [c for c in MC_CASES if abs(c[1][2]) > 2.5])
 def test_paper_orientation_bias_near_180_fusion_none(robot, pose, scale):
     g = ROBOTS[robot]

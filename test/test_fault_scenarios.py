@@ -249,13 +249,7 @@ def test_silent_topic_falls_back_to_the_other_sensor(scenario, topic, other, mod
     assert np.count_nonzero(after) > 0
 
 
-@pytest.mark.parametrize('topic', [
-    pytest.param('angles', marks=pytest.mark.xfail(
-        strict=True, reason='estimator: lengths only on the 4-cable robot, where 4 lengths '
-        'barely fix phi, lands up to 0.3 rad from the truth claiming sigma_phi 0.07 rad '
-        '(local Fisher information of a flat two-minimum cost); ~5 % of samples above '
-        '16.27 (docs/reliability.md)')),
-    'lengths'])
+@pytest.mark.parametrize('topic', ['angles', 'lengths'])
 def test_silent_topic_on_four_cables_never_confidently_wrong(scenario, topic):
     """
     One topic silent on the 4-cable robot: at most 2 % of poses above NEES 16.27.
@@ -265,7 +259,9 @@ def test_silent_topic_on_four_cables_never_confidently_wrong(scenario, topic):
     one redundant measurement, and a twin pose (phi mirrored for lengths, phi +
     pi for angles) can fit about as well; the previous pose, passed as
     ``initial_guess``, must keep the estimate in the right one (fixed for
-    angles only in a6a6a0e; lengths only still fails, see the xfail reason).
+    angles only in a6a6a0e).  Lengths only: four lengths barely fix phi and the
+    cost is far from quadratic in it; the profile-likelihood covariance
+    (``estimators._profile_inflation``) covers its valley.
     """
     run = scenario(yaml=FOUR_YAML, faults=[f'silent {topic} start_s={FAULT_START_S}'],
                    run_end_s=FAULT_END_S)
