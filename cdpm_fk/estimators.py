@@ -360,7 +360,7 @@ def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER, target=None):
     once its step is small, ``dx^T (A - S) dx <= _REL_TOL chi2 + _ABS_TOL``
     (invariant to a common scaling of the standard deviations); that last step
     is applied, and the information and chi-square reported are those of the
-    last evaluation, one step (of at most ``1e-4 sqrt(chi2)`` standard
+    last evaluation, one step (of at most ``1e-6 sqrt(chi2)`` standard
     deviations) before the returned pose.  Rows are processed cable-major
     ``(n, N)`` and the finished ones dropped each iteration.
 
