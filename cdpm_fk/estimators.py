@@ -63,7 +63,7 @@ _SAME_POSE_CHI2 = 16.27   # chi2_3(0.999): two exclusions giving poses this clos
 _GUESS_MARGIN = 9.0       # a fit away from the guess must be better by this to win
 _EXPLAIN_MARGIN = 9.0     # a rival exclusion fitting worse by this (likelihood 1:90) loses
 _SAME_MINIMUM = 1e-6      # two fits this close (d^T A d, i.e. 1e-3 sigma) are one minimum
-_JOIN = 1.0               # a second start stepping this close to the first fit joins it
+_JOIN = 0.01              # a second start this close (0.1 sigma) to the first fit joins it
 _PROFILE_K = np.arange(-8.0, 9.0)   # lengths only: profile at phi_hat + k sigma_phi
 _PROFILE_ITER = 4
 
@@ -550,7 +550,7 @@ def _fusion(geometry, L, T, ml, ma, sl, st, guess):
                     else _preferred_mode(geometry, both, T[rows], ma[rows]))
             better |= tie & (pick == 1)
         # the same minimum reached twice (within 1e-3 sigma, or the second run went
-        # within 1 sigma of the first fit): keep the first fit
+        # within 0.1 sigma of the first fit): keep the first fit
         d = alt.x - fit.x[rows]
         d[:, 2] = wrap_angle(d[:, 2])
         same = fit.pd[rows] & (_mahalanobis2(fit.chol[:, rows], d) <= _SAME_MINIMUM)
@@ -717,7 +717,9 @@ def _angles_method(geometry, L, T, ml, ma, sl, st, guess):
     # else _preferred_mode.
     pick = (_preferred_mode(geometry, cand, T, ma) if guess is None
             else _pick_nearest(cand, guess))
-    pick = np.where(two, pick, 0)
+    # (three rows are exactly determined: both are exact even where rounding leaves
+    # gamma_1 just above the hard-case test)
+    pick = np.where(two | (sysm.rows == 3), pick, 0)
     x = np.take_along_axis(cand, pick[:, None, None], axis=1)[:, 0]
     ok = sysm.ok & (sysm.rows >= 3)
     # covariance: f_i = u_perp(theta_i)^T (b_i - Q p'_i - t); df/dx = -u_perp^T [I, E Q p']

@@ -83,7 +83,7 @@ def _constants(geometry):
 
 
 def _refine(x, y, phi, L, cT, sT, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_iter,
-            target=None, join=1.0):
+            target=None, join=0.01):
     """
     Newton / Gauss-Newton on the raw residuals from one start (as ``_gauss_newton``).
 
@@ -180,7 +180,7 @@ def _refine(x, y, phi, L, cT, sT, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_
 
 def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_alarm_rate,
                   mirror_margin, guess=None, guess_margin=9.0, same_minimum=1e-6,
-                  join=1.0, newton_iterations=60):
+                  join=0.01, newton_iterations=60):
     """
     Fuse one set of lengths and angles (lists of floats, NaN = missing).
 
