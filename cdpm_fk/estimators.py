@@ -449,11 +449,11 @@ def _loop_closure_init(geometry, L, T, ml, ma, sl, st, guess):
     angle_only = ma & ~ml
     rho_w = np.where(ml, L, np.nan)
     if np.any(angle_only):
+        centre = geometry.anchors.mean(axis=0)
+        rho_g = np.broadcast_to(np.hypot(*(geometry.anchors - centre).T), L.shape)
         if guess is not None:
-            rho_g = geometry.inverse_kinematics(guess)[0]
-        else:
-            centre = geometry.anchors.mean(axis=0)
-            rho_g = np.broadcast_to(np.hypot(*(geometry.anchors - centre).T), L.shape)
+            rho_ig = geometry.inverse_kinematics(np.where(np.isfinite(guess), guess, 0.0))[0]
+            rho_g = np.where(np.all(np.isfinite(guess), axis=-1)[:, None], rho_ig, rho_g)
         rho_w = np.where(ml, L, np.where(np.isfinite(rho_g), rho_g, 1.0))
     w_along = np.where(both, 1.0 / sl, 0.0)
     for _pass in range(2 if np.any(angle_only) else 1):
@@ -510,21 +510,23 @@ def _fusion(geometry, L, T, ml, ma, sl, st, guess):
     starts = []
     if alt_rows.size:
         starts.append((alt_rows, cand[alt_rows, 1]))
+    hg = None if guess is None else np.all(np.isfinite(guess), axis=-1)   # rows with one
     if guess is not None:
         # one kind only (e.g. a topic silent): a twin pose may fit about as well as
         # the one the guess (the previous pose) is in; refine from the guess too
         one_kind = ~np.any(ml, axis=-1) | ~np.any(ma, axis=-1)
-        rows = np.flatnonzero(one_kind & ok & fit.pd)
+        rows = np.flatnonzero(one_kind & ok & fit.pd & hg)
         if rows.size:
             starts.append((rows, guess[rows]))
-    if redo.size and guess is not None:
+    if redo.size and guess is not None and np.any(hg[redo]):
         # tracking: a fit from the guess (the previous pose) that passes the
         # chi-square test is kept without the global lengths-only search
-        near = _gauss_newton(geometry, guess[redo], L[redo], T[redo], wl[redo], wa[redo])
+        rg = redo[hg[redo]]
+        near = _gauss_newton(geometry, guess[rg], L[rg], T[rg], wl[rg], wa[rg])
         took = np.flatnonzero(near.pd)               # these rows had no fit at all
-        _replace(fit, redo[took], near, took)
+        _replace(fit, rg[took], near, took)
         fine = near.pd & (near.chi2 <= integrity.chi2_threshold(near.m - 3, 1e-3))
-        redo = redo[~fine]
+        redo = np.setdiff1d(redo, rg[fine])
     if redo.size and np.any(np.count_nonzero(ml[redo], axis=-1) >= 3):
         from .lengths import solve_lengths
         xl, okl = solve_lengths(geometry, np.where(ml[redo], L[redo], np.nan),
@@ -541,13 +543,15 @@ def _fusion(geometry, L, T, ml, ma, sl, st, guess):
             # other fits better by more than _GUESS_MARGIN (likelihood ratio 1:90)
             nearer = _pick_nearest(np.stack([fit.x[rows], alt.x], axis=1), guess[rows]) == 1
             margin = np.where(nearer, _GUESS_MARGIN, -_GUESS_MARGIN)
-            better = alt.pd & (~fit.pd[rows] | (alt.chi2 < fit.chi2[rows] + margin))
+            better = np.where(hg[rows], alt.pd & (~fit.pd[rows] | (
+                alt.chi2 < fit.chi2[rows] + margin)), better)
         if rows is alt_rows:      # equal fits (exactly determined): guess, else the rule
             tie = alt.pd & fit.pd[rows] & ~better & (
                 np.abs(alt.chi2 - fit.chi2[rows]) <= 1e-9 * (1.0 + fit.chi2[rows]))
             both = np.stack([fit.x[rows], alt.x], axis=1)
-            pick = (_pick_nearest(both, guess[rows]) if guess is not None
-                    else _preferred_mode(geometry, both, T[rows], ma[rows]))
+            pick = _preferred_mode(geometry, both, T[rows], ma[rows])
+            if guess is not None:
+                pick = np.where(hg[rows], _pick_nearest(both, guess[rows]), pick)
             better |= tie & (pick == 1)
         # the same minimum reached twice (within 1e-3 sigma, or the second run went
         # within 0.1 sigma of the first fit): keep the first fit
@@ -566,6 +570,37 @@ def _mahalanobis2(chol, d):
     e1 = l22 * d[:, 1] + l32 * d[:, 2]
     e2 = l33 * d[:, 2]
     return e0 * e0 + e1 * e1 + e2 * e2
+
+
+def _usable_guess(guess):
+    """Return the guess (N, 3), or None when no row is finite (a NaN row = no guess)."""
+    if guess is not None and not np.any(np.all(np.isfinite(guess), axis=-1)):
+        return None
+    return guess
+
+
+def _fusion_chunked(geometry, L, T, ml, ma, sl, st, guess):
+    """
+    :func:`_fusion` in chunks of ``_CHUNK_ROWS`` rows, merged into one fit.
+
+    The fault test and exclusion then run once over the whole batch: the few
+    failing rows of every chunk are re-solved together rather than a handful
+    at a time (numpy's per-call overhead).
+    """
+    N = L.shape[0]
+    if N <= _CHUNK_ROWS:
+        return _fusion(geometry, L, T, ml, ma, sl, st, guess)
+    fit = _Fit()
+    fit.x, fit.A, fit.chol = np.empty((N, 3)), np.empty((6, N)), np.empty((6, N))
+    fit.pd, fit.chi2, fit.m = np.empty(N, bool), np.empty(N), np.empty(N, int)
+    wl, wa = np.empty(L.shape), np.empty(L.shape)
+    for k in range(0, N, _CHUNK_ROWS):
+        c = slice(k, k + _CHUNK_ROWS)
+        part, wl[c], wa[c] = _fusion(geometry, L[c], T[c], ml[c], ma[c], sl, st,
+                                     None if guess is None else _usable_guess(guess[c]))
+        fit.x[c], fit.pd[c], fit.chi2[c], fit.m[c] = part.x, part.pd, part.chi2, part.m
+        fit.A[:, c], fit.chol[:, c] = part.A, part.chol
+    return fit, wl, wa
 
 
 def _replace(fit, rows, alt, idx):
@@ -715,8 +750,9 @@ def _angles_method(geometry, L, T, ml, ma, sl, st, guess):
     cand = pose_from_v(sysm, v)                            # (N, 2, 3)
     # Three angles give two exact solutions (two equal minima): the guess picks,
     # else _preferred_mode.
-    pick = (_preferred_mode(geometry, cand, T, ma) if guess is None
-            else _pick_nearest(cand, guess))
+    pick = _preferred_mode(geometry, cand, T, ma)
+    if guess is not None:
+        pick = np.where(np.all(np.isfinite(guess), axis=-1), _pick_nearest(cand, guess), pick)
     # (three rows are exactly determined: both are exact even where rounding leaves
     # gamma_1 just above the hard-case test)
     pick = np.where(two | (sysm.rows == 3), pick, 0)
@@ -767,15 +803,14 @@ def _three_components_method(geometry, L, T, ml, ma, sl, st, guess):
         qi = np.stack([c * p[i, 0] - s * p[i, 1], s * p[i, 0] + c * p[i, 1]], axis=-1)
         cand[:, a, :2] = b[i] + L[rows, i, None] * ui - qi  # t from cable i, Eq. (2)
         cand[:, a, 2] = phis[:, a]
-    if guess is not None:
-        pick = _pick_nearest(cand, guess)
-    else:                                                  # the unused component decides
-        other = 1 - k
-        res = np.abs(np.stack([
-            np.where(other == 0, dp[:, 0] * np.cos(phis[:, a]) - dp[:, 1] * np.sin(phis[:, a]),
-                     dp[:, 1] * np.cos(phis[:, a]) + dp[:, 0] * np.sin(phis[:, a]))
-            - w[rows, other] for a in range(2)], axis=-1))
-        pick = np.argmin(res, axis=-1)
+    other = 1 - k                                          # the unused component decides
+    res = np.abs(np.stack([
+        np.where(other == 0, dp[:, 0] * np.cos(phis[:, a]) - dp[:, 1] * np.sin(phis[:, a]),
+                 dp[:, 1] * np.cos(phis[:, a]) + dp[:, 0] * np.sin(phis[:, a]))
+        - w[rows, other] for a in range(2)], axis=-1))
+    pick = np.argmin(res, axis=-1)
+    if guess is not None:                                  # ... unless there is a guess
+        pick = np.where(np.all(np.isfinite(guess), axis=-1), _pick_nearest(cand, guess), pick)
     x = cand[rows, pick]
     x[:, 2] = wrap_angle(x[:, 2])
     # covariance: F = [r_i (2); (r_j)_k] = 0, r = b + rho u - Q p' - t
@@ -947,10 +982,11 @@ def _estimate(geometry, lengths, angles, length_stddev, angle_stddev, method, in
         raise ValueError(f'false_alarm_rate: must be in (0, 1), got {false_alarm_rate!r}')
     single, L, T, ml, ma, sl, st, guess = _prepare(geometry, lengths, angles, length_stddev,
                                                    angle_stddev, initial_guess)
-    if L.shape[0] > _CHUNK_ROWS:
+    if L.shape[0] > _CHUNK_ROWS and method != 'fusion':
         # Rows are independent: chunks bound the working set (smaller ones pay
         # numpy's per-call overhead more often, larger ones leave the cache) and
-        # give the same numbers as one call.
+        # give the same numbers as one call.  ('fusion' chunks its solve only and
+        # tests and excludes faults over the whole batch at once: _fusion_chunked.)
         parts = [estimate(geometry, np.where(ml, L, np.nan)[k:k + _CHUNK_ROWS],
                           np.where(ma, T, np.nan)[k:k + _CHUNK_ROWS],
                           length_stddev=sl, angle_stddev=st, method=method,
@@ -961,16 +997,11 @@ def _estimate(geometry, lengths, angles, length_stddev, angle_stddev, method, in
             f: np.concatenate([getattr(p, f) for p in parts])
             for f in ('pose', 'covariance', 'valid', 'status', 'chi2', 'dof',
                       'excluded_lengths', 'excluded_angles', 'used_lengths', 'used_angles')})
-    if guess is not None:
-        good_guess = np.all(np.isfinite(guess), axis=-1)
-        if not np.all(good_guess):
-            guess = None if not np.any(good_guess) else guess
-            if guess is not None:
-                guess[~good_guess] = 0.0
+    guess = _usable_guess(guess)
     N, n = L.shape
     excl = np.zeros((N, 2 * n), dtype=bool)
     if method == 'fusion':
-        fit, wl, wa = _fusion(geometry, L, T, ml, ma, sl, st, guess)
+        fit, wl, wa = _fusion_chunked(geometry, L, T, ml, ma, sl, st, guess)
         if fault_exclusion:
             status, excl, inconsistent, spread = _exclude_single_faults(
                 geometry, fit, L, T, wl, wa, sl, st, guess, false_alarm_rate)

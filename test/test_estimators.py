@@ -526,3 +526,25 @@ def test_platform_point_on_an_anchor_does_not_raise():
     assert est.valid in (True, False)
     if est.valid:
         assert np.all(np.isfinite(est.pose)) and np.all(np.isfinite(est.covariance))
+
+
+@pytest.mark.parametrize('method', METHODS)
+@pytest.mark.parametrize('robot', ROBOTS)
+def test_batch_rows_without_a_guess_equal_single_solves_without_one(robot, method):
+    """A NaN row of ``initial_guess`` means no guess for that row (not a guess at 0)."""
+    g = ROBOTS[robot]
+    rng = np.random.default_rng(13)
+    poses = np.array([POSES[robot][k % 3] for k in range(12)])
+    L, T = g.inverse_kinematics(poses)
+    L = L + g.length_stddev * rng.standard_normal(L.shape)
+    T = T + g.angle_stddev * rng.standard_normal(T.shape)
+    L[1::4] = NAN                                          # some angles-only rows
+    T[2::4] = NAN                                          # some lengths-only rows
+    guess = poses + 0.01
+    guess[::2] = NAN
+    batch = estimate(g, L, T, method=method, initial_guess=guess)
+    for k in range(12):
+        one = estimate(g, L[k], T[k], method=method,
+                       initial_guess=None if k % 2 == 0 else guess[k])
+        assert one.valid == batch.valid[k] and one.status == batch.status[k], k
+        np.testing.assert_allclose(one.pose, batch.pose[k], atol=1e-10, rtol=0, err_msg=k)
