@@ -871,8 +871,6 @@ def _fast_single(geometry, lengths, angles, length_stddev, angle_stddev, false_a
     L, T = _as_list(lengths, n), _as_list(angles, n)
     if L is None or T is None or guess is False:
         return None
-    L = [v if (v > 0.0 and v != math.inf) else math.nan for v in L]   # NaN fails v > 0
-    T = [_wrap_scalar(v) if math.isfinite(v) else math.nan for v in T]
     default_sl, default_st = _stddev_lists(geometry)
     sl = (default_sl if length_stddev is None else _per_cable_stddev(
         length_stddev, geometry.length_stddev, n, 'length_stddev').tolist())
@@ -889,13 +887,15 @@ def _fast_single(geometry, lengths, angles, length_stddev, angle_stddev, false_a
     if out is None:
         return None
     pose, cov, chi2, m, used_l, used_a = out
-    # built without the dataclass __init__ (this is the 1 kHz path; 4 us saved)
+    # built without the dataclass __init__ (this is the 1 kHz path), two arrays
+    # and views of them
+    f = np.array(pose + cov[0] + cov[1] + cov[2])
+    b = np.array(used_l + used_a + [False] * (2 * n))
     est = object.__new__(Estimate)
     est.__dict__.update(
-        pose=np.array(pose), covariance=np.array(cov), valid=True, status='ok', chi2=chi2,
-        dof=m - 3, excluded_lengths=np.zeros(n, dtype=bool),
-        excluded_angles=np.zeros(n, dtype=bool), used_lengths=np.array(used_l),
-        used_angles=np.array(used_a), method='fusion')
+        pose=f[:3], covariance=f[3:].reshape(3, 3), valid=True, status='ok', chi2=chi2,
+        dof=m - 3, excluded_lengths=b[2 * n:3 * n], excluded_angles=b[3 * n:],
+        used_lengths=b[:n], used_angles=b[n:2 * n], method='fusion')
     return est
 
 
@@ -917,10 +917,6 @@ def _guess_list(initial_guess):
     except (TypeError, ValueError):
         return False                       # let the vectorised path raise or decide
     return g if all(math.isfinite(v) for v in g) else None
-
-
-def _wrap_scalar(a):
-    return math.pi - (math.pi - a) % (2.0 * math.pi)
 
 
 # ------------------------------------------------------------------- entry point

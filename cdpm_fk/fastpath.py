@@ -188,7 +188,8 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
     ----------
     geometry : Geometry
     L, T : list of float, length n [m], [rad]
-        Lengths (> 0 or NaN) and cable angles (finite or NaN).
+        Lengths and cable angles; a non-finite value (or a length <= 0) is
+        missing.  Angles need not be wrapped (only their cosine and sine are used).
     sl, st : list of float, length n [m], [rad]
         Standard deviations.
     rel_tol, abs_tol, max_iter, false_alarm_rate, mirror_margin
@@ -223,7 +224,7 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
     sT = [0.0] * n
     for i in range(n):
         th, rho = T[i], L[i]
-        has_a, has_l = th == th, rho == rho
+        has_a, has_l = th - th == 0.0, rho > 0.0 and rho - rho == 0.0   # finite (> 0)
         used_l[i], used_a[i] = has_l, has_a
         if not has_a:
             continue
