@@ -289,7 +289,7 @@ def _normal_equations(r, J):
 
 def _newton_terms(geometry, x, Lt, cos_t, sin_t, wlt, wat):
     r"""
-    Chi-square, gradient, information and full Hessian at poses x (N, 3) in one pass.
+    Chi-square, gradient, information and full Hessian at poses x (3, N) in one pass.
 
     Measurements come cable-major (n, N): lengths ``Lt``, the cosine ``cos_t`` and
     sine ``sin_t`` of the angles, and weights ``wlt``, ``wat`` equal to ``1/sigma``
@@ -308,12 +308,12 @@ def _newton_terms(geometry, x, Lt, cos_t, sin_t, wlt, wat):
     (``q_i = Q p'_i``; ``j_rho = (u, u_perp . E q)``, ``j_theta = (u_perp, u . q) / rho``).
     Entry order of the 6-vectors: 00, 01, 02, 11, 12, 22.
     """
-    c, s = np.cos(x[:, 2]), np.sin(x[:, 2])
+    c, s = np.cos(x[2]), np.sin(x[2])
     px, py = geometry.attachments[:, 0:1], geometry.attachments[:, 1:2]    # (n, 1)
     qx = c * px - s * py                                   # Q p'_i, (n, N)
     qy = s * px + c * py
-    dx = qx + (x[:, 0] - geometry.anchors[:, 0:1])
-    dy = qy + (x[:, 1] - geometry.anchors[:, 1:2])
+    dx = qx + (x[0] - geometry.anchors[:, 0:1])
+    dy = qy + (x[1] - geometry.anchors[:, 1:2])
     rho = np.sqrt(dx * dx + dy * dy)                       # (np.hypot is 10x slower)
     inv = 1.0 / rho
     ux, uy = dx * inv, dy * inv
@@ -380,8 +380,9 @@ def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER, target=None):
     fit.m = (wl > 0.0).sum(-1) + (wa > 0.0).sum(-1)
     fit.joined = np.zeros(N, dtype=bool)
     idx = np.flatnonzero(live)                             # rows still iterating
-    tx, tchol = (None, None) if target is None else (target[0][idx], target[1][:, idx])
-    xa = x[idx]
+    # state is pose-major (3, k) and measurements cable-major (n, k)
+    tx, tchol = (None, None) if target is None else (target[0][idx].T, target[1][:, idx])
+    xa = x[idx].T.copy()
     Lt, Tt, wlt, wat = (np.ascontiguousarray(a[idx].T) for a in (L, T, wl, wa))
     cos_t, sin_t = np.cos(Tt), np.sin(Tt)
     ref = np.full(idx.size, np.inf)                        # chi2 before the last step
@@ -398,35 +399,42 @@ def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER, target=None):
         dx = np.where(hess_pd, _chol3_solve(hess_chol, b), _chol3_solve(chol, b))
         step = (dx * b).sum(0)                             # dx^T H dx
         ok = ~up & pd & np.all(np.isfinite(dx), axis=0)
-        stay = up.copy()
         if np.any(up):
             halvings[up] += 1
-            f = 0.5 ** halvings[up]
-            xa[up] = xp[up] + dxp[up] * f[:, None]
-            xa[up, 2] = wrap_angle(xa[up, 2])
-        new = ~up
-        rows = idx[new]                                    # evaluated: record the fit
-        fit.A[:, rows], fit.chol[:, rows] = A[:, new], chol[:, new]
-        fit.pd[rows], fit.chi2[rows] = pd[new], chi2[new]
-        if np.any(ok):
-            xp[ok], dxp[ok], halvings[ok], ref[ok] = xa[ok], dx[:, ok].T, 0, chi2[ok]
-            xa[ok] += dx[:, ok].T
-            xa[ok, 2] = wrap_angle(xa[ok, 2])
-            go = ok & ~(step <= _REL_TOL * chi2 + _ABS_TOL)
-            if tx is not None:
-                d = xa - tx
-                d[:, 2] = wrap_angle(d[:, 2])
-                near = ok & (_mahalanobis2(tchol, d) <= _JOIN)
-                fit.joined[idx[near]] = True
-                go &= ~near
-            stay |= go
-        x[idx] = xa
+            xa[:, up] = xp[:, up] + dxp[:, up] * 0.5 ** halvings[up]
+            xa[2, up] = wrap_angle(xa[2, up])
+            new = ~up
+            rows = idx[new]                                # evaluated: record the fit
+            fit.A[:, rows], fit.chol[:, rows] = A[:, new], chol[:, new]
+            fit.pd[rows], fit.chi2[rows] = pd[new], chi2[new]
+        else:                                              # (the common case: no masks)
+            fit.A[:, idx], fit.chol[:, idx], fit.pd[idx], fit.chi2[idx] = A, chol, pd, chi2
+        if np.all(ok):
+            xp, dxp, ref = xa, dx, chi2
+            halvings[:] = 0
+            xa = xa + dx
+            xa[2] = wrap_angle(xa[2])
+        elif np.any(ok):
+            xp[:, ok], dxp[:, ok], halvings[ok], ref[ok] = xa[:, ok], dx[:, ok], 0, chi2[ok]
+            xa[:, ok] += dx[:, ok]
+            xa[2, ok] = wrap_angle(xa[2, ok])
+        go = ok & ~(step <= _REL_TOL * chi2 + _ABS_TOL)
+        if tx is not None:
+            d = xa - tx
+            d[2] = wrap_angle(d[2])
+            near = ok & (_mahalanobis2(tchol, d.T) <= _JOIN)
+            fit.joined[idx[near]] = True
+            go &= ~near
+        stay = up | go
         if not np.all(stay):
-            idx, xa, xp, dxp, halvings, ref = (idx[stay], xa[stay], xp[stay], dxp[stay],
-                                               halvings[stay], ref[stay])
+            leave = ~stay
+            x[idx[leave]] = xa[:, leave].T
+            idx, xa, xp, dxp, halvings, ref = (idx[stay], xa[:, stay], xp[:, stay],
+                                               dxp[:, stay], halvings[stay], ref[stay])
             Lt, cos_t, sin_t, wlt, wat = (a[:, stay] for a in (Lt, cos_t, sin_t, wlt, wat))
             if tx is not None:
-                tx, tchol = tx[stay], tchol[:, stay]
+                tx, tchol = tx[:, stay], tchol[:, stay]
+    x[idx] = xa.T
     return fit
 
 

@@ -252,8 +252,8 @@ def test_newton_terms_match_finite_differences(robot):
         r = np.concatenate([(L[k] - rho) * wl[k], wrap_angle(T[k] - th) * wa[k]])
         return r @ r
 
-    c, b, A6, H6 = _newton_terms(g, x, L.T.copy(), np.cos(T).T.copy(), np.sin(T).T.copy(),
-                                 wl.T.copy(), wa.T.copy())
+    c, b, A6, H6 = _newton_terms(g, x.T.copy(), L.T.copy(), np.cos(T).T.copy(),
+                                 np.sin(T).T.copy(), wl.T.copy(), wa.T.copy())
     A, H = _sym3(A6), _sym3(H6)
     rho, th, J_rho, J_theta = g.measurement_model(x)
     J = np.concatenate([J_rho * wl[..., None], J_theta * wa[..., None]], axis=1)
