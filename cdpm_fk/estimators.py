@@ -66,6 +66,7 @@ _SAME_MINIMUM = 1e-6      # two fits this close (d^T A d, i.e. 1e-3 sigma) are o
 _JOIN = 0.01              # a second start this close (0.1 sigma) to the first fit joins it
 _PROFILE_K = np.arange(-8.0, 9.0)   # lengths only: profile at phi_hat + k sigma_phi
 _PROFILE_ITER = 4
+_PROFILE_STEP = np.radians(5.0)     # ... and every 5 deg around the circle beyond that
 
 
 @dataclass(frozen=True, eq=False)
@@ -694,24 +695,68 @@ def _exclude_single_faults(geometry, fit, L, T, wl, wa, sl, st, guess, false_ala
     return status, excl, inconsistent, spread
 
 
+def _trilaterate(geometry, phi, L, present):
+    """
+    Least-squares position (..., 2) for fixed orientations phi (...) from lengths.
+
+    ``|t - c_i| = rho_i`` with ``c_i = b_i - Q(phi) p'_i``; subtracting the mean
+    of the squared equations over the present cables leaves a linear system in t
+    (a start for Gauss-Newton, any phi).  ``L``, ``present`` broadcast to (..., n).
+    """
+    c, s = np.cos(phi)[..., None], np.sin(phi)[..., None]
+    px, py = geometry.attachments[:, 0], geometry.attachments[:, 1]
+    cx = geometry.anchors[:, 0] - (c * px - s * py)
+    cy = geometry.anchors[:, 1] - (s * px + c * py)
+    m = present.astype(float)
+    k = np.maximum(m.sum(-1, keepdims=True), 1.0)
+    e = np.where(present, cx * cx + cy * cy - np.where(present, L, 0.0) ** 2, 0.0)
+    ax = 2.0 * (cx - (m * cx).sum(-1, keepdims=True) / k) * m
+    ay = 2.0 * (cy - (m * cy).sum(-1, keepdims=True) / k) * m
+    r = (e - (m * e).sum(-1, keepdims=True) / k) * m
+    a00, a01, a11 = (ax * ax).sum(-1), (ax * ay).sum(-1), (ay * ay).sum(-1)
+    b0, b1 = (ax * r).sum(-1), (ay * r).sum(-1)
+    det = a00 * a11 - a01 * a01
+    det = np.where(det > 1e-12 * (a00 + a11) ** 2, det, np.nan)
+    return np.stack([(a11 * b0 - a01 * b1) / det, (a00 * b1 - a01 * b0) / det], axis=-1)
+
+
 def _profile_inflation(geometry, x, cov, L, wl, chi2):
     r"""
     Covariance growth (N, 3, 3) for a lengths-only cost that is not quadratic in phi.
 
-    Along the profile ``chi2_p(phi) = min_t chi2(t, phi)`` (``t`` re-fitted by
-    Gauss-Newton at ``phi_hat + k sigma_phi``, k in ``_PROFILE_K``) the points
-    ``x_k`` and their likelihood weights ``w_k = exp(-(chi2_p - chi2) / 2)``
-    give the second moment ``M = sum w_k d_k d_k^T / sum w_k`` of the valley
-    about the estimate (``d_k = x_k - x_hat``), curvature and flat stretches
-    included.  The covariance keeps its spread across the valley,
-    ``C - sigma_phi^2 c c^T`` with ``c = C e_phi / sigma_phi^2``, and takes
-    ``M`` along it; the growth ``M - sigma_phi^2 c c^T`` is returned where it
-    enlarges the phi variance (for a quadratic cost it is ~0).
+    Along the profile ``chi2_p(phi) = min_t chi2(t, phi)``, with ``t`` re-fitted
+    by Gauss-Newton at ``phi_hat + k sigma_phi`` (k in ``_PROFILE_K``, started
+    from the conditional mean) and, beyond that, every ``_PROFILE_STEP`` around
+    the circle (started by trilateration), the points ``x_k`` and likelihood
+    weights ``w_k = exp(-(chi2_p - chi2) / 2)`` give the second moment
+    ``M = sum q_k w_k d_k d_k^T / sum q_k w_k`` about the estimate
+    (``d_k = x_k - x_hat``, ``q_k`` the phi spacing, at most
+    ``sqrt(2 pi) sigma_phi`` far out): curvature, flat stretches and a twin
+    minimum anywhere in phi included.  The covariance keeps its
+    spread across the valley, ``C - sigma_phi^2 c c^T`` with
+    ``c = C e_phi / sigma_phi^2``, and takes ``M`` along it; the growth
+    ``M - sigma_phi^2 c c^T`` is returned where it enlarges the phi variance
+    (for a quadratic cost it is ~0).
     """
+    N = x.shape[0]
     sphi2 = cov[:, 2, 2]
+    sphi = np.sqrt(sphi2)
     col = cov[:, :, 2] / sphi2[:, None]                    # d x / d phi, conditional mean
-    dphi = _PROFILE_K[None, :] * np.sqrt(sphi2)[:, None]   # (N, K)
-    xs = x[:, None, :] + dphi[..., None] * col[:, None, :]  # (N, K, 3)
+    glob = np.arange(_PROFILE_STEP, np.pi, _PROFILE_STEP)
+    glob = np.concatenate([-glob[::-1], glob])             # (G,) offsets around the circle
+    dl = _PROFILE_K[None, :] * sphi[:, None]               # (N, K) local offsets
+    dg = np.broadcast_to(glob, (N, glob.size))
+    far = np.abs(dg) > (np.abs(_PROFILE_K).max() + 0.5) * sphi[:, None]
+    dphi = np.concatenate([dl, dg], axis=1)                # (N, K + G)
+    # phi spacing as the quadrature weight; a far point stands for at most one
+    # local width (a twin narrower than the step is not counted step-wide)
+    q_far = np.minimum(_PROFILE_STEP, math.sqrt(2.0 * math.pi) * sphi)[:, None]
+    q = np.concatenate([np.broadcast_to(sphi[:, None], dl.shape),
+                        np.where(far, q_far, 0.0)], axis=1)
+    xs = x[:, None, :] + dphi[..., None] * col[:, None, :]  # conditional mean ...
+    K = dl.shape[1]
+    xs[:, K:, 2] = x[:, None, 2] + dg                       # ... and trilateration far out
+    xs[:, K:, :2] = _trilaterate(geometry, xs[:, K:, 2], L[:, None, :], wl[:, None, :] > 0.0)
     Lk, wk = L[:, None, :], wl[:, None, :]
     for _ in range(_PROFILE_ITER):                          # Gauss-Newton in t, phi fixed
         rho, _, J_rho, _ = geometry.measurement_model(xs)
@@ -725,8 +770,8 @@ def _profile_inflation(geometry, x, cov, L, wl, chi2):
         xs[..., 1] += (A[..., 0, 0] * b[..., 1] - A[..., 0, 1] * b[..., 0]) / det
     rho = geometry.inverse_kinematics(xs)[0]
     delta = np.sum(((Lk - rho) * wk) ** 2, axis=-1) - chi2[:, None]
-    w = np.exp(-0.5 * np.clip(np.nan_to_num(delta, nan=np.inf), 0.0, None))
-    d = xs - x[:, None, :]
+    w = q * np.exp(-0.5 * np.clip(np.nan_to_num(delta, nan=np.inf), 0.0, None))
+    d = np.nan_to_num(xs - x[:, None, :])
     d[..., 2] = dphi
     M = np.einsum('nk,nki,nkj->nij', w, d, d) / w.sum(axis=-1)[:, None, None]
     grow = M - sphi2[:, None, None] * np.einsum('ni,nj->nij', col, col)
