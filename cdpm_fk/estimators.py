@@ -720,6 +720,47 @@ def _trilaterate(geometry, phi, L, present):
     return np.stack([(a11 * b0 - a01 * b1) / det, (a00 * b1 - a01 * b0) / det], axis=-1)
 
 
+def _narrow_twins(geometry, x, L, wl, chi2, xg, dg, far, narrow):
+    """
+    Refine the far profile minima of rows whose phi peak is narrower than the step.
+
+    The two lowest local minima of the coarse far profile ``dg`` (N, G) at points
+    ``xg`` (N, G, 3) are refined by Gauss-Newton on the lengths-only cost; a
+    refined minimum outside the estimate's ``_SAME_POSE_CHI2`` ellipsoid is a
+    twin of mass ``sqrt(2 pi) sigma_phi exp(-(chi2_t - chi2) / 2)``.  Returns
+    ``(rows, offsets (R, 3), masses (R,))`` or None.
+    """
+    cand = far & narrow[:, None] & np.isfinite(dg)
+    lower = np.full_like(dg, np.inf)
+    upper = np.full_like(dg, np.inf)
+    lower[:, 1:], upper[:, :-1] = dg[:, :-1], dg[:, 1:]
+    cand &= (dg <= lower) & (dg <= upper)
+    score = np.where(cand, dg, np.inf)
+    best = np.argsort(score, axis=-1)[:, :2]               # (N, 2)
+    rows, j = np.nonzero(np.isfinite(np.take_along_axis(score, best, axis=-1)))
+    if rows.size == 0:
+        return None
+    k = best[rows, j]
+    zero = np.zeros((rows.size, L.shape[1]))
+    fit = _gauss_newton(geometry, xg[rows, k], L[rows], zero, wl[rows], zero)
+    cov = _chol3_inverse(fit.chol)
+    d = fit.x - x[rows]
+    d[:, 2] = wrap_angle(d[:, 2])
+    info = _sym3(fit.A)                                    # information at the twin
+    keep = fit.pd & (np.einsum('ri,rij,rj->r', d, info, d) > _SAME_POSE_CHI2)
+    # the two candidates of a row may be one twin: keep the first of a pair
+    second = np.r_[False, (rows[1:] == rows[:-1])]
+    dd = d - np.roll(d, 1, axis=0)
+    dd[:, 2] = wrap_angle(dd[:, 2])
+    dup = second & (np.einsum('ri,rij,rj->r', dd, info, dd) <= _SAME_POSE_CHI2) \
+        & np.roll(keep, 1)
+    keep &= ~dup
+    mass = math.sqrt(2.0 * math.pi) * np.sqrt(cov[:, 2, 2]) * np.exp(
+        -0.5 * np.clip(fit.chi2 - chi2[rows], 0.0, None))
+    keep &= np.isfinite(mass)
+    return rows[keep], d[keep], mass[keep]
+
+
 def _profile_inflation(geometry, x, cov, L, wl, chi2):
     r"""
     Covariance growth (N, 3, 3) for a lengths-only cost that is not quadratic in phi.
@@ -748,11 +789,11 @@ def _profile_inflation(geometry, x, cov, L, wl, chi2):
     dg = np.broadcast_to(glob, (N, glob.size))
     far = np.abs(dg) > (np.abs(_PROFILE_K).max() + 0.5) * sphi[:, None]
     dphi = np.concatenate([dl, dg], axis=1)                # (N, K + G)
-    # phi spacing as the quadrature weight; a far point stands for at most one
-    # local width (a twin narrower than the step is not counted step-wide)
-    q_far = np.minimum(_PROFILE_STEP, math.sqrt(2.0 * math.pi) * sphi)[:, None]
+    # phi spacing as the quadrature weight; where the peak is narrower than the
+    # step the far points only locate twin minima, refined below
+    narrow = math.sqrt(2.0 * math.pi) * sphi < _PROFILE_STEP
     q = np.concatenate([np.broadcast_to(sphi[:, None], dl.shape),
-                        np.where(far, q_far, 0.0)], axis=1)
+                        np.where(far & ~narrow[:, None], _PROFILE_STEP, 0.0)], axis=1)
     xs = x[:, None, :] + dphi[..., None] * col[:, None, :]  # conditional mean ...
     K = dl.shape[1]
     xs[:, K:, 2] = x[:, None, 2] + dg                       # ... and trilateration far out
@@ -770,10 +811,18 @@ def _profile_inflation(geometry, x, cov, L, wl, chi2):
         xs[..., 1] += (A[..., 0, 0] * b[..., 1] - A[..., 0, 1] * b[..., 0]) / det
     rho = geometry.inverse_kinematics(xs)[0]
     delta = np.sum(((Lk - rho) * wk) ** 2, axis=-1) - chi2[:, None]
-    w = q * np.exp(-0.5 * np.clip(np.nan_to_num(delta, nan=np.inf), 0.0, None))
+    delta = np.nan_to_num(delta, nan=np.inf)
+    w = q * np.exp(-0.5 * np.clip(delta, 0.0, None))
     d = np.nan_to_num(xs - x[:, None, :])
     d[..., 2] = dphi
-    M = np.einsum('nk,nki,nkj->nij', w, d, d) / w.sum(axis=-1)[:, None, None]
+    S0 = np.einsum('nk,nki,nkj->nij', w, d, d)
+    W0 = w.sum(axis=-1)
+    tw = _narrow_twins(geometry, x, L, wl, chi2, xs[:, K:], delta[:, K:], far, narrow)
+    if tw is not None:                                     # point masses of refined twins
+        rows, dt, wt = tw
+        np.add.at(S0, rows, wt[:, None, None] * np.einsum('ri,rj->rij', dt, dt))
+        np.add.at(W0, rows, wt)
+    M = S0 / W0[:, None, None]
     grow = M - sphi2[:, None, None] * np.einsum('ni,nj->nij', col, col)
     keep = np.isfinite(grow).all(axis=(-2, -1)) & (M[:, 2, 2] > sphi2)
     return np.where(keep[:, None, None], np.nan_to_num(grow), 0.0)

@@ -375,6 +375,30 @@ def test_lengths_only_four_cables_covariance_covers_the_flat_phi_valley():
     assert np.median(np.sqrt(est.covariance[:, 2, 2])) < 0.3
 
 
+def test_lengths_only_exact_twin_is_covered_either_way():
+    """
+    A regular 8-cable robot has an exact lengths-only twin 1.4 rad away in phi.
+
+    Without a guess the estimate lands in either; a narrow twin falls between
+    the 5 deg profile points, so it is refined and counted as a point mass: the
+    covariance covers both, every NEES below chi2_3(0.999).
+    """
+    n = 8
+    ang = 2 * np.pi * np.arange(n) / n
+    g = Geometry(anchors=2.0 * np.column_stack([np.cos(ang), np.sin(ang)]),
+                 attachments=0.3 * np.column_stack([np.cos(ang + 0.4), np.sin(ang + 0.4)]),
+                 length_stddev=0.002)
+    pose = np.array([0.1, -0.2, 0.3])
+    rng = np.random.default_rng(22)
+    L = g.inverse_kinematics(pose)[0] + 0.002 * rng.standard_normal((60, n))
+    est = estimate(g, L, None)
+    err = _pose_error(est.pose, pose)
+    assert np.any(np.abs(err[:, 2]) > 1.0) and np.any(np.abs(err[:, 2]) < 0.05)   # both
+    nees = np.einsum('ni,nij,nj->n', err, np.linalg.inv(est.covariance), err)
+    assert np.all(nees < 16.27), nees.max()
+    assert np.all(np.sqrt(est.covariance[:, 2, 2]) > 0.5)
+
+
 def test_lengths_only_near_quadratic_cost_keeps_the_inverse_information():
     """
     Eight lengths fix phi well: the profile adds (almost) nothing to the CRLB.
