@@ -82,15 +82,20 @@ def test_fusion_three_angles_only_exact(guess):
 
 
 # ------------------------------------------------------------------------- batch
+def _noisy_rows(robot, count, seed):
+    """Return the robot, its test poses cycled to ``count`` rows, noisy lengths, angles."""
+    g = ROBOTS[robot]
+    rng = np.random.default_rng(seed)
+    poses = np.array([POSES[robot][k % 3] for k in range(count)])
+    L, T = g.inverse_kinematics(poses)
+    return (g, poses, L + g.length_stddev * rng.standard_normal(L.shape),
+            T + g.angle_stddev * rng.standard_normal(T.shape))
+
+
 @pytest.mark.parametrize('method', METHODS)
 @pytest.mark.parametrize('robot', ROBOTS)
 def test_batch_equals_single(robot, method):
-    g = ROBOTS[robot]
-    rng = np.random.default_rng(10)
-    poses = np.array([POSES[robot][k % 3] for k in range(24)])
-    L, T = g.inverse_kinematics(poses)
-    L = L + g.length_stddev * rng.standard_normal(L.shape)
-    T = T + g.angle_stddev * rng.standard_normal(T.shape)
+    g, poses, L, T = _noisy_rows(robot, 24, 10)
     L[3, 1] = NAN                                          # a few missing values,
     T[5, 0] = NAN
     L[7], T[7] = NAN, NAN                                  # an unobservable row,
@@ -568,12 +573,7 @@ def test_platform_point_on_an_anchor_does_not_raise():
 @pytest.mark.parametrize('robot', ROBOTS)
 def test_batch_rows_without_a_guess_equal_single_solves_without_one(robot, method):
     """A NaN row of ``initial_guess`` means no guess for that row (not a guess at 0)."""
-    g = ROBOTS[robot]
-    rng = np.random.default_rng(13)
-    poses = np.array([POSES[robot][k % 3] for k in range(12)])
-    L, T = g.inverse_kinematics(poses)
-    L = L + g.length_stddev * rng.standard_normal(L.shape)
-    T = T + g.angle_stddev * rng.standard_normal(T.shape)
+    g, poses, L, T = _noisy_rows(robot, 12, 13)
     L[1::4] = NAN                                          # some angles-only rows
     T[2::4] = NAN                                          # some lengths-only rows
     guess = poses + 0.01
