@@ -8,10 +8,12 @@ cables, interpreter arithmetic is an order of magnitude cheaper than numpy's
 per-call dispatch on tiny arrays, which is what a 1 kHz node needs.
 
 It covers the common case only and returns ``None`` for anything else, so the
-caller falls back to the vectorised path, which is the reference: an
-angle-only cable, an undetermined or ambiguous loop closure, a non positive
-definite information matrix, or a failed chi-square test (fault exclusion).
-Tests check both paths agree to 1e-10.
+caller falls back to the vectorised path, which is the reference: angles only
+with a guess (the guess is a start too), an undetermined or ambiguous loop
+closure, a non positive definite information matrix, or a failed chi-square
+test (fault exclusion).  A cable with only its angle is covered (two
+loop-closure passes, as the vectorised path).  Tests check both paths agree
+to 1e-10.
 """
 
 import math
@@ -178,65 +180,30 @@ def _refine(x, y, phi, L, cT, sT, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_
     return None                                # no convergence: let the reference decide
 
 
-def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_alarm_rate,
-                  mirror_margin, guess=None, guess_margin=9.0, same_minimum=1e-6,
-                  join=0.01, newton_iterations=60):
+def _loop_closure(rho_w, cT, sT, used_l, used_a, sl, st, bx, by, px, py, mirror_margin,
+                  newton_iterations, first_pass=False):
     """
-    Fuse one set of lengths and angles (lists of floats, NaN = missing).
+    Start poses from the weighted loop closure (as ``estimators._loop_closure_init``).
 
-    Parameters
-    ----------
-    geometry : Geometry
-    L, T : list of float, length n [m], [rad]
-        Lengths and cable angles; a non-finite value (or a length <= 0) is
-        missing.  Angles need not be wrapped (only their cosine and sine are used).
-    sl, st : list of float, length n [m], [rad]
-        Standard deviations.
-    rel_tol, abs_tol, max_iter, false_alarm_rate, mirror_margin
-        As in the vectorised path.
-    guess : sequence of 3 float or None
-        Initial guess (previous pose): of the global minimiser and its mirror,
-        the one nearer the guess wins unless the other fits better by
-        ``guess_margin`` in chi-square (as the vectorised path).
-    same_minimum : float
-        Two fits closer than this (``d^T A d``) are one minimum: the first is kept.
-    join : float
-        A second start whose iterate comes this close (``d^T A d``) to the first
-        fit is stopped: it runs into the same minimum.
-
-    Returns
-    -------
-    tuple or None
-        ``(pose, covariance, chi2, m, used_l, used_a)`` with pose a 3-list,
-        covariance a 3x3 nested list, or None when the vectorised path must
-        decide (see the module docstring).
-
+    ``rho_w`` holds the lengths, and for angle-only cables the range their
+    u_perp row is weighted with.  Returns ``[(x, y, phi)]``, with the mirror
+    candidate second where the loop closure barely prefers its minimum (not on
+    a first pass), or None where the vectorised path must decide.
     """
-    bx, by, px, py = _constants(geometry)
-    n = len(bx)
     # -- 1. weighted loop-closure normal equations, z = (tx, ty, c, s) ------------
     n00 = n01 = n02 = n03 = n11 = n12 = n13 = n22 = n23 = n33 = 0.0
     h0 = h1 = h2 = h3 = dd = 0.0
     rows = 0
-    used_l = [False] * n
-    used_a = [False] * n
-    cT = [0.0] * n
-    sT = [0.0] * n
-    for i in range(n):
-        th, rho = T[i], L[i]
-        has_a, has_l = th - th == 0.0, rho > 0.0 and rho - rho == 0.0   # finite (> 0)
-        used_l[i], used_a[i] = has_l, has_a
-        if not has_a:
+    for i in range(len(bx)):
+        if not used_a[i]:
             continue
-        if not has_l:
-            return None                      # angle-only cable: weights need a first pass
+        rho = rho_w[i]
         # the two rows of cable i, u^T [I, P_i] z = u^T b + rho (weight 1/s_rho) and
         # u_perp^T [I, P_i] z = u_perp^T b (Eq. 4b, weight 1/(rho s_theta)), summed:
         # N_i = [[W, W P], [P^T W, P^T W P]] with W = a u u^T + b u_perp u_perp^T
-        c, s = math.cos(th), math.sin(th)
-        cT[i], sT[i] = c, s
+        c, s = cT[i], sT[i]
         pxi, pyi = px[i], py[i]
-        wa2 = 1.0 / (sl[i] * sl[i])
+        wa2 = 1.0 / (sl[i] * sl[i]) if used_l[i] else 0.0   # angle only: no u row
         wb = 1.0 / (max(rho, 1e-3) * st[i])
         wb2 = wb * wb
         W00 = wa2 * c * c + wb2 * s * s
@@ -246,7 +213,7 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
         WP01 = W01 * pxi - W00 * pyi
         WP10 = W01 * pxi + W11 * pyi
         WP11 = W11 * pxi - W01 * pyi
-        du = c * bx[i] + s * by[i] + rho
+        du = c * bx[i] + s * by[i] + (rho if used_l[i] else 0.0)
         dp = c * by[i] - s * bx[i]
         ht0 = wa2 * c * du - wb2 * s * dp             # M^T d, t part
         ht1 = wa2 * s * du + wb2 * c * dp
@@ -265,7 +232,7 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
         h2 += pxi * ht0 + pyi * ht1                   # P^T ht
         h3 += pxi * ht1 - pyi * ht0
         dd += wa2 * du * du + wb2 * dp * dp
-        rows += 2
+        rows += 2 if used_l[i] else 1
     if rows < 4:
         return None
     det = n00 * n11 - n01 * n01
@@ -332,7 +299,7 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
         return None                            # hard case: two equal minima
     starts = []
     # the global minimiser, and its mirror where the loop closure barely prefers it
-    mirror = 4.0 * abs(q1 * v1) < mirror_margin
+    mirror = 4.0 * abs(q1 * v1) < mirror_margin and not first_pass
     for sign in ((1.0, -1.0) if mirror else (1.0,)):
         c_phi = sign * v1 * e0 - v2 * e1
         s_phi = sign * v1 * e1 + v2 * e0
@@ -341,6 +308,87 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
         a0 = h0 - (n02 * c_phi + n03 * s_phi)      # t = Ntt^-1 (ht - Ntv v)
         a1 = h1 - (n12 * c_phi + n13 * s_phi)
         starts.append((i00 * a0 + i01 * a1, i01 * a0 + i11 * a1, math.atan2(s_phi, c_phi)))
+    return starts
+
+
+def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_alarm_rate,
+                  mirror_margin, guess=None, guess_margin=9.0, same_minimum=1e-6,
+                  join=0.01, newton_iterations=60):
+    """
+    Fuse one set of lengths and angles (lists of floats, NaN = missing).
+
+    Parameters
+    ----------
+    geometry : Geometry
+    L, T : list of float, length n [m], [rad]
+        Lengths and cable angles; a non-finite value (or a length <= 0) is
+        missing.  Angles need not be wrapped (only their cosine and sine are used).
+    sl, st : list of float, length n [m], [rad]
+        Standard deviations.
+    rel_tol, abs_tol, max_iter, false_alarm_rate, mirror_margin
+        As in the vectorised path.
+    guess : sequence of 3 float or None
+        Initial guess (previous pose): of the global minimiser and its mirror,
+        the one nearer the guess wins unless the other fits better by
+        ``guess_margin`` in chi-square (as the vectorised path).
+    same_minimum : float
+        Two fits closer than this (``d^T A d``) are one minimum: the first is kept.
+    join : float
+        A second start whose iterate comes this close (``d^T A d``) to the first
+        fit is stopped: it runs into the same minimum.
+
+    Returns
+    -------
+    tuple or None
+        ``(pose, covariance, chi2, m, used_l, used_a)`` with pose a 3-list,
+        covariance a 3x3 nested list, or None when the vectorised path must
+        decide (see the module docstring).
+
+    """
+    bx, by, px, py = _constants(geometry)
+    n = len(bx)
+    used_l = [False] * n
+    used_a = [False] * n
+    cT = [0.0] * n
+    sT = [0.0] * n
+    angle_only = False
+    for i in range(n):
+        th, rho = T[i], L[i]
+        has_a, has_l = th - th == 0.0, rho > 0.0 and rho - rho == 0.0   # finite (> 0)
+        used_l[i], used_a[i] = has_l, has_a
+        if has_a:
+            cT[i], sT[i] = math.cos(th), math.sin(th)
+            angle_only = angle_only or not has_l
+    if guess is not None and not any(used_l):
+        return None                  # one kind only with a guess: the guess is a start too
+    rho_w = list(L)
+    if angle_only:
+        # an angle-only cable's u_perp row is weighted with a range: from the guess
+        # (or the anchors' spread), then from a first pass (as the vectorised path)
+        if guess is not None:
+            c, s = math.cos(guess[2]), math.sin(guess[2])
+            r0 = [math.hypot(guess[0] + c * px[i] - s * py[i] - bx[i],
+                             guess[1] + s * px[i] + c * py[i] - by[i]) for i in range(n)]
+        else:
+            mx, my = sum(bx) / n, sum(by) / n
+            r0 = [math.hypot(bx[i] - mx, by[i] - my) for i in range(n)]
+        for i in range(n):
+            if used_a[i] and not used_l[i]:
+                rho_w[i] = r0[i]
+        first = _loop_closure(rho_w, cT, sT, used_l, used_a, sl, st, bx, by, px, py,
+                              mirror_margin, newton_iterations, first_pass=True)
+        if first is None:
+            return None
+        x, y, phi = first[0]
+        c, s = math.cos(phi), math.sin(phi)
+        for i in range(n):
+            if used_a[i] and not used_l[i]:
+                rho_w[i] = math.hypot(x + c * px[i] - s * py[i] - bx[i],
+                                      y + s * px[i] + c * py[i] - by[i])
+    starts = _loop_closure(rho_w, cT, sT, used_l, used_a, sl, st, bx, by, px, py,
+                           mirror_margin, newton_iterations)
+    if starts is None:
+        return None
     wl = [1.0 / sl[i] if used_l[i] else 0.0 for i in range(n)]
     wa = [1.0 / st[i] if used_a[i] else 0.0 for i in range(n)]
     best = None

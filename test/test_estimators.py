@@ -584,3 +584,22 @@ def test_batch_rows_without_a_guess_equal_single_solves_without_one(robot, metho
                        initial_guess=None if k % 2 == 0 else guess[k])
         assert one.valid == batch.valid[k] and one.status == batch.status[k], k
         np.testing.assert_allclose(one.pose, batch.pose[k], atol=1e-10, rtol=0, err_msg=k)
+
+
+@pytest.mark.parametrize('robot', ROBOTS)
+def test_scalar_path_with_angle_only_cables_equals_the_batch(robot):
+    """Single solves with a cable's length missing (scalar, two passes) equal the batch."""
+    g, poses, L, T = _noisy_rows(robot, 3 * ROBOTS[robot].n, 14)
+    n = g.n
+    for k in range(L.shape[0]):
+        L[k, k % n] = NAN                                  # one length missing per row
+        if k % 3 == 1:
+            L[k, (k + 1) % n] = NAN                        # or two
+    for guess in (None, poses + 0.01):
+        batch = estimate(g, L, T, initial_guess=guess)
+        for k in range(L.shape[0]):
+            one = estimate(g, L[k], T[k], initial_guess=None if guess is None else guess[k])
+            assert one.valid == batch.valid[k] and one.status == batch.status[k], k
+            np.testing.assert_allclose(one.pose, batch.pose[k], atol=1e-10, rtol=0)
+            np.testing.assert_allclose(one.covariance, batch.covariance[k], rtol=0,
+                                       atol=1e-10 * np.abs(batch.covariance[k]).max())
