@@ -983,19 +983,22 @@ def _fast_single(geometry, lengths, angles, length_stddev, angle_stddev, false_a
                             max_iter=_MAX_ITER, false_alarm_rate=false_alarm_rate,
                             mirror_margin=_MIRROR_MARGIN, guess=guess,
                             guess_margin=_GUESS_MARGIN, same_minimum=_SAME_MINIMUM,
-                            join=_JOIN)
+                            join=_JOIN, same_pose=_SAME_POSE_CHI2,
+                            explain_margin=_EXPLAIN_MARGIN)
     except ArithmeticError:        # e.g. a platform point on an anchor: rho = 0
         return None
     if out is None:
         return None
-    pose, cov, chi2, m, used_l, used_a = out
+    pose, cov, chi2, m, used_l, used_a, status, excluded = out
     # built without the dataclass __init__ (this is the 1 kHz path), two arrays
     # and views of them
     f = np.array(pose + cov[0] + cov[1] + cov[2])
     b = np.array(used_l + used_a + [False] * (2 * n))
+    if excluded is not None:
+        b[2 * n + excluded] = True
     est = object.__new__(Estimate)
     est.__dict__.update(
-        pose=f[:3], covariance=f[3:].reshape(3, 3), valid=True, status='ok', chi2=chi2,
+        pose=f[:3], covariance=f[3:].reshape(3, 3), valid=True, status=status, chi2=chi2,
         dof=m - 3, excluded_lengths=b[2 * n:3 * n], excluded_angles=b[3 * n:],
         used_lengths=b[:n], used_angles=b[n:2 * n], method='fusion')
     return est

@@ -10,10 +10,10 @@ per-call dispatch on tiny arrays, which is what a 1 kHz node needs.
 It covers the common case only and returns ``None`` for anything else, so the
 caller falls back to the vectorised path, which is the reference: angles only
 with a guess (the guess is a start too), an undetermined or ambiguous loop
-closure, a non positive definite information matrix, or a failed chi-square
-test (fault exclusion).  A cable with only its angle is covered (two
-loop-closure passes, as the vectorised path).  Tests check both paths agree
-to 1e-10.
+closure, a non positive definite information matrix, or any of these in one
+of the re-solves of fault exclusion.  A cable with only its angle (two
+loop-closure passes) and the chi-square test with single-fault exclusion are
+covered, as in the vectorised path.  Tests check both paths agree to 1e-10.
 """
 
 import math
@@ -313,7 +313,8 @@ def _loop_closure(rho_w, cT, sT, used_l, used_a, sl, st, bx, by, px, py, mirror_
 
 def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_alarm_rate,
                   mirror_margin, guess=None, guess_margin=9.0, same_minimum=1e-6,
-                  join=0.01, newton_iterations=60):
+                  join=0.01, newton_iterations=60, test=True, same_pose=16.27,
+                  explain_margin=9.0):
     """
     Fuse one set of lengths and angles (lists of floats, NaN = missing).
 
@@ -336,13 +337,20 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
     join : float
         A second start whose iterate comes this close (``d^T A d``) to the first
         fit is stopped: it runs into the same minimum.
+    test : bool
+        Run the chi-square test and single-fault exclusion (False: return the
+        fit itself, ``((pose, chi2, cholesky factor), m, used_l, used_a)``).
+    same_pose, explain_margin : float
+        As ``_SAME_POSE_CHI2`` and ``_EXPLAIN_MARGIN`` of the vectorised path.
 
     Returns
     -------
     tuple or None
-        ``(pose, covariance, chi2, m, used_l, used_a)`` with pose a 3-list,
-        covariance a 3x3 nested list, or None when the vectorised path must
-        decide (see the module docstring).
+        ``(pose, covariance, chi2, m, used_l, used_a, status, excluded)`` with
+        pose a 3-list, covariance a 3x3 nested list, status ``'ok'``,
+        ``'excluded'`` (``excluded`` the measurement's index, lengths first) or
+        ``'inconsistent'``; or None when the vectorised path must decide (see
+        the module docstring).
 
     """
     bx, by, px, py = _constants(geometry)
@@ -411,12 +419,26 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
             if fit[1] < best[1] + (guess_margin if nearer else -guess_margin):
                 best = fit
     (x, y, phi), chi2, fisher = best
-    l11, l21, l31, l22, l32, l33 = fisher
     m = sum(1 for w in wl if w) + sum(1 for w in wa if w)
+    if not test:
+        return best, m, used_l, used_a
     dof = m - 3
     if dof >= 1 and chi2 > chi2_ppf(1.0 - false_alarm_rate, dof):
-        return None                            # fault detection / exclusion: vectorised
-    # covariance A^-1 = L^-T L^-1
+        if dof < 2:                            # detected, nothing to exclude: inflate
+            cov = _scaled(_covariance(fisher), chi2 / dof)
+            return [x, y, phi], cov, chi2, m, used_l, used_a, 'inconsistent', None
+        return _exclude(geometry, L, T, sl, st, best, m, used_l, used_a, false_alarm_rate,
+                        dict(rel_tol=rel_tol, abs_tol=abs_tol, max_iter=max_iter,
+                             false_alarm_rate=false_alarm_rate, mirror_margin=mirror_margin,
+                             guess=guess, guess_margin=guess_margin, same_minimum=same_minimum,
+                             join=join, newton_iterations=newton_iterations, test=False),
+                        same_pose, explain_margin)
+    return [x, y, phi], _covariance(fisher), chi2, m, used_l, used_a, 'ok', None
+
+
+def _covariance(fisher):
+    """``A^-1 = L^-T L^-1`` from the Cholesky factor, as a nested 3x3 list."""
+    l11, l21, l31, l22, l32, l33 = fisher
     i11_, i22_, i33_ = 1.0 / l11, 1.0 / l22, 1.0 / l33
     i21_ = -l21 * i11_ * i22_
     i32_ = -l32 * i22_ * i33_
@@ -427,5 +449,82 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
     C01 = i21_ * i22_ + i31_ * i32_
     C02 = i31_ * i33_
     C12 = i32_ * i33_
-    cov = [[C00, C01, C02], [C01, C11, C12], [C02, C12, C22]]
-    return [x, y, phi], cov, chi2, m, used_l, used_a
+    return [[C00, C01, C02], [C01, C11, C12], [C02, C12, C22]]
+
+
+def _scaled(cov, factor):
+    f = factor if factor > 1.0 else 1.0
+    return [[v * f for v in row] for row in cov]
+
+
+def _exclude(geometry, L, T, sl, st, best, m, used_l, used_a, false_alarm_rate, kw,
+             same_pose, explain_margin):
+    """
+    Single-fault exclusion, as ``estimators._exclude_single_faults`` for one row.
+
+    Every used, redundant measurement is excluded in turn and the problem solved
+    from scratch; returns the result tuple of :func:`fusion_single` (status
+    ``'excluded'`` with the measurement's index, lengths first, or
+    ``'inconsistent'``), or None where a re-solve needs the vectorised path.
+    """
+    (x, y, phi), chi2, fisher = best
+    bx, by, px, py = _constants(geometry)
+    n = len(bx)
+    cov = _covariance(fisher)
+    c, s = math.cos(phi), math.sin(phi)
+    rows = []                                  # whitened Jacobian rows, lengths then angles
+    for i in range(n):
+        qx, qy = c * px[i] - s * py[i], s * px[i] + c * py[i]
+        dx, dy = x + qx - bx[i], y + qy - by[i]
+        rho = math.hypot(dx, dy)
+        ux, uy = dx / rho, dy / rho
+        w = 1.0 / sl[i] if used_l[i] else 0.0
+        rows.append((w * ux, w * uy, w * (uy * qx - ux * qy)))
+    for i in range(n):
+        qx, qy = c * px[i] - s * py[i], s * px[i] + c * py[i]
+        dx, dy = x + qx - bx[i], y + qy - by[i]
+        rho = math.hypot(dx, dy)
+        ux, uy = dx / rho, dy / rho
+        w = 1.0 / (st[i] * rho) if used_a[i] else 0.0
+        rows.append((-w * uy, w * ux, w * (uy * qy + ux * qx)))
+    fits = [None] * (2 * n)
+    chi2s = [math.inf] * (2 * n)
+    for k, j in enumerate(rows):
+        if not (j[0] or j[1] or j[2]):
+            continue                           # unused measurement
+        cj = [cov[a][0] * j[0] + cov[a][1] * j[1] + cov[a][2] * j[2] for a in range(3)]
+        if not 1.0 - (j[0] * cj[0] + j[1] * cj[1] + j[2] * cj[2]) > 1e-6:
+            continue                           # not redundant: cannot be tested
+        L2, T2 = list(L), list(T)
+        if k < n:
+            L2[k] = math.nan
+        else:
+            T2[k - n] = math.nan
+        sub = fusion_single(geometry, L2, T2, sl, st, **kw)
+        if sub is None:
+            return None
+        fits[k] = sub
+        chi2s[k] = sub[0][1]
+    jbest = min(range(2 * n), key=lambda k: (chi2s[k], k))
+    if chi2s[jbest] == math.inf:
+        return None
+    thr2 = chi2_ppf(1.0 - false_alarm_rate, m - 4)
+    passing = [c2 <= thr2 for c2 in chi2s]
+    (pj, c2j, fj), mj, ulj, uaj = fits[jbest]
+    rival = any(passing[k] and _mahalanobis2(fj, fits[k][0][0], pj) > same_pose
+                and chi2s[k] <= c2j + explain_margin for k in range(2 * n))
+    if passing[jbest] and not rival:
+        return list(pj), _covariance(fj), c2j, mj, ulj, uaj, 'excluded', jbest
+    # no single exclusion explains it: inflate and cover the explanations
+    cover = passing if any(passing) else [c2 < math.inf for c2 in chi2s]
+    spread = [[0.0] * 3 for _ in range(3)]
+    for k in range(2 * n):
+        if cover[k]:
+            xk = fits[k][0][0]
+            d = (xk[0] - x, xk[1] - y, _wrap(xk[2] - phi))
+            for a in range(3):
+                for b in range(3):
+                    spread[a][b] += d[a] * d[b]
+    cov = _scaled(cov, chi2 / (m - 3))
+    cov = [[cov[a][b] + spread[a][b] for b in range(3)] for a in range(3)]
+    return [x, y, phi], cov, chi2, m, used_l, used_a, 'inconsistent', None

@@ -603,3 +603,33 @@ def test_scalar_path_with_angle_only_cables_equals_the_batch(robot):
             np.testing.assert_allclose(one.pose, batch.pose[k], atol=1e-10, rtol=0)
             np.testing.assert_allclose(one.covariance, batch.covariance[k], rtol=0,
                                        atol=1e-10 * np.abs(batch.covariance[k]).max())
+
+
+@pytest.mark.parametrize('robot', ROBOTS)
+def test_scalar_fault_exclusion_equals_the_batch(robot):
+    """Faulty single solves (scalar exclusion, or its fallback) equal the batch row by row."""
+    g, poses, L, T = _noisy_rows(robot, 30, 15)
+    n = g.n
+    rng = np.random.default_rng(16)
+    for k in range(30):
+        i = rng.integers(n)
+        if k % 3 == 0:
+            T[k, i] += np.radians(10.0)                    # an angle fault
+        elif k % 3 == 1:
+            L[k, i] += 0.10                                # a slack cable
+        else:
+            T[k, i] += 0.2                                 # two faults
+            L[k, (i + 1) % n] -= 0.1
+    for guess in (None, poses + 0.01):
+        batch = estimate(g, L, T, initial_guess=guess)
+        assert set(batch.status) - {'ok'}                  # faults were seen
+        for k in range(30):
+            one = estimate(g, L[k], T[k], initial_guess=None if guess is None else guess[k])
+            assert one.status == batch.status[k], (k, one.status, batch.status[k])
+            np.testing.assert_array_equal(one.excluded_lengths, batch.excluded_lengths[k])
+            np.testing.assert_array_equal(one.excluded_angles, batch.excluded_angles[k])
+            np.testing.assert_allclose(one.pose, batch.pose[k], atol=1e-10, rtol=0)
+            np.testing.assert_allclose(one.covariance, batch.covariance[k], rtol=0,
+                                       atol=1e-10 * np.abs(batch.covariance[k]).max())
+            assert one.chi2 == pytest.approx(batch.chi2[k], rel=1e-9, abs=1e-9)
+            assert one.dof == batch.dof[k]
