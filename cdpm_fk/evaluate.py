@@ -394,9 +394,12 @@ def _plt():
     return plt
 
 
-def _save(fig, path, dpi):
-    """Save a figure as PNG, quantised to a 128-colour palette to keep files small."""
+def _save(fig, path, dpi, title, fontsize=10):
+    """Title, lay out, save as PNG (quantised to 128 colours to keep files small), close."""
+    fig.suptitle(title, fontsize=fontsize)
+    fig.tight_layout()
     fig.savefig(path, dpi=dpi)
+    _plt().close(fig)
     try:
         from PIL import Image
         with Image.open(path) as im:
@@ -454,11 +457,9 @@ def figure_positions(study, geometry, path, zoom=3.0):
         ax.set_title(f'{m}: avg RMS {r["pos_rms_cm"]:.2f} cm, valid {100 * r["valid"]:.0f}%',
                      fontsize=9)
         _workspace_axes(ax, geometry)
-    fig.suptitle(f'Estimated positions, 150 samples/position, phi = 0, '
-                 f'1.5 cm / 1.15 deg; errors x{zoom:g}', fontsize=10)
-    fig.tight_layout()
-    _save(fig, path, 90)
-    plt.close(fig)
+    _save(fig, path, 90,
+          f'Estimated positions, 150 samples/position, phi = 0, '
+          f'1.5 cm / 1.15 deg; errors x{zoom:g}')
 
 
 def figure_orientation_spread(study, geometry, path, radius=None):
@@ -494,11 +495,9 @@ def figure_orientation_spread(study, geometry, path, radius=None):
         (x0, x1), (y0, y1) = geometry.workspace
         ax.set_xlim(x0 - 0.1, x1 + 0.1)
         ax.set_ylim(y0 - 0.1, y1 + 0.1)
-    fig.suptitle('Orientation estimates: sector from min to max over 150 samples, '
-                 'true phi = 0 (up)', fontsize=10)
-    fig.tight_layout()
-    _save(fig, path, 90)
-    plt.close(fig)
+    _save(fig, path, 90,
+          'Orientation estimates: sector from min to max over 150 samples, '
+          'true phi = 0 (up)')
 
 
 def crlb_maps(geometry, *, nx=70, ny=60, phi=0.0, length_stddev=LENGTH_STDDEV_M,
@@ -546,11 +545,8 @@ def figure_crlb(maps, geometry, path):
         fig.colorbar(im, ax=ax, shrink=0.85)
         ax.set_title(title, fontsize=9)
         ax.set_aspect('equal')
-    fig.suptitle('Cramer-Rao bound over the workspace, phi = 0, 1.5 cm / 1.15 deg',
-                 fontsize=10)
-    fig.tight_layout()
-    _save(fig, path, 80)
-    plt.close(fig)
+    _save(fig, path, 80,
+          'Cramer-Rao bound over the workspace, phi = 0, 1.5 cm / 1.15 deg')
 
 
 def figure_efficiency(study, nx, ny, path):
@@ -573,11 +569,9 @@ def figure_efficiency(study, nx, ny, path):
         fig.colorbar(im, ax=ax, shrink=0.85)
         ax.set_title(f'fusion {title} RMS / CRLB (mean {np.nanmean(eff):.3f})', fontsize=9)
         ax.set_aspect('equal')
-    fig.suptitle(f'Fusion efficiency per position, {study["samples"]} samples, phi = 0 '
-                 '(1.0 = the bound; Monte-Carlo spread ~ +-6%)', fontsize=9)
-    fig.tight_layout()
-    _save(fig, path, 90)
-    plt.close(fig)
+    _save(fig, path, 90,
+          f'Fusion efficiency per position, {study["samples"]} samples, phi = 0 '
+          '(1.0 = the bound; Monte-Carlo spread ~ +-6%)', fontsize=9)
 
 
 def figure_sweep(sweep, path):
@@ -601,10 +595,8 @@ def figure_sweep(sweep, path):
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle("Orientation sweep: 'paper' (tan(phi/2), pull to 0) vs 'fusion'", fontsize=10)
-    fig.tight_layout()
-    _save(fig, path, 90)
-    plt.close(fig)
+    _save(fig, path, 90,
+          "Orientation sweep: 'paper' (tan(phi/2), pull to 0) vs 'fusion'")
 
 
 def figure_fault(fault, geometry, path, zoom=3.0):
@@ -624,11 +616,9 @@ def figure_fault(fault, geometry, path, zoom=3.0):
         rms = 100 * np.nanmean(_rms(d['pos_err'], v))
         ax.set_title(f'{title}: avg RMS {rms:.2f} cm', fontsize=9)
         _workspace_axes(ax, geometry)
-    fig.suptitle(f'Fault study: one cable angle off by {fault["fault_deg"]:g} deg per sample; '
-                 f'errors x{zoom:g}', fontsize=10)
-    fig.tight_layout()
-    _save(fig, path, 90)
-    plt.close(fig)
+    _save(fig, path, 90,
+          f'Fault study: one cable angle off by {fault["fault_deg"]:g} deg per sample; '
+          f'errors x{zoom:g}')
 
 
 # --------------------------------------------------------------------- reporting
