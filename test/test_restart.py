@@ -149,6 +149,26 @@ class System:
             f'{what} not up: {self.fusion.output() if self.fusion else ""}'
         return time.monotonic()
 
+    def start_streaming(self, seed):
+        """Start the fusion node, then the sim; wait for the first correct pose."""
+        self.start_fusion()
+        self.wait_up('fusion')
+        self.start_sim(seed=seed)
+        self.wait_correct(0.0, 30.0)
+
+    def check_restart(self, what, old, t_spawn):
+        """After a restart of ``what``: correct poses from the first on, soon; return t_up."""
+        t_up = self.wait_up(what, old)
+        t_ok = self.wait_correct(t_up, 10.0)
+        t_first = self.first_pose_after(t_up)
+        print(f'{what} restart: first correct pose {t_ok - t_up:.3f} s after the new node was '
+              f'in the graph ({t_ok - t_spawn:.3f} s after spawn); first pose '
+              f'{t_first - t_up:.3f} s')
+        assert t_ok - t_first < 1.0 and not self.wrong_after(t_up), \
+            [self.describe(m) for m in self.wrong_after(t_up)]   # correct from the start
+        assert t_ok - t_up < DISCOVERY_S
+        return t_up
+
     def first_pose_after(self, t_s):
         return next((rx for rx, _ in self.poses if rx > t_s), None)
 
@@ -176,10 +196,7 @@ def system(start_process, ros_context, ros_namespace):
 @pytest.mark.timeout(120)
 def test_fusion_node_killed_and_restarted(system):
     s = system
-    s.start_fusion()
-    s.wait_up('fusion')
-    s.start_sim(seed=1)
-    s.wait_correct(0.0, 30.0)
+    s.start_streaming(seed=1)
     assert s.wait_correct(time.monotonic() + 0.3, 5.0)           # streaming
     t_stream_ns = max(s.truth)
     wait_for(lambda: False, 0.3, spin=s.spin)
@@ -190,15 +207,7 @@ def test_fusion_node_killed_and_restarted(system):
     t_kill = time.monotonic()
     wait_for(lambda: False, 0.3, spin=s.spin)
     assert s.first_pose_after(t_kill + 0.05) is None            # nobody publishes pose now
-    t_spawn = s.start_fusion()
-    t_up = s.wait_up('fusion', old)
-    t_ok = s.wait_correct(t_up, 10.0)
-    t_first = s.first_pose_after(t_up)
-    print(f'fusion restart: first correct pose {t_ok - t_up:.3f} s after the new node was in '
-          f'the graph ({t_ok - t_spawn:.3f} s after spawn); first pose {t_first - t_up:.3f} s')
-    assert t_ok - t_first < 1.0 and not s.wrong_after(t_up), \
-        [s.describe(m) for m in s.wrong_after(t_up)]             # correct from the start
-    assert t_ok - t_up < DISCOVERY_S
+    s.check_restart('fusion', old, s.start_fusion())
     # the sim and the collector were unaffected: truth without a gap, poses flowing again
     assert s.sim.alive()
     # (from when it streamed: the sim's own start-up can pause after its first
@@ -212,10 +221,7 @@ def test_fusion_node_killed_and_restarted(system):
 @pytest.mark.timeout(120)
 def test_sim_killed_and_restarted(system):
     s = system
-    s.start_fusion()
-    s.wait_up('fusion')
-    s.start_sim(seed=2)
-    s.wait_correct(0.0, 30.0)
+    s.start_streaming(seed=2)
     old = s.endpoints('sim')
     s.sim.popen.kill()                                           # kill -9 mid-stream
     assert s.sim.popen.wait(timeout=10.0) == -9
@@ -223,14 +229,7 @@ def test_sim_killed_and_restarted(system):
     assert wait_for(lambda: s.diags and s.diags[-1].status[0].level in (2, b'\x02'), 5.0,
                     spin=s.spin)
     assert s.fusion.alive()
-    t_spawn = s.start_sim(seed=3)
-    t_up = s.wait_up('sim', old)
-    t_ok = s.wait_correct(t_up, 10.0)
-    t_first = s.first_pose_after(t_up)
-    print(f'sim restart: first correct pose {t_ok - t_up:.3f} s after the new sim was in the '
-          f'graph ({t_ok - t_spawn:.3f} s after spawn); first pose {t_first - t_up:.3f} s')
-    assert t_ok - t_first < 1.0 and not s.wrong_after(t_up)
-    assert t_ok - t_up < DISCOVERY_S
+    s.check_restart('sim', old, s.start_sim(seed=3))
     values = {kv.key: kv.value for kv in s.diags[-1].status[0].values}
     assert values['internal_errors'] == '0' and values['estimator_errors'] == '0', values
     assert s.fusion.alive()
