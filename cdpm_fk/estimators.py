@@ -235,57 +235,17 @@ class _Fit:
     __slots__ = ('x', 'A', 'chol', 'pd', 'chi2', 'm', 'joined')
 
 
-def _evaluate(geometry, x, L, T, wl, wa, *, curvature=False):
-    r"""
+def _evaluate(geometry, x, L, T, wl, wa):
+    """
     Whitened residuals ``r = W^1/2 (z - h(x))`` and Jacobian at poses x (N, 3).
 
-    ``wl``, ``wa`` (N, n) are ``1/sigma`` where used and 0 elsewhere.  With
-    ``curvature`` also the second-order term of the cost Hessian,
-    ``S = sum_k r_k w_k d^2 h_k / dx^2`` (N, 3, 3), from
-
-    .. math::
-        \nabla^2 \rho_i = \rho_i j_\theta j_\theta^T - (u_i \cdot q_i) e_\phi e_\phi^T,
-        \quad
-        \nabla^2 \theta_i = -(j_\theta j_\rho^T + j_\rho j_\theta^T) / \rho_i
-        - (u_{\perp i} \cdot q_i / \rho_i) e_\phi e_\phi^T
-
-    with ``q_i = Q p'_i``, ``j_rho``, ``j_theta`` the unwhitened Jacobian rows.
+    ``wl``, ``wa`` (N, n) are ``1/sigma`` where used and 0 elsewhere.  (The
+    Newton iteration of ``'fusion'`` uses :func:`_newton_terms` instead.)
     """
     rho, theta, J_rho, J_theta = geometry.measurement_model(x)
-    rl = (L - rho) * wl
-    ra = wrap_angle(T - theta) * wa
-    r = np.concatenate([rl, ra], axis=-1)
+    r = np.concatenate([(L - rho) * wl, wrap_angle(T - theta) * wa], axis=-1)
     J = np.concatenate([J_rho * wl[..., None], J_theta * wa[..., None]], axis=-2)
-    if not curvature:
-        return r, J
-    c, s = np.cos(x[..., 2:3]), np.sin(x[..., 2:3])
-    px, py = geometry.attachments[:, 0], geometry.attachments[:, 1]
-    qx, qy = c * px - s * py, s * px + c * py
-    ux, uy = J_rho[..., 0], J_rho[..., 1]
-    kl, ka = rl * wl, ra * wa                              # (z - h) / sigma^2
-    wt, wx = kl * rho, ka / rho
-    S = np.empty(x.shape[:-1] + (3, 3))
-    for i in range(3):
-        for j in range(i, 3):
-            tt = J_theta[..., i] * J_theta[..., j]
-            tr = J_theta[..., i] * J_rho[..., j] + J_rho[..., i] * J_theta[..., j]
-            S[..., i, j] = S[..., j, i] = (wt * tt - wx * tr).sum(-1)
-    S[..., 2, 2] -= (kl * (ux * qx + uy * qy) + wx * (ux * qy - uy * qx)).sum(-1)
-    return r, J, S
-
-
-def _normal_equations(r, J):
-    """Compute ``A = J^T J`` (N, 3, 3) and ``b = J^T r`` (N, 3) by explicit sums."""
-    J0, J1, J2 = J[..., 0], J[..., 1], J[..., 2]
-    A = np.empty(r.shape[:-1] + (3, 3))
-    A[..., 0, 0] = (J0 * J0).sum(-1)
-    A[..., 1, 1] = (J1 * J1).sum(-1)
-    A[..., 2, 2] = (J2 * J2).sum(-1)
-    A[..., 0, 1] = A[..., 1, 0] = (J0 * J1).sum(-1)
-    A[..., 0, 2] = A[..., 2, 0] = (J0 * J2).sum(-1)
-    A[..., 1, 2] = A[..., 2, 1] = (J1 * J2).sum(-1)
-    b = np.stack([(J0 * r).sum(-1), (J1 * r).sum(-1), (J2 * r).sum(-1)], axis=-1)
-    return A, b
+    return r, J
 
 
 def _newton_terms(geometry, x, Lt, cos_t, sin_t, wlt, wat):
