@@ -38,8 +38,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from cdpm_fk import cramer_rao_bound, estimate, Geometry, wrap_angle  # noqa: E402
-from cdpm_fk.loop_closure import (build_rows, minimise_on_circle, pose_from_v,  # noqa: E402
-                                  reduce_to_circle)
+from cdpm_fk.loop_closure import minimise_on_circle, pose_from_v, reduce_weighted  # noqa: E402
 
 METHODS = ('lengths', 'angles', 'three_components', 'paper', 'fusion')
 PAPER_LENGTH_STDDEV_M = 0.015
@@ -116,8 +115,7 @@ def loop_closure_start(geometry, L, T, sl, st):
     """
     w_along = np.broadcast_to(1.0 / sl, L.shape)           # Sigma_i = s^2 u u' + ...
     w_perp = 1.0 / (L * st)                                # ... rho^2 s_theta^2 up up'
-    sysm = reduce_to_circle(*build_rows(geometry, lengths=L, angles=T, w_along=w_along,
-                                        w_perp=w_perp))
+    sysm = reduce_weighted(geometry, lengths=L, angles=T, w_along=w_along, w_perp=w_perp)
     v = minimise_on_circle(sysm.H, sysm.g)[0]              # global minimiser first
     return pose_from_v(sysm, v[:, 0])
 
