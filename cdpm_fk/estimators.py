@@ -54,8 +54,10 @@ METHODS = ('lengths', 'angles', 'three_components', 'paper', 'fusion')
 #: (covariance inflated by chi2/dof); ``unobservable``: no pose (NaN).
 STATUSES = ('ok', 'excluded', 'inconsistent', 'unobservable')
 
-_REL_TOL, _ABS_TOL = 1e-12, 1e-20   # stop when dx^T H dx <= rel * chi2 + abs: the
-#                                     applied last step leaves ~1e-11 sigma (Newton)
+# Stop when the applied step has dx^T H dx <= tol * chi2 + _ABS_TOL: a full Newton
+# step that small leaves ~K * 1e-6 chi2 sigma (quadratic convergence; K ~ 0.2 on the
+# 4-cable robot), a Gauss-Newton step (linear convergence) must be smaller.
+_NEWTON_TOL, _REL_TOL, _ABS_TOL = 1e-6, 1e-12, 1e-20
 _MAX_ITER = 12
 _CHUNK_ROWS = 8192        # batch rows per vectorised pass
 _MIRROR_MARGIN = 25.0     # refine the mirror candidate too when it is this close
@@ -318,12 +320,15 @@ def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER, target=None):
     evaluations from the loop-closure start for most rows), Gauss-Newton steps
     on the Fisher information ``A = J^T J`` where the full Hessian is not
     positive definite, and step halving where the cost went up.  A row stops
-    once its step is small, ``dx^T (A - S) dx <= _REL_TOL chi2 + _ABS_TOL``
-    (invariant to a common scaling of the standard deviations); that last step
-    is applied, and the information and chi-square reported are those of the
-    last evaluation, one step (of at most ``1e-6 sqrt(chi2)`` standard
-    deviations) before the returned pose.  Rows are processed cable-major
-    ``(n, N)`` and the finished ones dropped each iteration.
+    once its step is small, ``dx^T (A - S) dx <= _NEWTON_TOL chi2 + _ABS_TOL``
+    for a Newton step (quadratic convergence: what is left is ~1e-6 of the
+    step's own size, in standard deviations) and ``_REL_TOL`` for a
+    Gauss-Newton one (invariant to a common scaling of the standard
+    deviations).  That last step is applied; the information reported is that
+    of the last evaluation, one step (of at most ``1e-3 sqrt(chi2)`` standard
+    deviations) before the returned pose, and the chi-square the quadratic
+    model's at the returned pose, ``chi2 - dx^T b``.  Rows are processed
+    cable-major ``(n, N)`` and the finished ones dropped each iteration.
 
     With ``target = (x, chol)``, a fit already found for each row (pose and
     information factor), a row that steps to within ``_JOIN`` (``d^T A d``)
@@ -357,9 +362,15 @@ def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER, target=None):
         up = (chi2 > ref * (1.0 + 1e-9) + 1e-20) & (halvings < 30)
         chol, pd = _chol3_entries(*A)
         hess_chol, hess_pd = _chol3_entries(*Hs)           # full Hessian of chi2 / 2
-        dx = np.where(hess_pd, _chol3_solve(hess_chol, b), _chol3_solve(chol, b))
+        dx = _chol3_solve(hess_chol, b)
+        if not np.all(hess_pd):
+            gn = ~hess_pd                                  # Gauss-Newton where not PD
+            dx[:, gn] = _chol3_solve(chol[:, gn], b[:, gn])
         step = (dx * b).sum(0)                             # dx^T H dx
         ok = ~up & pd & np.all(np.isfinite(dx), axis=0)
+        # the chi-square at the stepped pose, from the quadratic model (the fit's
+        # information stays that of this evaluation, one small step before)
+        chi2m = np.where(ok, chi2 - step, chi2)
         if np.any(up):
             halvings[up] += 1
             xa[:, up] = xp[:, up] + dxp[:, up] * 0.5 ** halvings[up]
@@ -367,9 +378,9 @@ def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER, target=None):
             new = ~up
             rows = idx[new]                                # evaluated: record the fit
             fit.A[:, rows], fit.chol[:, rows] = A[:, new], chol[:, new]
-            fit.pd[rows], fit.chi2[rows] = pd[new], chi2[new]
+            fit.pd[rows], fit.chi2[rows] = pd[new], chi2m[new]
         else:                                              # (the common case: no masks)
-            fit.A[:, idx], fit.chol[:, idx], fit.pd[idx], fit.chi2[idx] = A, chol, pd, chi2
+            fit.A[:, idx], fit.chol[:, idx], fit.pd[idx], fit.chi2[idx] = A, chol, pd, chi2m
         if np.all(ok):
             xp, dxp, ref = xa, dx, chi2
             halvings[:] = 0
@@ -379,7 +390,7 @@ def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER, target=None):
             xp[:, ok], dxp[:, ok], halvings[ok], ref[ok] = xa[:, ok], dx[:, ok], 0, chi2[ok]
             xa[:, ok] += dx[:, ok]
             xa[2, ok] = wrap_angle(xa[2, ok])
-        go = ok & ~(step <= _REL_TOL * chi2 + _ABS_TOL)
+        go = ok & ~(step <= np.where(hess_pd, _NEWTON_TOL, _REL_TOL) * chi2 + _ABS_TOL)
         if tx is not None:
             d = xa - tx
             d[2] = wrap_angle(d[2])
@@ -941,6 +952,7 @@ def _fast_single(geometry, lengths, angles, length_stddev, angle_stddev, false_a
     try:
         out = fusion_single(geometry, L, T, sl, st, rel_tol=_REL_TOL, abs_tol=_ABS_TOL,
                             max_iter=_MAX_ITER, false_alarm_rate=false_alarm_rate,
+                            newton_tol=_NEWTON_TOL,
                             mirror_margin=_MIRROR_MARGIN, guess=guess,
                             guess_margin=_GUESS_MARGIN, same_minimum=_SAME_MINIMUM,
                             join=_JOIN, same_pose=_SAME_POSE_CHI2,

@@ -85,14 +85,16 @@ def _constants(geometry):
 
 
 def _refine(x, y, phi, L, cT, sT, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_iter,
-            target=None, join=0.01):
+            target=None, join=0.01, newton_tol=None):
     """
     Newton / Gauss-Newton on the raw residuals from one start (as ``_gauss_newton``).
 
     ``cT``, ``sT`` are the cosines and sines of the measured angles.  Returns
-    ``((x, y, phi), chi2, cholesky factor of the information)`` or None; chi2 and
-    the information are those of the last evaluation, before the last
-    (negligible) step, as in the vectorised path.  With ``target``, a fit
+    ``((x, y, phi), chi2, cholesky factor of the information)`` or None; the
+    information is that of the last evaluation, before the last (small) step,
+    and chi2 the quadratic model's at the returned pose, as in the vectorised
+    path.  A full Newton step stops at ``newton_tol`` (default ``rel_tol``), a
+    Gauss-Newton step at ``rel_tol``.  With ``target``, a fit
     ``(pose, chi2, chol)`` found already, it returns ``_JOINED`` as soon as a
     step lands within ``join`` (``d^T A d``) of the target's pose.
     """
@@ -174,8 +176,9 @@ def _refine(x, y, phi, L, cT, sT, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_
         x, y, phi = x + d1, y + d2, _wrap(phi + d3)
         if target is not None and _mahalanobis2(target[2], (x, y, phi), target[0]) <= join:
             return _JOINED
-        if step <= rel_tol * chi2 + abs_tol:
-            return (x, y, phi), chi2, fisher
+        tol = rel_tol if hess is None or newton_tol is None else newton_tol
+        if step <= tol * chi2 + abs_tol:
+            return (x, y, phi), chi2 - step, fisher
         chi2_ref = chi2
     return None                                # no convergence: let the reference decide
 
@@ -312,7 +315,7 @@ def _loop_closure(rho_w, cT, sT, used_l, used_a, sl, st, bx, by, px, py, mirror_
 
 
 def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_alarm_rate,
-                  mirror_margin, guess=None, guess_margin=9.0, same_minimum=1e-6,
+                  mirror_margin, newton_tol=None, guess=None, guess_margin=9.0, same_minimum=1e-6,
                   join=0.01, newton_iterations=60, test=True, same_pose=16.27,
                   explain_margin=9.0):
     """
@@ -326,8 +329,8 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
         missing.  Angles need not be wrapped (only their cosine and sine are used).
     sl, st : list of float, length n [m], [rad]
         Standard deviations.
-    rel_tol, abs_tol, max_iter, false_alarm_rate, mirror_margin
-        As in the vectorised path.
+    rel_tol, abs_tol, max_iter, false_alarm_rate, mirror_margin, newton_tol
+        As in the vectorised path (``newton_tol`` None: ``rel_tol`` for every step).
     guess : sequence of 3 float or None
         Initial guess (previous pose): of the global minimiser and its mirror,
         the one nearer the guess wins unless the other fits better by
@@ -402,7 +405,7 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
     best = None
     for x, y, phi in starts:
         fit = _refine(x, y, phi, L, cT, sT, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_iter,
-                      target=best, join=join)
+                      target=best, join=join, newton_tol=newton_tol)
         if fit is None:
             return None                        # let the reference decide
         if fit is _JOINED:
@@ -429,6 +432,7 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
             return [x, y, phi], cov, chi2, m, used_l, used_a, 'inconsistent', None
         return _exclude(geometry, L, T, sl, st, best, m, used_l, used_a, false_alarm_rate,
                         dict(rel_tol=rel_tol, abs_tol=abs_tol, max_iter=max_iter,
+                             newton_tol=newton_tol,
                              false_alarm_rate=false_alarm_rate, mirror_margin=mirror_margin,
                              guess=guess, guess_margin=guess_margin, same_minimum=same_minimum,
                              join=join, newton_iterations=newton_iterations, test=False),

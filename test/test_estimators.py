@@ -316,6 +316,39 @@ def test_fusion_equals_least_squares_to_1e7(robot):
     assert res[:, 0].max() < 1e-7
 
 
+@pytest.mark.parametrize('robot', ROBOTS)
+def test_newton_stopping_rule_costs_nothing_statistically(robot, monkeypatch):
+    """
+    The default stop (a full Newton step below 1e-6 chi2) against iterating to 1e-15.
+
+    Over random poses and orientations of the workspace: poses within 1e-4 sigma,
+    covariances within 1 %, chi-squares within 1e-6 (the quadratic model's value
+    at the returned pose), and the same status everywhere.
+    """
+    import cdpm_fk.estimators as est_mod
+    g = ROBOTS[robot]
+    rng = np.random.default_rng(41)
+    N = 3000
+    poses = np.column_stack([rng.uniform(*g.workspace[0], N), rng.uniform(*g.workspace[1], N),
+                             rng.uniform(-np.pi, np.pi, N)])
+    rho, th = g.inverse_kinematics(poses)
+    L = rho + g.length_stddev * rng.standard_normal(rho.shape)
+    T = th + g.angle_stddev * rng.standard_normal(rho.shape)
+    a = estimate(g, L, T)
+    monkeypatch.setattr(est_mod, '_NEWTON_TOL', 1e-15)
+    monkeypatch.setattr(est_mod, '_REL_TOL', 1e-15)
+    b = estimate(g, L, T)
+    np.testing.assert_array_equal(a.status, b.status)
+    ok = a.valid
+    assert np.count_nonzero(ok) > 0.95 * N
+    d = _pose_error(a.pose[ok], b.pose[ok])
+    sig = np.einsum('ni,nij,nj->n', d, np.linalg.inv(b.covariance[ok]), d) ** 0.5
+    assert sig.max() < 1e-4
+    scale = np.abs(b.covariance[ok]).max(axis=(1, 2))[:, None, None]
+    assert (np.abs(a.covariance[ok] - b.covariance[ok]) / scale).max() < 1e-2
+    np.testing.assert_allclose(a.chi2[ok], b.chi2[ok], rtol=0, atol=1e-6)
+
+
 # ------------------------------------------------------------------ Monte Carlo
 MC_CASES = [
     ('3cables', (1.0, 0.8, 0.1), 1.0), ('3cables', (1.1, 0.9, np.radians(170)), 1.0),
