@@ -60,6 +60,7 @@ STATUSES = ('ok', 'excluded', 'inconsistent', 'unobservable')
 _NEWTON_TOL, _REL_TOL, _ABS_TOL = 1e-6, 1e-12, 1e-20
 _MAX_ITER = 12
 _CHUNK_ROWS = 8192        # batch rows per vectorised pass
+_NEWTON_BLOCK = 2048      # ... and per Newton iteration (fits the L2 cache)
 _MIRROR_MARGIN = 25.0     # refine the mirror candidate too when it is this close
 _SAME_POSE_CHI2 = 16.27   # chi2_3(0.999): two exclusions giving poses this close agree
 _GUESS_MARGIN = 9.0       # a fit away from the guess must be better by this to win
@@ -250,17 +251,18 @@ def _evaluate(geometry, x, L, T, wl, wa):
     return r, J
 
 
-def _newton_terms(geometry, x, Lt, cos_t, sin_t, wlt, wat):
+def _newton_terms(geometry, x, Lt, cos_t, sin_t, wlt, wat, alt=None, aat=None, sal=None):
     r"""
     Chi-square, gradient, information and full Hessian at poses x (3, N) in one pass.
 
     Measurements come cable-major (n, N): lengths ``Lt``, the cosine ``cos_t`` and
     sine ``sin_t`` of the angles, and weights ``wlt``, ``wat`` equal to ``1/sigma``
-    where used and 0 elsewhere.  With the
-    whitened residuals ``e`` and Jacobian ``J`` of :func:`_evaluate` this returns
-    ``chi2 = e^T e``, ``b = J^T e`` (3, N), the upper entries (6, N) of the
-    Fisher information ``A = J^T J`` and of the Hessian ``A - S`` of ``chi2 / 2``,
-    where ``S = sum_k e_k w_k d^2 h_k / dx^2`` from
+    where used and 0 elsewhere (``alt``, ``aat``, ``sal``: ``wlt**2``, ``wat**2``
+    and ``alt.sum(0)``, computed when not given).  With the whitened residuals
+    ``e`` and Jacobian ``J`` of :func:`_evaluate` this returns ``chi2 = e^T e``,
+    ``b = J^T e`` (3, N), and the upper entries (6, N) of the Fisher information
+    ``A = J^T J`` and of the Hessian ``A - S`` of ``chi2 / 2``, where
+    ``S = sum_k e_k w_k d^2 h_k / dx^2`` from
 
     .. math::
         \nabla^2 \rho_i = \rho_i j_\theta j_\theta^T - (u_i \cdot q_i) e_\phi e_\phi^T,
@@ -268,48 +270,85 @@ def _newton_terms(geometry, x, Lt, cos_t, sin_t, wlt, wat):
         \nabla^2 \theta_i = -(j_\theta j_\rho^T + j_\rho j_\theta^T) / \rho_i
         - (u_{\perp i} \cdot q_i / \rho_i) e_\phi e_\phi^T
 
-    (``q_i = Q p'_i``; ``j_rho = (u, u_perp . E q)``, ``j_theta = (u_perp, u . q) / rho``).
-    Entry order of the 6-vectors: 00, 01, 02, 11, 12, 22.
+    (``q_i = Q p'_i``; ``j_rho = w = (u, u_perp . E q)``, ``j_theta = v / rho``,
+    ``v = (u_perp, u . q)``).  Per cable, with ``a = w_l^2``, ``b = w_a^2 / rho^2``,
+    the length and angle residuals over their variances ``f_l`` and ``f_a``
+    (the angle one over rho too), these regroup as
+
+    .. math::
+        A_i = a w w^T + b v v^T, \quad
+        A_i - S_i = a w w^T + (b - f_l / \rho) v v^T + (f_a / \rho)(v w^T + w v^T)
+        + (f_l\, u \cdot q - f_a\, j_{\rho\phi}) e_\phi e_\phi^T,
+
+    and as the xy blocks of ``w w^T`` and ``v v^T`` are ``u u^T`` and
+    ``I - u u^T``, the 11 entries follow from the 00 entries and the traces.
+    Entry order of the 6-vectors: 00, 01, 02, 11, 12, 22 (views of one array).
     """
+    if alt is None:
+        alt, aat = wlt * wlt, wat * wat
+        sal = alt.sum(0)
     c, s = np.cos(x[2]), np.sin(x[2])
     px, py = geometry.attachments[:, 0:1], geometry.attachments[:, 1:2]    # (n, 1)
     qx = c * px - s * py                                   # Q p'_i, (n, N)
     qy = s * px + c * py
     dx = qx + (x[0] - geometry.anchors[:, 0:1])
     dy = qy + (x[1] - geometry.anchors[:, 1:2])
-    rho = np.sqrt(dx * dx + dy * dy)                       # (np.hypot is 10x slower)
-    inv = 1.0 / rho
-    ux, uy = dx * inv, dy * inv
+    ir = dx * dx
+    ir += dy * dy
+    np.sqrt(ir, out=ir)                                    # rho (np.hypot is 10x slower)
+    el = (Lt - ir) * wlt                                   # whitened length residuals
+    np.divide(1.0, ir, out=ir)                             # 1 / rho
+    ux, uy = dx * ir, dy * ir
     jr = uy * qx - ux * qy                                 # d rho / d phi
     jt = ux * qx + uy * qy                                 # rho d theta / d phi = u . q
-    el = (Lt - rho) * wlt                                  # whitened residuals
     # wrap(theta_meas - theta) as the angle from u to u_meas: no wrap, one atan2
     ea = np.arctan2(sin_t * ux - cos_t * uy, cos_t * ux + sin_t * uy) * wat
+    terms = np.empty((16,) + Lt.shape)                     # per-cable summands
+    np.multiply(el, el, out=terms[0])
+    terms[0] += ea * ea
     fl = el * wlt                                          # (z - h) / sigma^2, lengths
-    fa = ea * wat * inv                                    # ... angles, over rho
-    al = wlt * wlt                                         # J^T J weights: lengths
-    be = wat * wat * inv * inv                             # ... angles (1 / rho^2 in J)
-    g, h = fl * inv, fa * inv
-    uxx, uyy, uxy = ux * ux, uy * uy, ux * uy
-    chi2 = (el * el + ea * ea).sum(0)
-    b = np.stack([(fl * ux - fa * uy).sum(0), (fl * uy + fa * ux).sum(0),
-                  (fl * jr + fa * jt).sum(0)])
-    a00 = al * uxx + be * uyy
-    a01 = (al - be) * uxy
-    a02 = al * ux * jr - be * uy * jt
-    a11 = al * uyy + be * uxx
-    a12 = al * uy * jr + be * ux * jt
-    a22 = al * jr * jr + be * jt * jt
-    # S: lengths g j^T j over j = rho j_theta, angles -h (j j_rho^T + j_rho j^T)
-    s00 = g * uyy + 2.0 * h * uxy
-    s01 = -g * uxy - h * (uxx - uyy)
-    s02 = -g * uy * jt - h * (ux * jt - uy * jr)
-    s11 = g * uxx - 2.0 * h * uxy
-    s12 = g * ux * jt - h * (uy * jt + ux * jr)
-    s22 = g * jt * jt - 2.0 * h * jt * jr - fl * jt + fa * jr
-    A = np.stack([a00.sum(0), a01.sum(0), a02.sum(0), a11.sum(0), a12.sum(0), a22.sum(0)])
-    S = np.stack([s00.sum(0), s01.sum(0), s02.sum(0), s11.sum(0), s12.sum(0), s22.sum(0)])
-    return chi2, b, A, A - S
+    fa = ea * wat * ir                                     # ... angles, over rho
+    np.multiply(fl, ux, out=terms[1])                      # b = f_l w + f_a v
+    terms[1] -= fa * uy
+    np.multiply(fl, uy, out=terms[2])
+    terms[2] += fa * ux
+    np.multiply(fl, jr, out=terms[3])
+    terms[3] += fa * jt
+    be = aat * ir * ir                                     # angle information weight
+    ka = fa * ir
+    c1 = be - fl * ir                                      # v v^T weight of A - S
+    uxx, uxy = ux * ux, ux * uy
+    d = alt - be
+    np.multiply(d, uxx, out=terms[4])                      # A: xy block
+    terms[4] += be
+    np.multiply(d, uxy, out=terms[5])
+    terms[7] = be                                          # (trace part, fixed below)
+    aj, bj = alt * jr, be * jt
+    np.multiply(aj, ux, out=terms[6])                      # A: phi column
+    terms[6] -= bj * uy
+    np.multiply(aj, uy, out=terms[8])
+    terms[8] += bj * ux
+    np.multiply(aj, jr, out=terms[9])
+    terms[9] += bj * jt
+    d = alt - c1
+    np.multiply(d, uxx, out=terms[10])                     # A - S: xy block
+    terms[10] += c1
+    terms[10] -= 2.0 * ka * uxy
+    np.multiply(d, uxy, out=terms[11])
+    terms[11] += ka * (2.0 * uxx - 1.0)
+    terms[13] = c1
+    aj += ka * jt                                          # A - S: phi column
+    bj = c1 * jt + ka * jr
+    np.multiply(aj, ux, out=terms[12])
+    terms[12] -= bj * uy
+    np.multiply(aj, uy, out=terms[14])
+    terms[14] += bj * ux
+    np.multiply(aj, jr, out=terms[15])
+    terms[15] += bj * jt + fl * jt - fa * jr
+    out = terms.sum(1)                                     # (16, N)
+    out[7] += sal - out[4]                                 # 11 = trace - 00
+    out[13] += sal - out[10]
+    return out[0], out[1:4], out[4:10], out[10:16]
 
 
 def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER, target=None):
@@ -335,6 +374,22 @@ def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER, target=None):
     of it stops and is flagged ``joined``: it is running into the same minimum.
     """
     N, n = L.shape
+    if N > _NEWTON_BLOCK:
+        # rows are independent: blocks whose working set stays in the L2 cache
+        # (the Newton kernel is memory bound: 2x faster per row at 2048 rows than
+        # at 8192)
+        parts = [_gauss_newton(geometry, x0[k:k + _NEWTON_BLOCK], L[k:k + _NEWTON_BLOCK],
+                               T[k:k + _NEWTON_BLOCK], wl[k:k + _NEWTON_BLOCK],
+                               wa[k:k + _NEWTON_BLOCK], max_iter,
+                               None if target is None else (
+                                   target[0][k:k + _NEWTON_BLOCK],
+                                   target[1][:, k:k + _NEWTON_BLOCK]))
+                 for k in range(0, N, _NEWTON_BLOCK)]
+        fit = _Fit()
+        for f in _Fit.__slots__:
+            setattr(fit, f, np.concatenate([getattr(p, f) for p in parts],
+                                           axis=-1 if f in ('A', 'chol') else 0))
+        return fit
     x = np.array(x0, dtype=float)
     live = np.all(np.isfinite(x), axis=-1)
     x[~live] = 0.0
@@ -351,13 +406,15 @@ def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER, target=None):
     xa = x[idx].T.copy()
     Lt, Tt, wlt, wat = (np.ascontiguousarray(a[idx].T) for a in (L, T, wl, wa))
     cos_t, sin_t = np.cos(Tt), np.sin(Tt)
+    alt, aat = wlt * wlt, wat * wat
+    sal = alt.sum(0)
     ref = np.full(idx.size, np.inf)                        # chi2 before the last step
     xp, dxp = xa.copy(), np.zeros_like(xa)
     halvings = np.zeros(idx.size, dtype=int)
     for _ in range(max_iter):
         if idx.size == 0:
             break
-        chi2, b, A, Hs = _newton_terms(geometry, xa, Lt, cos_t, sin_t, wlt, wat)
+        chi2, b, A, Hs = _newton_terms(geometry, xa, Lt, cos_t, sin_t, wlt, wat, alt, aat, sal)
         # cost went up: halve the previous step and evaluate again
         up = (chi2 > ref * (1.0 + 1e-9) + 1e-20) & (halvings < 30)
         chol, pd = _chol3_entries(*A)
@@ -403,7 +460,9 @@ def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER, target=None):
             x[idx[leave]] = xa[:, leave].T
             idx, xa, xp, dxp, halvings, ref = (idx[stay], xa[:, stay], xp[:, stay],
                                                dxp[:, stay], halvings[stay], ref[stay])
-            Lt, cos_t, sin_t, wlt, wat = (a[:, stay] for a in (Lt, cos_t, sin_t, wlt, wat))
+            Lt, cos_t, sin_t, wlt, wat, alt, aat = (
+                a[:, stay] for a in (Lt, cos_t, sin_t, wlt, wat, alt, aat))
+            sal = sal[stay]
             if tx is not None:
                 tx, tchol = tx[:, stay], tchol[:, stay]
     x[idx] = xa.T
@@ -474,11 +533,22 @@ def _preferred_mode(geometry, cand, T, ma):
 
 
 def _fusion(geometry, L, T, ml, ma, sl, st, guess):
+    first = _fusion_first(geometry, L, T, ml, ma, sl, st, guess)
+    return _fusion_more_starts(geometry, L, T, ml, ma, sl, st, guess, *first)
+
+
+def _fusion_first(geometry, L, T, ml, ma, sl, st, guess):
+    """Weights, loop-closure candidates and the fit from the global minimiser."""
     wl, wa = _weights(ml, ma, sl, st)
     cand, two, ok = _loop_closure_init(geometry, L, T, ml, ma, sl, st, guess)
     x0 = cand[:, 0].copy()
     x0[~ok] = np.nan
     fit = _gauss_newton(geometry, x0, L, T, wl, wa)
+    return fit, wl, wa, cand, two, ok
+
+
+def _fusion_more_starts(geometry, L, T, ml, ma, sl, st, guess, fit, wl, wa, cand, two, ok):
+    """Refine the other starts where one is not enough; keep the better fits."""
     # More starts where one is not enough, each refined and compared below:
     # - two equal or nearly equal loop-closure minima (three angles only, or the
     #   mirror orientation): the other one;
@@ -561,11 +631,13 @@ def _usable_guess(guess):
 
 def _fusion_chunked(geometry, L, T, ml, ma, sl, st, guess):
     """
-    :func:`_fusion` in chunks of ``_CHUNK_ROWS`` rows, merged into one fit.
+    :func:`_fusion` with its first fit in chunks of ``_CHUNK_ROWS`` rows.
 
-    The fault test and exclusion then run once over the whole batch: the few
-    failing rows of every chunk are re-solved together rather than a handful
-    at a time (numpy's per-call overhead).
+    The loop closure and the first Newton run go chunk by chunk (working set);
+    the other starts (about one row in eight) are then refined over the whole
+    batch at once, and so are the fault test and exclusion: the few rows of
+    every chunk together rather than a handful at a time (numpy's per-call
+    overhead).
     """
     N = L.shape[0]
     if N <= _CHUNK_ROWS:
@@ -574,13 +646,16 @@ def _fusion_chunked(geometry, L, T, ml, ma, sl, st, guess):
     fit.x, fit.A, fit.chol = np.empty((N, 3)), np.empty((6, N)), np.empty((6, N))
     fit.pd, fit.chi2, fit.m = np.empty(N, bool), np.empty(N), np.empty(N, int)
     wl, wa = np.empty(L.shape), np.empty(L.shape)
+    cand, two, ok = np.empty((N, 2, 3)), np.empty(N, bool), np.empty(N, bool)
     for k in range(0, N, _CHUNK_ROWS):
         c = slice(k, k + _CHUNK_ROWS)
-        part, wl[c], wa[c] = _fusion(geometry, L[c], T[c], ml[c], ma[c], sl, st,
-                                     None if guess is None else _usable_guess(guess[c]))
+        part, wl[c], wa[c], cand[c], two[c], ok[c] = _fusion_first(
+            geometry, L[c], T[c], ml[c], ma[c], sl, st,
+            None if guess is None else _usable_guess(guess[c]))
         fit.x[c], fit.pd[c], fit.chi2[c], fit.m[c] = part.x, part.pd, part.chi2, part.m
         fit.A[:, c], fit.chol[:, c] = part.A, part.chol
-    return fit, wl, wa
+    return _fusion_more_starts(geometry, L, T, ml, ma, sl, st, _usable_guess(guess), fit, wl,
+                               wa, cand, two, ok)
 
 
 def _replace(fit, rows, alt, idx):

@@ -84,92 +84,107 @@ def _constants(geometry):
     return c
 
 
-def _refine(x, y, phi, L, cT, sT, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_iter,
-            target=None, join=0.01, newton_tol=None):
-    """
+_WEIGHTS = {}
+
+
+def _weights(sl, st):
+    """``1/sl``, ``1/st`` and their squares, as lists (cached by value: the node's are fixed)."""
+    key = (tuple(sl), tuple(st))
+    w = _WEIGHTS.get(key)
+    if w is None:
+        if len(_WEIGHTS) > 64:
+            _WEIGHTS.clear()
+        wl, wa = [1.0 / v for v in sl], [1.0 / v for v in st]
+        w = _WEIGHTS[key] = (wl, wa, [v * v for v in wl], [v * v for v in wa])
+    return w
+
+
+def _refine(x, y, phi, cables, sum_al, rel_tol, abs_tol, max_iter, target=None, join=0.01,
+            newton_tol=None):
+    r"""
     Newton / Gauss-Newton on the raw residuals from one start (as ``_gauss_newton``).
 
-    ``cT``, ``sT`` are the cosines and sines of the measured angles.  Returns
-    ``((x, y, phi), chi2, cholesky factor of the information)`` or None; the
-    information is that of the last evaluation, before the last (small) step,
-    and chi2 the quadratic model's at the returned pose, as in the vectorised
-    path.  A full Newton step stops at ``newton_tol`` (default ``rel_tol``), a
-    Gauss-Newton step at ``rel_tol``.  With ``target``, a fit
+    ``cables`` holds one tuple per cable, ``(px, py, bx, by, L, cos T, sin T, w_l,
+    w_a, w_l^2, w_a^2)`` with the weights ``1/sigma`` (0, and L = cos T = sin T = 0,
+    where a measurement is missing); ``sum_al`` is the sum of the ``w_l^2``.
+    Returns ``((x, y, phi), chi2, cholesky factor of the information)`` or None;
+    the information is that of the last evaluation, before the last (small)
+    step, and chi2 the quadratic model's at the returned pose, as in the
+    vectorised path.  A full Newton step stops at ``newton_tol`` (default
+    ``rel_tol``), a Gauss-Newton step at ``rel_tol``.  With ``target``, a fit
     ``(pose, chi2, chol)`` found already, it returns ``_JOINED`` as soon as a
     step lands within ``join`` (``d^T A d``) of the target's pose.
+
+    Per cable, with ``w = j_rho = (u, u_perp . E q)`` and ``v = rho j_theta =
+    (u_perp, u . q)``, the information is ``a w w^T + b v v^T`` (``a = w_l^2``,
+    ``b = w_a^2 / rho^2``) and the Hessian of chi2 / 2 (the terms of
+    ``estimators._newton_terms`` regrouped)
+
+    .. math::
+        a w w^T + (b - f_l/\rho) v v^T + (f_a/\rho) (v w^T + w v^T)
+        + (f_l\, u \cdot q - f_a\, j_\rho{}_\phi) e_\phi e_\phi^T
+
+    (``f_l``, ``f_a`` the residuals over the variances, the angle one over rho
+    too).  The xy blocks of ``w w^T`` and ``v v^T`` add up to the identity, so
+    the 11 entries come from the 00 entries and the traces.
     """
-    cables = list(zip(px, py, bx, by, L, cT, sT, wl, wa))   # one tuple per cable
     chi2_ref = math.inf
     xp = yp = pp = dxp = dyp = dpp = 0.0
     halvings = 0
     for _ in range(max_iter):
         c, s = math.cos(phi), math.sin(phi)
-        A00 = A01 = A02 = A11 = A12 = A22 = b0 = b1 = b2 = chi2 = 0.0
-        S00 = S01 = S02 = S11 = S12 = S22 = 0.0
-        for pxi, pyi, bxi, byi, Li, cTi, sTi, wli, wai in cables:
+        A00 = A01 = A02 = A12 = A22 = Btr = 0.0
+        H00 = H01 = H02 = H12 = H22 = Ctr = 0.0
+        b0 = b1 = b2 = chi2 = 0.0
+        for pxi, pyi, bxi, byi, Li, cTi, sTi, wli, wai, ali, aai in cables:
             qx = c * pxi - s * pyi
             qy = s * pxi + c * pyi
             dx = x + qx - bxi
             dy = y + qy - byi
             rho = math.sqrt(dx * dx + dy * dy)
-            ux, uy = dx / rho, dy / rho
-            r2 = uy * qx - ux * qy                  # j_rho = (ux, uy, r2)
-            t2 = ux * qx + uy * qy                  # j_theta = (-uy, ux, t2) / rho
-            w = wli
-            if w:
-                res = (Li - rho) * w
-                chi2 += res * res
-                a = w * w
-                f = res * w
-                A00 += a * ux * ux
-                A01 += a * ux * uy
-                A02 += a * ux * r2
-                A11 += a * uy * uy
-                A12 += a * uy * r2
-                A22 += a * r2 * r2
-                b0 += f * ux
-                b1 += f * uy
-                b2 += f * r2
-                k = f / rho                         # d2 rho = rho jt jt^T - (u.q) e e^T
-                S00 += k * uy * uy
-                S01 -= k * ux * uy
-                S02 -= k * uy * t2
-                S11 += k * ux * ux
-                S12 += k * ux * t2
-                S22 += k * t2 * t2 - f * t2
-            w = wai
-            if w:
-                # wrap(theta_meas - theta): the angle from u to u_meas
-                res = math.atan2(sTi * ux - cTi * uy, cTi * ux + sTi * uy) * w
-                chi2 += res * res
-                irho = 1.0 / rho
-                a = w * w * irho * irho
-                f = res * w * irho
-                A00 += a * uy * uy
-                A01 -= a * ux * uy
-                A02 -= a * uy * t2
-                A11 += a * ux * ux
-                A12 += a * ux * t2
-                A22 += a * t2 * t2
-                b0 -= f * uy
-                b1 += f * ux
-                b2 += f * t2
-                k = f * irho                        # d2 theta = -(jt jr^T + jr jt^T)/rho - ...
-                S00 += 2.0 * k * ux * uy
-                S01 -= k * (ux * ux - uy * uy)
-                S02 -= k * (ux * t2 - uy * r2)
-                S11 -= 2.0 * k * ux * uy
-                S12 -= k * (uy * t2 + ux * r2)
-                S22 += f * r2 - 2.0 * k * t2 * r2
+            ir = 1.0 / rho
+            ux, uy = dx * ir, dy * ir
+            jr = uy * qx - ux * qy                  # d rho / d phi
+            jt = ux * qx + uy * qy                  # rho d theta / d phi = u . q
+            el = (Li - rho) * wli
+            # wrap(theta_meas - theta): the angle from u to u_meas
+            ea = math.atan2(sTi * ux - cTi * uy, cTi * ux + sTi * uy) * wai
+            chi2 += el * el + ea * ea
+            fl = el * wli
+            fa = ea * wai * ir
+            b0 += fl * ux - fa * uy
+            b1 += fl * uy + fa * ux
+            b2 += fl * jr + fa * jt
+            be = aai * ir * ir
+            ka = fa * ir
+            c1 = be - fl * ir
+            uxx, uxy = ux * ux, ux * uy
+            d = ali - be
+            A00 += be + d * uxx
+            A01 += d * uxy
+            Btr += be
+            e = ali - c1
+            H00 += c1 + e * uxx - 2.0 * ka * uxy
+            H01 += e * uxy + ka * (2.0 * uxx - 1.0)
+            Ctr += c1
+            aj, bj = ali * jr, be * jt
+            A02 += aj * ux - bj * uy
+            A12 += aj * uy + bj * ux
+            A22 += aj * jr + bj * jt
+            aj += ka * jt
+            bj = c1 * jt + ka * jr
+            H02 += aj * ux - bj * uy
+            H12 += aj * uy + bj * ux
+            H22 += aj * jr + bj * jt + fl * jt - fa * jr
         if chi2 > chi2_ref * (1.0 + 1e-9) + 1e-20 and halvings < 30:
             halvings += 1                        # cost went up: halve the previous step
             f = 0.5 ** halvings
             x, y, phi = xp + dxp * f, yp + dyp * f, _wrap(pp + dpp * f)
             continue
-        fisher = _chol3(A00, A01, A02, A11, A12, A22)
+        fisher = _chol3(A00, A01, A02, sum_al + Btr - A00, A12, A22)
         if fisher is None:
             return None
-        hess = _chol3(A00 - S00, A01 - S01, A02 - S02, A11 - S11, A12 - S12, A22 - S22)
+        hess = _chol3(H00, H01, H02, sum_al + Ctr - H00, H12, H22)
         d1, d2, d3 = _solve3(hess if hess is not None else fisher, b0, b1, b2)
         step = d1 * b0 + d2 * b1 + d3 * b2
         xp, yp, pp, dxp, dyp, dpp, halvings = x, y, phi, d1, d2, d3, 0
@@ -183,59 +198,61 @@ def _refine(x, y, phi, L, cT, sT, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_
     return None                                # no convergence: let the reference decide
 
 
-def _loop_closure(rho_w, cT, sT, used_l, used_a, sl, st, bx, by, px, py, mirror_margin,
+def _loop_closure(rho_w, cT, sT, used_l, used_a, al, wa, bx, by, px, py, mirror_margin,
                   newton_iterations, first_pass=False):
     """
     Start poses from the weighted loop closure (as ``estimators._loop_closure_init``).
 
     ``rho_w`` holds the lengths, and for angle-only cables the range their
-    u_perp row is weighted with.  Returns ``[(x, y, phi)]``, with the mirror
-    candidate second where the loop closure barely prefers its minimum (not on
-    a first pass), or None where the vectorised path must decide.
+    u_perp row is weighted with; ``al`` and ``wa`` are ``1/s_rho^2`` and
+    ``1/s_theta``.  Returns ``[(x, y, phi)]``, with the mirror candidate second
+    where the loop closure barely prefers its minimum (not on a first pass), or
+    None where the vectorised path must decide.
     """
     # -- 1. weighted loop-closure normal equations, z = (tx, ty, c, s) ------------
-    n00 = n01 = n02 = n03 = n11 = n12 = n13 = n22 = n23 = n33 = 0.0
-    h0 = h1 = h2 = h3 = dd = 0.0
+    n00 = n01 = n02 = n03 = n12 = n13 = n22 = n23 = n33 = tr = 0.0
+    h0 = h1 = h2 = h3 = 0.0
     rows = 0
-    for i in range(len(bx)):
-        if not used_a[i]:
+    for c, s, rho, ul, ua, wa2, wai, pxi, pyi, bxi, byi in zip(
+            cT, sT, rho_w, used_l, used_a, al, wa, px, py, bx, by):
+        if not ua:
             continue
-        rho = rho_w[i]
         # the two rows of cable i, u^T [I, P_i] z = u^T b + rho (weight 1/s_rho) and
         # u_perp^T [I, P_i] z = u_perp^T b (Eq. 4b, weight 1/(rho s_theta)), summed:
         # N_i = [[W, W P], [P^T W, P^T W P]] with W = a u u^T + b u_perp u_perp^T
-        c, s = cT[i], sT[i]
-        pxi, pyi = px[i], py[i]
-        wa2 = 1.0 / (sl[i] * sl[i]) if used_l[i] else 0.0   # angle only: no u row
-        wb = 1.0 / (max(rho, 1e-3) * st[i])
+        # = b I + (a - b) u u^T, u = (c, s), P = [[px, -py], [py, px]]
+        wb = wai / (rho if rho > 1e-3 else 1e-3)
         wb2 = wb * wb
-        W00 = wa2 * c * c + wb2 * s * s
-        W01 = (wa2 - wb2) * c * s
-        W11 = wa2 * s * s + wb2 * c * c
-        WP00 = W00 * pxi + W01 * pyi                  # W P, P = [[px, -py], [py, px]]
-        WP01 = W01 * pxi - W00 * pyi
-        WP10 = W01 * pxi + W11 * pyi
-        WP11 = W11 * pxi - W01 * pyi
-        du = c * bx[i] + s * by[i] + (rho if used_l[i] else 0.0)
-        dp = c * by[i] - s * bx[i]
+        if ul:
+            rows += 2
+            du = c * bxi + s * byi + rho
+        else:                                         # angle only: no u row
+            wa2 = 0.0
+            rows += 1
+            du = c * bxi + s * byi
+        dp = c * byi - s * bxi
+        k = wa2 - wb2
+        kc, ks = k * c, k * s
+        pu0, pu1 = pxi * c + pyi * s, pxi * s - pyi * c   # P^T u
+        W00 = wb2 + kc * c
+        n00 += W00
+        n01 += kc * s
+        tr += wa2 + wb2                               # W00 + W11
+        n02 += wb2 * pxi + kc * pu0                   # W P = b P + (a - b) u (P^T u)^T
+        n03 += kc * pu1 - wb2 * pyi
+        n12 += wb2 * pyi + ks * pu0
+        n13 += wb2 * pxi + ks * pu1
+        r2 = wb2 * (pxi * pxi + pyi * pyi)            # P^T W P = b |p|^2 I + ...
+        n22 += r2 + k * pu0 * pu0
+        n23 += k * pu0 * pu1
+        n33 += r2 + k * pu1 * pu1
         ht0 = wa2 * c * du - wb2 * s * dp             # M^T d, t part
         ht1 = wa2 * s * du + wb2 * c * dp
-        n00 += W00
-        n01 += W01
-        n11 += W11
-        n02 += WP00
-        n03 += WP01
-        n12 += WP10
-        n13 += WP11
-        n22 += pxi * WP00 + pyi * WP10                # P^T W P
-        n23 += pxi * WP01 + pyi * WP11
-        n33 += pxi * WP11 - pyi * WP01
         h0 += ht0
         h1 += ht1
         h2 += pxi * ht0 + pyi * ht1                   # P^T ht
         h3 += pxi * ht1 - pyi * ht0
-        dd += wa2 * du * du + wb2 * dp * dp
-        rows += 2 if used_l[i] else 1
+    n11 = tr - n00
     if rows < 4:
         return None
     det = n00 * n11 - n01 * n01
@@ -358,18 +375,33 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
     """
     bx, by, px, py = _constants(geometry)
     n = len(bx)
+    wl_all, wa_all, al_all, aa_all = _weights(sl, st)
     used_l = [False] * n
     used_a = [False] * n
     cT = [0.0] * n
     sT = [0.0] * n
+    cables = []
     angle_only = False
+    sum_al = 0.0
+    m = 0
     for i in range(n):
         th, rho = T[i], L[i]
         has_a, has_l = th - th == 0.0, rho > 0.0 and rho - rho == 0.0   # finite (> 0)
         used_l[i], used_a[i] = has_l, has_a
         if has_a:
-            cT[i], sT[i] = math.cos(th), math.sin(th)
+            cT[i], sT[i] = ct, st_ = math.cos(th), math.sin(th)
             angle_only = angle_only or not has_l
+            wa, aa = wa_all[i], aa_all[i]
+            m += 1
+        else:
+            ct = st_ = wa = aa = 0.0
+        if has_l:
+            wl, al = wl_all[i], al_all[i]
+            sum_al += al
+            m += 1
+        else:
+            rho = wl = al = 0.0
+        cables.append((px[i], py[i], bx[i], by[i], rho, ct, st_, wl, wa, al, aa))
     if guess is not None and not any(used_l):
         return None                  # one kind only with a guess: the guess is a start too
     rho_w = list(L)
@@ -386,7 +418,7 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
         for i in range(n):
             if used_a[i] and not used_l[i]:
                 rho_w[i] = r0[i]
-        first = _loop_closure(rho_w, cT, sT, used_l, used_a, sl, st, bx, by, px, py,
+        first = _loop_closure(rho_w, cT, sT, used_l, used_a, al_all, wa_all, bx, by, px, py,
                               mirror_margin, newton_iterations, first_pass=True)
         if first is None:
             return None
@@ -396,16 +428,14 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
             if used_a[i] and not used_l[i]:
                 rho_w[i] = math.hypot(x + c * px[i] - s * py[i] - bx[i],
                                       y + s * px[i] + c * py[i] - by[i])
-    starts = _loop_closure(rho_w, cT, sT, used_l, used_a, sl, st, bx, by, px, py,
+    starts = _loop_closure(rho_w, cT, sT, used_l, used_a, al_all, wa_all, bx, by, px, py,
                            mirror_margin, newton_iterations)
     if starts is None:
         return None
-    wl = [1.0 / sl[i] if used_l[i] else 0.0 for i in range(n)]
-    wa = [1.0 / st[i] if used_a[i] else 0.0 for i in range(n)]
     best = None
     for x, y, phi in starts:
-        fit = _refine(x, y, phi, L, cT, sT, wl, wa, bx, by, px, py, rel_tol, abs_tol, max_iter,
-                      target=best, join=join, newton_tol=newton_tol)
+        fit = _refine(x, y, phi, cables, sum_al, rel_tol, abs_tol, max_iter, target=best,
+                      join=join, newton_tol=newton_tol)
         if fit is None:
             return None                        # let the reference decide
         if fit is _JOINED:
@@ -422,7 +452,6 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
             if fit[1] < best[1] + (guess_margin if nearer else -guess_margin):
                 best = fit
     (x, y, phi), chi2, fisher = best
-    m = sum(1 for w in wl if w) + sum(1 for w in wa if w)
     if not test:
         return best, m, used_l, used_a
     dof = m - 3

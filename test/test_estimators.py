@@ -117,6 +117,30 @@ def test_batch_equals_single(robot, method):
         np.testing.assert_array_equal(one.excluded_lengths, batch.excluded_lengths[k])
 
 
+@pytest.mark.parametrize('robot', ROBOTS)
+def test_chunks_and_newton_blocks_change_nothing(robot, monkeypatch):
+    """Tiny chunks and Newton blocks (rows split across them) give the same batch."""
+    import cdpm_fk.estimators as est_mod
+    g, poses, L, T = _noisy_rows(robot, 60, 19)
+    L[3, 1], T[5, 0] = NAN, NAN
+    L[7], T[7] = NAN, NAN
+    T[9, 2] += np.radians(10)
+    L[20:30] = NAN                                         # angles only: twin starts
+    guess = poses + 0.01
+    guess[::4] = NAN                                       # some rows without a guess
+    for kw in ({}, {'initial_guess': guess}):
+        ref = estimate(g, L, T, **kw)
+        with monkeypatch.context() as mp:
+            mp.setattr(est_mod, '_CHUNK_ROWS', 7)
+            mp.setattr(est_mod, '_NEWTON_BLOCK', 3)
+            got = estimate(g, L, T, **kw)
+        np.testing.assert_array_equal(got.status, ref.status)
+        np.testing.assert_array_equal(got.excluded_angles, ref.excluded_angles)
+        np.testing.assert_allclose(got.pose, ref.pose, atol=1e-12, rtol=0)
+        np.testing.assert_allclose(got.covariance, ref.covariance, rtol=1e-10, atol=0)
+        np.testing.assert_allclose(got.chi2, ref.chi2, rtol=1e-10, atol=1e-12)
+
+
 # ----------------------------------------------------------------------- subsets
 P0 = np.array([1.0, 0.8, 0.1])
 L0, T0 = G3.inverse_kinematics(P0)
