@@ -213,6 +213,11 @@ def _sym3(A6):
     return A6[[0, 1, 2, 1, 3, 4, 2, 4, 5]].T.reshape(-1, 3, 3)
 
 
+def _symmetric(C):
+    """``(C + C^T) / 2`` over the last two axes."""
+    return 0.5 * (C + np.swapaxes(C, -1, -2))
+
+
 def _chol3_inverse(Lf):
     """``A^-1 = L^-T L^-1`` from the Cholesky factor (covariance from information)."""
     l11, l21, l31, l22, l32, l33 = Lf
@@ -351,7 +356,7 @@ def _newton_terms(geometry, x, Lt, cos_t, sin_t, wlt, wat, alt=None, aat=None, s
     return out[0], out[1:4], out[4:10], out[10:16]
 
 
-def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER, target=None):
+def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER, target=None, cos_sin=None):
     """
     Minimise the raw-residual chi-square from x0 (N, 3); batch, masked.
 
@@ -372,18 +377,20 @@ def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER, target=None):
     With ``target = (x, chol)``, a fit already found for each row (pose and
     information factor), a row that steps to within ``_JOIN`` (``d^T A d``)
     of it stops and is flagged ``joined``: it is running into the same minimum.
+    ``cos_sin``, optional: the cosines and sines of T transposed, (n, N) each.
     """
     N, n = L.shape
-    if N > _NEWTON_BLOCK:
+    if N > _NEWTON_BLOCK and target is None:
         # rows are independent: blocks whose working set stays in the L2 cache
         # (the Newton kernel is memory bound: 2x faster per row at 2048 rows than
-        # at 8192)
+        # at 8192).  Not for second starts: few of their rows need many
+        # iterations, and one such tail costs less than one per block.
         parts = [_gauss_newton(geometry, x0[k:k + _NEWTON_BLOCK], L[k:k + _NEWTON_BLOCK],
                                T[k:k + _NEWTON_BLOCK], wl[k:k + _NEWTON_BLOCK],
-                               wa[k:k + _NEWTON_BLOCK], max_iter,
-                               None if target is None else (
-                                   target[0][k:k + _NEWTON_BLOCK],
-                                   target[1][:, k:k + _NEWTON_BLOCK]))
+                               wa[k:k + _NEWTON_BLOCK], max_iter, None,
+                               None if cos_sin is None else (
+                                   cos_sin[0][:, k:k + _NEWTON_BLOCK],
+                                   cos_sin[1][:, k:k + _NEWTON_BLOCK]))
                  for k in range(0, N, _NEWTON_BLOCK)]
         fit = _Fit()
         for f in _Fit.__slots__:
@@ -404,8 +411,14 @@ def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER, target=None):
     # state is pose-major (3, k) and measurements cable-major (n, k)
     tx, tchol = (None, None) if target is None else (target[0][idx].T, target[1][:, idx])
     xa = x[idx].T.copy()
-    Lt, Tt, wlt, wat = (np.ascontiguousarray(a[idx].T) for a in (L, T, wl, wa))
-    cos_t, sin_t = np.cos(Tt), np.sin(Tt)
+    Lt, wlt, wat = (np.ascontiguousarray(a[idx].T) for a in (L, wl, wa))
+    if cos_sin is None:
+        Tt = np.ascontiguousarray(T[idx].T)
+        cos_t, sin_t = np.cos(Tt), np.sin(Tt)
+    elif idx.size == N:
+        cos_t, sin_t = (np.ascontiguousarray(a) for a in cos_sin)
+    else:
+        cos_t, sin_t = (a[:, idx] for a in cos_sin)
     alt, aat = wlt * wlt, wat * wat
     sal = alt.sum(0)
     ref = np.full(idx.size, np.inf)                        # chi2 before the last step
@@ -473,7 +486,7 @@ def _weights(ml, ma, sl, st):
     return np.where(ml, 1.0 / sl, 0.0), np.where(ma, 1.0 / st, 0.0)
 
 
-def _loop_closure_init(geometry, L, T, ml, ma, sl, st, guess):
+def _loop_closure_init(geometry, L, T, ml, ma, sl, st, guess, cos_sin=None):
     """
     Global minimiser of the propagation-of-variance weighted loop closure.
 
@@ -482,7 +495,7 @@ def _loop_closure_init(geometry, L, T, ml, ma, sl, st, guess):
     row ``1/(rho s_theta)`` (needs theta; for an angle-only cable rho is taken
     from a first pass).  Returns candidate poses (N, 2, 3), a flag (N,) for rows
     whose second candidate must be refined too, and whether the problem was
-    determined (N,).
+    determined (N,).  ``cos_sin``: as :func:`reduce_weighted`'s.
     """
     both = ml & ma
     angle_only = ma & ~ml
@@ -497,7 +510,8 @@ def _loop_closure_init(geometry, L, T, ml, ma, sl, st, guess):
     w_along = np.where(both, 1.0 / sl, 0.0)
     for _pass in range(2 if np.any(angle_only) else 1):
         w_perp = np.where(ma, 1.0 / (np.maximum(rho_w, 1e-3) * st), 0.0)
-        sysm = reduce_weighted(geometry, lengths=L, angles=T, w_along=w_along, w_perp=w_perp)
+        sysm = reduce_weighted(geometry, lengths=L, angles=T, w_along=w_along, w_perp=w_perp,
+                               cos_sin=cos_sin)
         v, two, margin = minimise_on_circle(sysm.H, sysm.g)
         cand = pose_from_v(sysm, v)                        # (N, 2, 3)
         ok = sysm.ok & (sysm.rows >= 3)                    # 3 rows: two exact solutions
@@ -540,10 +554,12 @@ def _fusion(geometry, L, T, ml, ma, sl, st, guess):
 def _fusion_first(geometry, L, T, ml, ma, sl, st, guess):
     """Weights, loop-closure candidates and the fit from the global minimiser."""
     wl, wa = _weights(ml, ma, sl, st)
-    cand, two, ok = _loop_closure_init(geometry, L, T, ml, ma, sl, st, guess)
+    Tt = np.ascontiguousarray(T.T)                         # cable-major, shared
+    cos_sin = np.cos(Tt), np.sin(Tt)
+    cand, two, ok = _loop_closure_init(geometry, L, T, ml, ma, sl, st, guess, cos_sin)
     x0 = cand[:, 0].copy()
     x0[~ok] = np.nan
-    fit = _gauss_newton(geometry, x0, L, T, wl, wa)
+    fit = _gauss_newton(geometry, x0, L, T, wl, wa, cos_sin=cos_sin)
     return fit, wl, wa, cand, two, ok
 
 
@@ -1037,18 +1053,34 @@ def _fast_single(geometry, lengths, angles, length_stddev, angle_stddev, false_a
     if out is None:
         return None
     pose, cov, chi2, m, used_l, used_a, status, excluded = out
-    # built without the dataclass __init__ (this is the 1 kHz path), two arrays
-    # and views of them
+    # built without the dataclass __init__ (this is the 1 kHz path): one float
+    # array and views of it, and the flags from a cache (read-only arrays)
     f = np.array(pose + cov[0] + cov[1] + cov[2])
-    b = np.array(used_l + used_a + [False] * (2 * n))
-    if excluded is not None:
-        b[2 * n + excluded] = True
+    key = (*used_l, *used_a, excluded)
+    flags = _FLAGS.get(key)
+    if flags is None:
+        flags = _FLAGS[key] = _flag_arrays(used_l, used_a, excluded)
     est = object.__new__(Estimate)
     est.__dict__.update(
         pose=f[:3], covariance=f[3:].reshape(3, 3), valid=True, status=status, chi2=chi2,
-        dof=m - 3, excluded_lengths=b[2 * n:3 * n], excluded_angles=b[3 * n:],
-        used_lengths=b[:n], used_angles=b[n:2 * n], method='fusion')
+        dof=m - 3, excluded_lengths=flags[0], excluded_angles=flags[1],
+        used_lengths=flags[2], used_angles=flags[3], method='fusion')
     return est
+
+
+_FLAGS = {}
+
+
+def _flag_arrays(used_l, used_a, excluded):
+    """Read-only (excluded lengths, excluded angles, used lengths, used angles)."""
+    n = len(used_l)
+    b = np.array(used_l + used_a + [False] * (2 * n))
+    if excluded is not None:
+        b[2 * n + excluded] = True
+    b.setflags(write=False)
+    if len(_FLAGS) > 256:                   # bounded: flags of n <= 16 cables are few
+        _FLAGS.clear()
+    return b[2 * n:3 * n], b[3 * n:], b[:n], b[n:2 * n]
 
 
 def _stddev_lists(geometry):
@@ -1163,11 +1195,13 @@ def _estimate(geometry, lengths, angles, length_stddev, angle_stddev, method, in
         # quadratic in phi (4 cables barely fix it); cover its valley
         rows = np.flatnonzero(fit.pd & ~np.any(wa > 0.0, axis=-1) & ((wl > 0.0).sum(-1) >= 4))
         if rows.size:
-            cov[rows] += _profile_inflation(geometry, fit.x[rows], cov[rows], L[rows],
-                                            wl[rows], fit.chi2[rows])
+            cov[rows] = _symmetric(cov[rows] + _profile_inflation(
+                geometry, fit.x[rows], cov[rows], L[rows], wl[rows], fit.chi2[rows]))
         dof = fit.m - 3
-        scale = np.where(inconsistent, fit.chi2 / np.maximum(dof, 1), 1.0)
-        cov = cov * np.maximum(scale, 1.0)[:, None, None] + spread  # honest when inconsistent
+        rows = np.flatnonzero(inconsistent)                # honest when inconsistent
+        if rows.size:
+            scale = np.maximum(fit.chi2[rows] / np.maximum(dof[rows], 1), 1.0)
+            cov[rows] = _symmetric(cov[rows] * scale[:, None, None] + spread[rows])
         chi2 = fit.chi2
         used_l, used_a = (wl > 0), (wa > 0)
     else:
@@ -1197,7 +1231,9 @@ def _estimate(geometry, lengths, angles, length_stddev, angle_stddev, method, in
     valid = valid & np.all(np.isfinite(x), axis=-1) & np.all(np.isfinite(cov), axis=(-2, -1))
     x = np.where(valid[:, None], x, np.nan)
     x[:, 2] = wrap_angle(x[:, 2])
-    cov = np.where(valid[:, None, None], 0.5 * (cov + np.swapaxes(cov, -1, -2)), np.nan)
+    if method != 'fusion':                 # ('fusion' builds its covariance symmetric)
+        cov = _symmetric(cov)
+    cov = np.where(valid[:, None, None], cov, np.nan)
     status = np.where(valid, status, 'unobservable')
     chi2 = np.where(valid, chi2, np.nan)
     used_l, used_a = used_l & valid[:, None], used_a & valid[:, None]

@@ -87,6 +87,15 @@ def _constants(geometry):
 _WEIGHTS = {}
 
 
+def _cable_points(geometry):
+    """``[(px, py, bx, by)]`` per cable (cached on the frozen geometry)."""
+    c = geometry.__dict__.get('_fast_points')
+    if c is None:
+        c = list(zip(*_constants(geometry)[2:], *_constants(geometry)[:2]))
+        object.__setattr__(geometry, '_fast_points', c)
+    return c
+
+
 def _weights(sl, st):
     """``1/sl``, ``1/st`` and their squares, as lists (cached by value: the node's are fixed)."""
     key = (tuple(sl), tuple(st))
@@ -376,32 +385,30 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
     bx, by, px, py = _constants(geometry)
     n = len(bx)
     wl_all, wa_all, al_all, aa_all = _weights(sl, st)
-    used_l = [False] * n
-    used_a = [False] * n
-    cT = [0.0] * n
-    sT = [0.0] * n
-    cables = []
+    used_l, used_a, cT, sT, cables = [], [], [], [], []
     angle_only = False
     sum_al = 0.0
     m = 0
-    for i in range(n):
-        th, rho = T[i], L[i]
-        has_a, has_l = th - th == 0.0, rho > 0.0 and rho - rho == 0.0   # finite (> 0)
-        used_l[i], used_a[i] = has_l, has_a
-        if has_a:
-            cT[i], sT[i] = ct, st_ = math.cos(th), math.sin(th)
-            angle_only = angle_only or not has_l
-            wa, aa = wa_all[i], aa_all[i]
+    for (pxi, pyi, bxi, byi), th, rho, wl, wa, al, aa in zip(
+            _cable_points(geometry), T, L, wl_all, wa_all, al_all, aa_all):
+        if th - th == 0.0:                     # finite
+            ct, st_ = math.cos(th), math.sin(th)
+            used_a.append(True)
             m += 1
         else:
             ct = st_ = wa = aa = 0.0
-        if has_l:
-            wl, al = wl_all[i], al_all[i]
+            used_a.append(False)
+        if rho > 0.0 and rho - rho == 0.0:     # finite and > 0
+            used_l.append(True)
             sum_al += al
             m += 1
         else:
             rho = wl = al = 0.0
-        cables.append((px[i], py[i], bx[i], by[i], rho, ct, st_, wl, wa, al, aa))
+            used_l.append(False)
+            angle_only = angle_only or wa != 0.0
+        cT.append(ct)
+        sT.append(st_)
+        cables.append((pxi, pyi, bxi, byi, rho, ct, st_, wl, wa, al, aa))
     if guess is not None and not any(used_l):
         return None                  # one kind only with a guess: the guess is a start too
     rho_w = list(L)

@@ -138,22 +138,27 @@ def reduce_to_circle(M, d):
     return sysm
 
 
-def reduce_weighted(geometry, *, lengths, angles, w_along, w_perp):
+def reduce_weighted(geometry, *, lengths, angles, w_along, w_perp, cos_sin=None):
     """
     Build the reduced system of ``reduce_to_circle(*build_rows(...))`` by sums over cables.
 
     Per cable, the two weighted rows add ``[[W, W P_i], [P_i^T W, P_i^T W P_i]]``
     to ``M^T M`` with ``W = a u u^T + c u_perp u_perp^T`` (``a = w_along^2``,
     ``c = w_perp^2``); the arrays are cable-major and no (N, n, 2, 4) row stack
-    is formed (four times faster).  Arguments as :func:`build_rows`.
+    is formed (four times faster).  Arguments as :func:`build_rows`; ``cos_sin``,
+    optional, the cosines and sines of the angles transposed, (n, N) each (a
+    caller that has them already).
 
     Returns
     -------
     LinearSystem
 
     """
-    T = np.ascontiguousarray(angles.T)                     # (n, N), rows contiguous
-    c, s = np.cos(T), np.sin(T)
+    if cos_sin is None:
+        T = np.ascontiguousarray(angles.T)                 # (n, N), rows contiguous
+        c, s = np.cos(T), np.sin(T)
+    else:
+        c, s = cos_sin
     wa2, wb2 = np.ascontiguousarray(w_along.T) ** 2, np.ascontiguousarray(w_perp.T) ** 2
     px, py = geometry.attachments[:, 0:1], geometry.attachments[:, 1:2]    # (n, 1)
     bx, by = geometry.anchors[:, 0:1], geometry.anchors[:, 1:2]
@@ -256,8 +261,8 @@ def minimise_on_circle(H, g, *, iterations=60):
     # Consistent data make the constraint nearly inactive (lambda ~ 0, the free
     # minimiser H^-1 g has unit norm already): start Newton at mu = h1.
     mu = np.clip(h1, np.abs(g1), gn)
-    # Newton iterations on the rows not yet converged (each row stops after the
-    # update in which |psi| <= 1e-14, as the scalar path does)
+    # Newton iterations on the rows not yet converged (a row is done after the
+    # update in which |psi| <= 1e-14, as in the scalar path)
     idx = np.arange(mu.size)
     a1, a2, da, lo, hi, mua = np.abs(g1).ravel(), np.abs(g2).ravel(), delta.ravel(), \
         np.abs(g1).ravel(), gn.ravel(), mu.ravel().copy()
@@ -279,7 +284,9 @@ def minimise_on_circle(H, g, *, iterations=60):
         mua = np.where((new > lo) & (new < hi), new, 0.5 * (lo + hi))
         mu_flat[idx] = mua
         more = ~(np.abs(psi) <= 1e-14)
-        if not np.all(more):
+        if np.count_nonzero(more) < 0.75 * more.size:
+            # drop the converged rows once a quarter of them are (until then they
+            # go on taking Newton steps of ~1e-14 relative: cheaper than copying)
             idx, a1, a2, da, lo, hi, mua = (
                 t[more] for t in (idx, a1, a2, da, lo, hi, mua))
     mu = mu_flat.reshape(mu.shape)

@@ -141,6 +141,23 @@ def test_chunks_and_newton_blocks_change_nothing(robot, monkeypatch):
         np.testing.assert_allclose(got.chi2, ref.chi2, rtol=1e-10, atol=1e-12)
 
 
+@pytest.mark.parametrize('robot', ROBOTS)
+def test_fusion_covariance_exactly_symmetric_positive_definite(robot):
+    """Every row kind: plain, excluded fault, inconsistent, lengths only, angles only."""
+    g, poses, L, T = _noisy_rows(robot, 40, 23)
+    T[0:5, 1] += np.radians(10)                            # one fault: excluded
+    T[5:10, 0] += np.radians(10)                           # two faults: inconsistent
+    L[5:10, 1] += 0.3
+    T[10:20] = NAN                                         # lengths only
+    L[20:25] = NAN                                         # angles only
+    est = estimate(g, L, T, initial_guess=poses)
+    assert {'ok', 'excluded', 'inconsistent'} <= set(est.status)
+    C = est.covariance[est.valid]
+    assert C.shape[0] >= 35
+    assert np.array_equal(C, np.swapaxes(C, -1, -2))
+    assert np.all(np.linalg.eigvalsh(C) > 0.0)
+
+
 # ----------------------------------------------------------------------- subsets
 P0 = np.array([1.0, 0.8, 0.1])
 L0, T0 = G3.inverse_kinematics(P0)
