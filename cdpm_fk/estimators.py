@@ -614,11 +614,14 @@ def _fusion_more_starts(geometry, L, T, ml, ma, sl, st, guess, fit, wl, wa, cand
         if rows is alt_rows:      # equal fits (exactly determined): guess, else the rule
             tie = alt.pd & fit.pd[rows] & ~better & (
                 np.abs(alt.chi2 - fit.chi2[rows]) <= 1e-9 * (1.0 + fit.chi2[rows]))
-            both = np.stack([fit.x[rows], alt.x], axis=1)
-            pick = _preferred_mode(geometry, both, T[rows], ma[rows])
-            if guess is not None:
-                pick = np.where(hg[rows], _pick_nearest(both, guess[rows]), pick)
-            better |= tie & (pick == 1)
+            t = np.flatnonzero(tie)
+            if t.size:
+                rt = rows[t]
+                both = np.stack([fit.x[rt], alt.x[t]], axis=1)
+                pick = _preferred_mode(geometry, both, T[rt], ma[rt])
+                if guess is not None:
+                    pick = np.where(hg[rt], _pick_nearest(both, guess[rt]), pick)
+                better[t] |= pick == 1
         # the same minimum reached twice (within 1e-3 sigma, or the second run went
         # within 0.1 sigma of the first fit): keep the first fit
         d = alt.x - fit.x[rows]

@@ -96,6 +96,16 @@ def _cable_points(geometry):
     return c
 
 
+def _conj_squares(geometry):
+    """``[(|p|^2, Re conj(p)^2, Im conj(p)^2)]`` of the attachments (cached)."""
+    c = geometry.__dict__.get('_fast_conj_squares')
+    if c is None:
+        c = [(x * x + y * y, x * x - y * y, -2.0 * x * y) for x, y in
+             zip(*_constants(geometry)[2:])]
+        object.__setattr__(geometry, '_fast_conj_squares', c)
+    return c
+
+
 def _weights(sl, st):
     """``1/sl``, ``1/st`` and their squares, as lists (cached by value: the node's are fixed)."""
     key = (tuple(sl), tuple(st))
@@ -207,61 +217,59 @@ def _refine(x, y, phi, cables, sum_al, rel_tol, abs_tol, max_iter, target=None, 
     return None                                # no convergence: let the reference decide
 
 
-def _loop_closure(rho_w, cT, sT, used_l, used_a, al, wa, bx, by, px, py, mirror_margin,
-                  newton_iterations, first_pass=False):
-    """
+def _loop_closure(cables, rho_w, pc, mirror_margin, newton_iterations, first_pass=False):
+    r"""
     Start poses from the weighted loop closure (as ``estimators._loop_closure_init``).
 
-    ``rho_w`` holds the lengths, and for angle-only cables the range their
-    u_perp row is weighted with; ``al`` and ``wa`` are ``1/s_rho^2`` and
-    ``1/s_theta``.  Returns ``[(x, y, phi)]``, with the mirror candidate second
-    where the loop closure barely prefers its minimum (not on a first pass), or
-    None where the vectorised path must decide.
+    ``cables`` as for :func:`_refine`; ``rho_w`` holds the range each angle's
+    u_perp row is weighted with (the length, or for an angle-only cable an
+    estimate); ``pc`` the per-cable ``(|p|^2, Re, Im of conj(p)^2)`` of the
+    attachment ``p = px + i py``.  Returns ``[(x, y, phi)]``, with the mirror
+    candidate second where the loop closure barely prefers its minimum (not on
+    a first pass), or None where the vectorised path must decide.
+
+    The normal equations of ``z = (t, v)`` are summed in complex form: the rows
+    of cable i are ``r = (u, conj(p) u)`` and ``i r`` (weights ``a = 1/s_rho^2``
+    and ``b = 1/(rho s_theta)^2``), so each 2x2 block of ``N`` is
+    ``(a + b)/2`` times a rotation-scaling ``[[Re, Im], [-Im, Re]]`` of
+    ``conj(x) y`` plus ``(a - b)/2`` times a reflection ``[[Re, Im], [Im, -Re]]``
+    of ``x y`` (``x, y`` in ``u, conj(p) u``), and the right-hand side is
+    ``omega = u (a (u . b + rho) + i b (u_perp . b))`` and ``conj(p) omega``.
     """
     # -- 1. weighted loop-closure normal equations, z = (tx, ty, c, s) ------------
-    n00 = n01 = n02 = n03 = n12 = n13 = n22 = n23 = n33 = tr = 0.0
-    h0 = h1 = h2 = h3 = 0.0
+    sA = sDr = sDi = tAr = tAi = tDr = tDi = vA = vDr = vDi = h0 = h1 = h2 = h3 = 0.0
     rows = 0
-    for c, s, rho, ul, ua, wa2, wai, pxi, pyi, bxi, byi in zip(
-            cT, sT, rho_w, used_l, used_a, al, wa, px, py, bx, by):
-        if not ua:
-            continue
-        # the two rows of cable i, u^T [I, P_i] z = u^T b + rho (weight 1/s_rho) and
-        # u_perp^T [I, P_i] z = u_perp^T b (Eq. 4b, weight 1/(rho s_theta)), summed:
-        # N_i = [[W, W P], [P^T W, P^T W P]] with W = a u u^T + b u_perp u_perp^T
-        # = b I + (a - b) u u^T, u = (c, s), P = [[px, -py], [py, px]]
-        wb = wai / (rho if rho > 1e-3 else 1e-3)
+    for (pxi, pyi, bxi, byi, rho, c, s, wli, wai, ali, _), (pp, p2r, p2i), rw in zip(
+            cables, pc, rho_w):
+        if not wai:
+            continue                                  # no angle: no row
+        rows += 2 if wli else 1                       # angle only: no u row (ali = 0)
+        wb = wai / (rw if rw > 1e-3 else 1e-3)
         wb2 = wb * wb
-        if ul:
-            rows += 2
-            du = c * bxi + s * byi + rho
-        else:                                         # angle only: no u row
-            wa2 = 0.0
-            rows += 1
-            du = c * bxi + s * byi
-        dp = c * byi - s * bxi
-        k = wa2 - wb2
-        kc, ks = k * c, k * s
-        pu0, pu1 = pxi * c + pyi * s, pxi * s - pyi * c   # P^T u
-        W00 = wb2 + kc * c
-        n00 += W00
-        n01 += kc * s
-        tr += wa2 + wb2                               # W00 + W11
-        n02 += wb2 * pxi + kc * pu0                   # W P = b P + (a - b) u (P^T u)^T
-        n03 += kc * pu1 - wb2 * pyi
-        n12 += wb2 * pyi + ks * pu0
-        n13 += wb2 * pxi + ks * pu1
-        r2 = wb2 * (pxi * pxi + pyi * pyi)            # P^T W P = b |p|^2 I + ...
-        n22 += r2 + k * pu0 * pu0
-        n23 += k * pu0 * pu1
-        n33 += r2 + k * pu1 * pu1
-        ht0 = wa2 * c * du - wb2 * s * dp             # M^T d, t part
-        ht1 = wa2 * s * du + wb2 * c * dp
-        h0 += ht0
-        h1 += ht1
-        h2 += pxi * ht0 + pyi * ht1                   # P^T ht
-        h3 += pxi * ht1 - pyi * ht0
-    n11 = tr - n00
+        As, Ds = ali + wb2, ali - wb2
+        dr = Ds * (c * c - s * s)                     # D u^2
+        di = Ds * 2.0 * c * s
+        sA += As
+        sDr += dr
+        sDi += di
+        tAr += As * pxi                               # A conj(p)
+        tAi -= As * pyi
+        tDr += pxi * dr + pyi * di                    # D conj(p) u^2
+        tDi += pxi * di - pyi * dr
+        vA += As * pp                                 # A |p|^2
+        vDr += p2r * dr - p2i * di                    # D conj(p)^2 u^2
+        vDi += p2r * di + p2i * dr
+        a = ali * (c * bxi + s * byi + rho)
+        b = wb2 * (c * byi - s * bxi)
+        w0, w1 = c * a - s * b, s * a + c * b         # omega
+        h0 += w0
+        h1 += w1
+        h2 += pxi * w0 + pyi * w1                     # conj(p) omega
+        h3 += pxi * w1 - pyi * w0
+    n00, n11, n01 = 0.5 * (sA + sDr), 0.5 * (sA - sDr), 0.5 * sDi
+    n02, n13 = 0.5 * (tAr + tDr), 0.5 * (tAr - tDr)
+    n03, n12 = 0.5 * (tAi + tDi), 0.5 * (tDi - tAi)
+    n22, n33, n23 = 0.5 * (vA + vDr), 0.5 * (vA - vDr), 0.5 * vDi
     if rows < 4:
         return None
     det = n00 * n11 - n01 * n01
@@ -385,7 +393,7 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
     bx, by, px, py = _constants(geometry)
     n = len(bx)
     wl_all, wa_all, al_all, aa_all = _weights(sl, st)
-    used_l, used_a, cT, sT, cables = [], [], [], [], []
+    used_l, used_a, cables = [], [], []
     angle_only = False
     sum_al = 0.0
     m = 0
@@ -406,13 +414,12 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
             rho = wl = al = 0.0
             used_l.append(False)
             angle_only = angle_only or wa != 0.0
-        cT.append(ct)
-        sT.append(st_)
         cables.append((pxi, pyi, bxi, byi, rho, ct, st_, wl, wa, al, aa))
     if guess is not None and not any(used_l):
         return None                  # one kind only with a guess: the guess is a start too
-    rho_w = list(L)
+    rho_w = L
     if angle_only:
+        rho_w = list(L)
         # an angle-only cable's u_perp row is weighted with a range: from the guess
         # (or the anchors' spread), then from a first pass (as the vectorised path)
         if guess is not None:
@@ -425,8 +432,8 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
         for i in range(n):
             if used_a[i] and not used_l[i]:
                 rho_w[i] = r0[i]
-        first = _loop_closure(rho_w, cT, sT, used_l, used_a, al_all, wa_all, bx, by, px, py,
-                              mirror_margin, newton_iterations, first_pass=True)
+        first = _loop_closure(cables, rho_w, _conj_squares(geometry), mirror_margin,
+                              newton_iterations, first_pass=True)
         if first is None:
             return None
         x, y, phi = first[0]
@@ -435,8 +442,8 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
             if used_a[i] and not used_l[i]:
                 rho_w[i] = math.hypot(x + c * px[i] - s * py[i] - bx[i],
                                       y + s * px[i] + c * py[i] - by[i])
-    starts = _loop_closure(rho_w, cT, sT, used_l, used_a, al_all, wa_all, bx, by, px, py,
-                           mirror_margin, newton_iterations)
+    starts = _loop_closure(cables, rho_w, _conj_squares(geometry), mirror_margin,
+                           newton_iterations)
     if starts is None:
         return None
     best = None
