@@ -1055,10 +1055,10 @@ def _fast_single(geometry, lengths, angles, length_stddev, angle_stddev, false_a
         return None
     if out is None:
         return None
-    pose, cov, chi2, m, used_l, used_a, status, excluded = out
+    values, chi2, m, used_l, used_a, status, excluded = out
     # built without the dataclass __init__ (this is the 1 kHz path): one float
     # array and views of it, and the flags from a cache (read-only arrays)
-    f = np.array(pose + cov[0] + cov[1] + cov[2])
+    f = np.array(values)
     key = (*used_l, *used_a, excluded)
     flags = _FLAGS.get(key)
     if flags is None:

@@ -203,14 +203,34 @@ def _refine(x, y, phi, cables, sum_al, rel_tol, abs_tol, max_iter, target=None, 
         fisher = _chol3(A00, A01, A02, sum_al + Btr - A00, A12, A22)
         if fisher is None:
             return None
-        hess = _chol3(H00, H01, H02, sum_al + Ctr - H00, H12, H22)
-        d1, d2, d3 = _solve3(hess if hess is not None else fisher, b0, b1, b2)
+        # Newton step on the full Hessian: _chol3 and _solve3 inline (the hot path),
+        # Gauss-Newton on the information where the Hessian is not PD
+        newton = False
+        H11 = sum_al + Ctr - H00
+        if H00 > 0.0:
+            l11 = math.sqrt(H00)
+            l21, l31 = H01 / l11, H02 / l11
+            p22 = H11 - l21 * l21
+            if p22 > 1e-10 * H11:
+                l22 = math.sqrt(p22)
+                l32 = (H12 - l31 * l21) / l22
+                p33 = H22 - l31 * l31 - l32 * l32
+                if p33 > 1e-10 * H22:
+                    l33 = math.sqrt(p33)
+                    y1 = b0 / l11
+                    y2 = (b1 - l21 * y1) / l22
+                    d3 = (b2 - l31 * y1 - l32 * y2) / l33 / l33
+                    d2 = (y2 - l32 * d3) / l22
+                    d1 = (y1 - l21 * d2 - l31 * d3) / l11
+                    newton = True
+        if not newton:
+            d1, d2, d3 = _solve3(fisher, b0, b1, b2)
         step = d1 * b0 + d2 * b1 + d3 * b2
         xp, yp, pp, dxp, dyp, dpp, halvings = x, y, phi, d1, d2, d3, 0
-        x, y, phi = x + d1, y + d2, _wrap(phi + d3)
+        x, y, phi = x + d1, y + d2, math.pi - (math.pi - (phi + d3)) % _TWO_PI   # _wrap
         if target is not None and _mahalanobis2(target[2], (x, y, phi), target[0]) <= join:
             return _JOINED
-        tol = rel_tol if hess is None or newton_tol is None else newton_tol
+        tol = newton_tol if newton and newton_tol is not None else rel_tol
         if step <= tol * chi2 + abs_tol:
             return (x, y, phi), chi2 - step, fisher
         chi2_ref = chi2
@@ -383,8 +403,8 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
     Returns
     -------
     tuple or None
-        ``(pose, covariance, chi2, m, used_l, used_a, status, excluded)`` with
-        pose a 3-list, covariance a 3x3 nested list, status ``'ok'``,
+        ``(values, chi2, m, used_l, used_a, status, excluded)`` with values
+        the pose and the covariance's rows, a 12-list, status ``'ok'``,
         ``'excluded'`` (``excluded`` the measurement's index, lengths first) or
         ``'inconsistent'``; or None when the vectorised path must decide (see
         the module docstring).
@@ -472,7 +492,7 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
     if dof >= 1 and chi2 > chi2_ppf(1.0 - false_alarm_rate, dof):
         if dof < 2:                            # detected, nothing to exclude: inflate
             cov = _scaled(_covariance(fisher), chi2 / dof)
-            return [x, y, phi], cov, chi2, m, used_l, used_a, 'inconsistent', None
+            return [x, y, phi, *cov], chi2, m, used_l, used_a, 'inconsistent', None
         return _exclude(geometry, L, T, sl, st, best, m, used_l, used_a, false_alarm_rate,
                         dict(rel_tol=rel_tol, abs_tol=abs_tol, max_iter=max_iter,
                              newton_tol=newton_tol,
@@ -480,11 +500,11 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
                              guess=guess, guess_margin=guess_margin, same_minimum=same_minimum,
                              join=join, newton_iterations=newton_iterations, test=False),
                         same_pose, explain_margin)
-    return [x, y, phi], _covariance(fisher), chi2, m, used_l, used_a, 'ok', None
+    return [x, y, phi, *_covariance(fisher)], chi2, m, used_l, used_a, 'ok', None
 
 
 def _covariance(fisher):
-    """``A^-1 = L^-T L^-1`` from the Cholesky factor, as a nested 3x3 list."""
+    """``A^-1 = L^-T L^-1`` from the Cholesky factor, as a 9-list (rows)."""
     l11, l21, l31, l22, l32, l33 = fisher
     i11_, i22_, i33_ = 1.0 / l11, 1.0 / l22, 1.0 / l33
     i21_ = -l21 * i11_ * i22_
@@ -496,12 +516,12 @@ def _covariance(fisher):
     C01 = i21_ * i22_ + i31_ * i32_
     C02 = i31_ * i33_
     C12 = i32_ * i33_
-    return [[C00, C01, C02], [C01, C11, C12], [C02, C12, C22]]
+    return [C00, C01, C02, C01, C11, C12, C02, C12, C22]
 
 
 def _scaled(cov, factor):
     f = factor if factor > 1.0 else 1.0
-    return [[v * f for v in row] for row in cov]
+    return [v * f for v in cov]
 
 
 def _exclude(geometry, L, T, sl, st, best, m, used_l, used_a, false_alarm_rate, kw,
@@ -539,7 +559,8 @@ def _exclude(geometry, L, T, sl, st, best, m, used_l, used_a, false_alarm_rate, 
     for k, j in enumerate(rows):
         if not (j[0] or j[1] or j[2]):
             continue                           # unused measurement
-        cj = [cov[a][0] * j[0] + cov[a][1] * j[1] + cov[a][2] * j[2] for a in range(3)]
+        cj = [cov[3 * a] * j[0] + cov[3 * a + 1] * j[1] + cov[3 * a + 2] * j[2]
+              for a in range(3)]
         if not 1.0 - (j[0] * cj[0] + j[1] * cj[1] + j[2] * cj[2]) > 1e-6:
             continue                           # not redundant: cannot be tested
         L2, T2 = list(L), list(T)
@@ -561,7 +582,7 @@ def _exclude(geometry, L, T, sl, st, best, m, used_l, used_a, false_alarm_rate, 
     rival = any(passing[k] and _mahalanobis2(fj, fits[k][0][0], pj) > same_pose
                 and chi2s[k] <= c2j + explain_margin for k in range(2 * n))
     if passing[jbest] and not rival:
-        return list(pj), _covariance(fj), c2j, mj, ulj, uaj, 'excluded', jbest
+        return [*pj, *_covariance(fj)], c2j, mj, ulj, uaj, 'excluded', jbest
     # no single exclusion explains it: inflate and cover the explanations
     cover = passing if any(passing) else [c2 < math.inf for c2 in chi2s]
     spread = [[0.0] * 3 for _ in range(3)]
@@ -573,5 +594,5 @@ def _exclude(geometry, L, T, sl, st, best, m, used_l, used_a, false_alarm_rate, 
                 for b in range(3):
                     spread[a][b] += d[a] * d[b]
     cov = _scaled(cov, chi2 / (m - 3))
-    cov = [[cov[a][b] + spread[a][b] for b in range(3)] for a in range(3)]
-    return [x, y, phi], cov, chi2, m, used_l, used_a, 'inconsistent', None
+    cov = [cov[3 * a + b] + spread[a][b] for a in range(3) for b in range(3)]
+    return [x, y, phi, *cov], chi2, m, used_l, used_a, 'inconsistent', None
