@@ -150,6 +150,7 @@ def _refine(x, y, phi, cables, sum_al, rel_tol, abs_tol, max_iter, target=None, 
     chi2_ref = math.inf
     xp = yp = pp = dxp = dyp = dpp = 0.0
     halvings = 0
+    info = False           # the first evaluation skips the information (rarely final)
     for _ in range(max_iter):
         c, s = math.cos(phi), math.sin(phi)
         A00 = A01 = A02 = A12 = A22 = Btr = 0.0
@@ -178,18 +179,20 @@ def _refine(x, y, phi, cables, sum_al, rel_tol, abs_tol, max_iter, target=None, 
             ka = fa * ir
             c1 = be - fl * ir
             uxx, uxy = ux * ux, ux * uy
-            d = ali - be
-            A00 += be + d * uxx
-            A01 += d * uxy
-            Btr += be
             e = ali - c1
             H00 += c1 + e * uxx - 2.0 * ka * uxy
             H01 += e * uxy + ka * (2.0 * uxx - 1.0)
             Ctr += c1
-            aj, bj = ali * jr, be * jt
-            A02 += aj * ux - bj * uy
-            A12 += aj * uy + bj * ux
-            A22 += aj * jr + bj * jt
+            aj = ali * jr
+            if info:
+                d = ali - be
+                A00 += be + d * uxx
+                A01 += d * uxy
+                Btr += be
+                bj = be * jt
+                A02 += aj * ux - bj * uy
+                A12 += aj * uy + bj * ux
+                A22 += aj * jr + bj * jt
             aj += ka * jt
             bj = c1 * jt + ka * jr
             H02 += aj * ux - bj * uy
@@ -200,7 +203,7 @@ def _refine(x, y, phi, cables, sum_al, rel_tol, abs_tol, max_iter, target=None, 
             f = 0.5 ** halvings
             x, y, phi = xp + dxp * f, yp + dyp * f, _wrap(pp + dpp * f)
             continue
-        fisher = _chol3(A00, A01, A02, sum_al + Btr - A00, A12, A22)
+        fisher = _chol3(A00, A01, A02, sum_al + Btr - A00, A12, A22) if info else False
         if fisher is None:
             return None
         # Newton step on the full Hessian: _chol3 and _solve3 inline (the hot path),
@@ -224,6 +227,10 @@ def _refine(x, y, phi, cables, sum_al, rel_tol, abs_tol, max_iter, target=None, 
                     d1 = (y1 - l21 * d2 - l31 * d3) / l11
                     newton = True
         if not newton:
+            if fisher is False:
+                fisher = _information(x, y, phi, cables, sum_al)
+                if fisher is None:
+                    return None
             d1, d2, d3 = _solve3(fisher, b0, b1, b2)
         step = d1 * b0 + d2 * b1 + d3 * b2
         xp, yp, pp, dxp, dyp, dpp, halvings = x, y, phi, d1, d2, d3, 0
@@ -232,9 +239,39 @@ def _refine(x, y, phi, cables, sum_al, rel_tol, abs_tol, max_iter, target=None, 
             return _JOINED
         tol = newton_tol if newton and newton_tol is not None else rel_tol
         if step <= tol * chi2 + abs_tol:
+            if fisher is False:                # converged at the first evaluation
+                fisher = _information(xp, yp, pp, cables, sum_al)
+                if fisher is None:
+                    return None
             return (x, y, phi), chi2 - step, fisher
         chi2_ref = chi2
+        info = True
     return None                                # no convergence: let the reference decide
+
+
+def _information(x, y, phi, cables, sum_al):
+    """Cholesky factor of the information at a pose (as in :func:`_refine`), or None."""
+    c, s = math.cos(phi), math.sin(phi)
+    A00 = A01 = A02 = A12 = A22 = Btr = 0.0
+    for pxi, pyi, bxi, byi, _, _, _, _, _, ali, aai in cables:
+        qx = c * pxi - s * pyi
+        qy = s * pxi + c * pyi
+        dx = x + qx - bxi
+        dy = y + qy - byi
+        ir = 1.0 / math.sqrt(dx * dx + dy * dy)
+        ux, uy = dx * ir, dy * ir
+        jr = uy * qx - ux * qy
+        jt = ux * qx + uy * qy
+        be = aai * ir * ir
+        d = ali - be
+        A00 += be + d * ux * ux
+        A01 += d * ux * uy
+        Btr += be
+        aj, bj = ali * jr, be * jt
+        A02 += aj * ux - bj * uy
+        A12 += aj * uy + bj * ux
+        A22 += aj * jr + bj * jt
+    return _chol3(A00, A01, A02, sum_al + Btr - A00, A12, A22)
 
 
 def _loop_closure(cables, rho_w, pc, mirror_margin, newton_iterations, first_pass=False):

@@ -680,6 +680,30 @@ def test_scalar_path_with_angle_only_cables_equals_the_batch(robot):
 
 
 @pytest.mark.parametrize('robot', ROBOTS)
+def test_scalar_path_converged_at_its_start_equals_the_batch(robot, monkeypatch):
+    """
+    Near-exact data: the first Newton step is the last one.
+
+    The scalar path skips the information on a first evaluation and computes
+    it apart in that case; it must still equal the batch.
+    """
+    import cdpm_fk.fastpath as fast
+    calls = []
+    real = fast._information
+    monkeypatch.setattr(fast, '_information', lambda *a: calls.append(1) or real(*a))
+    g, poses, _, _ = _noisy_rows(robot, 12, 31)
+    L, T = _noisy(g, poses[0], np.random.default_rng(31), 12, scale=1e-9)
+    batch = estimate(g, L, T)
+    for k in range(12):
+        one = estimate(g, L[k], T[k])
+        assert one.status == batch.status[k] == 'ok'
+        np.testing.assert_allclose(one.pose, batch.pose[k], atol=1e-10, rtol=0)
+        np.testing.assert_allclose(one.covariance, batch.covariance[k], rtol=1e-9,
+                                   atol=1e-12 * np.abs(batch.covariance[k]).max())
+    assert len(calls) >= 12                                # that path was taken
+
+
+@pytest.mark.parametrize('robot', ROBOTS)
 def test_scalar_fault_exclusion_equals_the_batch(robot):
     """Faulty single solves (scalar exclusion, or its fallback) equal the batch row by row."""
     g, poses, L, T = _noisy_rows(robot, 30, 15)
