@@ -1236,7 +1236,7 @@ def _estimate(geometry, lengths, angles, length_stddev, angle_stddev, method, in
     x[:, 2] = wrap_angle(x[:, 2])
     if method != 'fusion':                 # ('fusion' builds its covariance symmetric)
         cov = _symmetric(cov)
-    cov = np.where(valid[:, None, None], cov, np.nan)
+    cov[~valid] = np.nan                   # (a fresh array either way)
     status = np.where(valid, status, 'unobservable')
     chi2 = np.where(valid, chi2, np.nan)
     used_l, used_a = used_l & valid[:, None], used_a & valid[:, None]
