@@ -438,9 +438,11 @@ def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER, target=None, c
             dx[:, gn] = _chol3_solve(chol[:, gn], b[:, gn])
         step = (dx * b).sum(0)                             # dx^T H dx
         ok = ~up & pd & np.all(np.isfinite(dx), axis=0)
-        # the chi-square at the stepped pose, from the quadratic model (the fit's
-        # information stays that of this evaluation, one small step before)
-        chi2m = np.where(ok, chi2 - step, chi2)
+        done = ok & (step <= np.where(hess_pd, _NEWTON_TOL, _REL_TOL) * chi2 + _ABS_TOL)
+        # converged: the chi-square at the stepped pose from the quadratic model (the
+        # fit's information stays that of this evaluation, one small step before);
+        # otherwise the evaluated one (the model is no good far from the minimum)
+        chi2m = np.where(done, chi2 - step, chi2)
         if np.any(up):
             halvings[up] += 1
             xa[:, up] = xp[:, up] + dxp[:, up] * 0.5 ** halvings[up]
@@ -460,7 +462,7 @@ def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER, target=None, c
             xp[:, ok], dxp[:, ok], halvings[ok], ref[ok] = xa[:, ok], dx[:, ok], 0, chi2[ok]
             xa[:, ok] += dx[:, ok]
             xa[2, ok] = wrap_angle(xa[2, ok])
-        go = ok & ~(step <= np.where(hess_pd, _NEWTON_TOL, _REL_TOL) * chi2 + _ABS_TOL)
+        go = ok & ~done
         if tx is not None:
             d = xa - tx
             d[2] = wrap_angle(d[2])

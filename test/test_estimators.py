@@ -610,6 +610,45 @@ def test_fault_without_redundancy_is_inconsistent_and_inflated():
     assert not np.any(est.excluded_lengths)
 
 
+def _chi2_at_pose(g, est, L, T, sl, st):
+    rho, th = g.inverse_kinematics(est.pose)
+    r = np.concatenate([np.where(est.used_lengths, (L - rho) / sl, 0.0),
+                        np.where(est.used_angles, wrap_angle(T - th) / st, 0.0)], axis=-1)
+    return (r * r).sum(-1)
+
+
+@pytest.mark.parametrize('robot', ROBOTS)
+def test_reported_chi2_is_that_of_the_used_measurements_at_the_pose(robot):
+    """
+    Faulty data too: chi2 is the residual chi-square at the returned pose.
+
+    (A Newton run that stopped unconverged once reported its quadratic model's
+    value, -1047, in an exclusion re-solve, and the bogus fit won.)
+    """
+    g, poses, L, T = _noisy_rows(robot, 60, 44)
+    T[:20, 0] += np.radians(10)                            # angle faults
+    L[20:40, 1] += 0.1                                     # slack cables
+    est = estimate(g, L, T, initial_guess=poses)
+    ok = est.valid
+    assert {'ok', 'excluded'} <= set(est.status[ok])
+    np.testing.assert_allclose(est.chi2[ok], _chi2_at_pose(g, est, L, T, g.length_stddev,
+                                                           g.angle_stddev)[ok],
+                               rtol=1e-6, atol=1e-6)
+
+
+def test_fault_study_row_that_once_reported_a_negative_chi2():
+    g = G3
+    L = np.array([1.4425422730581754, 1.225535998144785, 0.9774096223784844])
+    T = np.array([-0.8254107563603474, -2.1024842069561167, 2.4059733574053768])
+    sl, st = 0.015, np.radians(1.15)
+    for est in (estimate(g, L, T, length_stddev=sl, angle_stddev=st,
+                         initial_guess=[1.1833333333333333, 0.85, 0.0]),
+                estimate(g, L[None], T[None], length_stddev=sl, angle_stddev=st,
+                         initial_guess=[[1.1833333333333333, 0.85, 0.0]])):
+        assert np.all(est.status == 'inconsistent')
+        assert np.all(np.abs(est.chi2 - _chi2_at_pose(g, est, L, T, sl, st)) < 1e-6)
+
+
 def test_two_faults_are_inconsistent():
     pose, L, T = _clean_4cable(71)
     T[1] += 0.2
