@@ -1,0 +1,153 @@
+#!/usr/bin/env python3
+"""
+Core speed of this tree beside another commit, measured side by side in one run.
+
+Run ``python bench/compare_commits.py REV [--rounds 3] [--out FILE]`` from the
+repository root.  REV is checked out into a temporary git worktree; each round
+runs the measurement once in a child process per tree (alternating, so drift of
+the machine's speed hits both), and the table gives the best of the rounds for
+each figure and the ratio old / new.  Timings on this VM drift by up to ~1.5x
+within minutes: only the ratios of one run compare.
+
+Figures (``estimate`` calls, seeded, random poses over the workspace and random
+orientations, the robots' own noise, the truth as ``initial_guess`` where noted):
+
+- ``batch``: 4-cable robot, one call of N = 100 000 rows, us per row;
+- ``single``: 4-cable robot, one measurement set solved 300 times, us per call;
+- ``random``: 4-cable robot, 2000 different measurement sets, us per call;
+- ``node pattern``: default (3-cable) robot with the guess, 2000 sets;
+- ``stuck angle`` / ``slack cable``: a 10 deg angle or 10 cm length fault on every
+  set (single-fault exclusion runs), with the guess, 300 sets;
+- ``missing length``: one length joint NaN, 4-cable robot, with the guess.
+"""
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+FIGURES = (('batch_us', 'batch, 4 cables, N = 100 000 [us/row]'),
+           ('single_us', 'single, 4 cables, one set x 300 [us]'),
+           ('random_us', 'single, 4 cables, 2000 random sets [us]'),
+           ('node_pattern_us', 'node pattern, 3 cables, guess [us]'),
+           ('stuck_angle_3_us', 'stuck angle (10 deg), 3 cables [us]'),
+           ('stuck_angle_4_us', 'stuck angle (10 deg), 4 cables [us]'),
+           ('slack_4_us', 'slack cable (10 cm), 4 cables [us]'),
+           ('missing_length_4_us', 'missing length joint, 4 cables [us]'))
+
+
+def measure(config_dir):
+    """Run every figure once in this process (the tree on ``sys.path``); return a dict."""
+    import time
+
+    import numpy as np
+
+    from cdpm_fk import estimate, Geometry, wrap_angle
+    g4 = Geometry.from_yaml(Path(config_dir) / 'four_cable_robot.yaml')
+    g3 = Geometry.from_yaml(Path(config_dir) / 'default_robot.yaml')
+    rng = np.random.default_rng(7)
+
+    def noisy(g, poses):
+        rho, th = g.inverse_kinematics(poses)
+        return (rho + g.length_stddev * rng.standard_normal(rho.shape),
+                wrap_angle(th + g.angle_stddev * rng.standard_normal(rho.shape)))
+
+    def poses(g, N):
+        return np.column_stack([rng.uniform(*g.workspace[0], N),
+                                rng.uniform(*g.workspace[1], N),
+                                rng.uniform(-np.pi, np.pi, N)])
+
+    def per_call(g, Ls, Ts, guesses=None, reps=3):
+        best = np.inf
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            for k in range(len(Ls)):
+                estimate(g, Ls[k], Ts[k], initial_guess=None if guesses is None else guesses[k])
+            best = min(best, (time.perf_counter() - t0) / len(Ls))
+        return 1e6 * best
+
+    out = {}
+    L, T = noisy(g4, poses(g4, 100000))
+    estimate(g4, L[:1000], T[:1000])                       # warm-up (tables, caches)
+    best = np.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        estimate(g4, L, T)
+        best = min(best, time.perf_counter() - t0)
+    out['batch_us'] = 1e6 * best / len(L)
+    L1, T1 = noisy(g4, np.array([np.mean(g4.workspace[0]), np.mean(g4.workspace[1]), 0.2]))
+    out['single_us'] = per_call(g4, [L1] * 300, [T1] * 300, reps=5)
+    L, T = noisy(g4, poses(g4, 2000))
+    out['random_us'] = per_call(g4, L, T)
+    P = poses(g3, 2000)
+    L, T = noisy(g3, P)
+    out['node_pattern_us'] = per_call(g3, L, T, P)
+    Tf = T[:300].copy()
+    Tf[:, 0] += np.radians(10.0)
+    out['stuck_angle_3_us'] = per_call(g3, L[:300], Tf, P[:300])
+    P = poses(g4, 300)
+    L, T = noisy(g4, P)
+    Tf = T.copy()
+    Tf[:, 2] += np.radians(10.0)
+    out['stuck_angle_4_us'] = per_call(g4, L, Tf, P)
+    Lf = L.copy()
+    Lf[:, 1] += 0.1
+    out['slack_4_us'] = per_call(g4, Lf, T, P)
+    Lf = L.copy()
+    Lf[:, 0] = np.nan
+    out['missing_length_4_us'] = per_call(g4, Lf, T, P)
+    return out
+
+
+def _run(tree):
+    code = (f'import sys, json; sys.path.insert(0, {str(tree)!r}); '
+            f'sys.path.insert(0, {str(ROOT / "bench")!r}); import compare_commits as c; '
+            f'print(json.dumps(c.measure({str(ROOT / "config")!r})))')
+    env = dict(os.environ, PYTHONDONTWRITEBYTECODE='1')
+    res = subprocess.run([sys.executable, '-c', code], cwd=tree, env=env, check=True,
+                         capture_output=True, text=True)
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def main(argv=None):
+    """Command line entry point."""
+    ap = argparse.ArgumentParser(description=__doc__.strip().split('\n')[0])
+    ap.add_argument('rev', help='the other commit (e.g. a tag or a hash)')
+    ap.add_argument('--rounds', type=int, default=3)
+    ap.add_argument('--out', default=None, help='also write the markdown table here')
+    args = ap.parse_args(argv)
+    rev = subprocess.run(['git', 'rev-parse', '--short', args.rev], cwd=ROOT, check=True,
+                         capture_output=True, text=True).stdout.strip()
+    head = subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], cwd=ROOT, check=True,
+                          capture_output=True, text=True).stdout.strip()
+    with tempfile.TemporaryDirectory() as tmp:
+        old_tree = Path(tmp) / 'old'
+        subprocess.run(['git', 'worktree', 'add', '--detach', '-q', str(old_tree), rev],
+                       cwd=ROOT, check=True)
+        try:
+            old, new = [], []
+            for _ in range(args.rounds):
+                old.append(_run(old_tree))
+                new.append(_run(ROOT))
+        finally:
+            subprocess.run(['git', 'worktree', 'remove', '--force', str(old_tree)], cwd=ROOT,
+                           check=False)
+    lines = [f'Command: `python bench/compare_commits.py {args.rev} --rounds {args.rounds}` '
+             f'({rev} beside the working tree at {head}; best of {args.rounds} alternating '
+             'rounds)', '', f'| figure | {rev} | this tree | ratio |', '|---|---|---|---|']
+    for key, label in FIGURES:
+        a, b = min(r[key] for r in old), min(r[key] for r in new)
+        lines.append(f'| {label} | {a:.2f} | {b:.2f} | {a / b:.2f}x |')
+    md = '\n'.join(lines)
+    print(md)
+    if args.out:
+        Path(args.out).write_text(md + '\n')
+
+
+if __name__ == '__main__':
+    main()
