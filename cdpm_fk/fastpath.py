@@ -347,16 +347,15 @@ def _loop_closure(cables, rho_w, pc, mirror_margin, newton_iterations, first_pas
     g1 = h3 - (n03 * kt0 + n13 * kt1)
     # -- 3. global minimum on the unit circle (secular equation) -------------------
     half_tr, half_diff = 0.5 * (H00 + H11), 0.5 * (H00 - H11)   # eigen-decomposition of H
-    r = math.hypot(half_diff, H01)
+    r = math.sqrt(half_diff * half_diff + H01 * H01)
     e_h1 = half_tr - r
     delta = 2.0 * r
-    ea0, ea1 = H01, e_h1 - H00
-    eb0, eb1 = e_h1 - H11, H01
-    if math.hypot(ea0, ea1) >= math.hypot(eb0, eb1):
-        e0, e1 = ea0, ea1
+    ea1, eb0 = e_h1 - H00, e_h1 - H11
+    if ea1 * ea1 >= eb0 * eb0:                 # the better conditioned eigenvector
+        e0, e1 = H01, ea1
     else:
-        e0, e1 = eb0, eb1
-    ne = math.hypot(e0, e1)
+        e0, e1 = eb0, H01
+    ne = math.sqrt(e0 * e0 + e1 * e1)
     if ne <= 1e-300:
         e0, e1 = 1.0, 0.0
     else:
@@ -385,7 +384,7 @@ def _loop_closure(cables, rho_w, pc, mirror_margin, newton_iterations, first_pas
             hi = mu
         new = mu - psi / dpsi if dpsi > 0.0 else mu
         mu = new if lo < new < hi else 0.5 * (lo + hi)
-        if not abs(psi) > 1e-14:
+        if not abs(psi) > 1e-9:                # (the update just made leaves ~psi^2)
             break
     v1 = q1 / max(mu, tiny) if mu > tiny else 0.0
     v2 = q2 / max(mu + delta, tiny)

@@ -262,7 +262,8 @@ def minimise_on_circle(H, g, *, iterations=60):
     # minimiser H^-1 g has unit norm already): start Newton at mu = h1.
     mu = np.clip(h1, np.abs(g1), gn)
     # Newton iterations on the rows not yet converged (a row is done after the
-    # update in which |psi| <= 1e-14, as in the scalar path)
+    # update in which |psi| <= 1e-9, as in the scalar path: Newton's quadratic
+    # convergence, psi_next ~ psi^2, leaves ~1e-18)
     idx = np.arange(mu.size)
     a1, a2, da, lo, hi, mua = np.abs(g1).ravel(), np.abs(g2).ravel(), delta.ravel(), \
         np.abs(g1).ravel(), gn.ravel(), mu.ravel().copy()
@@ -283,10 +284,10 @@ def minimise_on_circle(H, g, *, iterations=60):
         new = mua - np.where(dpsi > 0.0, psi / np.where(dpsi > 0.0, dpsi, 1.0), 0.0)
         mua = np.where((new > lo) & (new < hi), new, 0.5 * (lo + hi))
         mu_flat[idx] = mua
-        more = ~(np.abs(psi) <= 1e-14)
+        more = ~(np.abs(psi) <= 1e-9)                      # the update leaves ~psi^2
         if np.count_nonzero(more) < 0.75 * more.size:
             # drop the converged rows once a quarter of them are (until then they
-            # go on taking Newton steps of ~1e-14 relative: cheaper than copying)
+            # go on taking negligible Newton steps: cheaper than copying)
             idx, a1, a2, da, lo, hi, mua = (
                 t[more] for t in (idx, a1, a2, da, lo, hi, mua))
     mu = mu_flat.reshape(mu.shape)
