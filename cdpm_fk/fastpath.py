@@ -76,34 +76,22 @@ def _guess_distance(pose, guess):
 
 
 def _constants(geometry):
+    """
+    Per-geometry lists, cached on the frozen object: ``(bx, by, px, py, points,
+    conj_squares)`` with ``points = [(px, py, bx, by)]`` per cable and
+    ``conj_squares = [(|p|^2, Re conj(p)^2, Im conj(p)^2)]`` of the attachments.
+    """
     c = geometry.__dict__.get('_fast_constants')
     if c is None:
-        c = (geometry.anchors[:, 0].tolist(), geometry.anchors[:, 1].tolist(),
-             geometry.attachments[:, 0].tolist(), geometry.attachments[:, 1].tolist())
-        object.__setattr__(geometry, '_fast_constants', c)   # cache on the frozen object
+        bx, by = geometry.anchors[:, 0].tolist(), geometry.anchors[:, 1].tolist()
+        px, py = geometry.attachments[:, 0].tolist(), geometry.attachments[:, 1].tolist()
+        c = (bx, by, px, py, list(zip(px, py, bx, by)),
+             [(x * x + y * y, x * x - y * y, -2.0 * x * y) for x, y in zip(px, py)])
+        object.__setattr__(geometry, '_fast_constants', c)
     return c
 
 
 _WEIGHTS = {}
-
-
-def _cable_points(geometry):
-    """``[(px, py, bx, by)]`` per cable (cached on the frozen geometry)."""
-    c = geometry.__dict__.get('_fast_points')
-    if c is None:
-        c = list(zip(*_constants(geometry)[2:], *_constants(geometry)[:2]))
-        object.__setattr__(geometry, '_fast_points', c)
-    return c
-
-
-def _conj_squares(geometry):
-    """``[(|p|^2, Re conj(p)^2, Im conj(p)^2)]`` of the attachments (cached)."""
-    c = geometry.__dict__.get('_fast_conj_squares')
-    if c is None:
-        c = [(x * x + y * y, x * x - y * y, -2.0 * x * y) for x, y in
-             zip(*_constants(geometry)[2:])]
-        object.__setattr__(geometry, '_fast_conj_squares', c)
-    return c
 
 
 def _weights(sl, st):
@@ -446,7 +434,7 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
         the module docstring).
 
     """
-    bx, by, px, py = _constants(geometry)
+    bx, by, px, py, points, conj_squares = _constants(geometry)
     n = len(bx)
     wl_all, wa_all, al_all, aa_all = _weights(sl, st)
     used_l, used_a, cables = [], [], []
@@ -454,7 +442,7 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
     sum_al = 0.0
     m = 0
     for (pxi, pyi, bxi, byi), th, rho, wl, wa, al, aa in zip(
-            _cable_points(geometry), T, L, wl_all, wa_all, al_all, aa_all):
+            points, T, L, wl_all, wa_all, al_all, aa_all):
         if th - th == 0.0:                     # finite
             ct, st_ = math.cos(th), math.sin(th)
             used_a.append(True)
@@ -488,7 +476,7 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
         for i in range(n):
             if used_a[i] and not used_l[i]:
                 rho_w[i] = r0[i]
-        first = _loop_closure(cables, rho_w, _conj_squares(geometry), mirror_margin,
+        first = _loop_closure(cables, rho_w, conj_squares, mirror_margin,
                               newton_iterations, first_pass=True)
         if first is None:
             return None
@@ -498,7 +486,7 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
             if used_a[i] and not used_l[i]:
                 rho_w[i] = math.hypot(x + c * px[i] - s * py[i] - bx[i],
                                       y + s * px[i] + c * py[i] - by[i])
-    starts = _loop_closure(cables, rho_w, _conj_squares(geometry), mirror_margin,
+    starts = _loop_closure(cables, rho_w, conj_squares, mirror_margin,
                            newton_iterations)
     if starts is None:
         return None
@@ -571,7 +559,7 @@ def _exclude(geometry, L, T, sl, st, best, m, used_l, used_a, false_alarm_rate, 
     ``'inconsistent'``), or None where a re-solve needs the vectorised path.
     """
     (x, y, phi), chi2, fisher = best
-    bx, by, px, py = _constants(geometry)
+    bx, by, px, py = _constants(geometry)[:4]
     n = len(bx)
     cov = _covariance(fisher)
     c, s = math.cos(phi), math.sin(phi)
