@@ -371,8 +371,10 @@ def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER, target=None, c
     deviations).  That last step is applied; the information reported is that
     of the last evaluation, one step (of at most ``1e-3 sqrt(chi2)`` standard
     deviations) before the returned pose, and the chi-square the quadratic
-    model's at the returned pose, ``chi2 - dx^T b``.  Rows are processed
-    cable-major ``(n, N)`` and the finished ones dropped each iteration.
+    model's at the returned pose, ``chi2 - dx^T b`` (a row that runs out of
+    iterations keeps its last evaluated one).  Rows are processed cable-major
+    ``(n, N)`` and the finished ones dropped each iteration (in blocks of
+    ``_NEWTON_BLOCK`` rows when there is no target).
 
     With ``target = (x, chol)``, a fit already found for each row (pose and
     information factor), a row that steps to within ``_JOIN`` (``d^T A d``)
