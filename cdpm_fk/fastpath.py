@@ -77,9 +77,11 @@ def _guess_distance(pose, guess):
 
 def _constants(geometry):
     """
-    Per-geometry lists, cached on the frozen object: ``(bx, by, px, py, points,
-    conj_squares)`` with ``points = [(px, py, bx, by)]`` per cable and
-    ``conj_squares = [(|p|^2, Re conj(p)^2, Im conj(p)^2)]`` of the attachments.
+    Return the per-geometry lists, cached on the frozen object.
+
+    ``(bx, by, px, py, points, conj_squares)`` with ``points = [(px, py, bx, by)]``
+    per cable and ``conj_squares = [(|p|^2, Re conj(p)^2, Im conj(p)^2)]`` of the
+    attachments.
     """
     c = geometry.__dict__.get('_fast_constants')
     if c is None:
