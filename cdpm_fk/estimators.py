@@ -426,7 +426,7 @@ def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER, target=None, c
     ref = np.full(idx.size, np.inf)                        # chi2 before the last step
     xp, dxp = xa.copy(), np.zeros_like(xa)
     halvings = np.zeros(idx.size, dtype=int)
-    for _ in range(max_iter):
+    for it in range(max_iter):
         if idx.size == 0:
             break
         chi2, b, A, Hs = _newton_terms(geometry, xa, Lt, cos_t, sin_t, wlt, wat, alt, aat, sal)
@@ -439,7 +439,10 @@ def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER, target=None, c
             gn = ~hess_pd                                  # Gauss-Newton where not PD
             dx[:, gn] = _chol3_solve(chol[:, gn], b[:, gn])
         step = (dx * b).sum(0)                             # dx^T H dx
-        ok = ~up & pd & np.all(np.isfinite(dx), axis=0)
+        # at the start a Newton step needs no PD information (the scalar path does
+        # not compute it there); the fit a row ends with is checked either way
+        usable = (pd | hess_pd) if it == 0 else pd
+        ok = ~up & usable & np.all(np.isfinite(dx), axis=0)
         done = ok & (step <= np.where(hess_pd, _NEWTON_TOL, _REL_TOL) * chi2 + _ABS_TOL)
         # converged: the chi-square at the stepped pose from the quadratic model (the
         # fit's information stays that of this evaluation, one small step before);
