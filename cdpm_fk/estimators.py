@@ -519,9 +519,16 @@ def _loop_closure_init(geometry, L, T, ml, ma, sl, st, guess, cos_sin=None):
         w_perp = np.where(ma, 1.0 / (np.maximum(rho_w, 1e-3) * st), 0.0)
         sysm = reduce_weighted(geometry, lengths=L, angles=T, w_along=w_along, w_perp=w_perp,
                                cos_sin=cos_sin)
-        v, two, margin = minimise_on_circle(sysm.H, sysm.g)
-        cand = pose_from_v(sysm, v)                        # (N, 2, 3)
         ok = sysm.ok & (sysm.rows >= 3)                    # 3 rows: two exact solutions
+        if np.all(ok):
+            v, two, margin = minimise_on_circle(sysm.H, sysm.g)
+        else:         # (undetermined rows, e.g. lengths only: no secular iterations)
+            N = L.shape[0]
+            v, two, margin = np.full((N, 2, 2), np.nan), np.zeros(N, bool), np.full(N, np.inf)
+            r = np.flatnonzero(ok)
+            if r.size:
+                v[r], two[r], margin[r] = minimise_on_circle(sysm.H[r], sysm.g[r])
+        cand = pose_from_v(sysm, v)                        # (N, 2, 3)
         if _pass == 0 and np.any(angle_only):
             rho1 = geometry.inverse_kinematics(cand[:, 0])[0]
             rho_w = np.where(ml, L, np.where(ok[:, None] & np.isfinite(rho1), rho1, rho_w))
