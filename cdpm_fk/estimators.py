@@ -55,9 +55,13 @@ METHODS = ('lengths', 'angles', 'three_components', 'paper', 'fusion')
 STATUSES = ('ok', 'excluded', 'inconsistent', 'unobservable')
 
 # Stop when the applied step has dx^T H dx <= tol * chi2 + _ABS_TOL: a full Newton
-# step that small leaves ~K * 1e-6 chi2 sigma (quadratic convergence; K ~ 0.2 on the
-# 4-cable robot), a Gauss-Newton step (linear convergence) must be smaller.
+# step that small, in the quadratic regime, leaves ~K * 1e-6 chi2 sigma (K ~ 0.2 on
+# the 4-cable robot); any other step (Gauss-Newton, or slow convergence near a
+# singular optimum) must be smaller.  The regime is quadratic where the step is at
+# most _CONTRACTION times the one before it.
 _NEWTON_TOL, _REL_TOL, _ABS_TOL = 1e-6, 1e-12, 1e-20
+_CONTRACTION = 1e-2
+_WELL_POSED = 1e-6        # ... and where the information's pivots keep this of their diagonal
 _MAX_ITER = 12
 _CHUNK_ROWS = 8192        # batch rows per vectorised pass
 _NEWTON_BLOCK = 2048      # ... and per Newton iteration (fits the L2 cache)
@@ -365,10 +369,11 @@ def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER, target=None, c
     on the Fisher information ``A = J^T J`` where the full Hessian is not
     positive definite, and step halving where the cost went up.  A row stops
     once its step is small, ``dx^T (A - S) dx <= _NEWTON_TOL chi2 + _ABS_TOL``
-    for a Newton step (quadratic convergence: what is left is ~1e-6 of the
-    step's own size, in standard deviations) and ``_REL_TOL`` for a
-    Gauss-Newton one (invariant to a common scaling of the standard
-    deviations).  That last step is applied; the information reported is that
+    for a Newton step taken where convergence is seen to be quadratic (the step
+    at most ``_CONTRACTION`` times the last one: what is left is then ~1e-6 of
+    the step's own size, in standard deviations) and ``_REL_TOL`` otherwise
+    (Gauss-Newton, the first step, slow convergence near a singular optimum;
+    invariant to a common scaling of the standard deviations).  That last step is applied; the information reported is that
     of the last evaluation, one step (of at most ``1e-3 sqrt(chi2)`` standard
     deviations) before the returned pose, and the chi-square the quadratic
     model's at the returned pose, ``chi2 - dx^T b`` (a row that runs out of
@@ -424,9 +429,10 @@ def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER, target=None, c
     alt, aat = wlt * wlt, wat * wat
     sal = alt.sum(0)
     ref = np.full(idx.size, np.inf)                        # chi2 before the last step
+    sprev = np.zeros(idx.size)                             # the last step's dx^T H dx (0: none)
     xp, dxp = xa.copy(), np.zeros_like(xa)
     halvings = np.zeros(idx.size, dtype=int)
-    for it in range(max_iter):
+    for _ in range(max_iter):
         if idx.size == 0:
             break
         chi2, b, A, Hs = _newton_terms(geometry, xa, Lt, cos_t, sin_t, wlt, wat, alt, aat, sal)
@@ -439,17 +445,22 @@ def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER, target=None, c
             gn = ~hess_pd                                  # Gauss-Newton where not PD
             dx[:, gn] = _chol3_solve(chol[:, gn], b[:, gn])
         step = (dx * b).sum(0)                             # dx^T H dx
-        # at the start a Newton step needs no PD information (the scalar path does
-        # not compute it there); the fit a row ends with is checked either way
-        usable = (pd | hess_pd) if it == 0 else pd
-        ok = ~up & usable & np.all(np.isfinite(dx), axis=0)
-        done = ok & (step <= np.where(hess_pd, _NEWTON_TOL, _REL_TOL) * chi2 + _ABS_TOL)
+        ok = ~up & pd & np.all(np.isfinite(dx), axis=0)
+        # the loose tolerance only where Newton is seen converging fast (this step a
+        # hundredth of the last or less) and the information is far from singular
+        # (Cholesky pivots above 1e-6 of their diagonal): near a singular optimum,
+        # e.g. three lengths on concurrent cable lines, iterate to the end, where
+        # the information decides whether the pose is observable
+        quad = hess_pd & (step <= _CONTRACTION * sprev) & (chol[3] ** 2 > _WELL_POSED * A[3]) \
+            & (chol[5] ** 2 > _WELL_POSED * A[5])
+        done = ok & (step <= np.where(quad, _NEWTON_TOL, _REL_TOL) * chi2 + _ABS_TOL)
         # converged: the chi-square at the stepped pose from the quadratic model (the
         # fit's information stays that of this evaluation, one small step before);
         # otherwise the evaluated one (the model is no good far from the minimum)
         chi2m = np.where(done, chi2 - step, chi2)
         if np.any(up):
             halvings[up] += 1
+            sprev[up] = 0.0                                # (no quadratic regime there)
             xa[:, up] = xp[:, up] + dxp[:, up] * 0.5 ** halvings[up]
             xa[2, up] = wrap_angle(xa[2, up])
             new = ~up
@@ -459,12 +470,13 @@ def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER, target=None, c
         else:                                              # (the common case: no masks)
             fit.A[:, idx], fit.chol[:, idx], fit.pd[idx], fit.chi2[idx] = A, chol, pd, chi2m
         if np.all(ok):
-            xp, dxp, ref = xa, dx, chi2
+            xp, dxp, ref, sprev = xa, dx, chi2, step
             halvings[:] = 0
             xa = xa + dx
             xa[2] = wrap_angle(xa[2])
         elif np.any(ok):
             xp[:, ok], dxp[:, ok], halvings[ok], ref[ok] = xa[:, ok], dx[:, ok], 0, chi2[ok]
+            sprev[ok] = step[ok]
             xa[:, ok] += dx[:, ok]
             xa[2, ok] = wrap_angle(xa[2, ok])
         go = ok & ~done
@@ -478,8 +490,9 @@ def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER, target=None, c
         if not np.all(stay):
             leave = ~stay
             x[idx[leave]] = xa[:, leave].T
-            idx, xa, xp, dxp, halvings, ref = (idx[stay], xa[:, stay], xp[:, stay],
-                                               dxp[:, stay], halvings[stay], ref[stay])
+            idx, xa, xp, dxp, halvings, ref, sprev = (
+                idx[stay], xa[:, stay], xp[:, stay], dxp[:, stay], halvings[stay], ref[stay],
+                sprev[stay])
             Lt, cos_t, sin_t, wlt, wat, alt, aat = (
                 a[:, stay] for a in (Lt, cos_t, sin_t, wlt, wat, alt, aat))
             sal = sal[stay]
@@ -1060,7 +1073,8 @@ def _fast_single(geometry, lengths, angles, length_stddev, angle_stddev, false_a
     try:
         out = fusion_single(geometry, L, T, sl, st, rel_tol=_REL_TOL, abs_tol=_ABS_TOL,
                             max_iter=_MAX_ITER, false_alarm_rate=false_alarm_rate,
-                            newton_tol=_NEWTON_TOL,
+                            newton_tol=_NEWTON_TOL, contraction=_CONTRACTION,
+                            well_posed=_WELL_POSED,
                             mirror_margin=_MIRROR_MARGIN, guess=guess,
                             guess_margin=_GUESS_MARGIN, same_minimum=_SAME_MINIMUM,
                             join=_JOIN, same_pose=_SAME_POSE_CHI2,

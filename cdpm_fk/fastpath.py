@@ -109,7 +109,7 @@ def _weights(sl, st):
 
 
 def _refine(x, y, phi, cables, sum_al, rel_tol, abs_tol, max_iter, target=None, join=0.01,
-            newton_tol=None):
+            newton_tol=None, contraction=1e-2, well_posed=1e-6):
     r"""
     Newton / Gauss-Newton on the raw residuals from one start (as ``_gauss_newton``).
 
@@ -119,8 +119,10 @@ def _refine(x, y, phi, cables, sum_al, rel_tol, abs_tol, max_iter, target=None, 
     Returns ``((x, y, phi), chi2, cholesky factor of the information)`` or None;
     the information is that of the last evaluation, before the last (small)
     step, and chi2 the quadratic model's at the returned pose, as in the
-    vectorised path.  A full Newton step stops at ``newton_tol`` (default
-    ``rel_tol``), a Gauss-Newton step at ``rel_tol``.  With ``target``, a fit
+    vectorised path.  A full Newton step at most ``contraction`` times the one
+    before it, with the information's Cholesky pivots above ``well_posed`` of
+    their diagonal, stops at ``newton_tol`` (default ``rel_tol``), any other
+    step at ``rel_tol``.  With ``target``, a fit
     ``(pose, chi2, chol)`` found already, it returns ``_JOINED`` as soon as a
     step lands within ``join`` (``d^T A d``) of the target's pose.
 
@@ -141,6 +143,7 @@ def _refine(x, y, phi, cables, sum_al, rel_tol, abs_tol, max_iter, target=None, 
     xp = yp = pp = dxp = dyp = dpp = 0.0
     halvings = 0
     info = False           # the first evaluation skips the information (rarely final)
+    step_prev = 0.0        # the last step's dx^T H dx (0: none yet)
     for _ in range(max_iter):
         c, s = math.cos(phi), math.sin(phi)
         A00 = A01 = A02 = A12 = A22 = Btr = 0.0
@@ -190,6 +193,7 @@ def _refine(x, y, phi, cables, sum_al, rel_tol, abs_tol, max_iter, target=None, 
             H22 += aj * jr + bj * jt + fl * jt - fa * jr
         if chi2 > chi2_ref * (1.0 + 1e-9) + 1e-20 and halvings < 30:
             halvings += 1                        # cost went up: halve the previous step
+            step_prev = 0.0                      # (no quadratic regime there)
             f = 0.5 ** halvings
             x, y, phi = xp + dxp * f, yp + dyp * f, _wrap(pp + dpp * f)
             continue
@@ -227,8 +231,11 @@ def _refine(x, y, phi, cables, sum_al, rel_tol, abs_tol, max_iter, target=None, 
         x, y, phi = x + d1, y + d2, math.pi - (math.pi - (phi + d3)) % _TWO_PI   # _wrap
         if target is not None and _mahalanobis2(target[2], (x, y, phi), target[0]) <= join:
             return _JOINED
-        tol = newton_tol if newton and newton_tol is not None else rel_tol
-        if step <= tol * chi2 + abs_tol:
+        quad = newton and newton_tol is not None and step <= contraction * step_prev \
+            and fisher and fisher[3] ** 2 > well_posed * (sum_al + Btr - A00) \
+            and fisher[5] ** 2 > well_posed * A22
+        step_prev = step
+        if step <= (newton_tol if quad else rel_tol) * chi2 + abs_tol:
             if fisher is False:                # converged at the first evaluation
                 fisher = _information(xp, yp, pp, cables, sum_al)
                 if fisher is None:
@@ -395,7 +402,8 @@ def _loop_closure(cables, rho_w, pc, mirror_margin, newton_iterations, first_pas
 
 
 def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_alarm_rate,
-                  mirror_margin, newton_tol=None, guess=None, guess_margin=9.0, same_minimum=1e-6,
+                  mirror_margin, newton_tol=None, contraction=1e-2, well_posed=1e-6,
+                  guess=None, guess_margin=9.0, same_minimum=1e-6,
                   join=0.01, newton_iterations=60, test=True, same_pose=16.27,
                   explain_margin=9.0):
     """
@@ -409,7 +417,8 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
         missing.  Angles need not be wrapped (only their cosine and sine are used).
     sl, st : list of float, length n [m], [rad]
         Standard deviations.
-    rel_tol, abs_tol, max_iter, false_alarm_rate, mirror_margin, newton_tol
+    rel_tol, abs_tol, max_iter, false_alarm_rate, mirror_margin, newton_tol, contraction,
+    well_posed
         As in the vectorised path (``newton_tol`` None: ``rel_tol`` for every step).
     guess : sequence of 3 float or None
         Initial guess (previous pose): of the global minimiser and its mirror,
@@ -495,7 +504,8 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
     best = None
     for x, y, phi in starts:
         fit = _refine(x, y, phi, cables, sum_al, rel_tol, abs_tol, max_iter, target=best,
-                      join=join, newton_tol=newton_tol)
+                      join=join, newton_tol=newton_tol, contraction=contraction,
+                      well_posed=well_posed)
         if fit is None:
             return None                        # let the reference decide
         if fit is _JOINED:
@@ -521,7 +531,8 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
             return [x, y, phi, *cov], chi2, m, used_l, used_a, 'inconsistent', None
         return _exclude(geometry, L, T, sl, st, best, m, used_l, used_a, false_alarm_rate,
                         dict(rel_tol=rel_tol, abs_tol=abs_tol, max_iter=max_iter,
-                             newton_tol=newton_tol,
+                             newton_tol=newton_tol, contraction=contraction,
+                             well_posed=well_posed,
                              false_alarm_rate=false_alarm_rate, mirror_margin=mirror_margin,
                              guess=guess, guess_margin=guess_margin, same_minimum=same_minimum,
                              join=join, newton_iterations=newton_iterations, test=False),

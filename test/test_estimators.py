@@ -357,6 +357,29 @@ def test_fusion_equals_least_squares_to_1e7(robot):
     assert res[:, 0].max() < 1e-7
 
 
+@pytest.mark.parametrize('L, guess', [
+    ([1.3065840725759652, 0.8167066838704059, 1.203690181578362],
+     [1.341300269923579, 1.1836730082555713, 0.13542479861588763]),
+    ([1.30120700382207, 0.7825975238342102, 1.23950015087434],
+     [1.3355580237089644, 1.2265469641163051, 0.15119636447821483])])
+def test_stopping_rule_at_a_singular_optimum(L, guess, monkeypatch):
+    """
+    Three lengths whose least-squares optimum has concurrent cable lines.
+
+    Newton converges fast there but the information goes singular: the loose
+    stop must not hand out the nearly converged iterate as a valid pose with a
+    metres-wide covariance (which the node then tracked from, onto the wrong
+    branch, in ``test_silent_topic_falls_back_to_the_other_sensor``); it
+    iterates to the end as the strict rule does.  Inputs logged from that test.
+    """
+    import cdpm_fk.estimators as est_mod
+    T = [NAN] * 3
+    loose = estimate(G3, L, T, initial_guess=guess)
+    monkeypatch.setattr(est_mod, '_NEWTON_TOL', 1e-15)
+    strict = estimate(G3, L, T, initial_guess=guess)
+    assert loose.status == strict.status == 'unobservable' and not loose.valid
+
+
 @pytest.mark.parametrize('robot', ROBOTS)
 def test_newton_stopping_rule_costs_nothing_statistically(robot, monkeypatch):
     """
