@@ -371,11 +371,13 @@ def _gauss_newton(geometry, x0, L, T, wl, wa, max_iter=_MAX_ITER, target=None, c
     once its step is small, ``dx^T (A - S) dx <= _NEWTON_TOL chi2 + _ABS_TOL``
     for a Newton step taken where convergence is seen to be quadratic (the step
     at most ``_CONTRACTION`` times the last one: what is left is then ~1e-6 of
-    the step's own size, in standard deviations) and ``_REL_TOL`` otherwise
-    (Gauss-Newton, the first step, slow convergence near a singular optimum;
-    invariant to a common scaling of the standard deviations).  That last step is applied; the information reported is that
-    of the last evaluation, one step (of at most ``1e-3 sqrt(chi2)`` standard
-    deviations) before the returned pose, and the chi-square the quadratic
+    the step's own size, in standard deviations) and the information well posed
+    (Cholesky pivots above ``_WELL_POSED`` of their diagonal), and
+    ``_REL_TOL`` otherwise (Gauss-Newton, the first step, a singular optimum;
+    invariant to a common scaling of the standard deviations).  That last step
+    is applied; the information reported is that of the last evaluation, one
+    step (of at most ``1e-3 sqrt(chi2)`` standard deviations) before the
+    returned pose, and the chi-square the quadratic
     model's at the returned pose, ``chi2 - dx^T b`` (a row that runs out of
     iterations keeps its last evaluated one).  Rows are processed cable-major
     ``(n, N)`` and the finished ones dropped each iteration (in blocks of
