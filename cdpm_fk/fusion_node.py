@@ -218,6 +218,8 @@ class FusionNode(Node):
         try:
             self._handle_joint_state(msg, topic)
         except Exception as e:  # noqa: BLE001 - a bug must not take the node down
+            if not self.context.ok():      # shutting down: the publisher is already gone
+                return
             self.counters.internal_errors += 1
             self._warn('internal_error', f'{_KIND_NAMES[topic]}: message dropped by an '
                                          f'internal error: {type(e).__name__}: {e}')

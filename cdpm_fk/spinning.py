@@ -36,10 +36,21 @@ def spin(executor, context=None, *, period_s=0.1):
     A loop of ``spin_once`` rather than ``executor.spin()``: with the rclpy 7.1.6
     wheels, ``EventsExecutor.spin()`` busy-loops without firing timers and
     ignores SIGINT, while ``spin_once(timeout_sec=...)`` works.
+
+    SIGINT and SIGTERM shut the context down from rclpy's signal thread, so a
+    callback running at that moment can fail (``RCLError: Failed to publish:
+    publisher's context is invalid``).  An exception raised once the context is
+    down is that race and ends the spin quietly; one raised while the context
+    is up is a bug and propagates.
     """
     ctx = context if context is not None else rclpy.get_default_context()
     while ctx.ok():
-        executor.spin_once(timeout_sec=period_s)
+        try:
+            executor.spin_once(timeout_sec=period_s)
+        except Exception:  # noqa: BLE001 - re-raised unless the context is shutting down
+            if ctx.ok():
+                raise
+            return
 
 
 def run_node(make_node, *, name, args=None, errors=(ValueError,), on_exit=None, exit_code=2):

@@ -96,6 +96,12 @@ class ProcessHandle:
                 self.popen.wait(timeout=timeout_s)
         return self.popen.returncode
 
+    def stop_cleanly(self, timeout_s=10.0):
+        """SIGINT; assert exit code 0 and no traceback, showing the output's tail if not."""
+        rc = self.stop(timeout_s)
+        out = self.output()
+        assert rc == 0 and 'Traceback' not in out, f'exit code {rc}; output:\n{out[-4000:]}'
+
 
 @pytest.fixture
 def start_process(ros_env, tmp_path):

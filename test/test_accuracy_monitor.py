@@ -231,7 +231,7 @@ def test_monitor_node_matches_by_stamp_and_writes_the_summary(
     finally:
         ex.shutdown()
         node.destroy_node()
-    assert proc.stop() == 0
+    proc.stop_cleanly()
     summary = json.loads(summary_file.read_text())
     fused = summary['fused']
     assert N <= fused['n'] <= N + W and summary['unmatched_poses'] == 0

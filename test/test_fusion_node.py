@@ -421,3 +421,28 @@ def test_seeded_garbage_never_crashes_or_publishes_non_finite(harness):
         pose_of(h.poses[-1])[0], truth, atol=0.05), 1.0,
         spin=lambda: (h.publish_pose(truth, h.now_ns(), rng), h.spin()))
     assert time.monotonic() - t_good < 1.0
+
+
+def test_a_pose_publish_failing_during_shutdown_is_not_an_internal_error(harness,
+                                                                         ros_context):
+    # SIGINT shuts the context down from rclpy's signal thread; an input callback
+    # running then fails to publish.  That is the shutdown, not a bug to report.
+    h = harness()
+    truth = np.array([1.5, 1.0, 0.1])
+    h.publish_pose(truth, h.now_ns())
+    assert h.wait_poses(1)
+    c = h.node.counters
+    published = c.published
+    g = h.geometry
+    L, T = g.inverse_kinematics(truth)
+    msgs = []
+    for names, values in ((g.length_joints, L), (g.angle_joints, g.theta_to_arm(T))):
+        m = JointState()
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(h.now_ns() + 10 * MS, 10 ** 9)
+        m.name, m.position = list(names), [float(v) for v in values]
+        msgs.append(m)
+    ros_context.shutdown()
+    h.node._on_joint_state(msgs[0], 0)
+    h.node._on_joint_state(msgs[1], 1)
+    assert c.pairs_formed >= 2 and c.published == published
+    assert c.internal_errors == 0

@@ -98,9 +98,7 @@ def test_node_process_publishes_poses_and_diagnostics(start_process, ros_context
     finally:
         executor.shutdown()
         node.destroy_node()
-    assert proc.stop() == 0                     # SIGINT: clean exit
-    out = proc.output()
-    assert 'Traceback' not in out, out
+    proc.stop_cleanly()                         # SIGINT: clean exit
 
 
 BAD_YAML = {

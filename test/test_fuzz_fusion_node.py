@@ -221,5 +221,4 @@ def test_fuzzed_inputs_then_good_traffic(start_process, ros_context, ros_namespa
         executor.shutdown()
         node.destroy_node()
     assert proc.alive(), proc.output()
-    assert proc.stop() == 0
-    assert 'Traceback' not in proc.output()
+    proc.stop_cleanly()

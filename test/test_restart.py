@@ -233,5 +233,4 @@ def test_sim_killed_and_restarted(system):
     values = {kv.key: kv.value for kv in s.diags[-1].status[0].values}
     assert values['internal_errors'] == '0' and values['estimator_errors'] == '0', values
     assert s.fusion.alive()
-    assert s.fusion.stop() == 0
-    assert 'Traceback' not in s.fusion.output()
+    s.fusion.stop_cleanly()

@@ -99,7 +99,7 @@ def test_publishes_ik_of_ground_truth_with_one_stamp(start_process, collector, r
                                    0.0, atol=1e-9)
     period_s = np.median(np.diff(common)) * 1e-9
     assert period_s == pytest.approx(0.01, rel=0.2)
-    assert proc.stop() == 0                                     # SIGINT: clean exit
+    proc.stop_cleanly()                                         # SIGINT: clean exit
 
 
 def test_faults_latency_and_skew_reach_the_topics(start_process, collector, ros_namespace):

@@ -1,0 +1,57 @@
+"""
+``cdpm_fk.spinning.spin`` and the shutdown race behind a SIGINT.
+
+rclpy shuts the context down from its signal thread, so a callback that is
+running at that moment fails (``RCLError: Failed to publish: publisher's
+context is invalid``).  The race is made deterministic here: the callback shuts
+the context down itself, then publishes.
+"""
+
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+from rclpy.node import Node  # noqa: E402
+from std_msgs.msg import String  # noqa: E402
+
+from cdpm_fk.spinning import make_executor, spin  # noqa: E402
+
+
+@pytest.fixture
+def node_and_executor(ros_context, ros_namespace):
+    node = Node('spinner', namespace=ros_namespace, context=ros_context)
+    executor = make_executor(context=ros_context)
+    executor.add_node(node)
+    yield node, executor
+    executor.shutdown()
+    node.destroy_node()
+
+
+def test_a_publish_failing_during_shutdown_ends_the_spin_quietly(node_and_executor, ros_context):
+    node, executor = node_and_executor
+    pub = node.create_publisher(String, 'chatter', 10)
+    failures = []
+
+    def tick():
+        ros_context.shutdown()                  # what SIGINT does from rclpy's signal thread
+        try:
+            pub.publish(String(data='x'))
+        except Exception as e:  # noqa: BLE001 - recorded, then re-raised into the executor
+            failures.append(e)
+            raise
+
+    node.create_timer(0.01, tick)
+    spin(executor, ros_context, period_s=0.05)  # returns; does not raise
+    assert len(failures) == 1 and 'context is invalid' in str(failures[0])
+
+
+def test_a_callback_failing_while_the_context_is_up_propagates(node_and_executor, ros_context):
+    node, executor = node_and_executor
+
+    def tick():
+        raise RuntimeError('a bug in a callback')
+
+    node.create_timer(0.01, tick)
+    with pytest.raises(RuntimeError, match='a bug in a callback'):
+        spin(executor, ros_context, period_s=0.05)
+    assert ros_context.ok()
