@@ -893,18 +893,29 @@ def _profile_inflation(geometry, x, cov, L, wl, chi2):
     xs[:, K:, 2] = x[:, None, 2] + dg                       # ... and trilateration far out
     xs[:, K:, :2] = _trilaterate(geometry, xs[:, K:, 2], L[:, None, :], wl[:, None, :] > 0.0)
     Lk, wk = L[:, None, :], wl[:, None, :]
-    for _ in range(_PROFILE_ITER):                          # Gauss-Newton in t, phi fixed
-        rho, _, J_rho, _ = geometry.measurement_model(xs)
-        r = (Lk - rho) * wk
-        J = J_rho[..., :2] * wk[..., None]                  # (N, K, n, 2)
-        A = np.einsum('...mi,...mj->...ij', J, J)
-        b = np.einsum('...mi,...m->...i', J, r)
-        det = A[..., 0, 0] * A[..., 1, 1] - A[..., 0, 1] ** 2
+    w2 = wk * wk
+    # Gauss-Newton in t, phi fixed: the platform point minus the anchor is t - c
+    # with c = b - Q(phi) p (fixed); the length rows of J are the unit vectors u
+    c, s = np.cos(xs[..., 2:]), np.sin(xs[..., 2:])
+    px, py = geometry.attachments[:, 0], geometry.attachments[:, 1]
+    cx = geometry.anchors[:, 0] - (c * px - s * py)        # (N, K + G, n)
+    cy = geometry.anchors[:, 1] - (s * px + c * py)
+    tx, ty = xs[..., 0:1], xs[..., 1:2]
+    for _ in range(_PROFILE_ITER):
+        dx, dy = tx - cx, ty - cy
+        rho = np.sqrt(dx * dx + dy * dy)
+        ux, uy = dx / rho, dy / rho
+        f = (Lk - rho) * w2                                 # residuals over variances
+        wx, wy = w2 * ux, w2 * uy
+        a00, a01, a11 = (wx * ux).sum(-1), (wx * uy).sum(-1), (wy * uy).sum(-1)
+        b0, b1 = (f * ux).sum(-1), (f * uy).sum(-1)
+        det = a00 * a11 - a01 * a01
         det = np.where(det > 0.0, det, np.inf)
-        xs[..., 0] += (A[..., 1, 1] * b[..., 0] - A[..., 0, 1] * b[..., 1]) / det
-        xs[..., 1] += (A[..., 0, 0] * b[..., 1] - A[..., 0, 1] * b[..., 0]) / det
-    rho = geometry.inverse_kinematics(xs)[0]
-    delta = np.sum(((Lk - rho) * wk) ** 2, axis=-1) - chi2[:, None]
+        tx = tx + ((a11 * b0 - a01 * b1) / det)[..., None]
+        ty = ty + ((a00 * b1 - a01 * b0) / det)[..., None]
+    xs[..., 0], xs[..., 1] = tx[..., 0], ty[..., 0]
+    dx, dy = tx - cx, ty - cy
+    delta = np.sum(((Lk - np.sqrt(dx * dx + dy * dy)) * wk) ** 2, axis=-1) - chi2[:, None]
     delta = np.nan_to_num(delta, nan=np.inf)
     w = q * np.exp(-0.5 * np.clip(delta, 0.0, None))
     d = np.nan_to_num(xs - x[:, None, :])
@@ -1089,6 +1100,13 @@ def _fast_single(geometry, lengths, angles, length_stddev, angle_stddev, false_a
     # built without the dataclass __init__ (this is the 1 kHz path): one float
     # array and views of it, and the flags from a cache (read-only arrays)
     f = np.array(values)
+    if m >= 4 and not any(used_a):          # lengths only: the phi valley, as in _estimate
+        x, cov = f[None, :3], f[None, 3:].reshape(1, 3, 3)
+        wl = np.array([[1.0 / v if u else 0.0 for v, u in zip(sl, used_l)]])
+        Lr = np.array([[v if u else 0.0 for v, u in zip(L, used_l)]])
+        with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
+            grow = _profile_inflation(geometry, x, cov, Lr, wl, np.array([chi2]))
+        f[3:] = _symmetric(cov + grow).reshape(9)
     key = (*used_l, *used_a, excluded)
     flags = _FLAGS.get(key)
     if flags is None:

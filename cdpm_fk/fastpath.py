@@ -9,11 +9,14 @@ per-call dispatch on tiny arrays, which is what a 1 kHz node needs.
 
 It covers the common case only and returns ``None`` for anything else, so the
 caller falls back to the vectorised path, which is the reference: angles only
-with a guess (the guess is a start too), an undetermined or ambiguous loop
-closure, a non positive definite information matrix, or any of these in one
-of the re-solves of fault exclusion.  A cable with only its angle (two
-loop-closure passes) and the chi-square test with single-fault exclusion are
-covered, as in the vectorised path.  Tests check both paths agree to 1e-10.
+with a guess (the guess is a start too), lengths only without a guess or with
+a fit from the guess that fails the chi-square test (the global lengths-only
+search), an undetermined or ambiguous loop closure, a non positive definite
+information matrix, or any of these in one of the re-solves of fault
+exclusion.  A cable with only its angle (two loop-closure passes), lengths
+only from a guess that passes the test (the tracking case of a silent angle
+topic), and the chi-square test with single-fault exclusion are covered, as in
+the vectorised path.  Tests check both paths agree to 1e-10.
 """
 
 import math
@@ -472,6 +475,11 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
         cables.append((pxi, pyi, bxi, byi, rho, ct, st_, wl, wa, al, aa))
     if guess is not None and not any(used_l):
         return None                  # one kind only with a guess: the guess is a start too
+    if not any(used_a):
+        return _lengths_only(cables, sum_al, m, used_l, used_a, guess, test, false_alarm_rate,
+                             rel_tol=rel_tol, abs_tol=abs_tol, max_iter=max_iter,
+                             newton_tol=newton_tol, contraction=contraction,
+                             well_posed=well_posed)
     rho_w = L
     if angle_only:
         rho_w = list(L)
@@ -537,6 +545,31 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
                              guess=guess, guess_margin=guess_margin, same_minimum=same_minimum,
                              join=join, newton_iterations=newton_iterations, test=False),
                         same_pose, explain_margin)
+    return [x, y, phi, *_covariance(fisher)], chi2, m, used_l, used_a, 'ok', None
+
+
+def _lengths_only(cables, sum_al, m, used_l, used_a, guess, test, false_alarm_rate, **kw):
+    """
+    Lengths only, tracking: the fit from the guess, as ``estimators._fusion_more_starts``.
+
+    The vectorised path keeps the fit from the guess (the previous pose) when
+    it passes the chi-square test at 1e-3 and searches globally otherwise; only
+    the first case is covered here, and only with the test passed at
+    ``false_alarm_rate`` too (no exclusion).  The caller adds the phi-profile
+    growth of the covariance (4 lengths or more).  None for anything else:
+    no guess, fewer than 3 lengths, the global search, a fault, and the
+    re-solves of fault exclusion (``test`` False).
+    """
+    if guess is None or m < 3 or not test:
+        return None
+    fit = _refine(guess[0], guess[1], guess[2], cables, sum_al, **kw)
+    if fit is None:
+        return None
+    (x, y, phi), chi2, fisher = fit
+    dof = m - 3
+    if dof >= 1 and (chi2 > chi2_ppf(1.0 - 1e-3, dof)
+                     or chi2 > chi2_ppf(1.0 - false_alarm_rate, dof)):
+        return None
     return [x, y, phi, *_covariance(fisher)], chi2, m, used_l, used_a, 'ok', None
 
 

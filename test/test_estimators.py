@@ -742,6 +742,47 @@ def test_scalar_path_with_angle_only_cables_equals_the_batch(robot):
 
 
 @pytest.mark.parametrize('robot', ROBOTS)
+def test_scalar_lengths_only_tracking_equals_the_batch(robot, monkeypatch):
+    """
+    Lengths only with a guess (angle topic silent): the scalar fit from the guess.
+
+    Where it passes the chi-square test the scalar path keeps it (the phi
+    profile's growth of the covariance added as in the batch); a slack cable
+    or a far guess sends the solve to the batch's global search.
+    """
+    import cdpm_fk.fastpath as fast
+    results = []
+    real = fast._lengths_only
+    monkeypatch.setattr(fast, '_lengths_only',
+                        lambda *a, **k: results.append(real(*a, **k)) or results[-1])
+    g, poses, L, _ = _noisy_rows(robot, 30, 32)
+    n = g.n
+    L[5, 1] += 0.10                                        # slack cables
+    L[11, 0] += 0.10
+    L[17, n - 1] = NAN                                     # one length missing
+    guess = poses + 0.01
+    guess[23] = poses[23] + (0.4, -0.3, 1.0)               # a far guess
+    T = np.full_like(L, NAN)
+    batch = estimate(g, L, T, initial_guess=guess)
+    widened = 0
+    for k in range(30):
+        one = estimate(g, L[k], T[k], initial_guess=guess[k])
+        assert one.valid == batch.valid[k] and one.status == batch.status[k], k
+        if not one.valid:
+            continue
+        np.testing.assert_allclose(one.pose, batch.pose[k], atol=1e-10, rtol=0)
+        np.testing.assert_allclose(one.covariance, batch.covariance[k], rtol=0,
+                                   atol=1e-10 * np.abs(batch.covariance[k]).max())
+        assert one.chi2 == pytest.approx(batch.chi2[k], rel=1e-9, abs=1e-9)
+        np.testing.assert_array_equal(one.used_lengths, batch.used_lengths[k])
+        if results[-1] is not None:                        # scalar: inverse information ...
+            widened += one.covariance[2, 2] > 1.01 * results[-1][0][11]   # ... plus growth
+    taken = sum(r is not None for r in results)
+    assert len(results) == 30 and 20 <= taken < 30         # both ways were taken
+    assert widened > 0 if n >= 4 else widened == 0         # the phi profile (4+ lengths)
+
+
+@pytest.mark.parametrize('robot', ROBOTS)
 def test_scalar_path_converged_at_its_start_equals_the_batch(robot, monkeypatch):
     """
     Near-exact data: the first Newton step is the last one.
