@@ -10,14 +10,17 @@ pairs lost (sent minus poses received), the subject's CPU use (psutil, % of one
 core) and the highest rate it sustains (>= 99 % of the pairs out, p99 latency
 under 5 ms).  The relay receives both JointState topics and publishes one
 PoseWithCovarianceStamped per angles message with the same stamp and the same
-executor; it is the floor that rclpy itself costs here.
+executor; it is the floor that rclpy itself costs here.  A last pair of runs
+publishes the lengths only (the angle topic silent, as when the angle sensors
+fail), on the default and the 4-cable robot: the node estimates from lengths
+alone once ``stale_timeout_s`` has passed without angles.
 
 DDS stays on loopback (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) on a private
 domain (``--domain-id``, default 230), logs under a temporary folder.
 
 Usage::
 
-    .venv/bin/python bench/bench_node.py [--duration-s 10] [--out docs/bench_node.md]
+    .venv/bin/python bench/bench_node.py [--duration-s 10] [--quick] [--out docs/bench_node.md]
 """
 
 import argparse
@@ -40,7 +43,8 @@ def _isolate(domain_id, tmp):
 
 
 # --------------------------------------------------------------------- child roles
-def run_publisher(rate_hz, duration_s):
+def run_publisher(rate_hz, duration_s, geometry_file=None, lengths_only=False,
+                  stamps_file=None):
     """Publish lengths/angles pairs of a moving platform; print the count sent."""
     import numpy as np
     import rclpy
@@ -59,11 +63,12 @@ def run_publisher(rate_hz, duration_s):
             and time.monotonic() < deadline:
         time.sleep(0.01)
     time.sleep(0.5)                # let the subject's pose connection settle too
-    g = Geometry.from_yaml(default_geometry_file())
+    g = Geometry.from_yaml(geometry_file or default_geometry_file())
     rng = np.random.default_rng(0)
     count = int(rate_hz * duration_s)
     k_t = np.arange(count) / rate_hz
-    poses = np.column_stack([1.0 + 0.3 * np.cos(k_t), 0.85 + 0.3 * np.sin(k_t),
+    cx, cy = (np.mean(w) for w in g.workspace)
+    poses = np.column_stack([cx + 0.3 * np.cos(k_t), cy + 0.3 * np.sin(k_t),
                              0.2 * np.sin(0.5 * k_t)])
     L, T = g.inverse_kinematics(poses)
     L = L + rng.normal(0.0, g.length_stddev, L.shape)
@@ -71,19 +76,25 @@ def run_publisher(rate_hz, duration_s):
     ml, ma = JointState(), JointState()
     ml.name, ma.name = list(g.length_joints), list(g.angle_joints)
     clock = node.get_clock()
+    sent_ns = np.zeros(count, dtype=np.int64)
     t0 = time.perf_counter()
     for k in range(count):
         wait = t0 + k / rate_hz - time.perf_counter()
         if wait > 0:
             time.sleep(wait)
-        stamp = clock.now().to_msg()
+        now = clock.now()
+        sent_ns[k] = now.nanoseconds
+        stamp = now.to_msg()
         ml.header.stamp = stamp
         ma.header.stamp = stamp
         ml.position = L[k].tolist()
         ma.position = A[k].tolist()
         pub_l.publish(ml)
-        pub_a.publish(ma)
+        if not lengths_only:
+            pub_a.publish(ma)
     achieved = count / (time.perf_counter() - t0)
+    if stamps_file:
+        np.save(stamps_file, sent_ns)
     print(f'SENT {count} {achieved:.1f}', flush=True)
     time.sleep(0.5)                # keep the writers alive while reliable data drains
     node.destroy_node()
@@ -126,7 +137,7 @@ def run_relay():
 
 
 # --------------------------------------------------------------------- measurement
-def measure(subject, rate_hz, duration_s, tmp):
+def measure(subject, rate_hz, duration_s, tmp, *, geometry_file=None, lengths_only=False):
     """Run one subject at one rate; return a dict of figures."""
     import numpy as np
     import psutil
@@ -141,9 +152,13 @@ def measure(subject, rate_hz, duration_s, tmp):
     if subject == 'fusion_node':
         argv = [py, '-m', 'cdpm_fk.fusion_node', '--ros-args', '-r', f'__ns:={NS}',
                 '-r', f'/diagnostics:={NS}/diagnostics', '-p', 'warn_period_s:=60.0']
+        if geometry_file:
+            argv += ['-p', f'geometry_file:={geometry_file}']
     else:
         argv = [py, str(Path(__file__).resolve()), '--role', 'relay']
-    log = open(Path(tmp) / f'{subject}_{rate_hz}.log', 'w')
+    tag = f'{subject}_{rate_hz}' + ('_lengths_only' if lengths_only else '')
+    stamps_file = Path(tmp) / f'{tag}_sent.npy'
+    log = open(Path(tmp) / f'{tag}.log', 'w')
     proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT)
     ctx = rclpy.context.Context()
     rclpy.init(context=ctx)
@@ -168,7 +183,11 @@ def measure(subject, rate_hz, duration_s, tmp):
         while node.count_publishers(f'{NS}/pose') < 1 and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
         pub = subprocess.Popen([py, str(Path(__file__).resolve()), '--role', 'publisher',
-                                '--rate-hz', str(rate_hz), '--duration-s', str(duration_s)],
+                                '--rate-hz', str(rate_hz), '--duration-s', str(duration_s)]
+                               + (['--geometry-file', str(geometry_file)] if geometry_file
+                                  else [])
+                               + (['--lengths-only', '--stamps-file', str(stamps_file)]
+                                  if lengths_only else []),
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         ps = psutil.Process(proc.pid)
         cpu0, wall0 = None, None
@@ -201,9 +220,14 @@ def measure(subject, rate_hz, duration_s, tmp):
         rclpy.try_shutdown(context=ctx)
     lat_ms = np.array(latencies) / 1e6
     received = len(set(stamps))
+    if lengths_only and stamps:
+        # the node waits stale_timeout_s for angles before it estimates from lengths
+        # alone: count what was sent from the first pose on
+        sent = int(np.count_nonzero(np.load(stamps_file) >= min(stamps)))
     return dict(
         subject=subject, rate_hz=rate_hz, sent=sent, achieved_hz=achieved, received=received,
-        lost=max(sent - received, 0),
+        lost=max(sent - received, 0), lengths_only=lengths_only,
+        robot=Path(geometry_file).stem if geometry_file else 'default_robot',
         p50_ms=float(np.percentile(lat_ms, 50)) if lat_ms.size else float('nan'),
         p99_ms=float(np.percentile(lat_ms, 99)) if lat_ms.size else float('nan'),
         cpu_pct=(100.0 * (cpu1 - cpu0) / (wall1 - wall0)) if cpu0 is not None else float('nan'),
@@ -219,8 +243,8 @@ def _ratio(a, b):
     return f'{a / b:.2f}' if b else 'n/a'
 
 
-def report(base, sweep, duration_s):
-    """Markdown tables of the 1 kHz figures and the rate sweep."""
+def report(base, sweep, duration_s, silent=()):
+    """Markdown tables of the 1 kHz figures, the rate sweep and the lengths-only runs."""
     node, relay = base['fusion_node'], base['relay']
     max_rate = {}
     for subj in ('fusion_node', 'relay'):
@@ -255,6 +279,15 @@ def report(base, sweep, duration_s):
                      f"{r['sent']} | {r['received']} | {r['p50_ms']:.3f} | "
                      f"{r['p99_ms']:.3f} | {r['cpu_pct']:.1f} | "
                      f"{'yes' if sustained(r) else 'no'} |")
+    if silent:
+        lines += ['', 'Angle topic silent (lengths only, 1 kHz; pairs counted from the first '
+                  'pose on, which comes `stale_timeout_s` after the first lengths):', '',
+                  '| robot | sent | received | lost | p50 [ms] | p99 [ms] | CPU [%] | '
+                  'sustained |', '|---|---|---|---|---|---|---|---|']
+        for r in silent:
+            lines.append(f"| {r['robot']} | {r['sent']} | {r['received']} | {r['lost']} | "
+                         f"{r['p50_ms']:.3f} | {r['p99_ms']:.3f} | {r['cpu_pct']:.1f} | "
+                         f"{'yes' if sustained(r) else 'no'} |")
     return '\n'.join(lines) + '\n'
 
 
@@ -269,11 +302,19 @@ def main(argv=None):
                         help='rates of the sustained-rate sweep [Hz]')
     parser.add_argument('--domain-id', type=int, default=230)
     parser.add_argument('--out', help='also write the markdown to this file')
+    parser.add_argument('--quick', action='store_true',
+                        help='3 s per measurement and no rate sweep (make bench uses neither)')
+    parser.add_argument('--geometry-file', help=argparse.SUPPRESS)     # publisher role
+    parser.add_argument('--lengths-only', action='store_true', help=argparse.SUPPRESS)
+    parser.add_argument('--stamps-file', help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.role == 'publisher':
-        return run_publisher(args.rate_hz, args.duration_s)
+        return run_publisher(args.rate_hz, args.duration_s, args.geometry_file,
+                             args.lengths_only, args.stamps_file)
     if args.role == 'relay':
         return run_relay()
+    if args.quick:
+        args.duration_s, args.rates = 3.0, ''
     with tempfile.TemporaryDirectory(prefix='bench_node_') as tmp:
         _isolate(args.domain_id, tmp)
         base = {s: measure(s, 1000, args.duration_s, tmp) for s in ('fusion_node', 'relay')}
@@ -281,13 +322,16 @@ def main(argv=None):
         for rate in [int(r) for r in args.rates.split(',') if r]:
             for s in ('fusion_node', 'relay'):
                 sweep.append(measure(s, rate, max(args.duration_s / 3.0, 2.0), tmp))
-    text = report(base, sweep, args.duration_s)
+        silent = [measure('fusion_node', 1000, max(args.duration_s / 2.0, 3.0), tmp,
+                          geometry_file=REPO / 'config' / yaml, lengths_only=True)
+                  for yaml in ('default_robot.yaml', 'four_cable_robot.yaml')]
+    text = report(base, sweep, args.duration_s, silent)
     sys.stdout.write(text)
     if args.out:
+        opts = (' --quick' if args.quick else
+                f' --duration-s {args.duration_s:g}' if args.duration_s != 10 else '')
         Path(args.out).write_text('# fusion_node benchmark\n\nCommand: `.venv/bin/python '
-                                  'bench/bench_node.py' + (f' --duration-s {args.duration_s:g}'
-                                                           if args.duration_s != 10 else '')
-                                  + f' --out {args.out}`\n\n' + text)
+                                  f'bench/bench_node.py{opts} --out {args.out}`\n\n' + text)
     return 0
 
 

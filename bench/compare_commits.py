@@ -18,7 +18,9 @@ orientations, the robots' own noise, the truth as ``initial_guess`` where noted)
 - ``node pattern``: default (3-cable) robot with the guess, 2000 sets;
 - ``stuck angle`` / ``slack cable``: a 10 deg angle or 10 cm length fault on every
   set (single-fault exclusion runs), with the guess, 300 sets;
-- ``missing length``: one length joint NaN, 4-cable robot, with the guess.
+- ``missing length``: one length joint NaN, 4-cable robot, with the guess;
+- ``lengths only``: every angle NaN (the angle topic silent), 4-cable robot, with
+  the guess, 300 sets.
 """
 
 import argparse
@@ -38,7 +40,8 @@ FIGURES = (('batch_us', 'batch, 4 cables, N = 100 000 [us/row]'),
            ('stuck_angle_3_us', 'stuck angle (10 deg), 3 cables [us]'),
            ('stuck_angle_4_us', 'stuck angle (10 deg), 4 cables [us]'),
            ('slack_4_us', 'slack cable (10 cm), 4 cables [us]'),
-           ('missing_length_4_us', 'missing length joint, 4 cables [us]'))
+           ('missing_length_4_us', 'missing length joint, 4 cables [us]'),
+           ('lengths_only_4_us', 'lengths only, 4 cables, guess [us]'))
 
 
 def measure(config_dir):
@@ -101,6 +104,7 @@ def measure(config_dir):
     Lf = L.copy()
     Lf[:, 0] = np.nan
     out['missing_length_4_us'] = per_call(g4, Lf, T, P)
+    out['lengths_only_4_us'] = per_call(g4, L, np.full_like(T, np.nan), P)
     return out
 
 

@@ -789,29 +789,38 @@ def _exclude_single_faults(geometry, fit, L, T, wl, wa, sl, st, guess, false_ala
     return status, excl, inconsistent, spread
 
 
-def _trilaterate(geometry, phi, L, present):
+def _trilaterate(cz, L, present):
     """
-    Least-squares position (..., 2) for fixed orientations phi (...) from lengths.
+    Least-squares positions t (..., complex) for fixed orientations, from lengths.
 
-    ``|t - c_i| = rho_i`` with ``c_i = b_i - Q(phi) p'_i``; subtracting the mean
-    of the squared equations over the present cables leaves a linear system in t
-    (a start for Gauss-Newton, any phi).  ``L``, ``present`` broadcast to (..., n).
+    ``|t - c_i| = rho_i`` with ``c_i = b_i - Q(phi) p'_i`` (complex, (..., n));
+    subtracting the mean of the squared equations over the present cables leaves
+    a linear system ``sum a_i a_i^T t = sum a_i r_i`` with ``a_i = 2 (c_i - mean
+    c)``, solved in complex form (:func:`_solve_sym2`).  NaN where the present
+    cables leave t undetermined.  ``L``, ``present`` broadcast to (..., n).
     """
-    c, s = np.cos(phi)[..., None], np.sin(phi)[..., None]
-    px, py = geometry.attachments[:, 0], geometry.attachments[:, 1]
-    cx = geometry.anchors[:, 0] - (c * px - s * py)
-    cy = geometry.anchors[:, 1] - (s * px + c * py)
     m = present.astype(float)
     k = np.maximum(m.sum(-1, keepdims=True), 1.0)
-    e = np.where(present, cx * cx + cy * cy - np.where(present, L, 0.0) ** 2, 0.0)
-    ax = 2.0 * (cx - (m * cx).sum(-1, keepdims=True) / k) * m
-    ay = 2.0 * (cy - (m * cy).sum(-1, keepdims=True) / k) * m
+    e = np.where(present, cz.real ** 2 + cz.imag ** 2 - np.where(present, L, 0.0) ** 2, 0.0)
+    a = 2.0 * (cz - (m * cz).sum(-1, keepdims=True) / k) * m
     r = (e - (m * e).sum(-1, keepdims=True) / k) * m
-    a00, a01, a11 = (ax * ax).sum(-1), (ax * ay).sum(-1), (ay * ay).sum(-1)
-    b0, b1 = (ax * r).sum(-1), (ay * r).sum(-1)
-    det = a00 * a11 - a01 * a01
-    det = np.where(det > 1e-12 * (a00 + a11) ** 2, det, np.nan)
-    return np.stack([(a11 * b0 - a01 * b1) / det, (a00 * b1 - a01 * b0) / det], axis=-1)
+    trace = (a.real ** 2 + a.imag ** 2).sum(-1)
+    return _solve_sym2(0.5 * trace, 0.5 * (a * a).sum(-1), (a * r).sum(-1),
+                       1e-12 * trace ** 2, np.nan)
+
+
+def _solve_sym2(alpha, beta, B, floor, bad):
+    """
+    Solve ``A t = b`` for symmetric 2x2 ``A = sum w a a^T`` (vectors as complex numbers).
+
+    ``alpha = tr(A) / 2`` and ``beta = sum w a^2 / 2 = (A00 - A11) / 2 + i A01``
+    give ``A t = alpha t + beta conj(t)``, so ``t = (alpha B - beta conj(B)) /
+    det`` with ``det = alpha^2 - |beta|^2 = det(A)`` and ``B = b0 + i b1``; where
+    ``det <= floor`` the result is ``bad`` (NaN, or 0: no step).
+    """
+    det = alpha * alpha - (beta.real ** 2 + beta.imag ** 2)
+    low = det <= floor                                     # (NaN stays NaN)
+    return np.where(low, bad, (alpha * B - beta * B.conj()) / np.where(low, 1.0, det))
 
 
 def _narrow_twins(geometry, x, L, wl, chi2, xg, dg, far, narrow):
@@ -891,31 +900,28 @@ def _profile_inflation(geometry, x, cov, L, wl, chi2):
     xs = x[:, None, :] + dphi[..., None] * col[:, None, :]  # conditional mean ...
     K = dl.shape[1]
     xs[:, K:, 2] = x[:, None, 2] + dg                       # ... and trilateration far out
-    xs[:, K:, :2] = _trilaterate(geometry, xs[:, K:, 2], L[:, None, :], wl[:, None, :] > 0.0)
+    # positions as complex numbers: the platform point minus the anchor is t - c_i
+    # with c_i = b_i - Q(phi) p'_i, fixed while t is re-fitted
+    anchors, points = geometry.anchors, geometry.attachments
+    cz = (anchors[:, 0] + 1j * anchors[:, 1]) \
+        - np.exp(1j * xs[..., 2:]) * (points[:, 0] + 1j * points[:, 1])   # (N, K + G, n)
     Lk, wk = L[:, None, :], wl[:, None, :]
+    t = np.empty(xs.shape[:2] + (1,), dtype=complex)
+    t[:, :K, 0] = xs[:, :K, 0] + 1j * xs[:, :K, 1]
+    t[:, K:, 0] = _trilaterate(cz[:, K:], Lk, wk > 0.0)
+    # Gauss-Newton in t, phi fixed: the length rows of J are the unit vectors u,
+    # the information sum w^2 u u^T has the trace sum w^2
     w2 = wk * wk
-    # Gauss-Newton in t, phi fixed: the platform point minus the anchor is t - c
-    # with c = b - Q(phi) p (fixed); the length rows of J are the unit vectors u
-    c, s = np.cos(xs[..., 2:]), np.sin(xs[..., 2:])
-    px, py = geometry.attachments[:, 0], geometry.attachments[:, 1]
-    cx = geometry.anchors[:, 0] - (c * px - s * py)        # (N, K + G, n)
-    cy = geometry.anchors[:, 1] - (s * px + c * py)
-    tx, ty = xs[..., 0:1], xs[..., 1:2]
+    alpha = 0.5 * w2.sum(-1)
     for _ in range(_PROFILE_ITER):
-        dx, dy = tx - cx, ty - cy
-        rho = np.sqrt(dx * dx + dy * dy)
-        ux, uy = dx / rho, dy / rho
-        f = (Lk - rho) * w2                                 # residuals over variances
-        wx, wy = w2 * ux, w2 * uy
-        a00, a01, a11 = (wx * ux).sum(-1), (wx * uy).sum(-1), (wy * uy).sum(-1)
-        b0, b1 = (f * ux).sum(-1), (f * uy).sum(-1)
-        det = a00 * a11 - a01 * a01
-        det = np.where(det > 0.0, det, np.inf)
-        tx = tx + ((a11 * b0 - a01 * b1) / det)[..., None]
-        ty = ty + ((a00 * b1 - a01 * b0) / det)[..., None]
-    xs[..., 0], xs[..., 1] = tx[..., 0], ty[..., 0]
-    dx, dy = tx - cx, ty - cy
-    delta = np.sum(((Lk - np.sqrt(dx * dx + dy * dy)) * wk) ** 2, axis=-1) - chi2[:, None]
+        z = t - cz
+        rho = np.abs(z)
+        u = z / rho
+        wu = w2 * u
+        t = t + _solve_sym2(alpha, 0.5 * (wu * u).sum(-1), ((Lk - rho) * wu).sum(-1),
+                            0.0, 0.0)[..., None]
+    xs[..., 0], xs[..., 1] = t[..., 0].real, t[..., 0].imag
+    delta = np.sum(((Lk - np.abs(t - cz)) * wk) ** 2, axis=-1) - chi2[:, None]
     delta = np.nan_to_num(delta, nan=np.inf)
     w = q * np.exp(-0.5 * np.clip(delta, 0.0, None))
     d = np.nan_to_num(xs - x[:, None, :])
