@@ -41,7 +41,7 @@ import math
 import numpy as np
 
 from . import integrity
-from .fastpath import fusion_single
+from .fastpath import fusion_single, refine_lengths_only
 from .geometry import wrap_angle
 from .loop_closure import (minimise_on_circle, paper_half_angle_minimiser, pose_from_v,
                            reduce_weighted)
@@ -74,6 +74,7 @@ _JOIN = 0.01              # a second start this close (0.1 sigma) to the first f
 _PROFILE_K = np.arange(-8.0, 9.0)   # lengths only: profile at phi_hat + k sigma_phi
 _PROFILE_ITER = 4
 _PROFILE_STEP = np.radians(5.0)     # ... and every 5 deg around the circle beyond that
+_SCALAR_ROWS = 4          # twin minima refined on the scalar path up to this many rows
 
 
 @dataclass(frozen=True, eq=False)
@@ -844,8 +845,7 @@ def _narrow_twins(geometry, x, L, wl, chi2, xg, dg, far, narrow):
     if rows.size == 0:
         return None
     k = best[rows, j]
-    zero = np.zeros((rows.size, L.shape[1]))
-    fit = _gauss_newton(geometry, xg[rows, k], L[rows], zero, wl[rows], zero)
+    fit = _refine_lengths_only(geometry, xg[rows, k], L[rows], wl[rows])
     cov = _chol3_inverse(fit.chol)
     d = fit.x - x[rows]
     d[:, 2] = wrap_angle(d[:, 2])
@@ -862,6 +862,40 @@ def _narrow_twins(geometry, x, L, wl, chi2, xg, dg, far, narrow):
         -0.5 * np.clip(fit.chi2 - chi2[rows], 0.0, None))
     keep &= np.isfinite(mass)
     return rows[keep], d[keep], mass[keep]
+
+
+def _refine_lengths_only(geometry, x0, L, wl):
+    """
+    Lengths-only fits from starts x0 (R, 3), as ``_gauss_newton`` with no angles.
+
+    A few rows (a single estimate's twin candidates) go through the scalar
+    :func:`cdpm_fk.fastpath.refine_lengths_only` (same iteration and stopping
+    rule, ~20x cheaper per row than the vectorised one at this size); the rows
+    it leaves undecided, and larger batches, through ``_gauss_newton``.
+    """
+    R = x0.shape[0]
+    zero = np.zeros_like(L)
+    if R > _SCALAR_ROWS:
+        return _gauss_newton(geometry, x0, L, zero, wl, zero)
+    fits = [refine_lengths_only(geometry, x0[r].tolist(), L[r].tolist(), wl[r].tolist(),
+                                rel_tol=_REL_TOL, abs_tol=_ABS_TOL, max_iter=_MAX_ITER,
+                                newton_tol=_NEWTON_TOL, contraction=_CONTRACTION,
+                                well_posed=_WELL_POSED) for r in range(R)]
+    fit = _Fit()
+    fit.x, fit.chol, fit.pd = np.full((R, 3), np.nan), np.full((6, R), np.nan), np.zeros(R, bool)
+    fit.chi2, fit.m = np.full(R, np.inf), (wl > 0.0).sum(-1)
+    fit.joined = np.zeros(R, bool)
+    for r, f in enumerate(fits):
+        if f is not None:
+            fit.x[r], fit.chi2[r], fit.chol[:, r], fit.pd[r] = f[0], f[1], f[2], True
+    l11, l21, l31, l22, l32, l33 = fit.chol
+    fit.A = np.stack([l11 * l11, l11 * l21, l11 * l31, l21 * l21 + l22 * l22,
+                      l21 * l31 + l22 * l32, l31 * l31 + l32 * l32 + l33 * l33])
+    rest = np.flatnonzero(~fit.pd)
+    if rest.size:
+        _replace(fit, rest, _gauss_newton(geometry, x0[rest], L[rest], zero[rest], wl[rest],
+                                          zero[rest]), np.arange(rest.size))
+    return fit
 
 
 def _profile_inflation(geometry, x, cov, L, wl, chi2):

@@ -23,7 +23,7 @@ import math
 
 from .integrity import chi2_ppf
 
-__all__ = ['fusion_single']
+__all__ = ['fusion_single', 'refine_lengths_only']
 
 _TWO_PI = 2.0 * math.pi
 _JOINED = 'joined'          # _refine: the start ran into the target fit's minimum
@@ -571,6 +571,28 @@ def _lengths_only(cables, sum_al, m, used_l, used_a, guess, test, false_alarm_ra
                      or chi2 > chi2_ppf(1.0 - false_alarm_rate, dof)):
         return None
     return [x, y, phi, *_covariance(fisher)], chi2, m, used_l, used_a, 'ok', None
+
+
+def refine_lengths_only(geometry, start, L, wl, **kw):
+    """
+    Fit the lengths only from one start (as ``estimators._gauss_newton`` with no angles).
+
+    ``start`` (3 floats), ``L`` and ``wl`` (n floats each: the lengths, 0 where
+    missing, and their weights ``1/sigma``, 0 where missing); ``kw`` the
+    tolerances of :func:`_refine`.  Returns ``((x, y, phi), chi2, cholesky
+    factor of the information)`` or None (no convergence, a singular
+    information, a platform point on an anchor): the caller's vectorised path
+    decides then.
+    """
+    cables, sum_al = [], 0.0
+    for (pxi, pyi, bxi, byi), rho, w in zip(_constants(geometry)[4], L, wl):
+        cables.append((pxi, pyi, bxi, byi, rho, 0.0, 0.0, w, 0.0, w * w, 0.0))
+        sum_al += w * w
+    try:
+        fit = _refine(start[0], start[1], start[2], cables, sum_al, **kw)
+    except ArithmeticError:
+        return None
+    return None if fit is _JOINED else fit
 
 
 def _covariance(fisher):

@@ -750,13 +750,22 @@ def test_scalar_lengths_only_tracking_equals_the_batch(robot, monkeypatch):
     profile's growth of the covariance added as in the batch); a slack cable
     or a far guess sends the solve to the batch's global search.
     """
+    import cdpm_fk.estimators as est_mod
     import cdpm_fk.fastpath as fast
-    results = []
+    results, twin_rows = [], []
     real = fast._lengths_only
     monkeypatch.setattr(fast, '_lengths_only',
                         lambda *a, **k: results.append(real(*a, **k)) or results[-1])
+    real_twins = est_mod._refine_lengths_only
+    monkeypatch.setattr(est_mod, '_refine_lengths_only',
+                        lambda g, x0, *a: twin_rows.append(len(x0)) or real_twins(g, x0, *a))
     g, poses, L, _ = _noisy_rows(robot, 30, 32)
     n = g.n
+    rng = np.random.default_rng(33)                        # any orientation: twin minima
+    (x0, x1), (y0, y1) = g.workspace
+    poses[20:] = np.column_stack([rng.uniform(x0, x1, 10), rng.uniform(y0, y1, 10),
+                                  rng.uniform(-np.pi, np.pi, 10)])
+    L[20:] = g.inverse_kinematics(poses[20:])[0] + g.length_stddev * rng.standard_normal((10, n))
     L[5, 1] += 0.10                                        # slack cables
     L[11, 0] += 0.10
     L[17, n - 1] = NAN                                     # one length missing
@@ -780,6 +789,8 @@ def test_scalar_lengths_only_tracking_equals_the_batch(robot, monkeypatch):
     taken = sum(r is not None for r in results)
     assert len(results) == 30 and 20 <= taken < 30         # both ways were taken
     assert widened > 0 if n >= 4 else widened == 0         # the phi profile (4+ lengths)
+    if n >= 4:      # twins refined in the batch (vectorised) and one by one (scalar)
+        assert twin_rows[0] > est_mod._SCALAR_ROWS and 1 <= min(twin_rows[1:]) <= 2
 
 
 @pytest.mark.parametrize('robot', ROBOTS)
