@@ -74,6 +74,8 @@ _JOIN = 0.01              # a second start this close (0.1 sigma) to the first f
 _PROFILE_K = np.arange(-8.0, 9.0)   # lengths only: profile at phi_hat + k sigma_phi
 _PROFILE_ITER = 4
 _PROFILE_STEP = np.radians(5.0)     # ... and every 5 deg around the circle beyond that
+_PROFILE_FAR = np.arange(_PROFILE_STEP, np.pi, _PROFILE_STEP)
+_PROFILE_FAR = np.concatenate([-_PROFILE_FAR[::-1], _PROFILE_FAR])   # offsets around the circle
 _SCALAR_ROWS = 4          # twin minima refined on the scalar path up to this many rows
 
 
@@ -794,19 +796,20 @@ def _trilaterate(cz, L, present):
     """
     Least-squares positions t (..., complex) for fixed orientations, from lengths.
 
-    ``|t - c_i| = rho_i`` with ``c_i = b_i - Q(phi) p'_i`` (complex, (..., n));
-    subtracting the mean of the squared equations over the present cables leaves
-    a linear system ``sum a_i a_i^T t = sum a_i r_i`` with ``a_i = 2 (c_i - mean
-    c)``, solved in complex form (:func:`_solve_sym2`).  NaN where the present
-    cables leave t undetermined.  ``L``, ``present`` broadcast to (..., n).
+    ``|t - c_i| = rho_i`` with ``c_i = b_i - Q(phi) p'_i`` (complex, cable-major
+    (n, ...)); subtracting the mean of the squared equations over the present
+    cables leaves a linear system ``sum a_i a_i^T t = sum a_i r_i`` with ``a_i =
+    2 (c_i - mean c)``, solved in complex form (:func:`_solve_sym2`).  NaN where
+    the present cables leave t undetermined.  ``L``, ``present`` broadcast to
+    (n, ...).
     """
     m = present.astype(float)
-    k = np.maximum(m.sum(-1, keepdims=True), 1.0)
+    k = np.maximum(m.sum(0), 1.0)
     e = np.where(present, cz.real ** 2 + cz.imag ** 2 - np.where(present, L, 0.0) ** 2, 0.0)
-    a = 2.0 * (cz - (m * cz).sum(-1, keepdims=True) / k) * m
-    r = (e - (m * e).sum(-1, keepdims=True) / k) * m
-    trace = (a.real ** 2 + a.imag ** 2).sum(-1)
-    return _solve_sym2(0.5 * trace, 0.5 * (a * a).sum(-1), (a * r).sum(-1),
+    a = 2.0 * (cz - (m * cz).sum(0) / k) * m
+    r = (e - (m * e).sum(0) / k) * m
+    trace = (a.real ** 2 + a.imag ** 2).sum(0)
+    return _solve_sym2(0.5 * trace, 0.5 * (a * a).sum(0), (a * r).sum(0),
                        1e-12 * trace ** 2, np.nan)
 
 
@@ -834,6 +837,8 @@ def _narrow_twins(geometry, x, L, wl, chi2, xg, dg, far, narrow):
     twin of mass ``sqrt(2 pi) sigma_phi exp(-(chi2_t - chi2) / 2)``.  Returns
     ``(rows, offsets (R, 3), masses (R,))`` or None.
     """
+    if not narrow.any():
+        return None
     cand = far & narrow[:, None] & np.isfinite(dg)
     lower = np.full_like(dg, np.inf)
     upper = np.full_like(dg, np.inf)
@@ -920,10 +925,8 @@ def _profile_inflation(geometry, x, cov, L, wl, chi2):
     sphi2 = cov[:, 2, 2]
     sphi = np.sqrt(sphi2)
     col = cov[:, :, 2] / sphi2[:, None]                    # d x / d phi, conditional mean
-    glob = np.arange(_PROFILE_STEP, np.pi, _PROFILE_STEP)
-    glob = np.concatenate([-glob[::-1], glob])             # (G,) offsets around the circle
     dl = _PROFILE_K[None, :] * sphi[:, None]               # (N, K) local offsets
-    dg = np.broadcast_to(glob, (N, glob.size))
+    dg = np.broadcast_to(_PROFILE_FAR, (N, _PROFILE_FAR.size))     # (N, G) far ones
     far = np.abs(dg) > (np.abs(_PROFILE_K).max() + 0.5) * sphi[:, None]
     dphi = np.concatenate([dl, dg], axis=1)                # (N, K + G)
     # phi spacing as the quadrature weight; where the peak is narrower than the
@@ -935,30 +938,33 @@ def _profile_inflation(geometry, x, cov, L, wl, chi2):
     K = dl.shape[1]
     xs[:, K:, 2] = x[:, None, 2] + dg                       # ... and trilateration far out
     # positions as complex numbers: the platform point minus the anchor is t - c_i
-    # with c_i = b_i - Q(phi) p'_i, fixed while t is re-fitted
+    # with c_i = b_i - Q(phi) p'_i, fixed while t is re-fitted; cable-major (n, N,
+    # K + G), so that the sums over the few cables add whole arrays
     anchors, points = geometry.anchors, geometry.attachments
-    cz = (anchors[:, 0] + 1j * anchors[:, 1]) \
-        - np.exp(1j * xs[..., 2:]) * (points[:, 0] + 1j * points[:, 1])   # (N, K + G, n)
-    Lk, wk = L[:, None, :], wl[:, None, :]
-    t = np.empty(xs.shape[:2] + (1,), dtype=complex)
-    t[:, :K, 0] = xs[:, :K, 0] + 1j * xs[:, :K, 1]
-    t[:, K:, 0] = _trilaterate(cz[:, K:], Lk, wk > 0.0)
+    cz = (anchors[:, 0] + 1j * anchors[:, 1])[:, None, None] \
+        - np.exp(1j * xs[..., 2]) * (points[:, 0] + 1j * points[:, 1])[:, None, None]
+    Lk, wk = L.T[:, :, None], wl.T[:, :, None]
+    t = np.empty(xs.shape[:2], dtype=complex)               # (N, K + G)
+    t[:, :K] = xs[:, :K, 0] + 1j * xs[:, :K, 1]
+    t[:, K:] = _trilaterate(cz[:, :, K:], Lk, wk > 0.0)
     # Gauss-Newton in t, phi fixed: the length rows of J are the unit vectors u,
     # the information sum w^2 u u^T has the trace sum w^2
     w2 = wk * wk
-    alpha = 0.5 * w2.sum(-1)
-    for _ in range(_PROFILE_ITER):
-        z = t - cz
+    alpha = 0.5 * w2.sum(0)
+    for _ in range(_PROFILE_ITER):                          # (_solve_sym2 inline; no step
+        z = t - cz                                          # where det <= 0)
         rho = np.abs(z)
         u = z / rho
         wu = w2 * u
-        t = t + _solve_sym2(alpha, 0.5 * (wu * u).sum(-1), ((Lk - rho) * wu).sum(-1),
-                            0.0, 0.0)[..., None]
-    xs[..., 0], xs[..., 1] = t[..., 0].real, t[..., 0].imag
-    delta = np.sum(((Lk - np.abs(t - cz)) * wk) ** 2, axis=-1) - chi2[:, None]
-    delta = np.nan_to_num(delta, nan=np.inf)
+        beta, B = 0.5 * (wu * u).sum(0), ((Lk - rho) * wu).sum(0)
+        det = alpha * alpha - (beta.real ** 2 + beta.imag ** 2)
+        t = t + (alpha * B - beta * B.conj()) / np.where(det > 0.0, det, np.inf)
+    xs[..., 0], xs[..., 1] = t.real, t.imag
+    delta = np.sum(((Lk - np.abs(t - cz)) * wk) ** 2, axis=0) - chi2[:, None]
+    delta[np.isnan(delta)] = np.inf                       # no fit there
     w = q * np.exp(-0.5 * np.clip(delta, 0.0, None))
-    d = np.nan_to_num(xs - x[:, None, :])
+    d = xs - x[:, None, :]
+    d[np.isnan(d)] = 0.0
     d[..., 2] = dphi
     S0 = np.einsum('nk,nki,nkj->nij', w, d, d)
     W0 = w.sum(axis=-1)
@@ -970,7 +976,7 @@ def _profile_inflation(geometry, x, cov, L, wl, chi2):
     M = S0 / W0[:, None, None]
     grow = M - sphi2[:, None, None] * np.einsum('ni,nj->nij', col, col)
     keep = np.isfinite(grow).all(axis=(-2, -1)) & (M[:, 2, 2] > sphi2)
-    return np.where(keep[:, None, None], np.nan_to_num(grow), 0.0)
+    return np.where(keep[:, None, None], grow, 0.0)
 
 
 # ----------------------------------------------------------- the paper's methods
