@@ -627,9 +627,12 @@ def _fusion_more_starts(geometry, L, T, ml, ma, sl, st, guess, fit, wl, wa, cand
         redo = np.setdiff1d(redo, rg[fine])
     if redo.size and np.any(np.count_nonzero(ml[redo], axis=-1) >= 3):
         from .lengths import solve_lengths
+        # three lengths and nothing else: only an exact assembly mode can be an
+        # observable fit (any other stationary point has a singular Jacobian)
         xl, okl = solve_lengths(geometry, np.where(ml[redo], L[redo], np.nan),
                                 length_stddev=sl,
-                                initial_guess=None if guess is None else guess[redo])
+                                initial_guess=None if guess is None else guess[redo],
+                                exact_three=~np.any(ma[redo], axis=-1))
         starts.append((redo, np.where(okl[:, None], xl, np.nan)))
     for rows, xs in starts:
         alt = _gauss_newton(geometry, xs, L[rows], T[rows], wl[rows], wa[rows],

@@ -413,7 +413,7 @@ def _pick(poses, score):
     return pose, ok
 
 
-def solve_lengths(geometry, lengths, *, length_stddev, initial_guess=None):
+def solve_lengths(geometry, lengths, *, length_stddev, initial_guess=None, exact_three=False):
     r"""
     Estimate the pose from cable lengths alone (Sect. 3).
 
@@ -451,6 +451,12 @@ def solve_lengths(geometry, lengths, *, length_stddev, initial_guess=None):
         Standard deviation per cable, > 0 (validated by the caller).
     initial_guess : array_like, shape (3,) or (N, 3) [m, m, rad], optional
         Pose used to choose the branch; NaN rows count as no guess.
+    exact_three : bool or array_like of bool, shape (N,)
+        Rows with exactly three lengths and no exact assembly mode (noise took
+        the platform beyond a fold): False (default) gives their least-squares
+        pose, True gives ``ok = False`` without searching.  That pose has a
+        singular Jacobian (``J^T W f = 0`` with ``f != 0`` and J square), so a
+        caller that needs an observable pose (the fusion) skips the search.
 
     Returns
     -------
@@ -500,8 +506,9 @@ def solve_lengths(geometry, lengths, *, length_stddev, initial_guess=None):
                 score[has] = _guess_distance(modes[has], guess[r][has])
             pose[r], ok[r] = _pick(modes, score)
         # Noise can leave three lengths with no exact assembly mode (circles that
-        # no longer meet): fall back to the least-squares pose of those three.
-        more = (n_present > 3) | (three & ~ok)
+        # no longer meet): fall back to the least-squares pose of those three
+        # (unless exact_three: that pose is singular).
+        more = (n_present > 3) | (three & ~ok & ~np.broadcast_to(exact_three, (N,)))
         if more.any():
             r = np.flatnonzero(more)
             if n <= 5:

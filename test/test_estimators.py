@@ -845,3 +845,34 @@ def test_scalar_fault_exclusion_equals_the_batch(robot):
                                        atol=1e-10 * np.abs(batch.covariance[k]).max())
             assert one.chi2 == pytest.approx(batch.chi2[k], rel=1e-9, abs=1e-9)
             assert one.dof == batch.dof[k]
+
+
+def test_three_lengths_beyond_a_fold_skip_the_search_and_change_nothing(monkeypatch):
+    """
+    Three lengths only, no exact mode: the fusion is unobservable with or without the search.
+
+    The fusion skips the least-squares search of ``solve_lengths`` there
+    (``exact_three``): its pose is singular.  Forcing the search back changes
+    no status, pose or covariance.
+    """
+    import cdpm_fk.lengths as lengths_mod
+    rng = np.random.default_rng(42)
+    (x0, x1), (y0, y1) = G3.workspace
+    N = 300
+    poses = np.column_stack([rng.uniform(x0, x1, N), rng.uniform(y0, y1, N),
+                             rng.uniform(-0.5, 0.5, N)])
+    L = G3.inverse_kinematics(poses)[0] + G3.length_stddev * rng.standard_normal((N, 3))
+    fold = ~np.isfinite(lengths_mod.assembly_modes(G3, L)[0]).all(axis=-1).any(axis=-1)
+    assert fold.sum() >= 10
+    T = np.full_like(L, NAN)
+    for guess in (None, poses + 0.01):
+        fast = estimate(G3, L, T, initial_guess=guess)
+        real = lengths_mod.solve_lengths
+        monkeypatch.setattr(lengths_mod, 'solve_lengths',
+                            lambda *a, exact_three=False, **k: real(*a, **k))
+        slow = estimate(G3, L, T, initial_guess=guess)
+        monkeypatch.undo()
+        assert not np.any(fast.valid[fold])
+        np.testing.assert_array_equal(fast.status, slow.status)
+        np.testing.assert_array_equal(fast.pose, slow.pose)
+        np.testing.assert_array_equal(fast.covariance, slow.covariance)

@@ -428,3 +428,29 @@ def test_fewer_than_three_lengths_is_not_ok(robot):
 def test_solve_lengths_rejects_bad_input(robot, kwargs, match):
     with pytest.raises(ValueError, match=match):
         solve_lengths(robot, length_stddev=robot.length_stddev, **kwargs)
+
+
+def test_three_lengths_beyond_a_fold_are_singular_and_exact_three_skips_them(robot):
+    """
+    Noisy three lengths with no exact mode: the least-squares pose has a singular J.
+
+    (``J^T W f = 0`` with ``f != 0`` and J square.)  ``exact_three=True``
+    reports those rows not ok without the search and changes no other row.
+    """
+    rng = np.random.default_rng(41)
+    poses = random_poses(rng, 400, phi_max=0.5)
+    rho = robot.inverse_kinematics(poses)[0] + 0.015 * rng.standard_normal((400, 3))
+    x_ls, ok_ls = solve_lengths(robot, rho, length_stddev=robot.length_stddev,
+                                initial_guess=poses)
+    x_ex, ok_ex = solve_lengths(robot, rho, length_stddev=robot.length_stddev,
+                                initial_guess=poses, exact_three=True)
+    modes, _ = assembly_modes(robot, rho)
+    fold = ~np.isfinite(modes).all(axis=-1).any(axis=-1)  # no exact assembly mode
+    assert 10 <= fold.sum() <= 200                          # both kinds occur
+    assert np.all(ok_ls) and not np.any(ok_ex[fold]) and np.all(ok_ex[~fold])
+    np.testing.assert_array_equal(x_ex[~fold], x_ls[~fold])
+    J = robot.measurement_model(x_ls[fold])[2]              # d rho / d x, (F, 3, 3)
+    sv = np.linalg.svd(J, compute_uv=False)
+    assert np.all(sv[:, -1] < 1e-8 * sv[:, 0])              # singular (a fold)
+    sv = np.linalg.svd(robot.measurement_model(x_ls[~fold])[2], compute_uv=False)
+    assert np.all(sv[:, -1] > 1e-3 * sv[:, 0])              # the exact modes are not
