@@ -812,22 +812,20 @@ def _trilaterate(cz, L, present):
     a = 2.0 * (cz - (m * cz).sum(0) / k) * m
     r = (e - (m * e).sum(0) / k) * m
     trace = (a.real ** 2 + a.imag ** 2).sum(0)
-    return _solve_sym2(0.5 * trace, 0.5 * (a * a).sum(0), (a * r).sum(0),
-                       1e-12 * trace ** 2, np.nan)
+    return _solve_sym2(0.5 * trace, 0.5 * (a * a).sum(0), (a * r).sum(0), 1e-12 * trace ** 2)
 
 
-def _solve_sym2(alpha, beta, B, floor, bad):
+def _solve_sym2(alpha, beta, B, floor):
     """
     Solve ``A t = b`` for symmetric 2x2 ``A = sum w a a^T`` (vectors as complex numbers).
 
     ``alpha = tr(A) / 2`` and ``beta = sum w a^2 / 2 = (A00 - A11) / 2 + i A01``
     give ``A t = alpha t + beta conj(t)``, so ``t = (alpha B - beta conj(B)) /
-    det`` with ``det = alpha^2 - |beta|^2 = det(A)`` and ``B = b0 + i b1``; where
-    ``det <= floor`` the result is ``bad`` (NaN, or 0: no step).
+    det`` with ``det = alpha^2 - |beta|^2 = det(A)`` and ``B = b0 + i b1``; NaN
+    where ``det <= floor``.
     """
     det = alpha * alpha - (beta.real ** 2 + beta.imag ** 2)
-    low = det <= floor                                     # (NaN stays NaN)
-    return np.where(low, bad, (alpha * B - beta * B.conj()) / np.where(low, 1.0, det))
+    return (alpha * B - beta * B.conj()) / np.where(det > floor, det, np.nan)
 
 
 def _narrow_twins(geometry, x, L, wl, chi2, xg, dg, far, narrow):
@@ -954,7 +952,7 @@ def _profile_inflation(geometry, x, cov, L, wl, chi2):
     # the information sum w^2 u u^T has the trace sum w^2
     w2 = wk * wk
     alpha = 0.5 * w2.sum(0)
-    for _ in range(_PROFILE_ITER):                          # (_solve_sym2 inline; no step
+    for _ in range(_PROFILE_ITER):                          # (as _solve_sym2, but no step
         z = t - cz                                          # where det <= 0)
         rho = np.abs(z)
         u = z / rho
