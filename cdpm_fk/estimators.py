@@ -41,7 +41,7 @@ import math
 import numpy as np
 
 from . import integrity
-from .fastpath import fusion_single, refine_lengths_only
+from .fastpath import fusion_single, refine_lengths_only, SINGULAR_THREE
 from .geometry import wrap_angle
 from .loop_closure import (minimise_on_circle, paper_half_angle_minimiser, pose_from_v,
                            reduce_weighted)
@@ -1143,6 +1143,8 @@ def _fast_single(geometry, lengths, angles, length_stddev, angle_stddev, false_a
         return None
     if out is None:
         return None
+    if out is SINGULAR_THREE:
+        return _singular_three(geometry, L)
     values, chi2, m, used_l, used_a, status, excluded = out
     # built without the dataclass __init__ (this is the 1 kHz path): one float
     # array and views of it, and the flags from a cache (read-only arrays)
@@ -1167,6 +1169,28 @@ def _fast_single(geometry, lengths, angles, length_stddev, angle_stddev, false_a
 
 
 _FLAGS = {}
+
+
+def _singular_three(geometry, L):
+    """
+    Three lengths only, the fit from the guess singular: unobservable, or None.
+
+    The vectorised path then searches the exact assembly modes of the three
+    (``solve_lengths(..., exact_three=True)``); without one there is nothing to
+    refine and the estimate is unobservable, built here as ``_estimate`` builds
+    it.  With one (None) the vectorised path refines it.
+    """
+    from .lengths import assembly_modes
+    present = [i for i, v in enumerate(L) if v > 0.0 and v - v == 0.0]
+    if assembly_modes(geometry, [L[i] for i in present], cables=present)[1] > 0:
+        return None
+    n = geometry.n
+    nan3 = np.full(3, np.nan)
+    off = np.zeros(n, dtype=bool)
+    return Estimate(method='fusion', pose=nan3, covariance=np.full((3, 3), np.nan),
+                    valid=False, status='unobservable', chi2=math.nan, dof=0,
+                    excluded_lengths=off, excluded_angles=off.copy(), used_lengths=off.copy(),
+                    used_angles=off.copy())
 
 
 def _flag_arrays(used_l, used_a, excluded):

@@ -23,10 +23,11 @@ import math
 
 from .integrity import chi2_ppf
 
-__all__ = ['fusion_single', 'refine_lengths_only']
+__all__ = ['fusion_single', 'refine_lengths_only', 'SINGULAR_THREE']
 
 _TWO_PI = 2.0 * math.pi
 _JOINED = 'joined'          # _refine: the start ran into the target fit's minimum
+SINGULAR_THREE = 'singular three'   # fusion_single: three lengths only, no fit from the guess
 
 
 def _wrap(a):
@@ -112,7 +113,7 @@ def _weights(sl, st):
 
 
 def _refine(x, y, phi, cables, sum_al, rel_tol, abs_tol, max_iter, target=None, join=0.01,
-            newton_tol=None, contraction=1e-2, well_posed=1e-6):
+            newton_tol=None, contraction=1e-2, well_posed=1e-6, why=None):
     r"""
     Newton / Gauss-Newton on the raw residuals from one start (as ``_gauss_newton``).
 
@@ -127,7 +128,10 @@ def _refine(x, y, phi, cables, sum_al, rel_tol, abs_tol, max_iter, target=None, 
     their diagonal, stops at ``newton_tol`` (default ``rel_tol``), any other
     step at ``rel_tol``.  With ``target``, a fit
     ``(pose, chi2, chol)`` found already, it returns ``_JOINED`` as soon as a
-    step lands within ``join`` (``d^T A d``) of the target's pose.
+    step lands within ``join`` (``d^T A d``) of the target's pose.  A list
+    ``why`` gets ``'singular'`` appended where None comes from a singular
+    information after the first evaluation (where the vectorised path stops
+    the row with ``pd = False``), ``'iterations'`` where it runs out of them.
 
     Per cable, with ``w = j_rho = (u, u_perp . E q)`` and ``v = rho j_theta =
     (u_perp, u . q)``, the information is ``a w w^T + b v v^T`` (``a = w_l^2``,
@@ -202,6 +206,8 @@ def _refine(x, y, phi, cables, sum_al, rel_tol, abs_tol, max_iter, target=None, 
             continue
         fisher = _chol3(A00, A01, A02, sum_al + Btr - A00, A12, A22) if info else False
         if fisher is None:
+            if why is not None:
+                why.append('singular')
             return None
         # Newton step on the full Hessian: _chol3 and _solve3 inline (the hot path),
         # Gauss-Newton on the information where the Hessian is not PD
@@ -246,6 +252,8 @@ def _refine(x, y, phi, cables, sum_al, rel_tol, abs_tol, max_iter, target=None, 
             return (x, y, phi), chi2 - step, fisher
         chi2_ref = chi2
         info = True
+    if why is not None:
+        why.append('iterations')
     return None                                # no convergence: let the reference decide
 
 
@@ -444,8 +452,9 @@ def fusion_single(geometry, L, T, sl, st, *, rel_tol, abs_tol, max_iter, false_a
         ``(values, chi2, m, used_l, used_a, status, excluded)`` with values
         the pose and the covariance's rows, a 12-list, status ``'ok'``,
         ``'excluded'`` (``excluded`` the measurement's index, lengths first) or
-        ``'inconsistent'``; or None when the vectorised path must decide (see
-        the module docstring).
+        ``'inconsistent'``; ``SINGULAR_THREE`` for three lengths only whose fit
+        from the guess is singular (see :func:`_lengths_only`); or None when
+        the vectorised path must decide (see the module docstring).
 
     """
     bx, by, px, py, points, conj_squares = _constants(geometry)
@@ -556,15 +565,22 @@ def _lengths_only(cables, sum_al, m, used_l, used_a, guess, test, false_alarm_ra
     it passes the chi-square test at 1e-3 and searches globally otherwise; only
     the first case is covered here, and only with the test passed at
     ``false_alarm_rate`` too (no exclusion).  The caller adds the phi-profile
-    growth of the covariance (4 lengths or more).  None for anything else:
-    no guess, fewer than 3 lengths, the global search, a fault, and the
-    re-solves of fault exclusion (``test`` False).
+    growth of the covariance (4 lengths or more).  With three lengths, a
+    singular information at the guess or on the way from it (the vectorised
+    fit ends with ``pd = False`` there) gives ``SINGULAR_THREE``: the caller
+    then checks for an exact assembly mode, without which the estimate is
+    unobservable.  None for anything else: no guess, fewer than 3 lengths,
+    the global search, a fault, and the re-solves of fault exclusion (``test``
+    False).
     """
     if guess is None or m < 3 or not test:
         return None
-    fit = _refine(guess[0], guess[1], guess[2], cables, sum_al, **kw)
+    why = []
+    # the vectorised path checks the information at its first evaluation too
+    fit = None if _information(guess[0], guess[1], guess[2], cables, sum_al) is None else \
+        _refine(guess[0], guess[1], guess[2], cables, sum_al, why=why, **kw)
     if fit is None:
-        return None
+        return SINGULAR_THREE if m == 3 and why != ['iterations'] else None
     (x, y, phi), chi2, fisher = fit
     dof = m - 3
     if dof >= 1 and (chi2 > chi2_ppf(1.0 - 1e-3, dof)
@@ -589,6 +605,8 @@ def refine_lengths_only(geometry, start, L, wl, **kw):
         cables.append((pxi, pyi, bxi, byi, rho, 0.0, 0.0, w, 0.0, w * w, 0.0))
         sum_al += w * w
     try:
+        if _information(start[0], start[1], start[2], cables, sum_al) is None:
+            return None                        # (the vectorised path checks the start too)
         fit = _refine(start[0], start[1], start[2], cables, sum_al, **kw)
     except ArithmeticError:
         return None

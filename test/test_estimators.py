@@ -876,3 +876,55 @@ def test_three_lengths_beyond_a_fold_skip_the_search_and_change_nothing(monkeypa
         np.testing.assert_array_equal(fast.status, slow.status)
         np.testing.assert_array_equal(fast.pose, slow.pose)
         np.testing.assert_array_equal(fast.covariance, slow.covariance)
+
+
+@pytest.mark.parametrize('robot', ROBOTS)
+def test_three_lengths_beyond_a_fold_are_unobservable_on_the_scalar_path_too(robot, monkeypatch):
+    """Single solves of three lengths only with a guess equal the batch, folds included."""
+    import cdpm_fk.estimators as est_mod
+    g = ROBOTS[robot]
+    calls = []
+    real = est_mod._singular_three
+    monkeypatch.setattr(est_mod, '_singular_three',
+                        lambda *a: calls.append(real(*a)) or calls[-1])
+    rng = np.random.default_rng(43)
+    (x0, x1), (y0, y1) = g.workspace
+    N = 200
+    poses = np.column_stack([rng.uniform(x0, x1, N), rng.uniform(y0, y1, N),
+                             rng.uniform(-0.5, 0.5, N)])
+    L = g.inverse_kinematics(poses)[0] + g.length_stddev * rng.standard_normal((N, g.n))
+    if g.n > 3:
+        L[:, 1] = np.where(np.arange(N) % 2, NAN, -1.0)    # missing: NaN or <= 0
+    T = np.full_like(L, NAN)
+    guess = poses + 0.01
+    batch = estimate(g, L, T, initial_guess=guess)
+    assert 5 <= np.count_nonzero(~batch.valid) < N // 2
+    for k in range(N):
+        one = estimate(g, L[k], T[k], initial_guess=guess[k])
+        assert one.valid == batch.valid[k] and one.status == batch.status[k], k
+        assert one.dof == batch.dof[k]
+        np.testing.assert_array_equal(one.used_lengths, batch.used_lengths[k])
+        if not one.valid:
+            assert np.all(np.isnan(one.pose)) and np.all(np.isnan(one.covariance))
+            assert np.isnan(one.chi2) and np.isnan(batch.chi2[k])
+            continue
+        np.testing.assert_allclose(one.pose, batch.pose[k], atol=1e-10, rtol=0)
+        np.testing.assert_allclose(one.covariance, batch.covariance[k], rtol=0,
+                                   atol=1e-10 * np.abs(batch.covariance[k]).max())
+        assert one.chi2 == pytest.approx(batch.chi2[k], rel=1e-9, abs=1e-9)
+    unobservable = [c for c in calls if c is not None]
+    assert len(unobservable) >= 5 and all(not e.valid for e in unobservable)
+    # a singular guess (a fold point) for lengths that have exact modes: the
+    # vectorised path refines the mode nearest the guess
+    from cdpm_fk.lengths import solve_lengths
+    k = int(np.flatnonzero(~batch.valid)[0])
+    fold_pose = solve_lengths(g, np.where(L[k] > 0, L[k], NAN), length_stddev=g.length_stddev,
+                              initial_guess=guess[k])[0]
+    exact = g.inverse_kinematics(fold_pose + (0.02, -0.02, 0.05))[0]
+    if g.n > 3:
+        exact[1] = NAN
+    del calls[:]
+    one = estimate(g, exact, T[0], initial_guess=fold_pose)
+    two = estimate(g, exact[None], T[:1], initial_guess=fold_pose[None])
+    assert calls == [None] and one.valid and two.valid[0]   # (the scalar path declined)
+    np.testing.assert_allclose(one.pose, two.pose[0], atol=1e-10, rtol=0)
