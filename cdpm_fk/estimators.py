@@ -1171,6 +1171,18 @@ def _fast_single(geometry, lengths, angles, length_stddev, angle_stddev, false_a
 _FLAGS = {}
 
 
+def _flag_arrays(used_l, used_a, excluded):
+    """Read-only (excluded lengths, excluded angles, used lengths, used angles)."""
+    n = len(used_l)
+    b = np.array(used_l + used_a + [False] * (2 * n))
+    if excluded is not None:
+        b[2 * n + excluded] = True
+    b.setflags(write=False)
+    if len(_FLAGS) > 256:                   # bounded: flags of n <= 16 cables are few
+        _FLAGS.clear()
+    return b[2 * n:3 * n], b[3 * n:], b[:n], b[n:2 * n]
+
+
 def _singular_three(geometry, L):
     """
     Three lengths only, the fit from the guess singular: unobservable, or None.
@@ -1184,25 +1196,11 @@ def _singular_three(geometry, L):
     present = [i for i, v in enumerate(L) if v > 0.0 and v - v == 0.0]
     if assembly_modes(geometry, [L[i] for i in present], cables=present)[1] > 0:
         return None
-    n = geometry.n
-    nan3 = np.full(3, np.nan)
-    off = np.zeros(n, dtype=bool)
-    return Estimate(method='fusion', pose=nan3, covariance=np.full((3, 3), np.nan),
+    off = np.zeros(geometry.n, dtype=bool)
+    return Estimate(method='fusion', pose=np.full(3, np.nan), covariance=np.full((3, 3), np.nan),
                     valid=False, status='unobservable', chi2=math.nan, dof=0,
                     excluded_lengths=off, excluded_angles=off.copy(), used_lengths=off.copy(),
                     used_angles=off.copy())
-
-
-def _flag_arrays(used_l, used_a, excluded):
-    """Read-only (excluded lengths, excluded angles, used lengths, used angles)."""
-    n = len(used_l)
-    b = np.array(used_l + used_a + [False] * (2 * n))
-    if excluded is not None:
-        b[2 * n + excluded] = True
-    b.setflags(write=False)
-    if len(_FLAGS) > 256:                   # bounded: flags of n <= 16 cables are few
-        _FLAGS.clear()
-    return b[2 * n:3 * n], b[3 * n:], b[:n], b[n:2 * n]
 
 
 def _stddev_lists(geometry):
