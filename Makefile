@@ -38,7 +38,7 @@ $(STAMP): requirements.txt
 	@touch $(STAMP)
 
 demo: $(STAMP)
-	$(PY) -m cdpm_fk.demo --duration $(DURATION) $(if $(ROBOT),--geometry-file $(ROBOT))
+	$(PY) -m cdpm_fk.tools.demo --duration $(DURATION) $(if $(ROBOT),--geometry-file $(ROBOT))
 
 test: $(STAMP)
 	$(PY) -m pytest test $(PYTEST_ARGS)
@@ -50,7 +50,7 @@ bench: $(STAMP)
 	$(PY) bench/run_all.py
 
 eval: $(STAMP)
-	$(PY) -m cdpm_fk.evaluate
+	$(PY) -m cdpm_fk.tools.evaluate
 
 colcon: $(STAMP)
 	rm -rf build/colcon && mkdir -p build/colcon/src

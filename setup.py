@@ -24,9 +24,9 @@ setup(
     extras_require={'test': ['pytest']},
     entry_points={
         'console_scripts': [
-            'fusion_node = cdpm_fk.fusion_node:main',
-            'sim_sensor_node = cdpm_fk.sim_sensor_node:main',
-            'accuracy_monitor = cdpm_fk.accuracy_monitor:main',
+            'fusion_node = cdpm_fk.ros.fusion_node:main',
+            'sim_sensor_node = cdpm_fk.ros.sim_sensor_node:main',
+            'accuracy_monitor = cdpm_fk.ros.accuracy_monitor:main',
         ],
     },
 )

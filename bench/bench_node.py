@@ -52,7 +52,7 @@ def run_publisher(rate_hz, duration_s, geometry_file=None, lengths_only=False,
     from sensor_msgs.msg import JointState
 
     from cdpm_fk import default_geometry_file, Geometry
-    from cdpm_fk.qos import SENSOR_OUT_QOS
+    from cdpm_fk.ros.qos import SENSOR_OUT_QOS
 
     rclpy.init()
     node = Node('bench_publisher', namespace=NS)
@@ -109,8 +109,8 @@ def run_relay():
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
 
-    from cdpm_fk.fusion_node import make_executor, spin
-    from cdpm_fk.qos import POSE_QOS, sensor_in_qos
+    from cdpm_fk.ros.fusion_node import make_executor, spin
+    from cdpm_fk.ros.qos import POSE_QOS, sensor_in_qos
 
     rclpy.init()
     node = Node('bench_relay', namespace=NS)
@@ -146,11 +146,11 @@ def measure(subject, rate_hz, duration_s, tmp, *, geometry_file=None, lengths_on
     from rclpy.node import Node
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-    from cdpm_fk.fusion_node import make_executor
+    from cdpm_fk.ros.fusion_node import make_executor
 
     py = sys.executable
     if subject == 'fusion_node':
-        argv = [py, '-m', 'cdpm_fk.fusion_node', '--ros-args', '-r', f'__ns:={NS}',
+        argv = [py, '-m', 'cdpm_fk.ros.fusion_node', '--ros-args', '-r', f'__ns:={NS}',
                 '-r', f'/diagnostics:={NS}/diagnostics', '-p', 'warn_period_s:=60.0']
         if geometry_file:
             argv += ['-p', f'geometry_file:={geometry_file}']

@@ -38,7 +38,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from cdpm_fk import cramer_rao_bound, estimate, Geometry, wrap_angle  # noqa: E402
-from cdpm_fk.loop_closure import minimise_on_circle, pose_from_v, reduce_weighted  # noqa: E402
+from cdpm_fk.core.loop_closure import (minimise_on_circle, pose_from_v,  # noqa: E402
+                                       reduce_weighted)
 
 METHODS = ('lengths', 'angles', 'three_components', 'paper', 'fusion')
 PAPER_LENGTH_STDDEV_M = 0.015

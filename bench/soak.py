@@ -2,8 +2,8 @@
 r"""
 Soak benchmark: sim_sensor_node + fusion_node at 1 kHz for 10 minutes (not a test).
 
-Two child processes (``python -m cdpm_fk.sim_sensor_node`` at ``--rate-hz``,
-``python -m cdpm_fk.fusion_node``) on the default robot, and this script as the
+Two child processes (``python -m cdpm_fk.ros.sim_sensor_node`` at ``--rate-hz``,
+``python -m cdpm_fk.ros.fusion_node``) on the default robot, and this script as the
 subscriber of ``pose``, ``ground_truth`` and the fusion node's diagnostics.
 Measured:
 
@@ -113,18 +113,17 @@ def soak(*, duration_s, rate_hz, geometry_file, tmp):
     node.create_subscription(
         DiagnosticArray, 'diagnostics',
         lambda m: diag.update({kv.key: kv.value for kv in m.status[0].values}), 10)
-    fusion = _start('cdpm_fk.fusion_node', ['-p', f'geometry_file:={geometry_file}',
-                                            '-p', 'qos_depth:=100',
-                                            '-r', f'/diagnostics:={NS}/diagnostics'],
-                    logs['fusion'])
+    fusion_args = ['-p', f'geometry_file:={geometry_file}', '-p', 'qos_depth:=100',
+                   '-r', f'/diagnostics:={NS}/diagnostics']
+    fusion = _start('cdpm_fk.ros.fusion_node', fusion_args, logs['fusion'])
     sim = None
     try:
         deadline = time.monotonic() + 60.0
         while node.count_publishers(f'{NS}/pose') < 1 and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
-        sim = _start('cdpm_fk.sim_sensor_node', ['-p', f'geometry_file:={geometry_file}',
-                                                 '-p', f'rate_hz:={float(rate_hz)}',
-                                                 '-p', 'seed:=1'], logs['sim'])
+        sim = _start('cdpm_fk.ros.sim_sensor_node', ['-p', f'geometry_file:={geometry_file}',
+                                                     '-p', f'rate_hz:={float(rate_hz)}',
+                                                     '-p', 'seed:=1'], logs['sim'])
         deadline = time.monotonic() + 60.0
         while not pose_rx and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)

@@ -6,7 +6,7 @@ Simulated robot + fusion + accuracy monitor, for machines with ROS 2 installed.
         faults:='stuck angles cable_2 start_s=5 end_s=10'
 
 Without ROS 2 (the venv path), ``make demo`` runs the same three nodes as child
-processes (cdpm_fk/demo.py) and prints the final table.
+processes (cdpm_fk/tools/demo.py) and prints the final table.
 """
 
 from launch import LaunchDescription

@@ -8,9 +8,9 @@ import sys
 import numpy as np
 import pytest
 
-from cdpm_fk.accuracy_monitor import (AccuracyStats, CHI2_95_3DOF, format_live,
-                                      format_summary, StampMatcher)
-from cdpm_fk.geometry import Geometry
+from cdpm_fk.ros.accuracy_monitor import (AccuracyStats, CHI2_95_3DOF, format_live,
+                                          format_summary, StampMatcher)
+from cdpm_fk.core.geometry import Geometry
 
 from conftest import wait_for
 
@@ -149,14 +149,14 @@ def test_monitor_node_matches_by_stamp_and_writes_the_summary(
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import JointState
 
-    from cdpm_fk.qos import DIAGNOSTICS_QOS
+    from cdpm_fk.ros.qos import DIAGNOSTICS_QOS
 
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     g = Geometry.from_yaml(CONFIG / 'default_robot.yaml')
     N, W = 200, 20                                         # measured, warm-up samples
     summary_file = tmp_path / 'summary.json'
-    proc = start_process([sys.executable, '-m', 'cdpm_fk.accuracy_monitor', '--ros-args',
+    proc = start_process([sys.executable, '-m', 'cdpm_fk.ros.accuracy_monitor', '--ros-args',
                           '-r', f'__ns:={ros_namespace}', '-p', f'summary_file:={summary_file}',
                           '-p', 'diagnostics_period_s:=0.2', '-p', 'print_period_s:=0.5'],
                          name='monitor')

@@ -7,10 +7,10 @@ import pytest
 from scipy import stats
 
 from cdpm_fk import cramer_rao_bound, fisher_information, Geometry, wrap_angle
-from cdpm_fk import integrity
-from cdpm_fk.loop_closure import (build_rows, circle_cost, minimise_on_circle,
-                                  paper_half_angle_minimiser, reduce_to_circle,
-                                  reduce_weighted)
+from cdpm_fk.core import integrity
+from cdpm_fk.core.loop_closure import (build_rows, circle_cost, minimise_on_circle,
+                                       paper_half_angle_minimiser, reduce_to_circle,
+                                       reduce_weighted)
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config'
 G3 = Geometry.from_yaml(CONFIG / 'default_robot.yaml')

@@ -48,12 +48,12 @@ def test_install_layout(colcon_install):
     assert (prefix / 'share' / 'cdpm_fk' / 'package.xml').is_file()
     configs = sorted(p.name for p in (prefix / 'share' / 'cdpm_fk' / 'config').glob('*.yaml'))
     assert 'default_robot.yaml' in configs and 'four_cable_robot.yaml' in configs
-    site = list(prefix.glob('lib/python3*/site-packages/cdpm_fk/estimators.py'))
+    site = list(prefix.glob('lib/python3*/site-packages/cdpm_fk/core/estimators.py'))
     assert site, 'the Python package is not installed under lib/python3*/site-packages'
 
 
 def test_installed_fusion_node_starts_and_stays_up(colcon_install, tmp_path, ros_env):
-    """Source the workspace like a user, start lib/cdpm_fk/fusion_node, expect it alive."""
+    """Source the workspace like a user, start lib/cdpm_fk/ros/fusion_node, expect it alive."""
     env = dict(ros_env)
     env.pop('PYTHONPATH', None)           # only the install space, not the checkout
     env['PATH'] = f'{Path(sys.executable).parent}{os.pathsep}{env.get("PATH", "")}'

@@ -1,13 +1,13 @@
-"""Tests of cdpm_fk.conversions: JointState <-> arrays, pose/odometry messages."""
+"""Tests of cdpm_fk.ros.conversions: JointState <-> arrays, pose/odometry messages."""
 
 import math
 
 import numpy as np
 import pytest
 
-from cdpm_fk.conversions import (ANGLES, covariance_6x6, fill_odometry_msg, fill_pose_msg,
-                                 JointStateParser, LENGTHS, ns_to_stamp, quaternion_to_yaw,
-                                 stamp_to_ns, yaw_to_quaternion)
+from cdpm_fk.ros.conversions import (ANGLES, covariance_6x6, fill_odometry_msg, fill_pose_msg,
+                                     JointStateParser, LENGTHS, ns_to_stamp, quaternion_to_yaw,
+                                     stamp_to_ns, yaw_to_quaternion)
 
 NAMES = ('c1', 'c2', 'c3')
 

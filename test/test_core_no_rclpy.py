@@ -1,4 +1,4 @@
-"""The numpy core imports without rclpy (DESIGN.md: a test asserts it)."""
+"""The core and the simulator import without rclpy or any ROS message package."""
 
 from pathlib import Path
 import subprocess
@@ -6,24 +6,34 @@ import sys
 
 REPO = Path(__file__).resolve().parent.parent
 
-CORE = ['cdpm_fk', 'cdpm_fk.estimators', 'cdpm_fk.geometry', 'cdpm_fk.loop_closure',
-        'cdpm_fk.bounds', 'cdpm_fk.integrity', 'cdpm_fk.lengths', 'cdpm_fk.simulation']
+# every module under these packages (found, not listed: a new one is checked too)
+LAYERS = ('core', 'sim')
+# rclpy and the message packages the ROS layer uses (and their IDL runtime)
+ROS = ('rclpy', 'rosidl_runtime_py', 'sensor_msgs', 'geometry_msgs', 'diagnostic_msgs',
+       'nav_msgs', 'visualization_msgs', 'std_msgs', 'builtin_interfaces', 'lifecycle_msgs',
+       'rcl_interfaces', 'mcap_ros2')
 
 
-def _present(module):
-    path = REPO / (module.replace('.', '/') + ('/__init__.py' if module == 'cdpm_fk' else '.py'))
-    return path.is_file()
+def _modules():
+    mods = ['cdpm_fk']
+    for layer in LAYERS:
+        for path in sorted((REPO / 'cdpm_fk' / layer).rglob('*.py')):
+            rel = path.relative_to(REPO).with_suffix('')
+            parts = rel.parts[:-1] if rel.name == '__init__' else rel.parts
+            mods.append('.'.join(parts))
+    return mods
 
 
 def test_core_imports_without_rclpy():
-    modules = [m for m in CORE if _present(m)]
-    assert 'cdpm_fk.estimators' in modules
+    modules = _modules()
+    assert 'cdpm_fk.core.estimators' in modules and 'cdpm_fk.sim.simulation' in modules
     code = ('import sys; import ' + ', '.join(modules)
-            + "; bad = sorted(m for m in sys.modules if m == 'rclpy' or m.startswith('rclpy.'));"
+            + f"; bad = sorted(m for m in sys.modules if m.split('.')[0] in {ROS!r});"
             " assert not bad, bad")
     proc = subprocess.run([sys.executable, '-c', code], cwd=str(REPO), capture_output=True,
-                          text=True, timeout=60,
-                          env={'PYTHONPATH': str(REPO), 'PATH': '/usr/bin:/bin'})
+                          text=True, timeout=120,
+                          env={'PYTHONPATH': str(REPO), 'PATH': '/usr/bin:/bin',
+                               'NUMBA_CACHE_DIR': str(REPO / '.ros' / 'numba_cache_test')})
     assert proc.returncode == 0, proc.stderr
 
 

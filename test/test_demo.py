@@ -1,4 +1,4 @@
-"""Smoke tests of ``python -m cdpm_fk.demo`` (what ``make demo`` runs)."""
+"""Smoke tests of ``python -m cdpm_fk.tools.demo`` (what ``make demo`` runs)."""
 
 import importlib.util
 import os
@@ -12,14 +12,14 @@ import pytest
 
 from conftest import wait_for
 
-HAVE_FUSION_NODE = importlib.util.find_spec('cdpm_fk.fusion_node') is not None
+HAVE_FUSION_NODE = importlib.util.find_spec('cdpm_fk.ros.fusion_node') is not None
 needs_fusion = pytest.mark.skipif(
-    not HAVE_FUSION_NODE, reason='cdpm_fk/fusion_node.py not in this checkout yet '
+    not HAVE_FUSION_NODE, reason='cdpm_fk/ros/fusion_node.py not in this checkout yet '
                                  '(the demo runs it); this test must run once it lands')
 
 
 def _demo(args, env, timeout_s=120):
-    return subprocess.run([sys.executable, '-m', 'cdpm_fk.demo'] + args, env=env,
+    return subprocess.run([sys.executable, '-m', 'cdpm_fk.tools.demo'] + args, env=env,
                           capture_output=True, text=True, timeout=timeout_s)
 
 
@@ -66,7 +66,7 @@ def test_demo_runs_prints_the_table_and_leaves_nothing_behind(ros_env):
 @needs_fusion
 def test_demo_interrupted_stops_its_children(ros_env, tmp_path):
     log = open(tmp_path / 'demo.log', 'w+')
-    p = subprocess.Popen([sys.executable, '-m', 'cdpm_fk.demo', '--duration', '60'],
+    p = subprocess.Popen([sys.executable, '-m', 'cdpm_fk.tools.demo', '--duration', '60'],
                          env=ros_env, stdout=log, stderr=subprocess.STDOUT, text=True)
     try:
         def text():

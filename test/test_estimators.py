@@ -120,7 +120,7 @@ def test_batch_equals_single(robot, method):
 @pytest.mark.parametrize('robot', ROBOTS)
 def test_chunks_and_newton_blocks_change_nothing(robot, monkeypatch):
     """Tiny chunks and Newton blocks (rows split across them) give the same batch."""
-    import cdpm_fk.estimators as est_mod
+    import cdpm_fk.core.estimators as est_mod
     g, poses, L, T = _noisy_rows(robot, 60, 19)
     L[3, 1], T[5, 0] = NAN, NAN
     L[7], T[7] = NAN, NAN
@@ -283,7 +283,7 @@ def test_fusion_common_stddev_scaling_exact():
 @pytest.mark.parametrize('robot', ROBOTS)
 def test_newton_terms_match_finite_differences(robot):
     """chi2, gradient, information and full Hessian of the batch kernel, vs numerics."""
-    from cdpm_fk.estimators import _newton_terms, _sym3
+    from cdpm_fk.core.estimators import _newton_terms, _sym3
     g = ROBOTS[robot]
     rng = np.random.default_rng(12)
     N = 8
@@ -372,7 +372,7 @@ def test_stopping_rule_at_a_singular_optimum(L, guess, monkeypatch):
     branch, in ``test_silent_topic_falls_back_to_the_other_sensor``); it
     iterates to the end as the strict rule does.  Inputs logged from that test.
     """
-    import cdpm_fk.estimators as est_mod
+    import cdpm_fk.core.estimators as est_mod
     T = [NAN] * 3
     loose = estimate(G3, L, T, initial_guess=guess)
     monkeypatch.setattr(est_mod, '_NEWTON_TOL', 1e-15)
@@ -389,7 +389,7 @@ def test_newton_stopping_rule_costs_nothing_statistically(robot, monkeypatch):
     covariances within 1 %, chi-squares within 1e-6 (the quadratic model's value
     at the returned pose), and the same status everywhere.
     """
-    import cdpm_fk.estimators as est_mod
+    import cdpm_fk.core.estimators as est_mod
     g = ROBOTS[robot]
     rng = np.random.default_rng(41)
     N = 3000
@@ -750,8 +750,8 @@ def test_scalar_lengths_only_tracking_equals_the_batch(robot, monkeypatch):
     profile's growth of the covariance added as in the batch); a slack cable
     or a far guess sends the solve to the batch's global search.
     """
-    import cdpm_fk.estimators as est_mod
-    import cdpm_fk.fastpath as fast
+    import cdpm_fk.core.estimators as est_mod
+    import cdpm_fk.core.fastpath as fast
     results, twin_rows = [], []
     real = fast._lengths_only
     monkeypatch.setattr(fast, '_lengths_only',
@@ -801,7 +801,7 @@ def test_scalar_path_converged_at_its_start_equals_the_batch(robot, monkeypatch)
     The scalar path skips the information on a first evaluation and computes
     it apart in that case; it must still equal the batch.
     """
-    import cdpm_fk.fastpath as fast
+    import cdpm_fk.core.fastpath as fast
     calls = []
     real = fast._information
     monkeypatch.setattr(fast, '_information', lambda *a: calls.append(1) or real(*a))
@@ -855,7 +855,7 @@ def test_three_lengths_beyond_a_fold_skip_the_search_and_change_nothing(monkeypa
     (``exact_three``): its pose is singular.  Forcing the search back changes
     no status, pose or covariance.
     """
-    import cdpm_fk.lengths as lengths_mod
+    import cdpm_fk.core.lengths as lengths_mod
     rng = np.random.default_rng(42)
     (x0, x1), (y0, y1) = G3.workspace
     N = 300
@@ -881,7 +881,7 @@ def test_three_lengths_beyond_a_fold_skip_the_search_and_change_nothing(monkeypa
 @pytest.mark.parametrize('robot', ROBOTS)
 def test_three_lengths_beyond_a_fold_are_unobservable_on_the_scalar_path_too(robot, monkeypatch):
     """Single solves of three lengths only with a guess equal the batch, folds included."""
-    import cdpm_fk.estimators as est_mod
+    import cdpm_fk.core.estimators as est_mod
     g = ROBOTS[robot]
     calls = []
     real = est_mod._singular_three
@@ -916,7 +916,7 @@ def test_three_lengths_beyond_a_fold_are_unobservable_on_the_scalar_path_too(rob
     assert len(unobservable) >= 5 and all(not e.valid for e in unobservable)
     # a singular guess (a fold point) for lengths that have exact modes: the
     # vectorised path refines the mode nearest the guess
-    from cdpm_fk.lengths import solve_lengths
+    from cdpm_fk.core.lengths import solve_lengths
     k = int(np.flatnonzero(~batch.valid)[0])
     fold_pose = solve_lengths(g, np.where(L[k] > 0, L[k], NAN), length_stddev=g.length_stddev,
                               initial_guess=guess[k])[0]

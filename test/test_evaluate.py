@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from cdpm_fk import Geometry
-from cdpm_fk.evaluate import grid_positions, orientation_sweep, run_study, summarise
+from cdpm_fk.tools.evaluate import grid_positions, orientation_sweep, run_study, summarise
 
 ROBOT = Path(__file__).resolve().parent.parent / 'config' / 'default_robot.yaml'
 

@@ -36,11 +36,11 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
-from cdpm_fk.conversions import quaternion_to_yaw, stamp_to_ns  # noqa: E402
-from cdpm_fk.fusion_node import FusionNode  # noqa: E402
-from cdpm_fk.geometry import wrap_angle  # noqa: E402
-from cdpm_fk.qos import POSE_QOS, SENSOR_OUT_QOS  # noqa: E402
-from cdpm_fk.sim_sensor_node import SimSensorNode  # noqa: E402
+from cdpm_fk.ros.conversions import quaternion_to_yaw, stamp_to_ns  # noqa: E402
+from cdpm_fk.ros.fusion_node import FusionNode  # noqa: E402
+from cdpm_fk.core.geometry import wrap_angle  # noqa: E402
+from cdpm_fk.ros.qos import POSE_QOS, SENSOR_OUT_QOS  # noqa: E402
+from cdpm_fk.ros.sim_sensor_node import SimSensorNode  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 

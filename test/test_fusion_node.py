@@ -24,11 +24,11 @@ from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
 from cdpm_fk import Geometry  # noqa: E402
-from cdpm_fk.conversions import quaternion_to_yaw, stamp_to_ns  # noqa: E402
-from cdpm_fk.fusion_node import FusionNode  # noqa: E402
-from cdpm_fk.fusion_params import ParameterError  # noqa: E402
-from cdpm_fk.geometry import wrap_angle  # noqa: E402
-from cdpm_fk.qos import POSE_QOS, SENSOR_OUT_QOS  # noqa: E402
+from cdpm_fk.ros.conversions import quaternion_to_yaw, stamp_to_ns  # noqa: E402
+from cdpm_fk.ros.fusion_node import FusionNode  # noqa: E402
+from cdpm_fk.ros.fusion_params import ParameterError  # noqa: E402
+from cdpm_fk.core.geometry import wrap_angle  # noqa: E402
+from cdpm_fk.ros.qos import POSE_QOS, SENSOR_OUT_QOS  # noqa: E402
 
 DEFAULT_YAML = REPO / 'config' / 'default_robot.yaml'
 FOUR_YAML = REPO / 'config' / 'four_cable_robot.yaml'

@@ -1,8 +1,8 @@
 """
 fusion_node as its own process, started the way ``ros2 run`` does.
 
-The console script ``fusion_node = cdpm_fk.fusion_node:main`` is emulated with the
-same two lines setuptools writes into ``lib/cdpm_fk/fusion_node``; ``python -m``
+The console script ``fusion_node = cdpm_fk.ros.fusion_node:main`` is emulated with the
+same two lines setuptools writes into ``lib/cdpm_fk/ros/fusion_node``; ``python -m``
 is covered too.  Each test: own domain (``ros_env``), own namespace, bounded waits.
 """
 
@@ -21,13 +21,13 @@ from rclpy.node import Node  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
 from cdpm_fk import Geometry  # noqa: E402
-from cdpm_fk.conversions import quaternion_to_yaw, stamp_to_ns  # noqa: E402
-from cdpm_fk.qos import POSE_QOS, SENSOR_OUT_QOS  # noqa: E402
+from cdpm_fk.ros.conversions import quaternion_to_yaw, stamp_to_ns  # noqa: E402
+from cdpm_fk.ros.qos import POSE_QOS, SENSOR_OUT_QOS  # noqa: E402
 
-#: What setuptools' console-script wrapper does for ``cdpm_fk.fusion_node:main``.
+#: What setuptools' console-script wrapper does for ``cdpm_fk.ros.fusion_node:main``.
 CONSOLE_SCRIPT = [sys.executable, '-c',
-                  'import sys; from cdpm_fk.fusion_node import main; sys.exit(main())']
-MODULE = [sys.executable, '-m', 'cdpm_fk.fusion_node']
+                  'import sys; from cdpm_fk.ros.fusion_node import main; sys.exit(main())']
+MODULE = [sys.executable, '-m', 'cdpm_fk.ros.fusion_node']
 
 
 @pytest.mark.timeout(60)

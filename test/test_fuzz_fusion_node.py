@@ -1,5 +1,5 @@
 """
-Seeded fuzz of the running fusion node (its own process, ``python -m cdpm_fk.fusion_node``).
+Seeded fuzz of the running fusion node (its own process, ``python -m cdpm_fk.ros.fusion_node``).
 
 At least 10,000 random malformed ``sensor_msgs/JointState`` messages go to both
 inputs through best-effort and reliable publishers: random, duplicate, empty and
@@ -32,9 +32,9 @@ from rclpy.node import Node  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
 from cdpm_fk import Geometry  # noqa: E402
-from cdpm_fk.conversions import (MESSAGE_REJECT_REASONS, quaternion_to_yaw,  # noqa: E402
-                                 stamp_to_ns)
-from cdpm_fk.qos import POSE_QOS, SENSOR_IN_QOS, SENSOR_OUT_QOS  # noqa: E402
+from cdpm_fk.ros.conversions import (MESSAGE_REJECT_REASONS, quaternion_to_yaw,  # noqa: E402
+                                     stamp_to_ns)
+from cdpm_fk.ros.qos import POSE_QOS, SENSOR_IN_QOS, SENSOR_OUT_QOS  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -119,7 +119,7 @@ def values_of(diag):
 @pytest.mark.timeout(120)
 def test_fuzzed_inputs_then_good_traffic(start_process, ros_context, ros_namespace):
     ns = ros_namespace
-    proc = start_process([sys.executable, '-m', 'cdpm_fk.fusion_node',
+    proc = start_process([sys.executable, '-m', 'cdpm_fk.ros.fusion_node',
                           '--ros-args', '-r', f'__ns:={ns}', '-p', f'geometry_file:={YAML}',
                           '-p', 'diagnostics_period_s:=0.1', '-p', 'qos_depth:=1000',
                           '-r', f'/diagnostics:={ns}/diagnostics'], name='fusion_node')

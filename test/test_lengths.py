@@ -1,4 +1,4 @@
-"""Tests of the lengths-only forward kinematics (cdpm_fk.lengths)."""
+"""Tests of the lengths-only forward kinematics (cdpm_fk.core.lengths)."""
 
 from pathlib import Path
 
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.optimize import least_squares
 
-from cdpm_fk.geometry import Geometry, wrap_angle
-from cdpm_fk.lengths import assembly_modes, solve_lengths
+from cdpm_fk.core.geometry import Geometry, wrap_angle
+from cdpm_fk.core.lengths import assembly_modes, solve_lengths
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config'
 

@@ -1,9 +1,9 @@
-"""Tests of cdpm_fk.pairing (pure Python, no rclpy)."""
+"""Tests of cdpm_fk.ros.pairing (pure Python, no rclpy)."""
 
 import numpy as np
 import pytest
 
-from cdpm_fk.pairing import ApproximatePairer
+from cdpm_fk.ros.pairing import ApproximatePairer
 
 MS = 1_000_000
 

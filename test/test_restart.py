@@ -32,9 +32,9 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 
-from cdpm_fk.conversions import quaternion_to_yaw, stamp_to_ns  # noqa: E402
-from cdpm_fk.geometry import wrap_angle  # noqa: E402
-from cdpm_fk.qos import POSE_QOS  # noqa: E402
+from cdpm_fk.ros.conversions import quaternion_to_yaw, stamp_to_ns  # noqa: E402
+from cdpm_fk.core.geometry import wrap_angle  # noqa: E402
+from cdpm_fk.ros.qos import POSE_QOS  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -75,7 +75,7 @@ class System:
 
     def start_fusion(self):
         self.fusion = self.start_process(
-            [sys.executable, '-m', 'cdpm_fk.fusion_node', '--ros-args', '-r',
+            [sys.executable, '-m', 'cdpm_fk.ros.fusion_node', '--ros-args', '-r',
              f'__ns:={self.ns}', '-p', f'geometry_file:={YAML}', '-p', 'stale_timeout_s:=0.2',
              '-p', 'diagnostics_period_s:=0.1', '-r', f'/diagnostics:={self.ns}/diagnostics'],
             name='fusion_node')
@@ -83,7 +83,7 @@ class System:
 
     def start_sim(self, seed):
         self.sim = self.start_process(
-            [sys.executable, '-m', 'cdpm_fk.sim_sensor_node', '--ros-args', '-r',
+            [sys.executable, '-m', 'cdpm_fk.ros.sim_sensor_node', '--ros-args', '-r',
              f'__ns:={self.ns}', '-p', f'geometry_file:={YAML}', '-p', f'rate_hz:={RATE_HZ}',
              '-p', f'seed:={seed}'], name='sim')
         return time.monotonic()

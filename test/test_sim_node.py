@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from cdpm_fk.geometry import Geometry, wrap_angle
+from cdpm_fk.core.geometry import Geometry, wrap_angle
 
 from conftest import wait_for
 
@@ -18,12 +18,12 @@ from geometry_msgs.msg import PoseStamped  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from cdpm_fk.qos import SENSOR_OUT_QOS  # noqa: E402
+from cdpm_fk.ros.qos import SENSOR_OUT_QOS  # noqa: E402
 
 pytestmark = pytest.mark.ros
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config'
-MODULE = 'cdpm_fk.sim_sensor_node'
+MODULE = 'cdpm_fk.ros.sim_sensor_node'
 
 
 def _ns(stamp):

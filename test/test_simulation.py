@@ -1,4 +1,4 @@
-"""Tests of the simulated sensors (cdpm_fk.simulation): pure numpy, no ROS."""
+"""Tests of the simulated sensors (cdpm_fk.sim.simulation): pure numpy, no ROS."""
 
 import math
 from pathlib import Path
@@ -8,10 +8,10 @@ import sys
 import numpy as np
 import pytest
 
-from cdpm_fk.geometry import Geometry, wrap_angle
-from cdpm_fk.simulation import (CircleTrajectory, default_trajectory, Fault, parse_fault,
-                                parse_faults, parse_trajectory, SensorModel, SensorSimulator,
-                                StaticTrajectory, WaypointTrajectory)
+from cdpm_fk.core.geometry import Geometry, wrap_angle
+from cdpm_fk.sim.simulation import (CircleTrajectory, default_trajectory, Fault, parse_fault,
+                                    parse_faults, parse_trajectory, SensorModel, SensorSimulator,
+                                    StaticTrajectory, WaypointTrajectory)
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config'
 ROBOTS = ['default_robot.yaml', 'four_cable_robot.yaml']
@@ -121,7 +121,7 @@ def test_backlash_is_a_dead_band_of_the_configured_width(g3):
 
 
 def test_core_does_not_import_rclpy():
-    code = 'import sys, cdpm_fk.simulation; sys.exit("rclpy" in sys.modules)'
+    code = 'import sys, cdpm_fk.sim.simulation; sys.exit("rclpy" in sys.modules)'
     assert subprocess.run([sys.executable, '-c', code], timeout=60).returncode == 0
 
 

@@ -1,5 +1,5 @@
 """
-``cdpm_fk.spinning.spin`` and the shutdown race behind a SIGINT.
+``cdpm_fk.ros.spinning.spin`` and the shutdown race behind a SIGINT.
 
 rclpy shuts the context down from its signal thread, so a callback that is
 running at that moment fails (``RCLError: Failed to publish: publisher's
@@ -14,7 +14,7 @@ rclpy = pytest.importorskip('rclpy')
 from rclpy.node import Node  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
-from cdpm_fk.spinning import make_executor, spin  # noqa: E402
+from cdpm_fk.ros.spinning import make_executor, spin  # noqa: E402
 
 
 @pytest.fixture

@@ -1,12 +1,12 @@
-"""Tests of cdpm_fk.tracking: the constant-velocity Kalman filter (no rclpy)."""
+"""Tests of cdpm_fk.core.tracking: the constant-velocity Kalman filter (no rclpy)."""
 
 import math
 
 import numpy as np
 import pytest
 
-from cdpm_fk.geometry import wrap_angle
-from cdpm_fk.tracking import ConstantVelocityTracker, cv_process_noise
+from cdpm_fk.core.geometry import wrap_angle
+from cdpm_fk.core.tracking import ConstantVelocityTracker, cv_process_noise
 
 Q_PSD = (0.5, 0.5, 2.0)            # [m^2/s^3, m^2/s^3, rad^2/s^3]
 V0 = (0.2, 1.0)                    # [m/s, rad/s]

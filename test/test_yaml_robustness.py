@@ -1,8 +1,8 @@
 """
 Malformed robot YAML files at node level: both nodes refuse to start, clearly.
 
-Each case is written to ``tmp_path`` and given to ``python -m cdpm_fk.fusion_node``
-and ``python -m cdpm_fk.sim_sensor_node`` (started together) as
+Each case is written to ``tmp_path`` and given to ``python -m cdpm_fk.ros.fusion_node``
+and ``python -m cdpm_fk.ros.sim_sensor_node`` (started together) as
 ``geometry_file``.  Each must exit with a non-zero code, print exactly one line
 that says ``error``, naming the file and the offending key (or what is wrong
 with the file as a whole), and no traceback.  The validation itself is tested
@@ -52,7 +52,8 @@ CASES = {
     'not_utf8': (b'frame_id: base\n\xff\xfe\x00garbage\n', 'geometry'),
 }
 
-NODES = {'fusion_node': 'cdpm_fk.fusion_node', 'sim_sensor_node': 'cdpm_fk.sim_sensor_node'}
+NODES = {'fusion_node': 'cdpm_fk.ros.fusion_node',
+         'sim_sensor_node': 'cdpm_fk.ros.sim_sensor_node'}
 
 
 @pytest.mark.timeout(60)

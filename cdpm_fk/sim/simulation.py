@@ -46,7 +46,7 @@ from typing import Tuple
 
 import numpy as np
 
-from .geometry import wrap_angle
+from ..core.geometry import wrap_angle
 
 __all__ = [
     'StaticTrajectory', 'CircleTrajectory', 'LissajousTrajectory', 'WaypointTrajectory',
@@ -675,7 +675,7 @@ class SensorSimulator:
 
     Examples
     --------
-    >>> from cdpm_fk.geometry import Geometry, default_geometry_file
+    >>> from cdpm_fk.core.geometry import Geometry, default_geometry_file
     >>> g = Geometry.from_yaml(default_geometry_file())
     >>> sim = SensorSimulator(g, seed=1, faults=['silent angles start_s=1'])
     >>> s = sim.sample(0.0)

@@ -5,7 +5,7 @@ Forward-kinematics estimators of a planar CDPM: the paper's and the project's be
 
 ``'lengths'``
     Sect. 3: cable lengths only (all 3-RPR assembly modes for three cables,
-    weighted nonlinear least squares for more); see :mod:`cdpm_fk.lengths`.
+    weighted nonlinear least squares for more); see :mod:`cdpm_fk.core.lengths`.
 ``'angles'``
     Sect. 4: the closed-form angle-only least squares of Eq. (5)-(7), unweighted
     as published, solved exactly on the unit circle (least-cost real root).
@@ -26,10 +26,10 @@ Forward-kinematics estimators of a planar CDPM: the paper's and the project's be
         + \frac{\mathrm{wrap}(\theta_i - \theta_i(x))^2}{\sigma_{\theta,i}^2}
 
     started from the exact global minimiser of the propagation-of-variance
-    weighted loop closure (no half-angle: :mod:`cdpm_fk.loop_closure`), then
+    weighted loop closure (no half-angle: :mod:`cdpm_fk.core.loop_closure`), then
     Gauss-Newton on the raw residuals.  Its covariance is the inverse Fisher
     information at the estimate (the Cramer-Rao bound, which it attains), and a
-    chi-square test with single-fault exclusion guards it (:mod:`cdpm_fk.integrity`).
+    chi-square test with single-fault exclusion guards it (:mod:`cdpm_fk.core.integrity`).
 
 Every method accepts (n,) or (N, n) inputs, NaN = missing, and is vectorised
 over N.  No rclpy here.
@@ -875,7 +875,7 @@ def _refine_lengths_only(geometry, x0, L, wl):
     Lengths-only fits from starts x0 (R, 3), as ``_gauss_newton`` with no angles.
 
     A few rows (a single estimate's twin candidates) go through the scalar
-    :func:`cdpm_fk.fastpath.refine_lengths_only` (same iteration and stopping
+    :func:`cdpm_fk.core.fastpath.refine_lengths_only` (same iteration and stopping
     rule, ~20x cheaper per row than the vectorised one at this size); the rows
     it leaves undecided, and larger batches, through ``_gauss_newton``.
     """
@@ -1120,7 +1120,7 @@ def _as_list(values, n):
 
 def _fast_single(geometry, lengths, angles, length_stddev, angle_stddev, false_alarm_rate,
                  guess):
-    """Single-measurement ``'fusion'`` via :mod:`cdpm_fk.fastpath`, or None."""
+    """Single-measurement ``'fusion'`` via :mod:`cdpm_fk.core.fastpath`, or None."""
     n = geometry.n
     L, T = _as_list(lengths, n), _as_list(angles, n)
     if L is None or T is None or guess is False:

@@ -1,7 +1,7 @@
 """
 Scalar fast path of the ``'fusion'`` estimator for one measurement set.
 
-The same algorithm as the vectorised path in :mod:`cdpm_fk.estimators`
+The same algorithm as the vectorised path in :mod:`cdpm_fk.core.estimators`
 (weighted loop-closure global minimiser, then Gauss-Newton on the raw
 residuals, same stopping rule), written with Python floats: for a handful of
 cables, interpreter arithmetic is an order of magnitude cheaper than numpy's
@@ -31,7 +31,7 @@ SINGULAR_THREE = 'singular three'   # fusion_single: three lengths only, no fit 
 
 
 def _wrap(a):
-    """Wrap to (-pi, pi], the same formula as :func:`cdpm_fk.geometry.wrap_angle`."""
+    """Wrap to (-pi, pi], the same formula as :func:`cdpm_fk.core.geometry.wrap_angle`."""
     return math.pi - (math.pi - a) % _TWO_PI
 
 

@@ -13,7 +13,7 @@ Publishes (relative names, remappable; QoS per DESIGN.md):
 
 Timer-driven at ``rate_hz``; every stamp is the node clock at the measurement
 (so ``use_sim_time`` works), plus ``angle_stamp_skew_s`` on the angle topic.
-The model lives in :mod:`cdpm_fk.simulation`; parameters are documented in
+The model lives in :mod:`cdpm_fk.sim.simulation`; parameters are documented in
 docs/simulation.md and in their descriptors (``ros2 param describe``).
 
 """
@@ -28,9 +28,9 @@ from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParameters
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import Marker, MarkerArray
 
-from .geometry import default_geometry_file, Geometry
+from ..core.geometry import default_geometry_file, Geometry
 from .qos import SENSOR_OUT_QOS
-from .simulation import _number, parse_faults, parse_trajectory, SensorModel, SensorSimulator
+from ..sim.simulation import _number, parse_faults, parse_trajectory, SensorModel, SensorSimulator
 from .spinning import run_node
 
 __all__ = ['SimSensorNode', 'main', 'PARAMETERS']

@@ -64,7 +64,7 @@ def default_geometry_file() -> Path:
             return candidate
     except Exception:  # noqa: BLE001 - not installed through colcon / no ament index
         pass
-    candidate = Path(__file__).resolve().parent.parent / 'config' / name
+    candidate = Path(__file__).resolve().parents[2] / 'config' / name
     if candidate.is_file():
         return candidate
     raise FileNotFoundError(

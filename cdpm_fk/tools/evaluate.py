@@ -1,7 +1,7 @@
 """
 Reproduce the paper's simulation study (Garant et al. 2017, Sect. 6) and extend it.
 
-Run ``python -m cdpm_fk.evaluate [--quick] [--out docs]`` (``make eval``).  It writes
+Run ``python -m cdpm_fk.tools.evaluate [--quick] [--out docs]`` (``make eval``).  It writes
 ``<out>/eval_results.md``, ``<out>/eval_results.json`` and PNG figures under
 ``<out>/figures/``, and prints the tables.
 
@@ -42,9 +42,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .bounds import cramer_rao_bound
-from .estimators import estimate
-from .geometry import default_geometry_file, Geometry, wrap_angle
+from ..core.bounds import cramer_rao_bound
+from ..core.estimators import estimate
+from ..core.geometry import default_geometry_file, Geometry, wrap_angle
 
 __all__ = ['PAPER_TABLE1', 'PAPER_TABLE2', 'grid_positions', 'simulate', 'run_study',
            'summarise', 'orientation_sweep', 'fault_study', 'main']
@@ -703,7 +703,7 @@ def _config(quick):
 
 def main(argv=None):
     """Command line: run the study, print the tables, write docs and figures."""
-    ap = argparse.ArgumentParser(prog='python -m cdpm_fk.evaluate',
+    ap = argparse.ArgumentParser(prog='python -m cdpm_fk.tools.evaluate',
                                  description=__doc__.strip().split('\n')[0])
     ap.add_argument('--quick', action='store_true', help='reduced study (< 1 min)')
     ap.add_argument('--out', default='docs', help='output folder (default: docs)')
@@ -754,7 +754,7 @@ def main(argv=None):
         figure_sweep(sweep, figs / 'orientation_sweep.png')
         figure_fault(fault, g, figs / 'fault_study.png')
     elapsed = time.perf_counter() - t_start
-    cmd = 'python -m cdpm_fk.evaluate' + (' --quick' if args.quick else '') + \
+    cmd = 'python -m cdpm_fk.tools.evaluate' + (' --quick' if args.quick else '') + \
         ('' if args.out == 'docs' else f' --out {args.out}')
     md = _report(g, args, cfg, study, s0, s_other, per_orientation, red0, red0_paper, sweep,
                  {'default robot (3 cables)': fault, 'four_cable_robot.yaml': fault4}, maps,

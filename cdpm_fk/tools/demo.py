@@ -1,7 +1,7 @@
 """
 The main job: ``make demo`` runs the simulated robot, the fusion and the monitor.
 
-``python -m cdpm_fk.demo --duration 20 [--geometry-file F]`` starts
+``python -m cdpm_fk.tools.demo --duration 20 [--geometry-file F]`` starts
 ``sim_sensor_node``, ``fusion_node`` and ``accuracy_monitor`` as child
 processes, prints one live line per second, stops them in order (sensors,
 fusion, monitor) and prints the final table: the fused pose's RMS error
@@ -35,7 +35,7 @@ import time
 
 __all__ = ['main', 'run_demo', 'child_env']
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 DEFAULT_DOMAIN_ID = 61
 STARTUP_TIMEOUT_S = 60.0
 STOP_TIMEOUT_S = 10.0
@@ -150,7 +150,7 @@ class Probe:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
 
-        from .qos import DIAGNOSTICS_QOS
+        from ..ros.qos import DIAGNOSTICS_QOS
         self._rclpy = rclpy
         self.namespace = namespace
         self.context = rclpy.context.Context()
@@ -203,7 +203,7 @@ class Probe:
 
 
 def run_demo(*, duration_s, geometry_file, rate_hz=200.0, seed=1, trajectory='lissajous',
-             faults='', domain_id=None, fusion_module='cdpm_fk.fusion_node', out=sys.stdout):
+             faults='', domain_id=None, fusion_module='cdpm_fk.ros.fusion_node', out=sys.stdout):
     """
     Run the demo; return ``(exit_code, summary)``; children are always stopped.
 
@@ -233,7 +233,7 @@ def run_demo(*, duration_s, geometry_file, rate_hz=200.0, seed=1, trajectory='li
     tuple of (int, dict or None)
 
     """
-    from .accuracy_monitor import format_summary
+    from ..ros.accuracy_monitor import format_summary
 
     env = child_env(domain_id=domain_id)
     Path(env['ROS_LOG_DIR']).mkdir(parents=True, exist_ok=True)
@@ -257,7 +257,8 @@ def run_demo(*, duration_s, geometry_file, rate_hz=200.0, seed=1, trajectory='li
             print(f'cdpm_fk demo: {geometry_file}, {duration_s:g} s at {rate_hz:g} Hz, '
                   f'trajectory {trajectory!r}, seed {seed}; ROS_DOMAIN_ID='
                   f'{env["ROS_DOMAIN_ID"]}, namespace {namespace}', file=out, flush=True)
-            monitor = Child('accuracy_monitor', [py, '-m', 'cdpm_fk.accuracy_monitor'] + ros_args
+            monitor = Child('accuracy_monitor',
+                            [py, '-m', 'cdpm_fk.ros.accuracy_monitor'] + ros_args
                             + ['-p', f'summary_file:={summary_file}', '-p', 'print_period_s:=1.0',
                                '-p', 'diagnostics_period_s:=0.25'],
                             env, tmp, pipe_stdout=True)
@@ -273,7 +274,7 @@ def run_demo(*, duration_s, geometry_file, rate_hz=200.0, seed=1, trajectory='li
                             '-p', f'trajectory:={trajectory}']
                 if faults:
                     sim_args += ['-p', f'faults:={faults}']
-                sim = Child('sim_sensor_node', [py, '-m', 'cdpm_fk.sim_sensor_node']
+                sim = Child('sim_sensor_node', [py, '-m', 'cdpm_fk.ros.sim_sensor_node']
                             + ros_args + sim_args, env, tmp)
                 children.append(sim)
                 print(f'  started {sim.name} (pid {sim.pid})', file=out, flush=True)
@@ -346,9 +347,9 @@ def _stop_all(children):
 
 
 def main(argv=None):
-    """Command line: ``python -m cdpm_fk.demo --duration 20 [--geometry-file F]``."""
+    """Command line: ``python -m cdpm_fk.tools.demo --duration 20 [--geometry-file F]``."""
     parser = argparse.ArgumentParser(
-        prog='python -m cdpm_fk.demo',
+        prog='python -m cdpm_fk.tools.demo',
         description='Simulated sensors + fusion_node + accuracy_monitor, with live '
                     'figures and a final table (RMS error vs Cramer-Rao bound).')
     parser.add_argument('--duration', type=float, default=20.0, help='run time [s]')
@@ -362,9 +363,9 @@ def main(argv=None):
                         help='simulator faults separated by ";" (docs/simulation.md)')
     parser.add_argument('--domain-id', type=int, default=None,
                         help='ROS domain id (default $ROS_DOMAIN_ID, else 61)')
-    parser.add_argument('--fusion-module', default='cdpm_fk.fusion_node',
+    parser.add_argument('--fusion-module', default='cdpm_fk.ros.fusion_node',
                         help='module run as the fusion node (python -m), to compare '
-                             'implementations (default cdpm_fk.fusion_node)')
+                             'implementations (default cdpm_fk.ros.fusion_node)')
     args = parser.parse_args(argv)
     if not args.duration > 0:
         parser.error('--duration must be > 0')
@@ -374,11 +375,11 @@ def main(argv=None):
         found = False
     if not found:
         print(f'cdpm_fk demo: error: the fusion node module {args.fusion_module!r} '
-              f'(cdpm_fk/fusion_node.py) is not in this checkout yet; the demo needs it',
+              f'(cdpm_fk/ros/fusion_node.py) is not in this checkout yet; the demo needs it',
               file=sys.stderr)
         return 1
-    from .geometry import default_geometry_file, Geometry
-    from .simulation import parse_faults, parse_trajectory
+    from ..core.geometry import default_geometry_file, Geometry
+    from ..sim.simulation import parse_faults, parse_trajectory
     geometry_file = args.geometry_file or str(default_geometry_file())
     try:
         g = Geometry.from_yaml(geometry_file)

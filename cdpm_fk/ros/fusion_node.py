@@ -2,14 +2,14 @@
 fusion_node: cable lengths + cable angles in, platform pose with covariance out.
 
 A thin node over the numpy core: JointState -> arrays
-(:mod:`cdpm_fk.conversions`), lengths/angles pairing (:mod:`cdpm_fk.pairing`),
+(:mod:`cdpm_fk.ros.conversions`), lengths/angles pairing (:mod:`cdpm_fk.ros.pairing`),
 :func:`cdpm_fk.estimate`, arrays -> ``PoseWithCovarianceStamped`` stamped with
 the measurement time; optional constant-velocity filter
-(:mod:`cdpm_fk.tracking`) with ``nav_msgs/Odometry``; ``/diagnostics`` at 1 Hz.
+(:mod:`cdpm_fk.core.tracking`) with ``nav_msgs/Odometry``; ``/diagnostics`` at 1 Hz.
 Topics, parameters, pairing semantics and diagnostics keys: docs/fusion_node.md.
 
 Run: ``ros2 run cdpm_fk fusion_node --ros-args -p geometry_file:=robot.yaml`` or
-``python -m cdpm_fk.fusion_node``.
+``python -m cdpm_fk.ros.fusion_node``.
 """
 
 import math
@@ -25,17 +25,17 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from . import estimate as _core_estimate
+from .. import estimate as _core_estimate
 from .conversions import (ANGLES, fill_odometry_msg, fill_pose_msg, JointStateParser,
                           LENGTHS, MESSAGE_REJECT_REASONS, VALUE_REJECT_REASONS)
 from .fusion_params import declare_and_read, ParameterError
-from .geometry import default_geometry_file, Geometry
+from ..core.geometry import default_geometry_file, Geometry
 from .pairing import ApproximatePairer
 from .qos import DIAGNOSTICS_QOS, POSE_QOS, sensor_in_qos
 from .spinning import make_executor, spin
-from .tracking import ConstantVelocityTracker
+from ..core.tracking import ConstantVelocityTracker
 
-__all__ = ['FusionNode', 'make_executor', 'spin', 'main']   # executors: cdpm_fk.spinning
+__all__ = ['FusionNode', 'make_executor', 'spin', 'main']   # executors: cdpm_fk.ros.spinning
 
 _KIND_NAMES = ('cable_lengths', 'cable_angles')
 _NS = 1_000_000_000

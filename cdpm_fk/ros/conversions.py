@@ -27,7 +27,7 @@ __all__ = [
     'fill_odometry_msg', 'POSE_INDEX',
 ]
 
-#: Measurement kinds (also the stream index used by :mod:`cdpm_fk.pairing`).
+#: Measurement kinds (also the stream index used by :mod:`cdpm_fk.ros.pairing`).
 LENGTHS = 0
 ANGLES = 1
 

@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from .geometry import default_geometry_file, Geometry, wrap_angle
+from ..core.geometry import default_geometry_file, Geometry, wrap_angle
 
 __all__ = ['AccuracyStats', 'StampMatcher', 'format_summary', 'format_live',
            'CHI2_95_3DOF', 'AccuracyMonitor', 'main']
@@ -384,7 +384,7 @@ class AccuracyMonitor(Node):
         self.print_period_s = self._positive(p['print_period_s'], 'print_period_s', zero=True)
         self.summary_file = p['summary_file']
         try:
-            from . import cramer_rao_bound, estimate
+            from .. import cramer_rao_bound, estimate
             self._crlb, self._estimate = cramer_rao_bound, estimate
         except ImportError as e:
             self._crlb = self._estimate = None

@@ -1,0 +1,1 @@
+"""Estimation core: numpy and numba only (no rclpy, no ROS message package)."""

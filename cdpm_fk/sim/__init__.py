@@ -1,0 +1,1 @@
+"""Simulated sensors: the sensor and fault model, trajectories (no rclpy)."""

@@ -1,0 +1,1 @@
+"""Command-line tools: the demo and the simulation study."""
