@@ -19,6 +19,7 @@
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <!-- filterpy has no rosdep key in rosdistro; the pip key installs it from PyPI
        (rosdep install uses pip for *-pip keys). See README "On a robot PC". -->
