@@ -1262,11 +1262,6 @@ def estimate(geometry, lengths=None, angles=None, *, length_stddev=None, angle_s
         rows come back with ``valid = False`` and NaN.
 
     """
-    if method == 'fusion' and fault_exclusion and 0.0 < false_alarm_rate < 1.0:
-        fast = _fast_single(geometry, lengths, angles, length_stddev, angle_stddev,
-                            false_alarm_rate, _guess_list(initial_guess))
-        if fast is not None:
-            return fast
     # Missing rows carry NaN through the vectorised arithmetic by design (they are
     # masked at the end): keep numpy's floating-point warnings out of callers' logs.
     with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
@@ -1297,6 +1292,9 @@ def _estimate(geometry, lengths, angles, length_stddev, angle_stddev, method, in
             f: np.concatenate([getattr(p, f) for p in parts])
             for f in ('pose', 'covariance', 'valid', 'status', 'chi2', 'dof',
                       'excluded_lengths', 'excluded_angles', 'used_lengths', 'used_angles')})
+    if method == 'fusion':
+        return _fusion_estimate(geometry, np.where(ml, L, np.nan), np.where(ma, T, np.nan),
+                                sl, st, guess, fault_exclusion, false_alarm_rate, single)
     guess = _usable_guess(guess)
     N, n = L.shape
     excl = np.zeros((N, 2 * n), dtype=bool)
@@ -1364,3 +1362,92 @@ def _estimate(geometry, lengths, angles, length_stddev, angle_stddev, method, in
         out = {k: (v[0] if k not in ('valid', 'status', 'chi2', 'dof') else v[0].item())
                for k, v in out.items()}
     return Estimate(method=method, **out)
+
+
+# ------------------------------------------------------- 'fusion': the kernel
+_KERNEL_STATUS = np.array(STATUSES + ('unconverged',))
+
+
+def _kernel_params(fault_exclusion):
+    from .kernels import fusion as kf
+    P = np.zeros(kf.N_PARAMS)
+    P[kf.P_MAX_ITER] = _MAX_ITER
+    P[kf.P_REL_TOL], P[kf.P_NEWTON_TOL], P[kf.P_ABS_TOL] = _REL_TOL, _NEWTON_TOL, _ABS_TOL
+    P[kf.P_CONTRACTION], P[kf.P_WELL_POSED] = _CONTRACTION, _WELL_POSED
+    P[kf.P_MIRROR_MARGIN], P[kf.P_GUESS_MARGIN] = _MIRROR_MARGIN, _GUESS_MARGIN
+    P[kf.P_SAME_MINIMUM], P[kf.P_JOIN] = _SAME_MINIMUM, _JOIN
+    P[kf.P_SAME_POSE], P[kf.P_EXPLAIN_MARGIN] = _SAME_POSE_CHI2, _EXPLAIN_MARGIN
+    P[kf.P_FAULT_EXCLUSION] = 1.0 if fault_exclusion else 0.0
+    P.setflags(write=False)
+    return P
+
+
+_PARAMS = {}
+
+
+def _fusion_kernel(geometry, L, T, sl, st, guess, fault_exclusion, false_alarm_rate):
+    """Run the compiled fusion over rows; return the output array (N, columns)."""
+    from .kernels import fusion as kf
+    n = geometry.n
+    N = L.shape[0]
+    key = (fault_exclusion, false_alarm_rate, n)
+    consts = _PARAMS.get(key)
+    if consts is None:
+        dof = np.arange(2 * n + 1)
+        consts = _PARAMS[key] = (_kernel_params(fault_exclusion),
+                                 integrity.chi2_threshold(dof, false_alarm_rate),
+                                 integrity.chi2_threshold(dof, 1e-3))
+    G = np.empty((n, 6))
+    G[:, 0:2], G[:, 2:4], G[:, 4], G[:, 5] = geometry.anchors, geometry.attachments, sl, st
+    Z = np.empty((N, 2 * n + 3))
+    Z[:, :n], Z[:, n:2 * n] = L, T
+    Z[:, 2 * n:] = np.nan if guess is None else guess
+    out = np.empty((N, kf.out_columns(n)))
+    (kf.fuse_batch if N > 1 else kf.fuse_serial)(G, Z, *consts, out)
+    return out
+
+
+def _fusion_estimate(geometry, L, T, sl, st, guess, fault_exclusion, false_alarm_rate, single):
+    """``'fusion'`` through the compiled kernel; the Estimate."""
+    from .kernels import fusion as kf
+    n = geometry.n
+    out = _fusion_kernel(geometry, L, T, sl, st, guess, fault_exclusion, false_alarm_rate)
+    N = out.shape[0]
+    pose = out[:, kf.O_POSE:kf.O_POSE + 3]
+    cov = out[:, kf.O_COV:kf.O_COV + 9].reshape(N, 3, 3)
+    code = out[:, kf.O_STATUS].astype(int)
+    used = out[:, kf.O_USED:kf.O_USED + 2 * n] > 0.0
+    used_l, used_a = used[:, :n], used[:, n:]
+    # lengths only (one redundant length or more): the cost can be far from quadratic
+    # in phi (4 cables barely fix it); cover its valley
+    rows = np.flatnonzero((code != kf.UNOBSERVABLE) & ~used_a.any(-1)
+                          & (used_l.sum(-1) >= 4))
+    if rows.size:
+        wl = np.where(used_l[rows], 1.0 / sl, 0.0)
+        with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
+            cov[rows] = _symmetric(cov[rows] + _profile_inflation(
+                geometry, pose[rows], cov[rows], np.where(used_l[rows], L[rows], 0.0), wl,
+                out[rows, kf.O_CHI2]))
+    valid = code != kf.UNOBSERVABLE
+    ex = out[:, kf.O_EXCLUDED].astype(int)
+    excl = np.zeros((N, 2 * n), dtype=bool)
+    hit = np.flatnonzero(ex >= 0)
+    excl[hit, ex[hit]] = True
+    fields = dict(pose=pose, covariance=cov, valid=valid, status=_KERNEL_STATUS[code],
+                  chi2=out[:, kf.O_CHI2], dof=out[:, kf.O_DOF].astype(int),
+                  excluded_lengths=excl[:, :n], excluded_angles=excl[:, n:],
+                  used_lengths=used_l, used_angles=used_a)
+    if single:
+        fields = {k: (v[0] if k not in ('valid', 'status', 'chi2', 'dof') else v[0].item())
+                  for k, v in fields.items()}
+    return Estimate(method='fusion', **fields)
+
+
+def warmup():
+    """Compile or load the kernels behind :func:`estimate` (one call of each path)."""
+    from .geometry import Geometry
+    g = Geometry(anchors=[[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]],
+                 attachments=[[-0.1, -0.1], [0.1, -0.1], [0.1, 0.1], [-0.1, 0.1]])
+    rho, theta = g.inverse_kinematics(np.array([[1.0, 1.0, 0.1], [0.9, 1.1, -0.2]]))
+    estimate(g, lengths=rho[0], angles=theta[0])
+    estimate(g, lengths=rho, angles=theta)

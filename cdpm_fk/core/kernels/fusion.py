@@ -1,0 +1,434 @@
+r"""
+The ``'fusion'`` estimator, compiled: maximum likelihood with integrity, one row.
+
+For each measurement set (docs/math.md):
+
+1. **Global start**: the exact global minimiser of the propagation-of-variance
+   weighted loop closure (:mod:`.loop_closure`); the ``u`` row of a cable is
+   weighted ``1/s_rho^2`` (needs rho and theta), its ``u_perp`` row
+   ``1/(rho s_theta)^2`` (theta only; an angle-only cable's rho comes from the
+   guess, else the anchors' spread, then from a first pass).  Where the loop
+   closure barely prefers its minimum over the mirror orientation (by less
+   than ``mirror_margin`` cost units), or has two equal minima, both are refined.
+2. **Newton** on the raw residuals (:func:`.newton.refine`).
+3. **More starts** where one is not enough: the guess where one kind of
+   measurement only is present (twin poses), the guess and then the global
+   lengths-only search where the loop closure is undetermined or singular.
+   Of two fits the better one wins; with a guess, the one nearer the guess
+   unless the other fits better by ``guess_margin`` in chi-square; two fits
+   within ``same_minimum`` (``d^T A d``) are one minimum (the first is kept).
+4. **Integrity**: a chi-square test at the false-alarm rate; on failure every
+   used, redundant measurement is excluded in turn and the problem solved from
+   scratch (steps 1-3).  The best exclusion is kept where it passes and no
+   rival (another passing exclusion giving another pose, within
+   ``explain_margin`` of the best) explains the data too; otherwise the row is
+   inconsistent and its covariance is scaled by chi2/dof and grows by the
+   spread of the candidate explanations.
+
+Every row is independent: the batch driver runs blocks of rows in parallel
+(``prange``), and a single solve is the same code on one row.
+"""
+
+import math
+
+from numba import njit, prange
+import numpy as np
+
+from .linalg import chol3, inverse3, mahalanobis2, quad3, wrap
+from .lengths import solve_lengths_row
+from .loop_closure import minimise_on_circle, pose_from_v, reduce_weighted
+from .newton import F_A, F_CHI2, F_CONV, F_JOINED, F_L, F_M, F_PD, F_X, FIT_SIZE, refine
+
+# parameter vector (one float64 array: a stable kernel signature)
+(P_MAX_ITER, P_REL_TOL, P_NEWTON_TOL, P_ABS_TOL, P_CONTRACTION, P_WELL_POSED,
+ P_MIRROR_MARGIN, P_GUESS_MARGIN, P_SAME_MINIMUM, P_JOIN, P_SAME_POSE,
+ P_EXPLAIN_MARGIN, P_FAULT_EXCLUSION) = range(13)
+N_PARAMS = 13
+
+# status codes (cdpm_fk.core.estimators.STATUSES in this order)
+OK, EXCLUDED, INCONSISTENT, UNOBSERVABLE, UNCONVERGED = 0, 1, 2, 3, 4
+
+BLOCK = 64                       # rows per parallel work item (scratch allocated per block)
+
+
+@njit(cache=True)
+def _guess_distance(fit, guess):
+    """Distance used to pick between fits near a guess: 0.5 m per rad."""
+    dphi = wrap(fit[F_X + 2] - guess[2])
+    return (fit[F_X] - guess[0]) ** 2 + (fit[F_X + 1] - guess[1]) ** 2 + (0.5 * dphi) ** 2
+
+
+@njit(cache=True)
+def _behind(anchors, attachments, fit, cos_t, sin_t, ma):
+    """Measured angles whose ray points away from the platform point (Eq. 4a)."""
+    c, s = math.cos(fit[F_X + 2]), math.sin(fit[F_X + 2])
+    k = 0
+    for i in range(anchors.shape[0]):
+        if ma[i]:
+            dx = fit[F_X] + c * attachments[i, 0] - s * attachments[i, 1] - anchors[i, 0]
+            dy = fit[F_X + 1] + s * attachments[i, 0] + c * attachments[i, 1] - anchors[i, 1]
+            if cos_t[i] * dx + sin_t[i] * dy <= 0.0:
+                k += 1
+    return k
+
+
+@njit(cache=True)
+def _same(fit, alt, limit):
+    """Whether ``alt``'s pose is within ``limit`` (``d^T A d``, A of ``fit``) of ``fit``'s."""
+    return mahalanobis2(fit[F_L], fit[F_L + 1], fit[F_L + 2], fit[F_L + 3], fit[F_L + 4],
+                        fit[F_L + 5], alt[F_X] - fit[F_X], alt[F_X + 1] - fit[F_X + 1],
+                        wrap(alt[F_X + 2] - fit[F_X + 2])) <= limit
+
+
+@njit(cache=True)
+def _refine(anchors, attachments, x, y, phi, L, cos_t, sin_t, wl, wa, out, P, target):
+    refine(anchors, attachments, x, y, phi, L, cos_t, sin_t, wl, wa, out, int(P[P_MAX_ITER]),
+           P[P_REL_TOL], P[P_NEWTON_TOL], P[P_ABS_TOL], P[P_CONTRACTION], P[P_WELL_POSED],
+           target, P[P_JOIN])
+
+
+@njit(cache=True)
+def _consider(anchors, attachments, fit, alt, guess, has_guess, tie_rule, cos_t, sin_t, ma, P):
+    """Keep ``alt`` in ``fit`` where it is the better of the two fits (step 3)."""
+    if not alt[F_PD] > 0.0 or alt[F_JOINED] > 0.0:
+        return
+    if fit[F_PD] > 0.0 and _same(fit, alt, P[P_SAME_MINIMUM]):
+        return                                   # the same minimum twice: keep the first
+    c_fit, c_alt = fit[F_CHI2], alt[F_CHI2]
+    if not fit[F_PD] > 0.0:
+        better = True
+    elif has_guess:                              # continuity: nearer the guess, unless
+        nearer = _guess_distance(alt, guess) < _guess_distance(fit, guess)
+        better = c_alt < c_fit + (P[P_GUESS_MARGIN] if nearer else -P[P_GUESS_MARGIN])
+    else:
+        better = c_alt < c_fit - 1e-9 * (1.0 + c_fit)
+    if (tie_rule and not better and abs(c_alt - c_fit) <= 1e-9 * (1.0 + c_fit)):
+        # equal fits (exactly determined): the guess, else every ray pointing from its
+        # anchor, then the smaller |phi|
+        if has_guess:
+            better = _guess_distance(alt, guess) < _guess_distance(fit, guess)
+        else:
+            sf = 10.0 * _behind(anchors, attachments, fit, cos_t, sin_t, ma) + abs(fit[F_X + 2])
+            sa = 10.0 * _behind(anchors, attachments, alt, cos_t, sin_t, ma) + abs(alt[F_X + 2])
+            better = sa < sf
+    if better:
+        fit[:] = alt
+
+
+@njit(cache=True)
+def solve(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_guess, P,
+          thr3, fit, alt, target, work):
+    """
+    Steps 1-3 for one row: the best fit into ``fit`` (``F_PD`` 0: none).
+
+    ``L``, ``cos_t``, ``sin_t`` (n,) the measurements (read where ``ml``/``ma``);
+    ``sl``, ``st`` (n,) standard deviations; ``thr3`` chi-square thresholds at
+    1e-3 by dof (the tracking test); ``alt``, ``target`` fit-sized scratch,
+    ``work`` (6, n) scratch.
+    """
+    n = anchors.shape[0]
+    wl, wa, a_along, a_perp, rho_w, pose = work[0], work[1], work[2], work[3], work[4], work[5]
+    angle_only = False
+    n_len = n_ang = 0
+    for i in range(n):
+        wl[i] = 1.0 / sl[i] if ml[i] else 0.0
+        wa[i] = 1.0 / st[i] if ma[i] else 0.0
+        a_along[i] = wl[i] * wl[i] if (ml[i] and ma[i]) else 0.0
+        n_len += ml[i]
+        n_ang += ma[i]
+        angle_only = angle_only or (ma[i] and not ml[i])
+        rho_w[i] = L[i]
+    target[F_PD] = 0.0
+    fit[:] = 0.0
+    if n_len + n_ang < 3:
+        return
+    # -- 1. global start ---------------------------------------------------------
+    if angle_only:
+        if has_guess:
+            c, s = math.cos(guess[2]), math.sin(guess[2])
+        mx = my = 0.0
+        for i in range(n):
+            mx += anchors[i, 0] / n
+            my += anchors[i, 1] / n
+        for i in range(n):
+            if ma[i] and not ml[i]:
+                if has_guess:
+                    dx = guess[0] + c * attachments[i, 0] - s * attachments[i, 1] - anchors[i, 0]
+                    dy = guess[1] + s * attachments[i, 0] + c * attachments[i, 1] - anchors[i, 1]
+                else:
+                    dx, dy = anchors[i, 0] - mx, anchors[i, 1] - my
+                r = math.sqrt(dx * dx + dy * dy)
+                rho_w[i] = r if math.isfinite(r) else 1.0
+    ok = False
+    second = False
+    x0 = y0 = p0 = x1 = y1 = p1 = 0.0
+    for rep in range(2 if angle_only else 1):
+        for i in range(n):
+            a_perp[i] = (wa[i] / max(rho_w[i], 1e-3)) ** 2 if ma[i] else 0.0
+        red = reduce_weighted(anchors, attachments, L, cos_t, sin_t, a_along, a_perp)
+        ok = red[0] and red[1] >= 3
+        if ok:
+            va0, va1, vb0, vb1, two, margin = minimise_on_circle(red[2], red[3], red[4],
+                                                                 red[5], red[6])
+            x0, y0, p0 = pose_from_v(red[8], red[9], red[10], red[11], red[12], red[13],
+                                     red[14], red[15], red[16], va0, va1)
+            x1, y1, p1 = pose_from_v(red[8], red[9], red[10], red[11], red[12], red[13],
+                                     red[14], red[15], red[16], vb0, vb1)
+            second = two or margin < P[P_MIRROR_MARGIN] or red[1] == 3
+            if rep == 0 and angle_only:          # an angle-only cable's range, from pass 1
+                c, s = math.cos(p0), math.sin(p0)
+                for i in range(n):
+                    if ma[i] and not ml[i]:
+                        dx = x0 + c * attachments[i, 0] - s * attachments[i, 1] - anchors[i, 0]
+                        dy = y0 + s * attachments[i, 0] + c * attachments[i, 1] - anchors[i, 1]
+                        r = math.sqrt(dx * dx + dy * dy)
+                        if math.isfinite(r):
+                            rho_w[i] = r
+    # -- 2. Newton from the global start -----------------------------------------
+    if ok:
+        _refine(anchors, attachments, x0, y0, p0, L, cos_t, sin_t, wl, wa, fit, P, target)
+    # -- 3. more starts ----------------------------------------------------------
+    if ok and second:                            # the mirror, or the other exact solution
+        target[:] = fit
+        _refine(anchors, attachments, x1, y1, p1, L, cos_t, sin_t, wl, wa, alt, P, target)
+        _consider(anchors, attachments, fit, alt, guess, has_guess, True, cos_t, sin_t, ma, P)
+    if has_guess and ok and fit[F_PD] > 0.0 and (n_len == 0 or n_ang == 0):
+        target[:] = fit                          # one kind only: a twin of the guess's pose
+        _refine(anchors, attachments, guess[0], guess[1], guess[2], L, cos_t, sin_t, wl, wa,
+                alt, P, target)
+        _consider(anchors, attachments, fit, alt, guess, has_guess, False, cos_t, sin_t, ma, P)
+    if not (ok and fit[F_PD] > 0.0):
+        redo = True
+        target[F_PD] = 0.0
+        if has_guess:                            # tracking: the fit from the guess, kept
+            _refine(anchors, attachments, guess[0], guess[1], guess[2], L, cos_t, sin_t, wl,
+                    wa, alt, P, target)          # where it passes the test
+            if alt[F_PD] > 0.0:
+                fit[:] = alt
+                dof = int(fit[F_M]) - 3
+                if dof < 1 or fit[F_CHI2] <= thr3[dof]:
+                    redo = False
+        if redo and n_len >= 3:                  # the global lengths-only search
+            if solve_lengths_row(anchors, attachments, L, ml, sl, guess, has_guess,
+                                 n_ang == 0, pose):
+                target[:] = fit
+                _refine(anchors, attachments, pose[0], pose[1], pose[2], L, cos_t, sin_t, wl,
+                        wa, alt, P, target)
+                _consider(anchors, attachments, fit, alt, guess, has_guess, False, cos_t,
+                          sin_t, ma, P)
+    fit[F_M] = n_len + n_ang
+
+
+@njit(cache=True)
+def _jacobian_row(anchors, attachments, fit, k, n, sl, st):
+    """Whitened Jacobian row of measurement k (lengths 0..n-1, angles n..2n-1) at the fit."""
+    i = k if k < n else k - n
+    c, s = math.cos(fit[F_X + 2]), math.sin(fit[F_X + 2])
+    qx = c * attachments[i, 0] - s * attachments[i, 1]
+    qy = s * attachments[i, 0] + c * attachments[i, 1]
+    dx, dy = fit[F_X] + qx - anchors[i, 0], fit[F_X + 1] + qy - anchors[i, 1]
+    rho = math.sqrt(dx * dx + dy * dy)
+    ux, uy = dx / rho, dy / rho
+    if k < n:
+        w = 1.0 / sl[i]
+        return w * ux, w * uy, w * (uy * qx - ux * qy)
+    w = 1.0 / (st[i] * rho)
+    return -w * uy, w * ux, w * (uy * qy + ux * qx)
+
+
+@njit(cache=True)
+def fuse_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_guess, P, thr,
+             thr3, fit, alt, target, work, cands, ml2, ma2, cov):
+    """
+    Steps 1-4 for one row; returns ``(status, excluded index or -1)``.
+
+    ``fit`` holds the final fit, ``cov`` (3, 3) its covariance (inflated where
+    inconsistent); ``ml``, ``ma`` are updated to the measurements used.
+    ``thr`` thresholds at the false-alarm rate by dof; ``cands`` (2n, FIT_SIZE)
+    and ``ml2``, ``ma2`` (n,) scratch for the exclusions.
+    """
+    n = anchors.shape[0]
+    solve(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_guess, P, thr3,
+          fit, alt, target, work)
+    cov[:] = math.nan
+    if not fit[F_PD] > 0.0:
+        return UNOBSERVABLE, -1
+    c = inverse3(fit[F_L], fit[F_L + 1], fit[F_L + 2], fit[F_L + 3], fit[F_L + 4], fit[F_L + 5])
+    _fill_cov(cov, c)
+    if not fit[F_CONV] > 0.0:
+        return UNCONVERGED, -1
+    dof = int(fit[F_M]) - 3
+    if P[P_FAULT_EXCLUSION] == 0.0 or dof < 1 or fit[F_CHI2] <= thr[dof]:
+        return OK, -1
+    chi2 = fit[F_CHI2]
+    spread = np.zeros((3, 3))
+    if dof >= 2:
+        jbest = -1
+        for k in range(2 * n):
+            cands[k, F_PD] = 0.0
+            cands[k, F_CHI2] = math.inf
+            used = ml[k] if k < n else ma[k - n]
+            if not used:
+                continue
+            j0, j1, j2 = _jacobian_row(anchors, attachments, fit, k, n, sl, st)
+            if not 1.0 - quad3(c[0], c[1], c[2], c[3], c[4], c[5], j0, j1, j2) > 1e-6:
+                continue                         # not redundant: cannot be tested
+            ml2[:] = ml
+            ma2[:] = ma
+            if k < n:
+                ml2[k] = False
+            else:
+                ma2[k - n] = False
+            solve(anchors, attachments, L, cos_t, sin_t, ml2, ma2, sl, st, guess, has_guess,
+                  P, thr3, cands[k], alt, target, work)
+            if not cands[k, F_PD] > 0.0:
+                cands[k, F_CHI2] = math.inf
+                continue
+            if jbest < 0 or cands[k, F_CHI2] < cands[jbest, F_CHI2]:
+                jbest = k
+        if jbest >= 0:
+            best = cands[jbest]
+            thr2 = thr[dof - 1]
+            any_pass = False
+            rival = False
+            for k in range(2 * n):
+                if cands[k, F_CHI2] <= thr2:
+                    any_pass = True
+                    d0 = cands[k, F_X] - best[F_X]
+                    d1 = cands[k, F_X + 1] - best[F_X + 1]
+                    d2 = wrap(cands[k, F_X + 2] - best[F_X + 2])
+                    far = quad3(best[F_A], best[F_A + 1], best[F_A + 2], best[F_A + 3],
+                                best[F_A + 4], best[F_A + 5], d0, d1, d2) > P[P_SAME_POSE]
+                    if far and cands[k, F_CHI2] <= best[F_CHI2] + P[P_EXPLAIN_MARGIN]:
+                        rival = True
+            if best[F_CHI2] <= thr2 and not rival:
+                fit[:] = best
+                if jbest < n:
+                    ml[jbest] = False
+                else:
+                    ma[jbest - n] = False
+                c = inverse3(fit[F_L], fit[F_L + 1], fit[F_L + 2], fit[F_L + 3], fit[F_L + 4],
+                             fit[F_L + 5])
+                _fill_cov(cov, c)
+                return EXCLUDED, jbest
+            # no single exclusion explains it: cover the explanations that pass (all
+            # of them where none does)
+            for k in range(2 * n):
+                if cands[k, F_CHI2] <= (thr2 if any_pass else math.inf) and \
+                        cands[k, F_CHI2] < math.inf:
+                    d = (cands[k, F_X] - fit[F_X], cands[k, F_X + 1] - fit[F_X + 1],
+                         wrap(cands[k, F_X + 2] - fit[F_X + 2]))
+                    for a in range(3):
+                        for b in range(3):
+                            spread[a, b] += d[a] * d[b]
+    scale = max(chi2 / dof, 1.0)                 # honest when inconsistent
+    for a in range(3):
+        for b in range(3):
+            cov[a, b] = cov[a, b] * scale + spread[a, b]
+    for a in range(3):                           # exactly symmetric
+        for b in range(a):
+            cov[a, b] = cov[b, a] = 0.5 * (cov[a, b] + cov[b, a])
+    return INCONSISTENT, -1
+
+
+@njit(cache=True)
+def _fill_cov(cov, c):
+    cov[0, 0], cov[0, 1], cov[0, 2] = c[0], c[1], c[2]
+    cov[1, 0], cov[1, 1], cov[1, 2] = c[1], c[3], c[4]
+    cov[2, 0], cov[2, 1], cov[2, 2] = c[2], c[4], c[5]
+
+
+# output columns of the batch drivers (one float64 row per estimate)
+O_POSE, O_COV, O_STATUS, O_CHI2, O_DOF, O_EXCLUDED, O_CONV, O_USED = 0, 3, 12, 13, 14, 15, 16, 17
+
+
+def out_columns(n):
+    """Number of output columns for an n-cable robot (``O_USED`` + 2n used flags)."""
+    return O_USED + 2 * n
+
+
+@njit(cache=True)
+def _block(lo, hi, G, Z, P, thr, thr3, out):
+    """Rows ``lo`` to ``hi`` (exclusive) of :func:`fuse_batch`, with one scratch set."""
+    n = G.shape[0]
+    anchors = np.ascontiguousarray(G[:, 0:2])
+    attachments = np.ascontiguousarray(G[:, 2:4])
+    sl = np.ascontiguousarray(G[:, 4])
+    st = np.ascontiguousarray(G[:, 5])
+    fit = np.zeros(FIT_SIZE)
+    alt = np.zeros(FIT_SIZE)
+    target = np.zeros(FIT_SIZE)
+    work = np.zeros((6, n))
+    cands = np.zeros((2 * n, FIT_SIZE))
+    ml = np.zeros(n, dtype=np.bool_)
+    ma = np.zeros(n, dtype=np.bool_)
+    ml2 = np.zeros(n, dtype=np.bool_)
+    ma2 = np.zeros(n, dtype=np.bool_)
+    L = np.zeros(n)
+    cos_t = np.zeros(n)
+    sin_t = np.zeros(n)
+    guess = np.zeros(3)
+    cov = np.zeros((3, 3))
+    for r in range(lo, hi):
+        for i in range(n):
+            rho, th = Z[r, i], Z[r, n + i]
+            ml[i] = math.isfinite(rho) and rho > 0.0       # zero/negative lengths: missing
+            ma[i] = math.isfinite(th)
+            L[i] = rho if ml[i] else 0.0
+            cos_t[i] = math.cos(th) if ma[i] else 0.0
+            sin_t[i] = math.sin(th) if ma[i] else 0.0
+        has_guess = True
+        for k in range(3):
+            guess[k] = Z[r, 2 * n + k]
+            has_guess = has_guess and math.isfinite(guess[k])
+        st_, ex = fuse_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess,
+                           has_guess, P, thr, thr3, fit, alt, target, work, cands, ml2, ma2,
+                           cov)
+        o = out[r]
+        valid = st_ != UNOBSERVABLE
+        for k in range(3):
+            o[O_POSE + k] = fit[F_X + k] if valid else math.nan
+            for j in range(3):
+                o[O_COV + 3 * k + j] = cov[k, j] if valid else math.nan
+        o[O_STATUS] = st_
+        o[O_CHI2] = fit[F_CHI2] if valid else math.nan
+        o[O_DOF] = fit[F_M] - 3.0 if valid else 0.0
+        o[O_EXCLUDED] = ex
+        o[O_CONV] = fit[F_CONV]
+        for i in range(n):
+            o[O_USED + i] = 1.0 if (valid and ml[i]) else 0.0
+            o[O_USED + n + i] = 1.0 if (valid and ma[i]) else 0.0
+
+
+@njit(parallel=True, cache=True)
+def fuse_batch(G, Z, P, thr, thr3, out):
+    """
+    Fuse every row of ``Z``; blocks of rows on every core.
+
+    Parameters
+    ----------
+    G : ndarray, shape (n, 6)
+        Per cable: anchor ``b_i`` [m] (base frame), attachment ``p'_i`` [m]
+        (platform frame), length and angle standard deviations [m], [rad].
+    Z : ndarray, shape (N, 2 n + 3)
+        Per row: lengths [m] (NaN or <= 0: missing), cable angles [rad] (NaN:
+        missing), the initial guess ``(x, y, phi)`` (NaN: none).
+    P : ndarray, shape (N_PARAMS,)
+        Parameters (``P_*``).
+    thr, thr3 : ndarray, shape (2 n + 1,)
+        Chi-square thresholds by dof at the false-alarm rate and at 1e-3.
+    out : ndarray, shape (N, out_columns(n))
+        Pose, covariance (row-major), status code, chi2, dof, excluded
+        measurement (lengths first, -1: none), converged flag, used lengths,
+        used angles; NaN pose, covariance and chi2 where unobservable.
+
+    """
+    N = Z.shape[0]
+    for b in prange((N + BLOCK - 1) // BLOCK):
+        _block(b * BLOCK, min(N, (b + 1) * BLOCK), G, Z, P, thr, thr3, out)
+
+
+@njit(cache=True)
+def fuse_serial(G, Z, P, thr, thr3, out):
+    """:func:`fuse_batch` on one thread (a single solve: no thread pool to wake)."""
+    _block(0, Z.shape[0], G, Z, P, thr, thr3, out)
