@@ -118,27 +118,24 @@ def test_batch_equals_single(robot, method):
 
 
 @pytest.mark.parametrize('robot', ROBOTS)
-def test_chunks_and_newton_blocks_change_nothing(robot, monkeypatch):
-    """Tiny chunks and Newton blocks (rows split across them) give the same batch."""
-    import cdpm_fk.core.estimators as est_mod
-    g, poses, L, T = _noisy_rows(robot, 60, 19)
+def test_parallel_batch_equals_the_serial_driver(robot):
+    """The prange batch (rows split across blocks and threads) equals the one-thread driver."""
+    from cdpm_fk.core.estimators import _fusion_kernel
+    import cdpm_fk.core.kernels.fusion as kf
+    g, poses, L, T = _noisy_rows(robot, 3 * kf.BLOCK + 5, 19)
     L[3, 1], T[5, 0] = NAN, NAN
     L[7], T[7] = NAN, NAN
     T[9, 2] += np.radians(10)
     L[20:30] = NAN                                         # angles only: twin starts
     guess = poses + 0.01
     guess[::4] = NAN                                       # some rows without a guess
-    for kw in ({}, {'initial_guess': guess}):
-        ref = estimate(g, L, T, **kw)
-        with monkeypatch.context() as mp:
-            mp.setattr(est_mod, '_CHUNK_ROWS', 7)
-            mp.setattr(est_mod, '_NEWTON_BLOCK', 3)
-            got = estimate(g, L, T, **kw)
-        np.testing.assert_array_equal(got.status, ref.status)
-        np.testing.assert_array_equal(got.excluded_angles, ref.excluded_angles)
-        np.testing.assert_allclose(got.pose, ref.pose, atol=1e-12, rtol=0)
-        np.testing.assert_allclose(got.covariance, ref.covariance, rtol=1e-10, atol=0)
-        np.testing.assert_allclose(got.chi2, ref.chi2, rtol=1e-10, atol=1e-12)
+    for gs in (None, guess):
+        batch = _fusion_kernel(g, L, T, g.length_stddev, g.angle_stddev, gs, True, 1e-3)
+        one_thread = np.vstack([_fusion_kernel(g, L[k:k + 1], T[k:k + 1], g.length_stddev,
+                                               g.angle_stddev, None if gs is None
+                                               else gs[k:k + 1], True, 1e-3)
+                                for k in range(L.shape[0])])
+        np.testing.assert_array_equal(batch, one_thread)
 
 
 @pytest.mark.parametrize('robot', ROBOTS)
@@ -282,8 +279,8 @@ def test_fusion_common_stddev_scaling_exact():
 # ------------------------------------------------------------- Newton kernel
 @pytest.mark.parametrize('robot', ROBOTS)
 def test_newton_terms_match_finite_differences(robot):
-    """chi2, gradient, information and full Hessian of the batch kernel, vs numerics."""
-    from cdpm_fk.core.estimators import _newton_terms, _sym3
+    """chi2, gradient, information and full Hessian of the Newton kernel, vs numerics."""
+    from cdpm_fk.core.kernels.newton import evaluate
     g = ROBOTS[robot]
     rng = np.random.default_rng(12)
     N = 8
@@ -298,9 +295,11 @@ def test_newton_terms_match_finite_differences(robot):
         r = np.concatenate([(L[k] - rho) * wl[k], wrap_angle(T[k] - th) * wa[k]])
         return r @ r
 
-    c, b, A6, H6 = _newton_terms(g, x.T.copy(), L.T.copy(), np.cos(T).T.copy(),
-                                 np.sin(T).T.copy(), wl.T.copy(), wa.T.copy())
-    A, H = _sym3(A6), _sym3(H6)
+    ev = np.array([evaluate(g.anchors, g.attachments, *x[k], L[k], np.cos(T[k]), np.sin(T[k]),
+                            wl[k], wa[k]) for k in range(N)])
+    c, b = ev[:, 0], ev[:, 1:4].T
+    up = [0, 1, 2, 1, 3, 4, 2, 4, 5]                       # upper entries -> 3x3
+    A, H = ev[:, 4:10][:, up].reshape(N, 3, 3), ev[:, 10:16][:, up].reshape(N, 3, 3)
     rho, th, J_rho, J_theta = g.measurement_model(x)
     J = np.concatenate([J_rho * wl[..., None], J_theta * wa[..., None]], axis=1)
     np.testing.assert_allclose(A, np.einsum('nmi,nmj->nij', J, J), rtol=1e-12, atol=1e-9)
@@ -376,6 +375,7 @@ def test_stopping_rule_at_a_singular_optimum(L, guess, monkeypatch):
     T = [NAN] * 3
     loose = estimate(G3, L, T, initial_guess=guess)
     monkeypatch.setattr(est_mod, '_NEWTON_TOL', 1e-15)
+    monkeypatch.setattr(est_mod, '_PARAMS', {})            # (the kernel's parameters)
     strict = estimate(G3, L, T, initial_guess=guess)
     assert loose.status == strict.status == 'unobservable' and not loose.valid
 
@@ -401,6 +401,7 @@ def test_newton_stopping_rule_costs_nothing_statistically(robot, monkeypatch):
     a = estimate(g, L, T)
     monkeypatch.setattr(est_mod, '_NEWTON_TOL', 1e-15)
     monkeypatch.setattr(est_mod, '_REL_TOL', 1e-15)
+    monkeypatch.setattr(est_mod, '_PARAMS', {})            # (the kernel's parameters)
     b = estimate(g, L, T)
     np.testing.assert_array_equal(a.status, b.status)
     ok = a.valid
@@ -722,9 +723,29 @@ def test_batch_rows_without_a_guess_equal_single_solves_without_one(robot, metho
         np.testing.assert_allclose(one.pose, batch.pose[k], atol=1e-10, rtol=0, err_msg=k)
 
 
+def _assert_single_equals_batch(g, L, T, guess, batch):
+    """Every row solved alone equals its batch row (status, flags, pose, covariance, chi2)."""
+    for k in range(L.shape[0]):
+        one = estimate(g, L[k], T[k], initial_guess=None if guess is None else guess[k])
+        assert one.valid == batch.valid[k] and one.status == batch.status[k], k
+        assert one.dof == batch.dof[k]
+        np.testing.assert_array_equal(one.used_lengths, batch.used_lengths[k])
+        np.testing.assert_array_equal(one.used_angles, batch.used_angles[k])
+        np.testing.assert_array_equal(one.excluded_lengths, batch.excluded_lengths[k])
+        np.testing.assert_array_equal(one.excluded_angles, batch.excluded_angles[k])
+        if not one.valid:
+            assert np.all(np.isnan(one.pose)) and np.all(np.isnan(one.covariance))
+            assert np.isnan(one.chi2) and np.isnan(batch.chi2[k])
+            continue
+        np.testing.assert_allclose(one.pose, batch.pose[k], atol=1e-10, rtol=0)
+        np.testing.assert_allclose(one.covariance, batch.covariance[k], rtol=0,
+                                   atol=1e-10 * np.abs(batch.covariance[k]).max())
+        assert one.chi2 == pytest.approx(batch.chi2[k], rel=1e-9, abs=1e-9)
+
+
 @pytest.mark.parametrize('robot', ROBOTS)
-def test_scalar_path_with_angle_only_cables_equals_the_batch(robot):
-    """Single solves with a cable's length missing (scalar, two passes) equal the batch."""
+def test_single_with_angle_only_cables_equals_the_batch(robot):
+    """Single solves with a cable's length missing (two loop-closure passes) equal the batch."""
     g, poses, L, T = _noisy_rows(robot, 3 * ROBOTS[robot].n, 14)
     n = g.n
     for k in range(L.shape[0]):
@@ -732,33 +753,18 @@ def test_scalar_path_with_angle_only_cables_equals_the_batch(robot):
         if k % 3 == 1:
             L[k, (k + 1) % n] = NAN                        # or two
     for guess in (None, poses + 0.01):
-        batch = estimate(g, L, T, initial_guess=guess)
-        for k in range(L.shape[0]):
-            one = estimate(g, L[k], T[k], initial_guess=None if guess is None else guess[k])
-            assert one.valid == batch.valid[k] and one.status == batch.status[k], k
-            np.testing.assert_allclose(one.pose, batch.pose[k], atol=1e-10, rtol=0)
-            np.testing.assert_allclose(one.covariance, batch.covariance[k], rtol=0,
-                                       atol=1e-10 * np.abs(batch.covariance[k]).max())
+        _assert_single_equals_batch(g, L, T, guess, estimate(g, L, T, initial_guess=guess))
 
 
 @pytest.mark.parametrize('robot', ROBOTS)
-def test_scalar_lengths_only_tracking_equals_the_batch(robot, monkeypatch):
+def test_single_lengths_only_tracking_equals_the_batch(robot):
     """
-    Lengths only with a guess (angle topic silent): the scalar fit from the guess.
+    Lengths only with a guess (angle topic silent), single solves against the batch.
 
-    Where it passes the chi-square test the scalar path keeps it (the phi
-    profile's growth of the covariance added as in the batch); a slack cable
-    or a far guess sends the solve to the batch's global search.
+    Slack cables, a missing length, a far guess and any orientation (twin
+    minima); with four lengths or more the phi profile widens the covariance
+    beyond the inverse information somewhere.
     """
-    import cdpm_fk.core.estimators as est_mod
-    import cdpm_fk.core.fastpath as fast
-    results, twin_rows = [], []
-    real = fast._lengths_only
-    monkeypatch.setattr(fast, '_lengths_only',
-                        lambda *a, **k: results.append(real(*a, **k)) or results[-1])
-    real_twins = est_mod._refine_lengths_only
-    monkeypatch.setattr(est_mod, '_refine_lengths_only',
-                        lambda g, x0, *a: twin_rows.append(len(x0)) or real_twins(g, x0, *a))
     g, poses, L, _ = _noisy_rows(robot, 30, 32)
     n = g.n
     rng = np.random.default_rng(33)                        # any orientation: twin minima
@@ -773,53 +779,27 @@ def test_scalar_lengths_only_tracking_equals_the_batch(robot, monkeypatch):
     guess[23] = poses[23] + (0.4, -0.3, 1.0)               # a far guess
     T = np.full_like(L, NAN)
     batch = estimate(g, L, T, initial_guess=guess)
-    widened = 0
-    for k in range(30):
-        one = estimate(g, L[k], T[k], initial_guess=guess[k])
-        assert one.valid == batch.valid[k] and one.status == batch.status[k], k
-        if not one.valid:
-            continue
-        np.testing.assert_allclose(one.pose, batch.pose[k], atol=1e-10, rtol=0)
-        np.testing.assert_allclose(one.covariance, batch.covariance[k], rtol=0,
-                                   atol=1e-10 * np.abs(batch.covariance[k]).max())
-        assert one.chi2 == pytest.approx(batch.chi2[k], rel=1e-9, abs=1e-9)
-        np.testing.assert_array_equal(one.used_lengths, batch.used_lengths[k])
-        if results[-1] is not None:                        # scalar: inverse information ...
-            widened += one.covariance[2, 2] > 1.01 * results[-1][0][11]   # ... plus growth
-    taken = sum(r is not None for r in results)
-    assert len(results) == 30 and 20 <= taken < 30         # both ways were taken
+    _assert_single_equals_batch(g, L, T, guess, batch)
+    ok = batch.valid
+    info = fisher_information(g, batch.pose[ok], use_lengths=batch.used_lengths[ok],
+                              use_angles=np.zeros_like(batch.used_angles[ok]))
+    widened = np.count_nonzero(batch.covariance[ok, 2, 2] > 1.01 * np.linalg.inv(info)[:, 2, 2])
     assert widened > 0 if n >= 4 else widened == 0         # the phi profile (4+ lengths)
-    if n >= 4:      # twins refined in the batch (vectorised) and one by one (scalar)
-        assert twin_rows[0] > est_mod._SCALAR_ROWS and 1 <= min(twin_rows[1:]) <= 2
 
 
 @pytest.mark.parametrize('robot', ROBOTS)
-def test_scalar_path_converged_at_its_start_equals_the_batch(robot, monkeypatch):
-    """
-    Near-exact data: the first Newton step is the last one.
-
-    The scalar path skips the information on a first evaluation and computes
-    it apart in that case; it must still equal the batch.
-    """
-    import cdpm_fk.core.fastpath as fast
-    calls = []
-    real = fast._information
-    monkeypatch.setattr(fast, '_information', lambda *a: calls.append(1) or real(*a))
+def test_single_converged_at_its_start_equals_the_batch(robot):
+    """Near-exact data (the first Newton step is the last one): single equals batch."""
     g, poses, _, _ = _noisy_rows(robot, 12, 31)
     L, T = _noisy(g, poses[0], np.random.default_rng(31), 12, scale=1e-9)
     batch = estimate(g, L, T)
-    for k in range(12):
-        one = estimate(g, L[k], T[k])
-        assert one.status == batch.status[k] == 'ok'
-        np.testing.assert_allclose(one.pose, batch.pose[k], atol=1e-10, rtol=0)
-        np.testing.assert_allclose(one.covariance, batch.covariance[k], rtol=1e-9,
-                                   atol=1e-12 * np.abs(batch.covariance[k]).max())
-    assert len(calls) >= 12                                # that path was taken
+    assert np.all(batch.status == 'ok')
+    _assert_single_equals_batch(g, L, T, None, batch)
 
 
 @pytest.mark.parametrize('robot', ROBOTS)
-def test_scalar_fault_exclusion_equals_the_batch(robot):
-    """Faulty single solves (scalar exclusion, or its fallback) equal the batch row by row."""
+def test_single_fault_exclusion_equals_the_batch(robot):
+    """Faulty single solves equal the batch row by row."""
     g, poses, L, T = _noisy_rows(robot, 30, 15)
     n = g.n
     rng = np.random.default_rng(16)
@@ -835,16 +815,7 @@ def test_scalar_fault_exclusion_equals_the_batch(robot):
     for guess in (None, poses + 0.01):
         batch = estimate(g, L, T, initial_guess=guess)
         assert set(batch.status) - {'ok'}                  # faults were seen
-        for k in range(30):
-            one = estimate(g, L[k], T[k], initial_guess=None if guess is None else guess[k])
-            assert one.status == batch.status[k], (k, one.status, batch.status[k])
-            np.testing.assert_array_equal(one.excluded_lengths, batch.excluded_lengths[k])
-            np.testing.assert_array_equal(one.excluded_angles, batch.excluded_angles[k])
-            np.testing.assert_allclose(one.pose, batch.pose[k], atol=1e-10, rtol=0)
-            np.testing.assert_allclose(one.covariance, batch.covariance[k], rtol=0,
-                                       atol=1e-10 * np.abs(batch.covariance[k]).max())
-            assert one.chi2 == pytest.approx(batch.chi2[k], rel=1e-9, abs=1e-9)
-            assert one.dof == batch.dof[k]
+        _assert_single_equals_batch(g, L, T, guess, batch)
 
 
 def test_three_lengths_beyond_a_fold_skip_the_search_and_change_nothing(monkeypatch):
@@ -879,14 +850,9 @@ def test_three_lengths_beyond_a_fold_skip_the_search_and_change_nothing(monkeypa
 
 
 @pytest.mark.parametrize('robot', ROBOTS)
-def test_three_lengths_beyond_a_fold_are_unobservable_on_the_scalar_path_too(robot, monkeypatch):
+def test_three_lengths_beyond_a_fold_single_equals_the_batch(robot):
     """Single solves of three lengths only with a guess equal the batch, folds included."""
-    import cdpm_fk.core.estimators as est_mod
     g = ROBOTS[robot]
-    calls = []
-    real = est_mod._singular_three
-    monkeypatch.setattr(est_mod, '_singular_three',
-                        lambda *a: calls.append(real(*a)) or calls[-1])
     rng = np.random.default_rng(43)
     (x0, x1), (y0, y1) = g.workspace
     N = 200
@@ -899,23 +865,9 @@ def test_three_lengths_beyond_a_fold_are_unobservable_on_the_scalar_path_too(rob
     guess = poses + 0.01
     batch = estimate(g, L, T, initial_guess=guess)
     assert 5 <= np.count_nonzero(~batch.valid) < N // 2
-    for k in range(N):
-        one = estimate(g, L[k], T[k], initial_guess=guess[k])
-        assert one.valid == batch.valid[k] and one.status == batch.status[k], k
-        assert one.dof == batch.dof[k]
-        np.testing.assert_array_equal(one.used_lengths, batch.used_lengths[k])
-        if not one.valid:
-            assert np.all(np.isnan(one.pose)) and np.all(np.isnan(one.covariance))
-            assert np.isnan(one.chi2) and np.isnan(batch.chi2[k])
-            continue
-        np.testing.assert_allclose(one.pose, batch.pose[k], atol=1e-10, rtol=0)
-        np.testing.assert_allclose(one.covariance, batch.covariance[k], rtol=0,
-                                   atol=1e-10 * np.abs(batch.covariance[k]).max())
-        assert one.chi2 == pytest.approx(batch.chi2[k], rel=1e-9, abs=1e-9)
-    unobservable = [c for c in calls if c is not None]
-    assert len(unobservable) >= 5 and all(not e.valid for e in unobservable)
-    # a singular guess (a fold point) for lengths that have exact modes: the
-    # vectorised path refines the mode nearest the guess
+    _assert_single_equals_batch(g, L, T, guess, batch)
+    # a singular guess (a fold point) for lengths that have exact modes: the mode
+    # nearest the guess is refined
     from cdpm_fk.core.lengths import solve_lengths
     k = int(np.flatnonzero(~batch.valid)[0])
     fold_pose = solve_lengths(g, np.where(L[k] > 0, L[k], NAN), length_stddev=g.length_stddev,
@@ -923,8 +875,7 @@ def test_three_lengths_beyond_a_fold_are_unobservable_on_the_scalar_path_too(rob
     exact = g.inverse_kinematics(fold_pose + (0.02, -0.02, 0.05))[0]
     if g.n > 3:
         exact[1] = NAN
-    del calls[:]
     one = estimate(g, exact, T[0], initial_guess=fold_pose)
     two = estimate(g, exact[None], T[:1], initial_guess=fold_pose[None])
-    assert calls == [None] and one.valid and two.valid[0]   # (the scalar path declined)
+    assert one.valid and two.valid[0]
     np.testing.assert_allclose(one.pose, two.pose[0], atol=1e-10, rtol=0)
