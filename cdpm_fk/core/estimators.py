@@ -51,8 +51,11 @@ __all__ = ['Estimate', 'estimate', 'METHODS', 'STATUSES']
 METHODS = ('lengths', 'angles', 'three_components', 'paper', 'fusion')
 #: ``ok``: consistent; ``excluded``: one gross fault found and excluded;
 #: ``inconsistent``: chi-square test failed and no single exclusion explains it
-#: (covariance inflated by chi2/dof); ``unobservable``: no pose (NaN).
-STATUSES = ('ok', 'excluded', 'inconsistent', 'unobservable')
+#: (covariance inflated by chi2/dof); ``unobservable``: no pose (NaN), the
+#: information is singular or the measurements too few; ``unconverged``: no
+#: pose (NaN), no start led Newton to a minimum (e.g. every solution of three
+#: angles has a ray pointing away from its platform point).
+STATUSES = ('ok', 'excluded', 'inconsistent', 'unobservable', 'unconverged')
 
 # Stop when the applied step has dx^T H dx <= tol * chi2 + _ABS_TOL: a full Newton
 # step that small, in the quadratic regime, leaves ~K * 1e-6 chi2 sigma (K ~ 0.2 on
@@ -62,13 +65,14 @@ STATUSES = ('ok', 'excluded', 'inconsistent', 'unobservable')
 _NEWTON_TOL, _REL_TOL, _ABS_TOL = 1e-6, 1e-12, 1e-20
 _CONTRACTION = 1e-2
 _WELL_POSED = 1e-6        # ... and where the information's pivots keep this of their diagonal
-_MAX_ITER = 12
+_MAX_ITER = 60
 _CHUNK_ROWS = 8192        # batch rows per vectorised pass
 _NEWTON_BLOCK = 2048      # ... and per Newton iteration (fits the L2 cache)
 _MIRROR_MARGIN = 25.0     # refine the mirror candidate too when it is this close
 _SAME_POSE_CHI2 = 16.27   # chi2_3(0.999): two exclusions giving poses this close agree
 _GUESS_MARGIN = 9.0       # a fit away from the guess must be better by this to win
 _EXPLAIN_MARGIN = 9.0     # a rival exclusion fitting worse by this (likelihood 1:90) loses
+_AMBIGUITY = 9.0          # a second minimum this close in chi2 is covered by the covariance
 _SAME_MINIMUM = 1e-6      # two fits this close (d^T A d, i.e. 1e-3 sigma) are one minimum
 _JOIN = 0.01              # a second start this close (0.1 sigma) to the first fit joins it
 _PROFILE_K = np.arange(-8.0, 9.0)   # lengths only: profile at phi_hat + k sigma_phi
@@ -1262,6 +1266,12 @@ def estimate(geometry, lengths=None, angles=None, *, length_stddev=None, angle_s
         rows come back with ``valid = False`` and NaN.
 
     """
+    if (method == 'fusion' and length_stddev is None and angle_stddev is None
+            and type(fault_exclusion) is bool and type(false_alarm_rate) is float):
+        est = _single_fusion(geometry, lengths, angles, initial_guess, fault_exclusion,
+                             false_alarm_rate)
+        if est is not None:
+            return est
     # Missing rows carry NaN through the vectorised arithmetic by design (they are
     # masked at the end): keep numpy's floating-point warnings out of callers' logs.
     with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
@@ -1365,7 +1375,7 @@ def _estimate(geometry, lengths, angles, length_stddev, angle_stddev, method, in
 
 
 # ------------------------------------------------------- 'fusion': the kernel
-_KERNEL_STATUS = np.array(STATUSES + ('unconverged',))
+_KERNEL_STATUS = np.array(STATUSES)
 
 
 def _kernel_params(fault_exclusion):
@@ -1378,6 +1388,7 @@ def _kernel_params(fault_exclusion):
     P[kf.P_SAME_MINIMUM], P[kf.P_JOIN] = _SAME_MINIMUM, _JOIN
     P[kf.P_SAME_POSE], P[kf.P_EXPLAIN_MARGIN] = _SAME_POSE_CHI2, _EXPLAIN_MARGIN
     P[kf.P_FAULT_EXCLUSION] = 1.0 if fault_exclusion else 0.0
+    P[kf.P_AMBIGUITY] = _AMBIGUITY
     P.setflags(write=False)
     return P
 
@@ -1397,8 +1408,7 @@ def _fusion_kernel(geometry, L, T, sl, st, guess, fault_exclusion, false_alarm_r
         consts = _PARAMS[key] = (_kernel_params(fault_exclusion),
                                  integrity.chi2_threshold(dof, false_alarm_rate),
                                  integrity.chi2_threshold(dof, 1e-3))
-    G = np.empty((n, 6))
-    G[:, 0:2], G[:, 2:4], G[:, 4], G[:, 5] = geometry.anchors, geometry.attachments, sl, st
+    G = _geometry_table(geometry, sl, st)
     Z = np.empty((N, 2 * n + 3))
     Z[:, :n], Z[:, n:2 * n] = L, T
     Z[:, 2 * n:] = np.nan if guess is None else guess
@@ -1420,7 +1430,8 @@ def _fusion_estimate(geometry, L, T, sl, st, guess, fault_exclusion, false_alarm
     used_l, used_a = used[:, :n], used[:, n:]
     # lengths only (one redundant length or more): the cost can be far from quadratic
     # in phi (4 cables barely fix it); cover its valley
-    rows = np.flatnonzero((code != kf.UNOBSERVABLE) & ~used_a.any(-1)
+    valid = code < kf.UNOBSERVABLE
+    rows = np.flatnonzero(valid & ~used_a.any(-1)
                           & (used_l.sum(-1) >= 4))
     if rows.size:
         wl = np.where(used_l[rows], 1.0 / sl, 0.0)
@@ -1428,7 +1439,6 @@ def _fusion_estimate(geometry, L, T, sl, st, guess, fault_exclusion, false_alarm
             cov[rows] = _symmetric(cov[rows] + _profile_inflation(
                 geometry, pose[rows], cov[rows], np.where(used_l[rows], L[rows], 0.0), wl,
                 out[rows, kf.O_CHI2]))
-    valid = code != kf.UNOBSERVABLE
     ex = out[:, kf.O_EXCLUDED].astype(int)
     excl = np.zeros((N, 2 * n), dtype=bool)
     hit = np.flatnonzero(ex >= 0)
@@ -1441,6 +1451,87 @@ def _fusion_estimate(geometry, L, T, sl, st, guess, fault_exclusion, false_alarm
         fields = {k: (v[0] if k not in ('valid', 'status', 'chi2', 'dof') else v[0].item())
                   for k, v in fields.items()}
     return Estimate(method='fusion', **fields)
+
+
+def _geometry_table(geometry, sl, st):
+    """Per-cable constants (n, 6) the kernel reads; cached on the geometry for its stddevs."""
+    if sl is None and st is None:
+        G = geometry.__dict__.get('_kernel_table')
+        if G is not None:
+            return G
+    G = np.empty((geometry.n, 6))
+    G[:, 0:2], G[:, 2:4] = geometry.anchors, geometry.attachments
+    G[:, 4] = geometry.length_stddev if sl is None else sl
+    G[:, 5] = geometry.angle_stddev if st is None else st
+    G.setflags(write=False)
+    if sl is None and st is None:
+        object.__setattr__(geometry, '_kernel_table', G)
+    return G
+
+
+def _plain_vector(values, n):
+    """Whether ``values`` is None or a plain float vector (n,) the single lane takes as is."""
+    if values is None:
+        return True
+    if type(values) is np.ndarray:
+        return values.shape == (n,) and values.dtype.kind == 'f'
+    if type(values) in (list, tuple) and len(values) == n:
+        return all(type(v) is float for v in values)
+    return False
+
+
+def _single_fusion(geometry, lengths, angles, initial_guess, fault_exclusion,
+                   false_alarm_rate):
+    """
+    One ``'fusion'`` estimate on the lean lane (the 1 kHz node's call), or None.
+
+    Takes plain float vectors and the geometry's own standard deviations; any
+    other input goes through the general path (None), which validates it.
+    """
+    n = geometry.n
+    if not (_plain_vector(lengths, n) and _plain_vector(angles, n)
+            and _plain_vector(initial_guess, 3)):
+        return None
+    from .kernels import fusion as kf
+    key = (fault_exclusion, false_alarm_rate, n)
+    consts = _PARAMS.get(key)
+    if consts is None:
+        return None
+    Z = np.empty((1, 2 * n + 3))
+    z = Z[0]
+    z[:n] = np.nan if lengths is None else lengths
+    z[n:2 * n] = np.nan if angles is None else angles
+    z[2 * n:] = np.nan if initial_guess is None else initial_guess
+    out = np.empty((1, kf.out_columns(n)))
+    kf.fuse_serial(_geometry_table(geometry, None, None), Z, *consts, out)
+    o = out[0]
+    code = int(o[kf.O_STATUS])
+    if code < kf.UNOBSERVABLE and not o[kf.O_USED + n:kf.O_USED + 2 * n].any() \
+            and o[kf.O_USED:kf.O_USED + n].sum() >= 4:
+        return None                     # lengths only: the phi profile (general path)
+    key = o[kf.O_EXCLUDED:].tobytes()
+    flags = _FLAGS.get(key)
+    if flags is None:
+        if len(_FLAGS) > 256:           # bounded: flags of n <= 16 cables are few
+            _FLAGS.clear()
+        b = np.zeros(4 * n, dtype=bool)
+        b[:2 * n] = o[kf.O_USED:kf.O_USED + 2 * n] > 0.0
+        ex = int(o[kf.O_EXCLUDED])
+        if ex >= 0:
+            b[2 * n + ex] = True
+        b.setflags(write=False)
+        flags = _FLAGS[key] = (b[2 * n:3 * n], b[3 * n:], b[:n], b[n:2 * n])
+    # built without the dataclass __init__ (this is the 1 kHz path): views of one array
+    est = object.__new__(Estimate)
+    est.__dict__.update(
+        pose=o[kf.O_POSE:kf.O_POSE + 3], covariance=o[kf.O_COV:kf.O_COV + 9].reshape(3, 3),
+        valid=code < kf.UNOBSERVABLE, status=_STATUS_NAMES[code], chi2=float(o[kf.O_CHI2]),
+        dof=int(o[kf.O_DOF]), excluded_lengths=flags[0], excluded_angles=flags[1],
+        used_lengths=flags[2], used_angles=flags[3], method='fusion')
+    return est
+
+
+_STATUS_NAMES = tuple(str(s) for s in _KERNEL_STATUS)
 
 
 def warmup():

@@ -4,14 +4,16 @@ Compiled (numba) kernels of the estimation core: one implementation per algorith
 Every kernel is written once, for one row (one measurement set), and used for a
 single solve and, through ``prange``, for a batch on every core.  Compiled code
 is cached on disk (``cache=True``): beside this file when the install is
-writable, else in a per-user cache folder (see :func:`cache_dir`), so a
-read-only install (a colcon ``install/`` under /opt) compiles once per user.
+writable, else in a per-user cache folder, keyed by the kernels' sources (see
+:func:`cache_dir`), so a read-only install (a colcon ``install/`` under /opt)
+compiles once per user and a changed kernel is never served stale.
 :func:`warmup` compiles or loads every kernel and reports how long it took; the
 nodes call it before they subscribe.
 
 No rclpy here, and no Python loop over rows anywhere below.
 """
 
+import hashlib
 import os
 from pathlib import Path
 import tempfile
@@ -31,24 +33,36 @@ def _writable(path):
         return False
 
 
+def _source_key():
+    """Hash of every kernel source: numba checks only a function's own file, not its callees."""
+    h = hashlib.sha1()
+    for path in sorted(_HERE.glob('*.py')):
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()[:12]
+
+
 def cache_dir():
     """
-    Return the folder numba caches the compiled kernels in (None: beside the sources).
+    Return the folder numba caches the compiled kernels in.
 
-    ``$NUMBA_CACHE_DIR`` when set; else beside the sources when that folder is
-    writable (a checkout, a user's own install); else the first writable of
-    ``$XDG_CACHE_HOME/cdpm_fk/numba``, ``~/.cache/cdpm_fk/numba`` and
-    ``<tmp>/cdpm_fk-<uid>/numba``.
+    ``$CDPM_FK_CACHE_DIR`` when set; else ``__pycache__/numba-<key>`` beside
+    the kernels when that folder is writable (a checkout, a user's own
+    install); else the first writable of ``$XDG_CACHE_HOME/cdpm_fk``,
+    ``~/.cache/cdpm_fk`` and ``<tmp>/cdpm_fk-<uid>``, each with
+    ``numba-<key>`` below it.  ``<key>`` hashes the kernels' sources: numba
+    invalidates a cached function when its own file changes but not when a
+    kernel it calls in another file does, so a changed kernel gets a fresh
+    folder.  None when nothing is writable (numba then compiles every run).
     """
-    if os.environ.get('NUMBA_CACHE_DIR'):
-        return Path(os.environ['NUMBA_CACHE_DIR'])
-    if _writable(_HERE / '__pycache__'):
-        return None
+    key = 'numba-' + _source_key()
+    if os.environ.get('CDPM_FK_CACHE_DIR'):
+        return Path(os.environ['CDPM_FK_CACHE_DIR']) / key
     home = os.environ.get('XDG_CACHE_HOME') or str(Path.home() / '.cache')
-    for base in (Path(home) / 'cdpm_fk' / 'numba',
-                 Path(tempfile.gettempdir()) / f'cdpm_fk-{os.getuid()}' / 'numba'):
-        if _writable(base):
-            return base
+    for base in (_HERE / '__pycache__', Path(home) / 'cdpm_fk',
+                 Path(tempfile.gettempdir()) / f'cdpm_fk-{os.getuid()}'):
+        if _writable(base / key):
+            return base / key
     return None
 
 
@@ -56,9 +70,8 @@ def _configure():
     """Point numba's cache at :func:`cache_dir` before any kernel is defined."""
     folder = cache_dir()
     if folder is not None:
-        import numba
-        numba.config.CACHE_DIR = str(folder)
-        os.environ.setdefault('NUMBA_CACHE_DIR', str(folder))
+        from numba.core import config
+        config.CACHE_DIR = str(folder)
 
 
 _configure()

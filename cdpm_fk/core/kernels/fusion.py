@@ -34,21 +34,25 @@ import math
 from numba import njit, prange
 import numpy as np
 
-from .linalg import chol3, inverse3, mahalanobis2, quad3, wrap
+from .linalg import chol3, inverse3, mahalanobis2, quad3, TWO_PI, wrap
 from .lengths import solve_lengths_row
 from .loop_closure import minimise_on_circle, pose_from_v, reduce_weighted
-from .newton import F_A, F_CHI2, F_CONV, F_JOINED, F_L, F_M, F_PD, F_X, FIT_SIZE, refine
+from .newton import (chi2_at, F_A, F_CHI2, F_CONV, F_JOINED, F_L, F_M, F_PD, F_X, FIT_SIZE,
+                     refine)
 
 # parameter vector (one float64 array: a stable kernel signature)
 (P_MAX_ITER, P_REL_TOL, P_NEWTON_TOL, P_ABS_TOL, P_CONTRACTION, P_WELL_POSED,
  P_MIRROR_MARGIN, P_GUESS_MARGIN, P_SAME_MINIMUM, P_JOIN, P_SAME_POSE,
- P_EXPLAIN_MARGIN, P_FAULT_EXCLUSION) = range(13)
-N_PARAMS = 13
+ P_EXPLAIN_MARGIN, P_FAULT_EXCLUSION, P_AMBIGUITY) = range(14)
+N_PARAMS = 14
 
 # status codes (cdpm_fk.core.estimators.STATUSES in this order)
 OK, EXCLUDED, INCONSISTENT, UNOBSERVABLE, UNCONVERGED = 0, 1, 2, 3, 4
 
 BLOCK = 64                       # rows per parallel work item (scratch allocated per block)
+SCAN_STEPS = 72                  # orientations of the global scan (every 5 deg)
+SCAN_STARTS = 4                  # ... and its best local minima refined
+COVER_SIGMA = 3.0                # a runner-up minimum is covered within 3 sigma
 
 
 @njit(cache=True)
@@ -88,21 +92,32 @@ def _refine(anchors, attachments, x, y, phi, L, cos_t, sin_t, wl, wa, out, P, ta
 
 
 @njit(cache=True)
-def _consider(anchors, attachments, fit, alt, guess, has_guess, tie_rule, cos_t, sin_t, ma, P):
+def _keep_runner(runner, cand):
+    """Remember ``cand`` as the runner-up minimum where it fits better than the last one."""
+    if not runner[F_PD] > 0.0 or cand[F_CHI2] < runner[F_CHI2]:
+        runner[:] = cand
+
+
+@njit(cache=True)
+def _consider(anchors, attachments, fit, alt, runner, guess, has_guess, tie_rule, cos_t,
+              sin_t, ma, P):
     """Keep ``alt`` in ``fit`` where it is the better of the two fits (step 3)."""
     if not alt[F_PD] > 0.0 or alt[F_JOINED] > 0.0:
         return
     if fit[F_PD] > 0.0 and _same(fit, alt, P[P_SAME_MINIMUM]):
         return                                   # the same minimum twice: keep the first
+    if fit[F_PD] > 0.0 and fit[F_CONV] > 0.0 and not alt[F_CONV] > 0.0:
+        return                                   # a converged fit beats any other
     c_fit, c_alt = fit[F_CHI2], alt[F_CHI2]
-    if not fit[F_PD] > 0.0:
+    if not (fit[F_PD] > 0.0 and fit[F_CONV] > 0.0):
         better = True
     elif has_guess:                              # continuity: nearer the guess, unless
         nearer = _guess_distance(alt, guess) < _guess_distance(fit, guess)
         better = c_alt < c_fit + (P[P_GUESS_MARGIN] if nearer else -P[P_GUESS_MARGIN])
     else:
         better = c_alt < c_fit - 1e-9 * (1.0 + c_fit)
-    if (tie_rule and not better and abs(c_alt - c_fit) <= 1e-9 * (1.0 + c_fit)):
+    if (tie_rule and not better and fit[F_PD] > 0.0
+            and abs(c_alt - c_fit) <= 1e-9 * (1.0 + c_fit)):
         # equal fits (exactly determined): the guess, else every ray pointing from its
         # anchor, then the smaller |phi|
         if has_guess:
@@ -112,19 +127,122 @@ def _consider(anchors, attachments, fit, alt, guess, has_guess, tie_rule, cos_t,
             sa = 10.0 * _behind(anchors, attachments, alt, cos_t, sin_t, ma) + abs(alt[F_X + 2])
             better = sa < sf
     if better:
+        if fit[F_PD] > 0.0:
+            _keep_runner(runner, fit)
         fit[:] = alt
+    else:
+        _keep_runner(runner, alt)
+
+
+@njit(cache=True)
+def phi_scan(anchors, attachments, L, cos_t, sin_t, ml, ma, wl, wa, rho_w, cands):
+    r"""
+    Global search over the orientation for any subset of measurements: starts into ``cands``.
+
+    At each of ``SCAN_STEPS`` orientations phi around the circle the platform
+    position ``t`` enters every measurement through ``t - c_i`` with ``c_i =
+    b_i - Q(phi) p'_i``: an angle puts ``t`` on a line (``u_perp^T (t - c_i) =
+    0``), a length and an angle of one cable fix ``u^T (t - c_i) = rho_i``,
+    and lengths put it on circles, linear in ``t`` once the mean of their
+    squared equations is subtracted (``2 (c_i - mean c)^T t = ...``).  The
+    weighted least-squares ``t`` of those rows gives a point of the profile
+    ``chi2(t(phi), phi)`` (the true chi-square); its local minima around the
+    circle, best first, are the starts (at most ``cands.shape[0]``).  Returns
+    how many.
+    """
+    n = anchors.shape[0]
+    K = cands.shape[0]
+    prof = np.empty(SCAN_STEPS)
+    tx = np.empty(SCAN_STEPS)
+    ty = np.empty(SCAN_STEPS)
+    n_len = 0
+    for i in range(n):
+        n_len += ml[i]
+    for k in range(SCAN_STEPS):
+        phi = -math.pi + TWO_PI * k / SCAN_STEPS
+        c, s = math.cos(phi), math.sin(phi)
+        cx_m = cy_m = e_m = 0.0
+        if n_len >= 2:
+            for i in range(n):
+                if ml[i]:
+                    cx = anchors[i, 0] - (c * attachments[i, 0] - s * attachments[i, 1])
+                    cy = anchors[i, 1] - (s * attachments[i, 0] + c * attachments[i, 1])
+                    cx_m += cx / n_len
+                    cy_m += cy / n_len
+                    e_m += (cx * cx + cy * cy - L[i] * L[i]) / n_len
+        a00 = a01 = a11 = r0 = r1 = 0.0
+        for i in range(n):
+            cx = anchors[i, 0] - (c * attachments[i, 0] - s * attachments[i, 1])
+            cy = anchors[i, 1] - (s * attachments[i, 0] + c * attachments[i, 1])
+            if ma[i]:                               # u_perp^T (t - c_i) = 0
+                w = wa[i] / max(rho_w[i], 1e-3)
+                w *= w
+                ax, ay = -sin_t[i], cos_t[i]
+                rhs = ax * cx + ay * cy
+                a00 += w * ax * ax
+                a01 += w * ax * ay
+                a11 += w * ay * ay
+                r0 += w * ax * rhs
+                r1 += w * ay * rhs
+                if ml[i]:                           # u^T (t - c_i) = rho_i
+                    w = wl[i] * wl[i]
+                    ax, ay = cos_t[i], sin_t[i]
+                    rhs = ax * cx + ay * cy + L[i]
+                    a00 += w * ax * ax
+                    a01 += w * ax * ay
+                    a11 += w * ay * ay
+                    r0 += w * ax * rhs
+                    r1 += w * ay * rhs
+            if ml[i] and n_len >= 2:                # circles, differenced
+                w = wl[i] / (2.0 * max(L[i], 1e-3))
+                w *= w
+                ax, ay = 2.0 * (cx - cx_m), 2.0 * (cy - cy_m)
+                rhs = (cx * cx + cy * cy - L[i] * L[i]) - e_m
+                a00 += w * ax * ax
+                a01 += w * ax * ay
+                a11 += w * ay * ay
+                r0 += w * ax * rhs
+                r1 += w * ay * rhs
+        det = a00 * a11 - a01 * a01
+        if not det > 1e-12 * (a00 + a11) ** 2:
+            prof[k] = math.inf
+            continue
+        tx[k] = (a11 * r0 - a01 * r1) / det
+        ty[k] = (a00 * r1 - a01 * r0) / det
+        prof[k] = chi2_at(anchors, attachments, tx[k], ty[k], phi, L, cos_t, sin_t, wl, wa)
+        if not math.isfinite(prof[k]):
+            prof[k] = math.inf
+    m = 0
+    for k in range(SCAN_STEPS):                     # local minima around the circle
+        p = prof[k]
+        if p == math.inf or p > prof[k - 1] or p > prof[(k + 1) % SCAN_STEPS]:
+            continue
+        if m < K:                                   # insertion into the best K
+            j = m
+            m += 1
+        elif p < cands[K - 1, 3]:
+            j = K - 1
+        else:
+            continue
+        while j > 0 and cands[j - 1, 3] > p:
+            cands[j, :] = cands[j - 1, :]
+            j -= 1
+        cands[j, 0], cands[j, 1] = tx[k], ty[k]
+        cands[j, 2], cands[j, 3] = -math.pi + TWO_PI * k / SCAN_STEPS, p
+    return m
 
 
 @njit(cache=True)
 def solve(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_guess, P,
-          thr3, fit, alt, target, work):
+          thr, thr3, fit, alt, target, runner, work, scan):
     """
     Steps 1-3 for one row: the best fit into ``fit`` (``F_PD`` 0: none).
 
     ``L``, ``cos_t``, ``sin_t`` (n,) the measurements (read where ``ml``/``ma``);
-    ``sl``, ``st`` (n,) standard deviations; ``thr3`` chi-square thresholds at
-    1e-3 by dof (the tracking test); ``alt``, ``target`` fit-sized scratch,
-    ``work`` (6, n) scratch.
+    ``sl``, ``st`` (n,) standard deviations; ``thr``, ``thr3`` chi-square
+    thresholds by dof at the false-alarm rate and at 1e-3 (the tracking test);
+    ``runner`` receives the runner-up minimum (``F_PD`` 0: none); ``alt``,
+    ``target`` fit-sized, ``work`` (6, n) and ``scan`` (SCAN_STARTS, 4) scratch.
     """
     n = anchors.shape[0]
     wl, wa, a_along, a_perp, rho_w, pose = work[0], work[1], work[2], work[3], work[4], work[5]
@@ -140,6 +258,7 @@ def solve(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_gues
         rho_w[i] = L[i]
     target[F_PD] = 0.0
     fit[:] = 0.0
+    runner[:] = 0.0
     if n_len + n_ang < 3:
         return
     # -- 1. global start ---------------------------------------------------------
@@ -191,31 +310,47 @@ def solve(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_gues
     if ok and second:                            # the mirror, or the other exact solution
         target[:] = fit
         _refine(anchors, attachments, x1, y1, p1, L, cos_t, sin_t, wl, wa, alt, P, target)
-        _consider(anchors, attachments, fit, alt, guess, has_guess, True, cos_t, sin_t, ma, P)
+        _consider(anchors, attachments, fit, alt, runner, guess, has_guess, True, cos_t, sin_t,
+                  ma, P)
     if has_guess and ok and fit[F_PD] > 0.0 and (n_len == 0 or n_ang == 0):
         target[:] = fit                          # one kind only: a twin of the guess's pose
         _refine(anchors, attachments, guess[0], guess[1], guess[2], L, cos_t, sin_t, wl, wa,
                 alt, P, target)
-        _consider(anchors, attachments, fit, alt, guess, has_guess, False, cos_t, sin_t, ma, P)
-    if not (ok and fit[F_PD] > 0.0):
-        redo = True
+        _consider(anchors, attachments, fit, alt, runner, guess, has_guess, False, cos_t,
+                  sin_t, ma, P)
+    dof = n_len + n_ang - 3
+    search = False
+    if not (ok and fit[F_PD] > 0.0 and fit[F_CONV] > 0.0):
+        search = True
         target[F_PD] = 0.0
         if has_guess:                            # tracking: the fit from the guess, kept
             _refine(anchors, attachments, guess[0], guess[1], guess[2], L, cos_t, sin_t, wl,
                     wa, alt, P, target)          # where it passes the test
-            if alt[F_PD] > 0.0:
+            if alt[F_PD] > 0.0 and (alt[F_CONV] > 0.0 or not fit[F_PD] > 0.0):
                 fit[:] = alt
-                dof = int(fit[F_M]) - 3
-                if dof < 1 or fit[F_CHI2] <= thr3[dof]:
-                    redo = False
-        if redo and n_len >= 3:                  # the global lengths-only search
-            if solve_lengths_row(anchors, attachments, L, ml, sl, guess, has_guess,
-                                 n_ang == 0, pose):
+                if fit[F_CONV] > 0.0 and (dof < 1 or fit[F_CHI2] <= thr3[dof]):
+                    search = False
+    elif dof >= 1 and fit[F_CHI2] > thr[dof]:
+        search = True                            # failed: maybe a wrong basin, not a fault
+    if search:
+        found = False
+        if n_ang == 0 and n_len >= 3:            # the global lengths-only search
+            if solve_lengths_row(anchors, attachments, L, ml, sl, guess, has_guess, True,
+                                 pose):
+                found = True
                 target[:] = fit
                 _refine(anchors, attachments, pose[0], pose[1], pose[2], L, cos_t, sin_t, wl,
                         wa, alt, P, target)
-                _consider(anchors, attachments, fit, alt, guess, has_guess, False, cos_t,
-                          sin_t, ma, P)
+                _consider(anchors, attachments, fit, alt, runner, guess, has_guess, False,
+                          cos_t, sin_t, ma, P)
+        if not found:                            # any subset: the orientation scan
+            for k in range(phi_scan(anchors, attachments, L, cos_t, sin_t, ml, ma, wl, wa,
+                                    rho_w, scan)):
+                target[:] = fit
+                _refine(anchors, attachments, scan[k, 0], scan[k, 1], scan[k, 2], L, cos_t,
+                        sin_t, wl, wa, alt, P, target)
+                _consider(anchors, attachments, fit, alt, runner, guess, has_guess, True,
+                          cos_t, sin_t, ma, P)
     fit[F_M] = n_len + n_ang
 
 
@@ -238,18 +373,18 @@ def _jacobian_row(anchors, attachments, fit, k, n, sl, st):
 
 @njit(cache=True)
 def fuse_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_guess, P, thr,
-             thr3, fit, alt, target, work, cands, ml2, ma2, cov):
+             thr3, fit, alt, target, runner, work, scan, cands, ml2, ma2, cov):
     """
     Steps 1-4 for one row; returns ``(status, excluded index or -1)``.
 
     ``fit`` holds the final fit, ``cov`` (3, 3) its covariance (inflated where
     inconsistent); ``ml``, ``ma`` are updated to the measurements used.
-    ``thr`` thresholds at the false-alarm rate by dof; ``cands`` (2n, FIT_SIZE)
+    ``thr`` thresholds at the false-alarm rate by dof; ``cands`` (2n + 1, FIT_SIZE)
     and ``ml2``, ``ma2`` (n,) scratch for the exclusions.
     """
     n = anchors.shape[0]
-    solve(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_guess, P, thr3,
-          fit, alt, target, work)
+    solve(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_guess, P, thr,
+          thr3, fit, alt, target, runner, work, scan)
     cov[:] = math.nan
     if not fit[F_PD] > 0.0:
         return UNOBSERVABLE, -1
@@ -259,6 +394,8 @@ def fuse_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_g
         return UNCONVERGED, -1
     dof = int(fit[F_M]) - 3
     if P[P_FAULT_EXCLUSION] == 0.0 or dof < 1 or fit[F_CHI2] <= thr[dof]:
+        if dof >= 1:
+            _cover_runner(fit, runner, cov, P)
         return OK, -1
     chi2 = fit[F_CHI2]
     spread = np.zeros((3, 3))
@@ -280,7 +417,7 @@ def fuse_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_g
             else:
                 ma2[k - n] = False
             solve(anchors, attachments, L, cos_t, sin_t, ml2, ma2, sl, st, guess, has_guess,
-                  P, thr3, cands[k], alt, target, work)
+                  P, thr, thr3, cands[k], alt, target, cands[2 * n], work, scan)
             if not cands[k, F_PD] > 0.0:
                 cands[k, F_CHI2] = math.inf
                 continue
@@ -332,6 +469,36 @@ def fuse_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_g
 
 
 @njit(cache=True)
+def _cover_runner(fit, runner, cov, P):
+    r"""
+    Grow ``cov`` to cover a second minimum that explains the data almost as well.
+
+    Where the runner-up fit is a distinct minimum (outside the fit's
+    ``same_pose`` ellipsoid) within ``ambiguity`` of the fit's chi-square, the
+    data cannot tell the two apart (the guess may even have picked the worse
+    one): the covariance grows along the separation ``d``, ``C + kappa d d^T``
+    with the least ``kappa`` that puts the runner-up within ``COVER_SIGMA``
+    standard deviations, ``d^T (C + kappa d d^T)^{-1} d = q / (1 + kappa q)``
+    for ``q = d^T C^{-1} d``.
+    """
+    if not runner[F_PD] > 0.0 or runner[F_CHI2] > fit[F_CHI2] + P[P_AMBIGUITY]:
+        return
+    d0 = runner[F_X] - fit[F_X]
+    d1 = runner[F_X + 1] - fit[F_X + 1]
+    d2 = wrap(runner[F_X + 2] - fit[F_X + 2])
+    q = quad3(fit[F_A], fit[F_A + 1], fit[F_A + 2], fit[F_A + 3], fit[F_A + 4], fit[F_A + 5],
+              d0, d1, d2)
+    if not q > P[P_SAME_POSE]:
+        return
+    kappa = 1.0 / COVER_SIGMA ** 2 - 1.0 / q
+    d = (d0, d1, d2)
+    for a in range(3):
+        for b in range(a, 3):
+            cov[a, b] += kappa * (d[a] * d[b])
+            cov[b, a] = cov[a, b]                # exactly symmetric
+
+
+@njit(cache=True)
 def _fill_cov(cov, c):
     cov[0, 0], cov[0, 1], cov[0, 2] = c[0], c[1], c[2]
     cov[1, 0], cov[1, 1], cov[1, 2] = c[1], c[3], c[4]
@@ -358,8 +525,10 @@ def _block(lo, hi, G, Z, P, thr, thr3, out):
     fit = np.zeros(FIT_SIZE)
     alt = np.zeros(FIT_SIZE)
     target = np.zeros(FIT_SIZE)
+    runner = np.zeros(FIT_SIZE)
     work = np.zeros((6, n))
-    cands = np.zeros((2 * n, FIT_SIZE))
+    scan = np.zeros((SCAN_STARTS, 4))
+    cands = np.zeros((2 * n + 1, FIT_SIZE))
     ml = np.zeros(n, dtype=np.bool_)
     ma = np.zeros(n, dtype=np.bool_)
     ml2 = np.zeros(n, dtype=np.bool_)
@@ -382,10 +551,10 @@ def _block(lo, hi, G, Z, P, thr, thr3, out):
             guess[k] = Z[r, 2 * n + k]
             has_guess = has_guess and math.isfinite(guess[k])
         st_, ex = fuse_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess,
-                           has_guess, P, thr, thr3, fit, alt, target, work, cands, ml2, ma2,
-                           cov)
+                           has_guess, P, thr, thr3, fit, alt, target, runner, work, scan,
+                           cands, ml2, ma2, cov)
         o = out[r]
-        valid = st_ != UNOBSERVABLE
+        valid = st_ != UNOBSERVABLE and st_ != UNCONVERGED
         for k in range(3):
             o[O_POSE + k] = fit[F_X + k] if valid else math.nan
             for j in range(3):

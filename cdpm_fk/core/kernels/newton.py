@@ -31,6 +31,7 @@ from .linalg import chol3, mahalanobis2, solve3, wrap
 # fit record: one float64 array per fit, so that a fit is copied in one slice
 F_X, F_CHI2, F_A, F_L, F_PD, F_JOINED, F_CONV, F_M = 0, 3, 4, 10, 16, 17, 18, 19
 FIT_SIZE = 20
+NEWTON_ZONE = 1.0                # full Newton steps once a Gauss-Newton step is this small
 
 
 @njit(cache=True)
@@ -137,9 +138,11 @@ def refine(anchors, attachments, x, y, phi, L, cos_t, sin_t, wl, wa, fit, max_it
     r"""
     Newton / Gauss-Newton from one start; the fit goes into ``fit`` (``FIT_SIZE``).
 
-    Newton steps on the full Hessian ``A - S`` (quadratic convergence), a
-    Gauss-Newton step on the information ``A`` where the Hessian is not
-    positive definite, and step halving where the cost went up.  A step ``dx``
+    Gauss-Newton steps on the information ``A`` until a step is within
+    ``NEWTON_ZONE`` (``dx^T A dx``) of the minimum, Newton steps on the full
+    Hessian ``A - S`` from there (quadratic convergence even where the
+    residuals are large) and wherever ``A`` is singular but ``A - S`` positive
+    definite, and step halving where the cost went up.  A step ``dx``
     with ``dx^T H dx <= tol chi2 + abs_tol`` ends the iteration: ``tol =
     newton_tol`` for a Newton step seen in the quadratic regime (at most
     ``contraction`` times the step before) with the information well posed
@@ -175,16 +178,20 @@ def refine(anchors, attachments, x, y, phi, L, cos_t, sin_t, wl, wa, fit, max_it
         b0, b1, b2 = ev[1], ev[2], ev[3]
         info = chol3(ev[4], ev[5], ev[6], ev[7], ev[8], ev[9])
         hess = chol3(ev[10], ev[11], ev[12], ev[13], ev[14], ev[15])
-        if hess[0]:                                 # Newton on the full Hessian
-            d = solve3(hess[1], hess[2], hess[3], hess[4], hess[5], hess[6], b0, b1, b2)
-        elif info[0]:                               # Gauss-Newton on the information
+        newton = hess[0]
+        if info[0]:                                 # Gauss-Newton on the information ...
             d = solve3(info[1], info[2], info[3], info[4], info[5], info[6], b0, b1, b2)
-        else:
+            # ... until its step is within NEWTON_ZONE (d^T A d) of the minimum: the
+            # curvature of the residuals can send a full Newton step far from there
+            newton = newton and d[0] * b0 + d[1] * b1 + d[2] * b2 <= NEWTON_ZONE
+        elif not newton:
             break                                   # singular: evaluated below as is
+        if newton:                                  # Newton on the full Hessian
+            d = solve3(hess[1], hess[2], hess[3], hess[4], hess[5], hess[6], b0, b1, b2)
         step = d[0] * b0 + d[1] * b1 + d[2] * b2    # dx^T H dx
         if not (math.isfinite(step) and step >= 0.0):
             break
-        quad = (hess[0] and info[0] and step <= contraction * sprev
+        quad = (newton and info[0] and step <= contraction * sprev
                 and info[4] * info[4] > well_posed * ev[7]
                 and info[6] * info[6] > well_posed * ev[9])
         done = step <= (newton_tol if quad else rel_tol) * chi2 + abs_tol
