@@ -57,6 +57,8 @@ PARAMETERS = {
     'publish_markers': (False, 'Publish a MarkerArray of anchors, cables and platform.'),
     'marker_rate_hz': (10.0, 'MarkerArray rate [Hz].'),
 }
+#: Parameters declared read-only (the others are read once too: a later set is refused).
+READ_ONLY = ('geometry_file',)
 
 
 def yaw_to_quaternion(phi):
@@ -141,7 +143,7 @@ class SimSensorNode(Node):
             elif isinstance(default, float):
                 # dynamic so that '-p rate_hz:=100' (an integer) is accepted too
                 descriptor = ParameterDescriptor(description=text, dynamic_typing=True)
-            elif name == 'geometry_file':
+            elif name in READ_ONLY:
                 descriptor = ParameterDescriptor(description=text, read_only=True,
                                                  type=ParameterType.PARAMETER_STRING)
             else:
