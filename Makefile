@@ -3,6 +3,8 @@
 #   make test    unit, node/topic, lint and colcon tests
 #   make bench   solver and node benchmarks (writes docs/benchmarks.md)
 #   make eval    the paper's simulation study (tables + figures under docs/)
+#   (run by hand without --out docs, both write under build/ instead: a quick run
+#   never overwrites the committed results)
 #   make colcon  colcon build of the package into build/colcon (install layout check)
 # Each target creates .venv from requirements.txt on first use and reuses it.
 
@@ -47,10 +49,10 @@ lint: $(STAMP)
 	$(PY) -m pytest test/test_flake8.py test/test_pep257.py
 
 bench: $(STAMP)
-	$(PY) bench/run_all.py
+	$(PY) bench/run_all.py --out docs
 
 eval: $(STAMP)
-	$(PY) -m cdpm_fk.tools.evaluate
+	$(PY) -m cdpm_fk.tools.evaluate --out docs
 
 colcon: $(STAMP)
 	rm -rf build/colcon && mkdir -p build/colcon/src

@@ -1,13 +1,16 @@
 #!/usr/bin/env python3
 """
-Run every benchmark and combine the reports into docs/benchmarks.md (``make bench``).
+Run every benchmark and combine the reports into <out>/benchmarks.md.
 
-Runs ``bench/bench_solvers.py --out docs/bench_solvers.md`` and, when it exists,
-``bench/bench_node.py --out docs/bench_node.md``, each as a subprocess with this
-interpreter, then writes ``docs/benchmarks.md`` with both reports and the
-commands, and appends the last soak report (``docs/soak.md``, made by
+Runs ``bench/bench_solvers.py --out <out>/bench_solvers.md`` and, when it exists,
+``bench/bench_node.py --out <out>/bench_node.md``, each as a subprocess with this
+interpreter, then writes ``<out>/benchmarks.md`` with both reports and the
+commands, and appends the committed soak report (``docs/soak.md``, made by
 ``bench/soak.py --duration-s 600 --out docs/soak.md``: ten minutes, so it is not
-rerun here).  Usage: ``python bench/run_all.py [--quick] [--docs docs]``.
+rerun here).  Usage: ``python bench/run_all.py [--quick] [--out DIR]``.
+
+``<out>`` is ``build/bench`` (ignored by git) unless given, so a quick or trial
+run never overwrites the committed results; ``make bench`` passes ``--out docs``.
 """
 
 import argparse
@@ -17,6 +20,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+#: Where a run writes unless told (``--out``): not docs/, which holds the full results.
+DEFAULT_OUT = ROOT / 'build' / 'bench'
 
 
 def run(script, out, extra):
@@ -30,13 +35,22 @@ def run(script, out, extra):
     return shown, rc, time.perf_counter() - t0
 
 
-def main(argv=None):
-    """Command line entry point."""
+def parse_args(argv=None):
+    """Parse the command line; ``out`` is a resolved Path."""
     ap = argparse.ArgumentParser(description=__doc__.strip().split('\n')[0])
     ap.add_argument('--quick', action='store_true', help='pass --quick to the benchmarks')
-    ap.add_argument('--docs', default=str(ROOT / 'docs'), help='output folder')
+    ap.add_argument('--out', '--docs', dest='out', type=Path, default=DEFAULT_OUT,
+                    help='output folder (default: build/bench, ignored by git; the '
+                         'committed results: --out docs, as make bench does)')
     args = ap.parse_args(argv)
-    docs = Path(args.docs).resolve()
+    args.out = args.out.resolve()
+    return args
+
+
+def main(argv=None):
+    """Command line entry point."""
+    args = parse_args(argv)
+    docs = args.out
     docs.mkdir(parents=True, exist_ok=True)
     extra = ['--quick'] if args.quick else []
     sections, failed = [], []
@@ -53,12 +67,14 @@ def main(argv=None):
         else:
             body = out.read_text() if out.is_file() else f'`{shown}` wrote no report.'
         sections.append((title, shown, body))
-    soak = docs / 'soak.md'
+    soak = ROOT / 'docs' / 'soak.md'
     if soak.is_file():           # 10 minutes: not rerun here (bench/soak.py regenerates it)
         sections.append(('Soak', None, soak.read_text()))
     lines = ['# Benchmarks', '',
              'Regenerate with `make bench` (= `python bench/run_all.py'
-             + (' --quick' if args.quick else '') + '`), which runs:', '']
+             + (' --quick' if args.quick else '') + ' --out '
+             + (str(docs.relative_to(ROOT)) if docs.is_relative_to(ROOT) else str(docs))
+             + '`), which runs:', '']
     lines += [f'- `{shown}`' for _, shown, _ in sections if shown]
     for title, shown, body in sections:
         text = body.strip()

@@ -1,9 +1,11 @@
 """
 Reproduce the paper's simulation study (Garant et al. 2017, Sect. 6) and extend it.
 
-Run ``python -m cdpm_fk.tools.evaluate [--quick] [--out docs]`` (``make eval``).  It writes
+Run ``python -m cdpm_fk.tools.evaluate [--quick] [--out DIR]``.  It writes
 ``<out>/eval_results.md``, ``<out>/eval_results.json`` and PNG figures under
-``<out>/figures/``, and prints the tables.
+``<out>/figures/``, and prints the tables.  ``<out>`` is ``build/eval`` (ignored
+by git) unless given: a quick or trial run never overwrites the committed
+results; ``make eval`` runs the full study with ``--out docs``.
 
 Protocol (Sect. 6, Fig. 4-5, Tables 1-2)
 ----------------------------------------
@@ -43,7 +45,8 @@ from pathlib import Path
 import numpy as np
 
 from ..core.bounds import cramer_rao_bound
-from ..core.estimators import estimate
+from ..core.estimators import estimate, METHODS as CORE_METHODS
+from ..core.integrity import chi2_ppf
 from ..core.geometry import default_geometry_file, Geometry, wrap_angle
 
 __all__ = ['PAPER_TABLE1', 'PAPER_TABLE2', 'grid_positions', 'simulate', 'run_study',
@@ -53,10 +56,11 @@ __all__ = ['PAPER_TABLE1', 'PAPER_TABLE2', 'grid_positions', 'simulate', 'run_st
 PAPER_TABLE1 = {'lengths': (2.73, 11.58), 'angles': (2.75, 13.86), 'paper': (1.05, 3.67)}
 #: Table 2 of the paper: orientation error [deg], (average RMS, max).
 PAPER_TABLE2 = {'lengths': (5.30, 19.43), 'angles': (4.89, 29.88), 'paper': (2.09, 7.82)}
-METHODS = ('lengths', 'angles', 'paper', 'fusion')
+#: The methods of the study: the core's, less Sect. 5.1 (the paper's Sect. 6 leaves it out).
+METHODS = tuple(m for m in CORE_METHODS if m != 'three_components')
 LENGTH_STDDEV_M = 0.015
 ANGLE_STDDEV_RAD = np.deg2rad(1.15)
-CHI2_3_95 = 7.814727903251178            # 95 % quantile of chi-square with 3 dof
+CHI2_3_95 = chi2_ppf(0.95, 3)            # 95 % quantile of chi-square with 3 dof
 
 
 # --------------------------------------------------------------------- the study
@@ -701,17 +705,28 @@ def _config(quick):
                 fault_grid=(4, 3), fault_samples=150)
 
 
-def main(argv=None):
-    """Command line: run the study, print the tables, write docs and figures."""
+#: Where a run writes unless told (``--out``): not docs/, which holds the full results.
+DEFAULT_OUT = os.path.join('build', 'eval')
+
+
+def parse_args(argv=None):
+    """Parse the command line of :func:`main`."""
     ap = argparse.ArgumentParser(prog='python -m cdpm_fk.tools.evaluate',
                                  description=__doc__.strip().split('\n')[0])
     ap.add_argument('--quick', action='store_true', help='reduced study (< 1 min)')
-    ap.add_argument('--out', default='docs', help='output folder (default: docs)')
+    ap.add_argument('--out', default=DEFAULT_OUT,
+                    help='output folder (default: %(default)s, ignored by git; the '
+                         'committed results: --out docs, as make eval does)')
     ap.add_argument('--geometry-file', default=str(default_geometry_file()),
                     help='robot YAML (default: the package default robot)')
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--no-figures', action='store_true')
-    args = ap.parse_args(argv)
+    return ap.parse_args(argv)
+
+
+def main(argv=None):
+    """Command line: run the study, print the tables, write docs and figures."""
+    args = parse_args(argv)
     t_start = time.perf_counter()
     cfg = _config(args.quick)
     g = Geometry.from_yaml(args.geometry_file)
@@ -755,7 +770,7 @@ def main(argv=None):
         figure_fault(fault, g, figs / 'fault_study.png')
     elapsed = time.perf_counter() - t_start
     cmd = 'python -m cdpm_fk.tools.evaluate' + (' --quick' if args.quick else '') + \
-        ('' if args.out == 'docs' else f' --out {args.out}')
+        f' --out {args.out}'
     md = _report(g, args, cfg, study, s0, s_other, per_orientation, red0, red0_paper, sweep,
                  {'default robot (3 cables)': fault, 'four_cable_robot.yaml': fault4}, maps,
                  cmd, elapsed)
@@ -779,6 +794,8 @@ def main(argv=None):
                                   for k, v in maps.items() if k not in ('x', 'y')},
                'paper_table1': PAPER_TABLE1, 'paper_table2': PAPER_TABLE2}
     (out / 'eval_results.json').write_text(json.dumps(_jsonable(results), indent=1) + '\n')
+    print(f'wrote {out / "eval_results.md"}, {out / "eval_results.json"}'
+          + ('' if args.no_figures else f' and {figs}/*.png'), file=sys.stderr)
     return 0
 
 
