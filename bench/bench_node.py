@@ -146,6 +146,7 @@ def measure(subject, rate_hz, duration_s, tmp, *, geometry_file=None, lengths_on
     from rclpy.node import Node
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+    from cdpm_fk.ros.conversions import stamp_to_ns
     from cdpm_fk.ros.fusion_node import make_executor
 
     py = sys.executable
@@ -167,8 +168,7 @@ def measure(subject, rate_hz, duration_s, tmp, *, geometry_file=None, lengths_on
 
     def on_pose(msg):
         now = time.time_ns()
-        st = msg.header.stamp
-        t = st.sec * 1_000_000_000 + st.nanosec
+        t = stamp_to_ns(msg.header.stamp)
         stamps.append(t)
         latencies.append(now - t)
 

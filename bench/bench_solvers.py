@@ -37,11 +37,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from cdpm_fk import cramer_rao_bound, estimate, Geometry, wrap_angle  # noqa: E402
+from cdpm_fk import cramer_rao_bound, estimate, Geometry, METHODS, wrap_angle  # noqa: E402
 from cdpm_fk.core.loop_closure import (minimise_on_circle, pose_from_v,  # noqa: E402
                                        reduce_weighted)
 
-METHODS = ('lengths', 'angles', 'three_components', 'paper', 'fusion')
 PAPER_LENGTH_STDDEV_M = 0.015
 PAPER_ANGLE_STDDEV_RAD = np.deg2rad(1.15)
 

@@ -91,6 +91,8 @@ def soak(*, duration_s, rate_hz, geometry_file, tmp):
 
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
+    from cdpm_fk.ros.conversions import stamp_to_ns
+
     logs = {k: open(Path(tmp) / f'{k}.log', 'w') for k in ('fusion', 'sim')}
     rclpy.init()
     node = Node('soak_monitor', namespace=NS)
@@ -104,11 +106,10 @@ def soak(*, duration_s, rate_hz, geometry_file, tmp):
     qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
     node.create_subscription(
         PoseWithCovarianceStamped, 'pose',
-        lambda m: pose_rx.__setitem__(m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec,
-                                      time.time_ns()), qos)
+        lambda m: pose_rx.__setitem__(stamp_to_ns(m.header.stamp), time.time_ns()), qos)
     node.create_subscription(
         PoseStamped, 'ground_truth',
-        lambda m: truth.append(m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec),
+        lambda m: truth.append(stamp_to_ns(m.header.stamp)),
         qos)
     node.create_subscription(
         DiagnosticArray, 'diagnostics',

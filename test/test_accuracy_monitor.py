@@ -242,7 +242,7 @@ def test_monitor_node_matches_by_stamp_and_writes_the_summary(
     bound = fused['bound_position_rms_m']
     assert 0.001 < bound < 0.05                            # cm-level at the YAML noise
     for method in ('lengths', 'angles'):                   # exact readings: exact poses
-        # the sensor subscriptions are best effort (DESIGN.md): a few may be lost
+        # the sensor subscriptions are best effort (README: topics and QoS): a few may be lost
         assert summary['baselines'][method]['n'] >= 0.9 * N
         assert summary['baselines'][method]['position_rms_m'] < 1e-6
     out = proc.output()

@@ -64,7 +64,7 @@ def test_noiseless_round_trip_without_guess(robot, method):
 
 
 def test_three_angles_two_exact_solutions_guess_picks():
-    """Three angles only: two poses fit exactly (NOTES.md); initial_guess chooses."""
+    """Three angles only: two poses fit exactly (docs/math.md, section 4); initial_guess picks."""
     pose = np.array([1.0, 0.8, 0.1])
     L, T = G3.inverse_kinematics(pose)
     for guess in (pose, pose + [0.05, 0.05, 0.1]):

@@ -39,6 +39,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 from cdpm_fk.ros.conversions import quaternion_to_yaw, stamp_to_ns  # noqa: E402
 from cdpm_fk.ros.fusion_node import FusionNode  # noqa: E402
 from cdpm_fk.core.geometry import wrap_angle  # noqa: E402
+from cdpm_fk.core.integrity import chi2_ppf  # noqa: E402
 from cdpm_fk.ros.qos import POSE_QOS, SENSOR_OUT_QOS  # noqa: E402
 from cdpm_fk.ros.sim_sensor_node import SimSensorNode  # noqa: E402
 
@@ -47,7 +48,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 DEFAULT_YAML = REPO / 'config' / 'default_robot.yaml'
 FOUR_YAML = REPO / 'config' / 'four_cable_robot.yaml'
 #: chi2_3(0.999): the bound on the window's mean NEES.
-NEES_BOUND = 16.27
+NEES_BOUND = chi2_ppf(0.999, 3)          # 16.27
 OK, WARN, ERROR = 0, 1, 2
 RATE_HZ = 100.0
 STALE_S = 0.2

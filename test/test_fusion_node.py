@@ -24,7 +24,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
 from cdpm_fk import Geometry  # noqa: E402
-from cdpm_fk.ros.conversions import quaternion_to_yaw, stamp_to_ns  # noqa: E402
+from cdpm_fk.ros.conversions import ns_to_stamp, quaternion_to_yaw, stamp_to_ns  # noqa: E402
 from cdpm_fk.ros.fusion_node import FusionNode  # noqa: E402
 from cdpm_fk.ros.fusion_params import ParameterError  # noqa: E402
 from cdpm_fk.core.geometry import wrap_angle  # noqa: E402
@@ -85,7 +85,7 @@ class Harness:
 
     def publish(self, topic, stamp_ns, names, positions):
         m = JointState()
-        m.header.stamp.sec, m.header.stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
+        ns_to_stamp(stamp_ns, m.header.stamp)
         m.name = list(names)
         m.position = [float(v) for v in positions]
         self.pub[topic].publish(m)
@@ -404,7 +404,7 @@ def test_seeded_garbage_never_crashes_or_publishes_non_finite(harness):
                       else float(rng.uniform(-5, 5)) for _ in range(size)]
         stamp = int(rng.choice([0, now, now + k * MS, now - 10 ** 10, now + 10 ** 11,
                                 h.now_ns()]))
-        m.header.stamp.sec, m.header.stamp.nanosec = divmod(max(stamp, 0), 10 ** 9)
+        ns_to_stamp(max(stamp, 0), m.header.stamp)
         h.node._on_joint_state(m, int(rng.integers(0, 2)))
     c = h.node.counters
     assert c.internal_errors == 0 and c.estimator_errors == 0
@@ -438,7 +438,7 @@ def test_a_pose_publish_failing_during_shutdown_is_not_an_internal_error(harness
     msgs = []
     for names, values in ((g.length_joints, L), (g.angle_joints, g.theta_to_arm(T))):
         m = JointState()
-        m.header.stamp.sec, m.header.stamp.nanosec = divmod(h.now_ns() + 10 * MS, 10 ** 9)
+        ns_to_stamp(h.now_ns() + 10 * MS, m.header.stamp)
         m.name, m.position = list(names), [float(v) for v in values]
         msgs.append(m)
     ros_context.shutdown()

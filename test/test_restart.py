@@ -34,13 +34,14 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 
 from cdpm_fk.ros.conversions import quaternion_to_yaw, stamp_to_ns  # noqa: E402
 from cdpm_fk.core.geometry import wrap_angle  # noqa: E402
+from cdpm_fk.core.integrity import chi2_ppf  # noqa: E402
 from cdpm_fk.ros.qos import POSE_QOS  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 YAML = REPO / 'config' / 'default_robot.yaml'
 RATE_HZ = 100
-NEES_BOUND = 16.27
+NEES_BOUND = chi2_ppf(0.999, 3)          # 16.27
 #: Bound on the time from a restarted node being in the graph to data flowing between
 #: the sim and the fusion node.  That is DDS discovery (Fast DDS, loopback), measured
 #: 0.01-2.2 s here; the 1 s target of issue 7 holds from the first pose on.

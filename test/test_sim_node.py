@@ -18,16 +18,13 @@ from geometry_msgs.msg import PoseStamped  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
+from cdpm_fk.ros.conversions import stamp_to_ns as _ns  # noqa: E402
 from cdpm_fk.ros.qos import SENSOR_OUT_QOS  # noqa: E402
 
 pytestmark = pytest.mark.ros
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config'
 MODULE = 'cdpm_fk.ros.sim_sensor_node'
-
-
-def _ns(stamp):
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
 class Collector:

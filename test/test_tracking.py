@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from cdpm_fk.core.geometry import wrap_angle
+from cdpm_fk.core.integrity import chi2_ppf
 from cdpm_fk.core.tracking import ConstantVelocityTracker, cv_process_noise
 
 Q_PSD = (0.5, 0.5, 2.0)            # [m^2/s^3, m^2/s^3, rad^2/s^3]
@@ -63,7 +64,7 @@ def test_nees_is_consistent_across_the_pi_wrap():
     assert 3 * 0.92 < np.mean(nees3) < 3 * 1.08, np.mean(nees3)
     assert 3 * 0.92 < np.mean(nis) < 3 * 1.08, np.mean(nis)
     # the 99.9 % chi-square(3) point is exceeded about 0.1 % of the time, not 1 %
-    assert np.count_nonzero(np.array(nees3) > 16.27) < 0.005 * n
+    assert np.count_nonzero(np.array(nees3) > chi2_ppf(0.999, 3)) < 0.005 * n
 
 
 def test_filter_reduces_the_error_of_a_slow_motion():
@@ -95,7 +96,7 @@ def test_restart_on_time_going_back_or_a_gap(t_next_s):
 
 
 def test_gate_rejects_a_jump_then_restarts():
-    tr = ConstantVelocityTracker(gate_chi2=16.27, max_gated=3,
+    tr = ConstantVelocityTracker(gate_chi2=chi2_ppf(0.999, 3), max_gated=3,
                                  initial_velocity_stddev=(0.01, 0.01))
     for k in range(10):
         assert tr.update(k * 0.01, [1.0, 1.0, 0.0], R)
