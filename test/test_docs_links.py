@@ -11,7 +11,7 @@ LINK = re.compile(r'\]\(([^)\s]+)\)')
 
 
 def _slug(heading):
-    """GitHub's anchor of a markdown heading."""
+    """Return the anchor GitHub gives a markdown heading."""
     text = re.sub(r'[`*]', '', heading.strip().lower())
     text = re.sub(r'[^\w\- ]', '', text)
     return text.replace(' ', '-')

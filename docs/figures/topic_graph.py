@@ -22,7 +22,8 @@ EXTERNAL = dict(fc='#eeeeee', ec='#888888', lw=1.0, ls='--')
 
 # name: (x, y, width, height, style, title, subtitle)
 BOXES = {
-    'drivers': (1.3, 4.3, 2.3, 1.0, EXTERNAL, 'your drivers', 'reel encoders,\ncable-angle sensors'),
+    'drivers': (1.3, 4.3, 2.3, 1.0, EXTERNAL, 'your drivers',
+                'reel encoders,\ncable-angle sensors'),
     'sim': (1.3, 1.9, 2.3, 1.0, NODE, 'sim_sensor_node', 'simulated robot'),
     'lengths': (4.6, 4.8, 2.6, 0.75, TOPIC, 'cable_lengths', 'sensor_msgs/JointState'),
     'angles': (4.6, 3.6, 2.6, 0.75, TOPIC, 'cable_angles', 'sensor_msgs/JointState'),
@@ -32,7 +33,8 @@ BOXES = {
     'pose': (11.0, 5.3, 2.9, 0.75, TOPIC, 'pose', 'geometry_msgs/\nPoseWithCovarianceStamped'),
     'odom': (11.0, 4.1, 2.9, 0.75, TOPIC, 'odom', 'nav_msgs/Odometry'),
     'diag': (11.0, 2.6, 2.9, 0.75, TOPIC, '/diagnostics', 'diagnostic_msgs/DiagnosticArray'),
-    'users': (14.0, 4.7, 2.0, 1.1, EXTERNAL, 'your stack', 'controller,\nrobot_localization,\nRViz'),
+    'users': (14.0, 4.7, 2.0, 1.1, EXTERNAL, 'your stack',
+              'controller,\nrobot_localization,\nRViz'),
 }
 
 # (from, to, style): '-' always, '--' simulation only, ':' with use_filter only
@@ -83,7 +85,8 @@ def main():
             'for its lengths-only / angles-only baselines)', ha='center', va='center',
             fontsize=8.3, color='#555555', style='italic')
     ax.plot([], [], color='#1f5fa0', lw=1.3, label='on the robot')
-    ax.plot([], [], color='#777777', lw=1.3, ls='--', label='simulation (make demo, sim.launch.py)')
+    ax.plot([], [], color='#777777', lw=1.3, ls='--',
+            label='simulation (make demo, sim.launch.py)')
     ax.plot([], [], color='#777777', lw=1.3, ls=':', label='with use_filter:=true')
     ax.legend(loc='lower right', fontsize=9, frameon=False)
     ax.set_title('cdpm_fk topic graph: blue = nodes of this package, white = topics '
