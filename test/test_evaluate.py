@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from cdpm_fk import Geometry
-from cdpm_fk.tools.evaluate import grid_positions, orientation_sweep, run_study, summarise
+from cdpm_fk.tools.evaluate import (grid_positions, METHODS, orientation_sweep, run_study,
+                                    summarise)
 
 ROBOT = Path(__file__).resolve().parent.parent / 'config' / 'default_robot.yaml'
 
@@ -26,7 +27,8 @@ def study(geometry):
 def test_study_shapes(study):
     P = 3 * 2 * 2
     assert study['poses'].shape == (P, 3)
-    for m in ('lengths', 'angles', 'paper', 'fusion'):
+    assert set(study['methods']) >= set(METHODS)
+    for m in METHODS:
         d = study['methods'][m]
         assert d['pos_err'].shape == (P, 300)
         assert d['valid'].dtype == bool

@@ -159,11 +159,13 @@ def scenario(ros_context, ros_namespace):
     return run
 
 
-def check_window_nees(run, a=FAULT_START_S, b=FAULT_END_S, *, min_poses=None):
+def check_window_nees(run, a=FAULT_START_S, b=FAULT_END_S, *, min_fraction=0.6):
     w = run.window(a, b)
-    expected = (b - a) * RATE_HZ
-    min_poses = 0.6 * expected if min_poses is None else min_poses
-    assert np.count_nonzero(w) >= min_poses, run.summary(a, b)
+    # the samples the simulator produced in the window: on a loaded machine its
+    # timer skips ticks, which is not the fusion node's doing (nominal: (b - a) * RATE_HZ)
+    produced = np.count_nonzero((run.truth_t >= a) & (run.truth_t < b))
+    assert produced >= 0.3 * (b - a) * RATE_HZ, (produced, run.summary(a, b))
+    assert np.count_nonzero(w) >= min_fraction * produced, (produced, run.summary(a, b))
     assert run.nees[w].mean() < NEES_BOUND, run.summary(a, b)
     return run.summary(a, b)
 
@@ -173,6 +175,7 @@ def test_no_fault_baseline(scenario):
     run = scenario(yaml=DEFAULT_YAML, faults=[])
     print(check_window_nees(run))
     assert 2.0 < run.nees[run.window(FAULT_START_S, FAULT_END_S)].mean() < 4.5
+    assert len(diag_levels(run)) > 3, diag_levels(run)
     assert all(lvl == OK for lvl, _, _ in diag_levels(run)[3:]), diag_levels(run)
 
 
@@ -219,11 +222,12 @@ def test_missing_joint_degrades_with_larger_covariance(scenario, topic):
     """Cable 1's joint missing from one topic: a pose every sample, covariance larger."""
     run = scenario(yaml=DEFAULT_YAML, faults=[f'dropout {topic} cable_1 '
                                               f'start_s={FAULT_START_S}'])
-    print(check_window_nees(run, min_poses=0.9 * (FAULT_END_S - FAULT_START_S) * RATE_HZ))
+    print(check_window_nees(run, min_fraction=0.9))
     w = run.window(FAULT_START_S, FAULT_END_S)
     before = run.window(0.0, FAULT_START_S)
     assert run.pos_var[w].mean() > run.pos_var[before].mean()
     # missing is not an error (a rare chi-square false alarm may WARN)
+    assert len(diag_levels(run)) > 3, diag_levels(run)
     assert all(lvl != ERROR for lvl, _, _ in diag_levels(run)[3:]), diag_levels(run)
 
 

@@ -410,10 +410,6 @@ def test_seeded_garbage_never_crashes_or_publishes_non_finite(harness):
     assert c.internal_errors == 0 and c.estimator_errors == 0
     assert sum(c.rejected.values()) > 500
     wait_for(lambda: False, 0.05, spin=h.spin)   # deliver what was published (checked below)
-    for msg in h.poses:
-        est, cov3, cov6 = pose_of(msg)
-        assert np.all(np.isfinite(est)) and np.all(np.isfinite(cov6))
-        assert np.all(np.linalg.eigvalsh(cov3) > 0)
     n = len(h.poses)
     truth = np.array([1.5, 1.0, 0.1])
     t_good = time.monotonic()
@@ -421,6 +417,12 @@ def test_seeded_garbage_never_crashes_or_publishes_non_finite(harness):
         pose_of(h.poses[-1])[0], truth, atol=0.05), 1.0,
         spin=lambda: (h.publish_pose(truth, h.now_ns(), rng), h.spin()))
     assert time.monotonic() - t_good < 1.0
+    # every pose published, from the garbage and after it (so never an empty check)
+    assert len(h.poses) > n
+    for msg in h.poses:
+        est, cov3, cov6 = pose_of(msg)
+        assert np.all(np.isfinite(est)) and np.all(np.isfinite(cov6))
+        assert np.all(np.linalg.eigvalsh(cov3) > 0)
 
 
 def test_a_pose_publish_failing_during_shutdown_is_not_an_internal_error(harness,

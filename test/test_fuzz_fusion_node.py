@@ -165,14 +165,7 @@ def test_fuzzed_inputs_then_good_traffic(start_process, ros_context, ros_namespa
         wait_for(lambda: received() >= N_MESSAGES, 10.0, spin=spin)
         fuzz_s = time.monotonic() - t_fuzz
         got = received()
-        for p in poses:
-            cov = np.array(p.pose.covariance).reshape(6, 6)
-            pp = p.pose.pose
-            vals = [pp.position.x, pp.position.y, pp.position.z, pp.orientation.x,
-                    pp.orientation.y, pp.orientation.z, pp.orientation.w]
-            assert np.all(np.isfinite(vals)) and np.all(np.isfinite(cov)), p
-            assert np.all(np.linalg.eigvalsh(cov) > 0), cov
-        n_fuzz_poses = len(poses)
+        n_fuzz_poses = len(poses)           # checked below, with the good ones
         v = values_of(diags[-1])
         rejected = {r: int(v[f'rejected.{r}']) for r in MESSAGE_REJECT_REASONS}
         assert v['internal_errors'] == '0' and v['estimator_errors'] == '0', v
@@ -211,6 +204,15 @@ def test_fuzzed_inputs_then_good_traffic(start_process, ros_context, ros_namespa
                         spin=lambda: (send_good(), spin(), time.sleep(0.005))), \
             (len(poses), n_fuzz_poses)
         recovery_s = time.monotonic() - t_good
+        # every pose published, from the fuzz and after it: never an empty check
+        assert len(poses) > n_fuzz_poses
+        for p in poses:
+            cov = np.array(p.pose.covariance).reshape(6, 6)
+            pp = p.pose.pose
+            vals = [pp.position.x, pp.position.y, pp.position.z, pp.orientation.x,
+                    pp.orientation.y, pp.orientation.z, pp.orientation.w]
+            assert np.all(np.isfinite(vals)) and np.all(np.isfinite(cov)), p
+            assert np.all(np.linalg.eigvalsh(cov) > 0), cov
         print(f'fuzz: {N_MESSAGES} sent in {fuzz_s:.1f} s, {got} received, rejected '
               f'{sum(rejected.values())} {rejected}, values {v["rejected_values.nonfinite"]} '
               f'nonfinite {v["rejected_values.length_out_of_range"]} length '

@@ -125,6 +125,7 @@ def test_faults_latency_and_skew_reach_the_topics(start_process, collector, ros_
         assert list(m.name) == ['cable_1', 'cable_3']
     # angle stamps are the truth stamps + 3 ms; lengths carry the truth stamps
     after = first_truth + 3_000_000                             # all published after discovery
+    assert any(t > after for t in angles) and any(t > after for t in lengths)
     assert {t - 3_000_000 for t in angles if t > after} <= set(truth)
     assert {t for t in lengths if t > after} <= set(truth)
     # angles published 50 ms after their measurement, lengths without delay
