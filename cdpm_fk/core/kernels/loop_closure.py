@@ -28,7 +28,7 @@ SECULAR_ITERATIONS = 60
 @njit(cache=True)
 def reduce_weighted(anchors, attachments, L, cos_t, sin_t, a_along, a_perp):
     """
-    Normal equations of the weighted loop closure with ``t`` eliminated.
+    Reduce the weighted loop closure to the unit circle (``t`` eliminated).
 
     Parameters
     ----------
