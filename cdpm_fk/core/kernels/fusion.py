@@ -34,7 +34,7 @@ import math
 from numba import njit, prange
 import numpy as np
 
-from .linalg import chol3, inverse3, mahalanobis2, quad3, TWO_PI, wrap
+from .linalg import inverse3, mahalanobis2, quad3, TWO_PI, wrap
 from .lengths import solve_lengths_row
 from .loop_closure import minimise_on_circle, pose_from_v, reduce_weighted
 from .newton import (chi2_at, F_A, F_CHI2, F_CONV, F_JOINED, F_L, F_M, F_PD, F_X, FIT_SIZE,

@@ -24,14 +24,15 @@ the identity, so the 11 entries follow from the 00 entries and the traces.
 
 import math
 
-from numba import njit
+from numba import njit, prange
+import numpy as np
 
-from .linalg import chol3, mahalanobis2, solve3, wrap
+from .linalg import chol3, mahalanobis2, quad3, solve3, wrap
 
 # fit record: one float64 array per fit, so that a fit is copied in one slice
 F_X, F_CHI2, F_A, F_L, F_PD, F_JOINED, F_CONV, F_M = 0, 3, 4, 10, 16, 17, 18, 19
 FIT_SIZE = 20
-NEWTON_ZONE = 1.0                # full Newton steps once a Gauss-Newton step is this small
+NEWTON_ZONE = 1.0                # a Newton step larger than this (d^T A d) is checked
 
 
 @njit(cache=True)
@@ -138,11 +139,14 @@ def refine(anchors, attachments, x, y, phi, L, cos_t, sin_t, wl, wa, fit, max_it
     r"""
     Newton / Gauss-Newton from one start; the fit goes into ``fit`` (``FIT_SIZE``).
 
-    Gauss-Newton steps on the information ``A`` until a step is within
-    ``NEWTON_ZONE`` (``dx^T A dx``) of the minimum, Newton steps on the full
-    Hessian ``A - S`` from there (quadratic convergence even where the
-    residuals are large) and wherever ``A`` is singular but ``A - S`` positive
-    definite, and step halving where the cost went up.  A step ``dx``
+    Newton steps on the full Hessian ``A - S`` (quadratic convergence, even
+    where the residuals are large); a Newton step longer than ``NEWTON_ZONE``
+    (``dx^T A dx``) is compared with the Gauss-Newton step on the information
+    ``A`` and the one reaching the lower chi-square is taken (far from the
+    minimum the residuals' curvature can send a Newton step into another
+    basin, e.g. the other exact solution of three measurements); Gauss-Newton
+    where ``A - S`` is not positive definite; step halving where the cost
+    went up.  A step ``dx``
     with ``dx^T H dx <= tol chi2 + abs_tol`` ends the iteration: ``tol =
     newton_tol`` for a Newton step seen in the quadratic regime (at most
     ``contraction`` times the step before) with the information well posed
@@ -179,15 +183,22 @@ def refine(anchors, attachments, x, y, phi, L, cos_t, sin_t, wl, wa, fit, max_it
         info = chol3(ev[4], ev[5], ev[6], ev[7], ev[8], ev[9])
         hess = chol3(ev[10], ev[11], ev[12], ev[13], ev[14], ev[15])
         newton = hess[0]
-        if info[0]:                                 # Gauss-Newton on the information ...
-            d = solve3(info[1], info[2], info[3], info[4], info[5], info[6], b0, b1, b2)
-            # ... until its step is within NEWTON_ZONE (d^T A d) of the minimum: the
-            # curvature of the residuals can send a full Newton step far from there
-            newton = newton and d[0] * b0 + d[1] * b1 + d[2] * b2 <= NEWTON_ZONE
-        elif not newton:
-            break                                   # singular: evaluated below as is
         if newton:                                  # Newton on the full Hessian
             d = solve3(hess[1], hess[2], hess[3], hess[4], hess[5], hess[6], b0, b1, b2)
+            if info[0] and quad3(ev[4], ev[5], ev[6], ev[7], ev[8], ev[9], d[0], d[1],
+                                 d[2]) > NEWTON_ZONE:
+                # far from the minimum the residuals' curvature can send a Newton step
+                # into another basin: the Gauss-Newton step instead where it fits better
+                g = solve3(info[1], info[2], info[3], info[4], info[5], info[6], b0, b1, b2)
+                if chi2_at(anchors, attachments, x + g[0], y + g[1], phi + g[2], L, cos_t,
+                           sin_t, wl, wa) < chi2_at(anchors, attachments, x + d[0], y + d[1],
+                                                    phi + d[2], L, cos_t, sin_t, wl, wa):
+                    d = g
+                    newton = False
+        elif info[0]:                               # Gauss-Newton on the information
+            d = solve3(info[1], info[2], info[3], info[4], info[5], info[6], b0, b1, b2)
+        else:
+            break                                   # singular: evaluated below as is
         step = d[0] * b0 + d[1] * b1 + d[2] * b2    # dx^T H dx
         if not (math.isfinite(step) and step >= 0.0):
             break
@@ -214,3 +225,25 @@ def refine(anchors, attachments, x, y, phi, L, cos_t, sin_t, wl, wa, fit, max_it
     for i in range(anchors.shape[0]):
         m += (wl[i] != 0.0) + (wa[i] != 0.0)
     fit[F_M] = m
+
+
+@njit(parallel=True, cache=True)
+def refine_rows(anchors, attachments, X0, L, T, wl, wa, max_iter, rel_tol, newton_tol, abs_tol,
+                contraction, well_posed, out):
+    """
+    :func:`refine` from the starts ``X0`` (R, 3), one row each, on every core.
+
+    ``L``, ``T`` (R, n) measurements (read where the weights ``wl``, ``wa``
+    (R, n), ``1/sigma``, are non-zero); fits into ``out`` (R, FIT_SIZE).
+    """
+    target = np.zeros(FIT_SIZE)
+    for r in prange(X0.shape[0]):
+        n = L.shape[1]
+        c = np.empty(n)
+        s = np.empty(n)
+        for i in range(n):
+            c[i] = math.cos(T[r, i]) if wa[r, i] != 0.0 else 0.0
+            s[i] = math.sin(T[r, i]) if wa[r, i] != 0.0 else 0.0
+        refine(anchors, attachments, X0[r, 0], X0[r, 1], X0[r, 2], L[r], c, s, wl[r], wa[r],
+               out[r], max_iter, rel_tol, newton_tol, abs_tol, contraction, well_posed, target,
+               0.0)
