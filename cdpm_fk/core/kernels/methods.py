@@ -1,0 +1,624 @@
+r"""
+The paper's non-fusion methods, one row each, and the evaluation of a non-fusion row.
+
+``'angles'`` (Sect. 4)
+    Unweighted least squares of Eq. (4b), ``u_perp,i^T (b_i - Q p'_i - t) = 0``,
+    solved exactly on the unit circle (:func:`.loop_closure.minimise_on_circle`);
+    where two poses fit equally (three angles: two exact solutions, or the hard
+    case) the guess picks the nearer, else the one with every measured cable
+    in front of its anchor, then the smaller ``|phi|``.
+``'three_components'`` (Sect. 5.1)
+    Both loop-closure components of the first cable with a length and an
+    angle, the better conditioned component of the second: closed form, two
+    candidates, the unused component (or the guess) picks.
+``'paper'`` (Sect. 5.2, Eq. 10b sign fixed)
+    Propagation-of-variance weighted loop closure in ``T = tan(phi/2)``: the
+    quartic ``(1 + T^2)^2 C(v(T))``, the real roots of its cubic derivative in
+    closed form, the one of least cost kept (docs/math.md).
+
+Covariances: first-order (sandwich) ``A^-1 Fx^T Fz S_z Fz^T Fx A^-1`` with
+``A = Fx^T Fx`` for ``'angles'`` and ``'three_components'``; the inverse Fisher
+information of the used measurements at the pose for ``'paper'``.
+
+Every method is one row function; :func:`solve_serial` (a single solve, no
+thread start) and :func:`solve_parallel` (``prange`` over rows) call the same
+:func:`solve_row`, so a batch row equals the single solve bit for bit.
+"""
+
+import math
+
+from numba import njit, prange
+import numpy as np
+
+from .linalg import chol3, inverse3, wrap
+from .loop_closure import minimise_on_circle, pose_from_v, reduce_weighted
+from .newton import evaluate
+
+__all__ = ['ANGLES', 'THREE_COMPONENTS', 'PAPER', 'METHOD_CODES', 'solve', 'solve_row',
+           'solve_serial', 'solve_parallel', 'finish_row', 'half_angle_minimiser']
+
+ANGLES, THREE_COMPONENTS, PAPER = 0, 1, 2
+#: method name -> code of :func:`solve_serial` / :func:`solve_parallel`
+METHOD_CODES = {'angles': ANGLES, 'three_components': THREE_COMPONENTS, 'paper': PAPER}
+_REAL_ROOT = 1e-7          # (the numpy twin's eigenvalue test; here: the cubic's discriminant)
+
+
+# --------------------------------------------------------------- candidates
+@njit(cache=True)
+def _nearest(x0, y0, p0, x1, y1, p1, guess):
+    """Index (0 or 1) of the candidate pose nearer the guess (0.5 m per rad); ties: 0."""
+    d0 = (x0 - guess[0]) ** 2 + (y0 - guess[1]) ** 2 + (0.5 * wrap(p0 - guess[2])) ** 2
+    d1 = (x1 - guess[0]) ** 2 + (y1 - guess[1]) ** 2 + (0.5 * wrap(p1 - guess[2])) ** 2
+    if not math.isfinite(d0):
+        d0 = math.inf
+    if not math.isfinite(d1):
+        d1 = math.inf
+    return 1 if d1 < d0 else 0
+
+
+@njit(cache=True)
+def _argmin2(a, b):
+    """``np.argmin((a, b))``: the first NaN, else the first minimum."""
+    if a != a:
+        return 0
+    if b != b:
+        return 1
+    return 1 if b < a else 0
+
+
+@njit(cache=True)
+def _behind(anchors, attachments, cos_t, sin_t, ma, x, y, phi):
+    """Measured cables whose platform point lies behind the anchor, ``u_i^T (P_i - b_i) <= 0``."""
+    c, s = math.cos(phi), math.sin(phi)
+    count = 0
+    for i in range(anchors.shape[0]):
+        if ma[i]:
+            px, py = attachments[i, 0], attachments[i, 1]
+            dx = x + c * px - s * py - anchors[i, 0]
+            dy = y + s * px + c * py - anchors[i, 1]
+            if cos_t[i] * dx + sin_t[i] * dy <= 0.0:
+                count += 1
+    return count
+
+
+# ------------------------------------------------------------------ sandwich
+@njit(cache=True)
+def _sandwich(a, m, cov):
+    """
+    ``cov = A^-1 M A^-1`` from the upper entries of ``A`` and ``M``; False where A is singular.
+
+    ``a``, ``m``: (6,) upper entries (00 01 02 11 12 22) of ``A = Fx^T Fx`` and
+    of ``M = Fx^T Fz S_z Fz^T Fx``; ``cov``: (3, 3) output (not symmetrised).
+    """
+    f = chol3(a[0], a[1], a[2], a[3], a[4], a[5])
+    if not f[0]:
+        return False
+    c = inverse3(f[1], f[2], f[3], f[4], f[5], f[6])
+    ai = np.empty((3, 3))
+    mm = np.empty((3, 3))
+    k = 0
+    for r in range(3):
+        for q in range(r, 3):
+            ai[r, q] = ai[q, r] = c[k]
+            mm[r, q] = mm[q, r] = m[k]
+            k += 1
+    for r in range(3):                                 # (A^-1 M) A^-1, as numpy's product
+        for q in range(3):
+            t0 = ai[r, 0] * mm[0, 0] + ai[r, 1] * mm[1, 0] + ai[r, 2] * mm[2, 0]
+            t1 = ai[r, 0] * mm[0, 1] + ai[r, 1] * mm[1, 1] + ai[r, 2] * mm[2, 1]
+            t2 = ai[r, 0] * mm[0, 2] + ai[r, 1] * mm[1, 2] + ai[r, 2] * mm[2, 2]
+            cov[r, q] = t0 * ai[0, q] + t1 * ai[1, q] + t2 * ai[2, q]
+    return True
+
+
+@njit(cache=True)
+def _add_outer(acc, f0, f1, f2, w):
+    """``acc += w f f^T`` on the upper entries (6,)."""
+    acc[0] += w * f0 * f0
+    acc[1] += w * f0 * f1
+    acc[2] += w * f0 * f2
+    acc[3] += w * f1 * f1
+    acc[4] += w * f1 * f2
+    acc[5] += w * f2 * f2
+
+
+# -------------------------------------------------------------------- methods
+@njit(cache=True)
+def angles_row(anchors, attachments, L, cos_t, sin_t, ma, st, guess, use_guess,
+               pose, cov, used_l, used_a, work):
+    """
+    Sect. 4 on one row; writes the pose, the sandwich covariance and the used flags.
+
+    Parameters
+    ----------
+    anchors, attachments : ndarray, shape (n, 2) [m]
+    L : ndarray, shape (n,) [m]
+        Not read (the angles method uses no lengths).
+    cos_t, sin_t : ndarray, shape (n,)
+        Cosine and sine of the measured angles.
+    ma : ndarray of bool, shape (n,)
+        Angle present.
+    st : ndarray, shape (n,) [rad]
+        Angle standard deviations.
+    guess : ndarray, shape (3,) [m, m, rad]
+        Read where ``use_guess``.
+    use_guess : bool
+    pose : ndarray, shape (3,) [m, m, rad], output
+    cov : ndarray, shape (3, 3), output
+    used_l, used_a : ndarray of bool, shape (n,), output
+    work : ndarray, shape (>= 2, n), scratch
+
+    Returns
+    -------
+    bool
+        ``ok``: determined (>= 3 angles, ``t`` eliminable) and ``A = Fx^T Fx``
+        positive definite.
+
+    """
+    n = anchors.shape[0]
+    zero, ones = work[0], work[1]
+    for i in range(n):
+        zero[i] = 0.0
+        ones[i] = 1.0 if ma[i] else 0.0
+        used_l[i] = False
+        used_a[i] = ma[i]
+    red = reduce_weighted(anchors, attachments, L, cos_t, sin_t, zero, ones)
+    ok, rows = red[0], red[1]
+    va0, va1, vb0, vb1, two, _ = minimise_on_circle(red[2], red[3], red[4], red[5], red[6])
+    xa, ya, pa = pose_from_v(red[8], red[9], red[10], red[11], red[12], red[13], red[14],
+                             red[15], red[16], va0, va1)
+    xb, yb, pb = pose_from_v(red[8], red[9], red[10], red[11], red[12], red[13], red[14],
+                             red[15], red[16], vb0, vb1)
+    pick = 0
+    if two or rows == 3:           # two exact / equal minima: the guess, else in front
+        if use_guess:
+            pick = _nearest(xa, ya, pa, xb, yb, pb, guess)
+        else:
+            pick = _argmin2(
+                _behind(anchors, attachments, cos_t, sin_t, ma, xa, ya, pa) * 10.0
+                + abs(wrap(pa)),
+                _behind(anchors, attachments, cos_t, sin_t, ma, xb, yb, pb) * 10.0
+                + abs(wrap(pb)))
+    if pick == 1:
+        xa, ya, pa = xb, yb, pb
+    pose[0], pose[1], pose[2] = xa, ya, pa
+    if not (ok and rows >= 3):
+        return False
+    # f_i = u_perp^T (b_i - Q p'_i - t): df/dx = -u_perp^T [I, E Q p'],
+    # df_i/dtheta_i = -u_i^T (b_i - Q p'_i - t) = u_i^T (P_i - b_i)
+    c, s = math.cos(pa), math.sin(pa)
+    a = np.zeros(6)
+    m = np.zeros(6)
+    for i in range(n):
+        if ma[i]:
+            ux, uy = cos_t[i], sin_t[i]
+            px, py = attachments[i, 0], attachments[i, 1]
+            qx, qy = c * px - s * py, s * px + c * py
+            f0, f1, f2 = uy, -ux, -(uy * qy + ux * qx)
+            fz = ux * (xa + qx - anchors[i, 0]) + uy * (ya + qy - anchors[i, 1])
+            _add_outer(a, f0, f1, f2, 1.0)
+            _add_outer(m, f0, f1, f2, st[i] * st[i] * fz * fz)
+    return _sandwich(a, m, cov)
+
+
+@njit(cache=True)
+def three_components_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess,
+                         use_guess, pose, cov, used_l, used_a):
+    """
+    Sect. 5.1 on one row; writes the pose, the sandwich covariance and the used flags.
+
+    Cable ``i`` is the first with a length and an angle, ``j`` the second.
+    ``w = b_j - b_i + rho_j u_j - rho_i u_i = Q(phi) (p'_j - p'_i)``; its better
+    conditioned component gives ``phi = base +- spread``, the other component
+    (or the guess) picks, and ``t`` follows from cable ``i``.
+
+    Parameters
+    ----------
+    anchors, attachments : ndarray, shape (n, 2) [m]
+    L : ndarray, shape (n,) [m]
+    cos_t, sin_t : ndarray, shape (n,)
+    ml, ma : ndarray of bool, shape (n,)
+    sl, st : ndarray, shape (n,) [m], [rad]
+    guess : ndarray, shape (3,) [m, m, rad]
+    use_guess : bool
+    pose : ndarray, shape (3,) [m, m, rad], output
+    cov : ndarray, shape (3, 3), output
+    used_l, used_a : ndarray of bool, shape (n,), output
+
+    Returns
+    -------
+    bool
+        ``ok``: two cables with both measurements, ``p'_i != p'_j`` and the
+        sandwich's ``A`` positive definite.
+
+    """
+    n = anchors.shape[0]
+    i = j = -1
+    for k in range(n):
+        used_l[k] = used_a[k] = False
+        if ml[k] and ma[k]:
+            if i < 0:
+                i = k
+            elif j < 0:
+                j = k
+    pose[0] = pose[1] = pose[2] = math.nan
+    if j < 0:
+        return False
+    used_l[i] = used_a[i] = used_l[j] = used_a[j] = True
+    uix, uiy, ujx, ujy = cos_t[i], sin_t[i], cos_t[j], sin_t[j]
+    w0 = anchors[j, 0] - anchors[i, 0] + L[j] * ujx - L[i] * uix
+    w1 = anchors[j, 1] - anchors[i, 1] + L[j] * ujy - L[i] * uiy
+    dpx = attachments[j, 0] - attachments[i, 0]
+    dpy = attachments[j, 1] - attachments[i, 1]
+    R = math.hypot(dpx, dpy)
+    Rs = R if R > 0.0 else 1.0
+    r0, r1 = w0 / Rs, w1 / Rs
+    k = 1 if abs(r1) < abs(r0) else 0                  # better conditioned component
+    # component x: dpx c - dpy s = w_x ; component y: dpy c + dpx s = w_y
+    if k == 0:
+        base, ratio, w_other = math.atan2(-dpy, dpx), r0, w1
+    else:
+        base, ratio, w_other = math.atan2(dpx, dpy), r1, w0
+    spread = math.acos(min(max(ratio, -1.0), 1.0))
+    best = 0
+    xs = np.empty((2, 3))
+    res = np.empty(2)
+    for a in range(2):
+        phi = base + spread if a == 0 else base - spread
+        c, s = math.cos(phi), math.sin(phi)
+        qx = c * attachments[i, 0] - s * attachments[i, 1]
+        qy = s * attachments[i, 0] + c * attachments[i, 1]
+        xs[a, 0] = anchors[i, 0] + L[i] * uix - qx     # t from cable i, Eq. (2)
+        xs[a, 1] = anchors[i, 1] + L[i] * uiy - qy
+        xs[a, 2] = phi
+        other = dpy * c + dpx * s if k == 0 else dpx * c - dpy * s
+        res[a] = abs(other - w_other)                  # the unused component decides
+    if use_guess:
+        best = _nearest(xs[0, 0], xs[0, 1], xs[0, 2], xs[1, 0], xs[1, 1], xs[1, 2], guess)
+    else:
+        best = _argmin2(res[0], res[1])
+    x, y, phi = xs[best, 0], xs[best, 1], wrap(xs[best, 2])
+    pose[0], pose[1], pose[2] = x, y, phi
+    if not R > 1e-9:
+        return False
+    # F = [r_i (2); (r_j)_k] = 0, r = b + rho u - Q p' - t: dr/dt = -I,
+    # dr/dphi = -E Q p', dr/drho = u, dr/dtheta = rho u_perp
+    c, s = math.cos(phi), math.sin(phi)
+    qix = c * attachments[i, 0] - s * attachments[i, 1]
+    qiy = s * attachments[i, 0] + c * attachments[i, 1]
+    qjx = c * attachments[j, 0] - s * attachments[j, 1]
+    qjy = s * attachments[j, 0] + c * attachments[j, 1]
+    Fx = np.zeros((3, 3))
+    Fz = np.zeros((3, 4))
+    Fx[0, 0], Fx[0, 2] = -1.0, qiy                     # -E Q p' = (qy, -qx)
+    Fx[1, 1], Fx[1, 2] = -1.0, -qix
+    Fx[2, k], Fx[2, 2] = -1.0, (qjy if k == 0 else -qjx)
+    Fz[0, 0], Fz[0, 1] = uix, -L[i] * uiy              # u and rho u_perp
+    Fz[1, 0], Fz[1, 1] = uiy, L[i] * uix
+    Fz[2, 2] = ujx if k == 0 else ujy
+    Fz[2, 3] = -L[j] * ujy if k == 0 else L[j] * ujx
+    var = (sl[i] * sl[i], st[i] * st[i], sl[j] * sl[j], st[j] * st[j])
+    a = np.zeros(6)
+    m = np.zeros(6)
+    for r in range(3):
+        _add_outer(a, Fx[r, 0], Fx[r, 1], Fx[r, 2], 1.0)
+    for z in range(4):                                 # columns of B = Fx^T Fz
+        b0 = Fx[0, 0] * Fz[0, z] + Fx[1, 0] * Fz[1, z] + Fx[2, 0] * Fz[2, z]
+        b1 = Fx[0, 1] * Fz[0, z] + Fx[1, 1] * Fz[1, z] + Fx[2, 1] * Fz[2, z]
+        b2 = Fx[0, 2] * Fz[0, z] + Fx[1, 2] * Fz[1, z] + Fx[2, 2] * Fz[2, z]
+        _add_outer(m, b0, b1, b2, var[z])
+    return _sandwich(a, m, cov)
+
+
+@njit(cache=True)
+def _cubic_value(a, b, c, d, t):
+    return ((a * t + b) * t + c) * t + d
+
+
+@njit(cache=True)
+def _polish(a, b, c, d, t):
+    """Newton steps on the cubic from a closed-form root; keep the best residual."""
+    best, fb = t, abs(_cubic_value(a, b, c, d, t))
+    for _ in range(3):
+        df = (3.0 * a * t + 2.0 * b) * t + c
+        if not (df != 0.0 and fb > 0.0):
+            break
+        t = t - _cubic_value(a, b, c, d, t) / df
+        f = abs(_cubic_value(a, b, c, d, t))
+        if not f < fb:
+            break
+        best, fb = t, f
+    return best
+
+
+@njit(cache=True)
+def _cbrt(x):
+    return math.copysign(abs(x) ** (1.0 / 3.0), x)
+
+
+@njit(cache=True)
+def half_angle_minimiser(H00, H01, H11, g0, g1, c0):
+    r"""
+    Sect. 5.2: ``T = tan(phi/2)`` minimising ``K(T) = (1 + T^2)^2 C(v(T))``; NaN if none.
+
+    .. math::
+        K(T) = q^T H q - 2 (1 + T^2) g^T q + c_0 (1 + T^2)^2,
+        \qquad q = (1 - T^2, 2 T),
+
+    a quartic with leading coefficient ``C(-1, 0) >= 0``.  The real roots of
+    ``K'`` (a cubic: trigonometric form for three real roots, Cardano for one,
+    each polished by Newton steps) are the candidates; the one of least ``K``
+    is kept.  A near-double pair of roots (which an eigenvalue solver may call
+    real) is a local maximum and a shallow minimum beside it, never the least.
+    """
+    k4 = H00 + 2.0 * g0 + c0
+    k3 = -4.0 * H01 - 4.0 * g1
+    k2 = -2.0 * H00 + 4.0 * H11 + 2.0 * c0
+    k1 = 4.0 * H01 - 4.0 * g1
+    k0 = H00 - 2.0 * g0 + c0
+    a, b, c, d = 4.0 * k4, 3.0 * k3, 2.0 * k2, k1
+    if not abs(a) > 0.0:
+        return math.nan
+    B, C, D = b / a, c / a, d / a
+    p = C - B * B / 3.0                                # t^3 + p t + q, T = t - B/3
+    q = 2.0 * B * B * B / 27.0 - B * C / 3.0 + D
+    disc = 0.25 * q * q + p * p * p / 27.0
+    roots = np.empty(3)
+    count = 1
+    if disc > 0.0 or p >= 0.0:                         # one real root (Cardano)
+        A = -math.copysign(_cbrt(0.5 * abs(q) + math.sqrt(max(disc, 0.0))), q)
+        roots[0] = (A - p / (3.0 * A) if A != 0.0 else 0.0) - B / 3.0
+    else:                                              # three real roots
+        r = 2.0 * math.sqrt(-p / 3.0)
+        arg = min(max(3.0 * q / (p * r), -1.0), 1.0)
+        th = math.acos(arg) / 3.0
+        for k in range(3):
+            roots[k] = r * math.cos(th - 2.0 * math.pi * k / 3.0) - B / 3.0
+        count = 3
+    best, cost = math.nan, math.inf
+    for k in range(count):
+        t = _polish(a, b, c, d, roots[k])
+        K = (((k4 * t + k3) * t + k2) * t + k1) * t + k0
+        if K < cost:
+            best, cost = t, K
+    return best
+
+
+@njit(cache=True)
+def paper_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, pose, used_l, used_a,
+              work):
+    """
+    Sect. 5.2 on one row; writes the pose and the used flags (cables with both readings).
+
+    Weights (squared) per cable with both readings: ``1 / s_rho^2`` along ``u``,
+    ``1 / (rho s_theta)^2`` along ``u_perp`` (propagation of variance; the
+    paper's common ``(1 + T^2)^2`` factor does not move the minimiser).
+    Arguments as :func:`three_components_row`; ``work`` (>= 2, n) scratch.
+
+    Returns
+    -------
+    bool
+        ``ok``: ``t`` eliminable, >= 4 scalar rows, a finite ``T``.  The
+        covariance is the inverse information (:func:`finish_row`).
+
+    """
+    n = anchors.shape[0]
+    a_along, a_perp = work[0], work[1]
+    for i in range(n):
+        both = ml[i] and ma[i]
+        used_l[i] = used_a[i] = both
+        if both:
+            wa, wp = 1.0 / sl[i], 1.0 / (L[i] * st[i])
+            a_along[i], a_perp[i] = wa * wa, wp * wp
+        else:
+            a_along[i] = a_perp[i] = 0.0
+    red = reduce_weighted(anchors, attachments, L, cos_t, sin_t, a_along, a_perp)
+    T = half_angle_minimiser(red[2], red[3], red[4], red[5], red[6], red[7])
+    den = 1.0 + T * T
+    v0, v1 = (1.0 - T * T) / den, 2.0 * T / den        # Eq. (9)
+    x, y, phi = pose_from_v(red[8], red[9], red[10], red[11], red[12], red[13], red[14],
+                            red[15], red[16], v0, v1)
+    pose[0], pose[1], pose[2] = x, y, phi
+    return red[0] and red[1] >= 4 and math.isfinite(T)
+
+
+# ---------------------------------------------------------------- evaluation
+@njit(cache=True)
+def finish_row(anchors, attachments, L, cos_t, sin_t, sl, st, ok, has_cov, singular_ok,
+               pose, cov, used_l, used_a, work):
+    """
+    Finish a non-fusion row from its method's pose: chi2, information, validity.
+
+    In place on one row (as ``_estimate`` does for every non-fusion method):
+    the chi-square of the used measurements (``used_l``, ``used_a``, weights
+    ``1/sigma``) at ``pose`` and the Fisher information ``A`` there (positive
+    definite: ``pd``); the covariance is the method's (``has_cov``: read from
+    ``cov``) or ``A^-1``.  ``valid = ok & finite pose & finite covariance &
+    (pd | singular_ok)``.  Where valid: phi wrapped, the covariance
+    symmetrised; elsewhere pose, covariance NaN and the used flags False.
+
+    Parameters
+    ----------
+    anchors, attachments : ndarray, shape (n, 2) [m]
+    L : ndarray, shape (n,) [m]
+    cos_t, sin_t : ndarray, shape (n,)
+    sl, st : ndarray, shape (n,) [m], [rad]
+    ok : bool
+        The method's own success flag.
+    has_cov : bool
+    singular_ok : bool
+        Valid without a positive definite information (``'three_components'``).
+    pose : ndarray, shape (3,) [m, m, rad], in/out
+    cov : ndarray, shape (3, 3), in/out
+    used_l, used_a : ndarray of bool, shape (n,), in/out
+    work : ndarray, shape (>= 2, n), scratch
+
+    Returns
+    -------
+    tuple
+        ``(valid, chi2, dof)``: chi2 NaN and dof 0 where not valid; dof the
+        used measurements minus 3.
+
+    """
+    n = anchors.shape[0]
+    valid = ok and math.isfinite(pose[0]) and math.isfinite(pose[1]) and math.isfinite(pose[2])
+    chi2 = math.nan
+    dof = -3
+    if valid:
+        wl, wa = work[0], work[1]
+        for i in range(n):
+            wl[i] = 1.0 / sl[i] if used_l[i] else 0.0
+            wa[i] = 1.0 / st[i] if used_a[i] else 0.0
+            dof += used_l[i] + used_a[i]
+        ev = evaluate(anchors, attachments, pose[0], pose[1], pose[2], L, cos_t, sin_t, wl, wa)
+        chi2 = ev[0]
+        f = chol3(ev[4], ev[5], ev[6], ev[7], ev[8], ev[9])
+        valid = f[0] or singular_ok
+        if not has_cov and f[0]:
+            c = inverse3(f[1], f[2], f[3], f[4], f[5], f[6])
+            cov[0, 0], cov[0, 1], cov[0, 2] = c[0], c[1], c[2]
+            cov[1, 1], cov[1, 2], cov[2, 2] = c[3], c[4], c[5]
+            cov[1, 0], cov[2, 0], cov[2, 1] = c[1], c[2], c[4]
+        for r in range(3):
+            for q in range(r, 3):
+                v = 0.5 * (cov[r, q] + cov[q, r])
+                cov[r, q] = cov[q, r] = v
+                valid = valid and math.isfinite(v)
+    if valid:
+        pose[2] = wrap(pose[2])
+        return True, chi2, dof
+    pose[0] = pose[1] = pose[2] = math.nan
+    for r in range(3):
+        for q in range(3):
+            cov[r, q] = math.nan
+    for i in range(n):
+        used_l[i] = used_a[i] = False
+    return False, math.nan, 0
+
+
+# -------------------------------------------------------------------- drivers
+@njit(cache=True)
+def solve_row(method, anchors, attachments, L, T, ml, ma, sl, st, guess, has_guess,
+              pose, cov, used_l, used_a):
+    """One row of :func:`solve_serial` / :func:`solve_parallel`; returns ``(valid, chi2, dof)``."""
+    n = anchors.shape[0]
+    work = np.empty((4, n))
+    cos_t, sin_t = work[2], work[3]
+    for i in range(n):
+        cos_t[i], sin_t[i] = math.cos(T[i]), math.sin(T[i])
+    use_guess = (has_guess and math.isfinite(guess[0]) and math.isfinite(guess[1])
+                 and math.isfinite(guess[2]))
+    if method == ANGLES:
+        ok = angles_row(anchors, attachments, L, cos_t, sin_t, ma, st, guess, use_guess,
+                        pose, cov, used_l, used_a, work)
+    elif method == THREE_COMPONENTS:
+        ok = three_components_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st,
+                                  guess, use_guess, pose, cov, used_l, used_a)
+    elif method == PAPER:
+        ok = paper_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, pose,
+                       used_l, used_a, work)
+    else:
+        ok = False
+        pose[0] = pose[1] = pose[2] = math.nan
+    return finish_row(anchors, attachments, L, cos_t, sin_t, sl, st, ok, method != PAPER,
+                      method == THREE_COMPONENTS, pose, cov, used_l, used_a, work)
+
+
+@njit(cache=True)
+def solve_serial(method, anchors, attachments, L, T, ml, ma, sl, st, guess, has_guess,
+                 pose, cov, valid, chi2, dof, used_l, used_a):
+    """
+    Estimate every row with a non-fusion method, one after the other (no threads).
+
+    Parameters
+    ----------
+    method : int
+        :data:`ANGLES`, :data:`THREE_COMPONENTS` or :data:`PAPER` (any other
+        code: every row unobservable).
+    anchors, attachments : ndarray, shape (n, 2), float64 [m]
+        ``b_i`` (base frame), ``p'_i`` (platform frame).
+    L : ndarray, shape (N, n), float64 [m]
+        Cable lengths, 0 where missing (``ml`` False).
+    T : ndarray, shape (N, n), float64 [rad]
+        Cable angles (base frame), 0 where missing (``ma`` False); only their
+        cosines and sines are used, so wrapping is optional.
+    ml, ma : ndarray of bool, shape (N, n)
+        Length / angle present (finite and, for lengths, > 0).
+    sl, st : ndarray, shape (n,), float64 [m], [rad]
+        Per-cable standard deviations, finite and > 0.
+    guess : ndarray, shape (N, 3), float64 [m, m, rad]
+        Read where ``has_guess`` and finite: picks between two equally good
+        solutions (``'angles'``, ``'three_components'``).
+    has_guess : ndarray of bool, shape (N,)
+    pose : ndarray, shape (N, 3), float64 [m, m, rad], output
+        phi in (-pi, pi]; NaN where not valid.
+    cov : ndarray, shape (N, 3, 3), float64 [m^2, m^2 rad, rad^2], output
+        Symmetric; NaN where not valid.
+    valid : ndarray of bool, shape (N,), output
+        Status ``'ok'`` where True, else ``'unobservable'``.
+    chi2 : ndarray, shape (N,), float64, output
+        Chi-square of the used measurements at the pose; NaN where not valid.
+    dof : ndarray, shape (N,), int64, output
+        Used measurements minus 3; 0 where not valid.
+    used_l, used_a : ndarray of bool, shape (N, n), output
+        Measurements the estimate is computed from; False where not valid.
+
+    """
+    for k in range(L.shape[0]):
+        valid[k], chi2[k], dof[k] = solve_row(
+            method, anchors, attachments, L[k], T[k], ml[k], ma[k], sl, st, guess[k],
+            has_guess[k], pose[k], cov[k], used_l[k], used_a[k])
+
+
+@njit(parallel=True, cache=True)
+def solve_parallel(method, anchors, attachments, L, T, ml, ma, sl, st, guess, has_guess,
+                   pose, cov, valid, chi2, dof, used_l, used_a):
+    """:func:`solve_serial` with ``prange`` over the rows (same arguments, same results)."""
+    for k in prange(L.shape[0]):
+        valid[k], chi2[k], dof[k] = solve_row(
+            method, anchors, attachments, L[k], T[k], ml[k], ma[k], sl, st, guess[k],
+            has_guess[k], pose[k], cov[k], used_l[k], used_a[k])
+
+
+def solve(method, anchors, attachments, L, T, ml, ma, sl, st, guess=None, has_guess=None,
+          parallel=None):
+    """
+    Allocate the outputs and run :func:`solve_serial` or :func:`solve_parallel`.
+
+    Parameters
+    ----------
+    method : str or int
+        ``'angles'``, ``'three_components'``, ``'paper'`` or its code.
+    anchors, attachments, L, T, ml, ma, sl, st : ndarray
+        As :func:`solve_serial` (float64 / bool, C-contiguous).
+    guess : ndarray, shape (N, 3) [m, m, rad], optional
+    has_guess : ndarray of bool, shape (N,), optional
+        Default: the rows of ``guess`` that are finite.
+    parallel : bool, optional
+        Default: the parallel driver from 64 rows on.
+
+    Returns
+    -------
+    tuple
+        ``(pose (N, 3), cov (N, 3, 3), valid (N,), chi2 (N,), dof (N,),
+        used_l (N, n), used_a (N, n))``.
+
+    """
+    code = METHOD_CODES[method] if isinstance(method, str) else method
+    N, n = L.shape
+    if guess is None:
+        guess = np.zeros((N, 3))
+        has_guess = np.zeros(N, dtype=np.bool_)
+    elif has_guess is None:
+        has_guess = np.isfinite(guess).all(axis=1)
+    pose = np.empty((N, 3))
+    cov = np.empty((N, 3, 3))
+    valid = np.empty(N, dtype=np.bool_)
+    chi2 = np.empty(N)
+    dof = np.empty(N, dtype=np.int64)
+    used_l = np.empty((N, n), dtype=np.bool_)
+    used_a = np.empty((N, n), dtype=np.bool_)
+    run = solve_parallel if (N >= 64 if parallel is None else parallel) else solve_serial
+    run(code, anchors, attachments, L, T, ml, ma, sl, st, guess, has_guess, pose, cov, valid,
+        chi2, dof, used_l, used_a)
+    return pose, cov, valid, chi2, dof, used_l, used_a
