@@ -40,7 +40,7 @@ __all__ = ['ANGLES', 'THREE_COMPONENTS', 'PAPER', 'METHOD_CODES', 'solve', 'solv
 ANGLES, THREE_COMPONENTS, PAPER = 0, 1, 2
 #: method name -> code of :func:`solve_serial` / :func:`solve_parallel`
 METHOD_CODES = {'angles': ANGLES, 'three_components': THREE_COMPONENTS, 'paper': PAPER}
-_REAL_ROOT = 1e-7          # (the numpy twin's eigenvalue test; here: the cubic's discriminant)
+_BLOCK = 256               # rows per prange iteration (one scratch array each)
 
 
 # --------------------------------------------------------------- candidates
@@ -83,43 +83,36 @@ def _behind(anchors, attachments, cos_t, sin_t, ma, x, y, phi):
 
 # ------------------------------------------------------------------ sandwich
 @njit(cache=True)
-def _sandwich(a, m, cov):
+def _sandwich(a0, a1, a2, a3, a4, a5, m0, m1, m2, m3, m4, m5, cov):
     """
-    ``cov = A^-1 M A^-1`` from the upper entries of ``A`` and ``M``; False where A is singular.
+    ``cov = A^-1 M A^-1`` (not symmetrised) into (3, 3) ``cov``; False where A is singular.
 
-    ``a``, ``m``: (6,) upper entries (00 01 02 11 12 22) of ``A = Fx^T Fx`` and
-    of ``M = Fx^T Fz S_z Fz^T Fx``; ``cov``: (3, 3) output (not symmetrised).
+    ``a*``, ``m*``: upper entries (00 01 02 11 12 22) of ``A = Fx^T Fx`` and of
+    ``M = Fx^T Fz S_z Fz^T Fx``.  No array is allocated.
     """
-    f = chol3(a[0], a[1], a[2], a[3], a[4], a[5])
+    f = chol3(a0, a1, a2, a3, a4, a5)
     if not f[0]:
         return False
-    c = inverse3(f[1], f[2], f[3], f[4], f[5], f[6])
-    ai = np.empty((3, 3))
-    mm = np.empty((3, 3))
-    k = 0
-    for r in range(3):
-        for q in range(r, 3):
-            ai[r, q] = ai[q, r] = c[k]
-            mm[r, q] = mm[q, r] = m[k]
-            k += 1
-    for r in range(3):                                 # (A^-1 M) A^-1, as numpy's product
-        for q in range(3):
-            t0 = ai[r, 0] * mm[0, 0] + ai[r, 1] * mm[1, 0] + ai[r, 2] * mm[2, 0]
-            t1 = ai[r, 0] * mm[0, 1] + ai[r, 1] * mm[1, 1] + ai[r, 2] * mm[2, 1]
-            t2 = ai[r, 0] * mm[0, 2] + ai[r, 1] * mm[1, 2] + ai[r, 2] * mm[2, 2]
-            cov[r, q] = t0 * ai[0, q] + t1 * ai[1, q] + t2 * ai[2, q]
+    i00, i01, i02, i11, i12, i22 = inverse3(f[1], f[2], f[3], f[4], f[5], f[6])
+    t00 = i00 * m0 + i01 * m1 + i02 * m2               # (A^-1 M) A^-1, as numpy's product
+    t01 = i00 * m1 + i01 * m3 + i02 * m4
+    t02 = i00 * m2 + i01 * m4 + i02 * m5
+    t10 = i01 * m0 + i11 * m1 + i12 * m2
+    t11 = i01 * m1 + i11 * m3 + i12 * m4
+    t12 = i01 * m2 + i11 * m4 + i12 * m5
+    t20 = i02 * m0 + i12 * m1 + i22 * m2
+    t21 = i02 * m1 + i12 * m3 + i22 * m4
+    t22 = i02 * m2 + i12 * m4 + i22 * m5
+    cov[0, 0] = t00 * i00 + t01 * i01 + t02 * i02
+    cov[0, 1] = t00 * i01 + t01 * i11 + t02 * i12
+    cov[0, 2] = t00 * i02 + t01 * i12 + t02 * i22
+    cov[1, 0] = t10 * i00 + t11 * i01 + t12 * i02
+    cov[1, 1] = t10 * i01 + t11 * i11 + t12 * i12
+    cov[1, 2] = t10 * i02 + t11 * i12 + t12 * i22
+    cov[2, 0] = t20 * i00 + t21 * i01 + t22 * i02
+    cov[2, 1] = t20 * i01 + t21 * i11 + t22 * i12
+    cov[2, 2] = t20 * i02 + t21 * i12 + t22 * i22
     return True
-
-
-@njit(cache=True)
-def _add_outer(acc, f0, f1, f2, w):
-    """``acc += w f f^T`` on the upper entries (6,)."""
-    acc[0] += w * f0 * f0
-    acc[1] += w * f0 * f1
-    acc[2] += w * f0 * f2
-    acc[3] += w * f1 * f1
-    acc[4] += w * f1 * f2
-    acc[5] += w * f2 * f2
 
 
 # -------------------------------------------------------------------- methods
@@ -187,8 +180,8 @@ def angles_row(anchors, attachments, L, cos_t, sin_t, ma, st, guess, use_guess,
     # f_i = u_perp^T (b_i - Q p'_i - t): df/dx = -u_perp^T [I, E Q p'],
     # df_i/dtheta_i = -u_i^T (b_i - Q p'_i - t) = u_i^T (P_i - b_i)
     c, s = math.cos(pa), math.sin(pa)
-    a = np.zeros(6)
-    m = np.zeros(6)
+    a0 = a1 = a2 = a3 = a4 = a5 = 0.0                 # A = sum f f^T
+    m0 = m1 = m2 = m3 = m4 = m5 = 0.0                 # M = sum s_theta^2 (df/dtheta)^2 f f^T
     for i in range(n):
         if ma[i]:
             ux, uy = cos_t[i], sin_t[i]
@@ -196,9 +189,20 @@ def angles_row(anchors, attachments, L, cos_t, sin_t, ma, st, guess, use_guess,
             qx, qy = c * px - s * py, s * px + c * py
             f0, f1, f2 = uy, -ux, -(uy * qy + ux * qx)
             fz = ux * (xa + qx - anchors[i, 0]) + uy * (ya + qy - anchors[i, 1])
-            _add_outer(a, f0, f1, f2, 1.0)
-            _add_outer(m, f0, f1, f2, st[i] * st[i] * fz * fz)
-    return _sandwich(a, m, cov)
+            w = st[i] * st[i] * fz * fz
+            a0 += f0 * f0
+            a1 += f0 * f1
+            a2 += f0 * f2
+            a3 += f1 * f1
+            a4 += f1 * f2
+            a5 += f2 * f2
+            m0 += w * f0 * f0
+            m1 += w * f0 * f1
+            m2 += w * f0 * f2
+            m3 += w * f1 * f1
+            m4 += w * f1 * f2
+            m5 += w * f2 * f2
+    return _sandwich(a0, a1, a2, a3, a4, a5, m0, m1, m2, m3, m4, m5, cov)
 
 
 @njit(cache=True)
@@ -260,54 +264,62 @@ def three_components_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, 
     else:
         base, ratio, w_other = math.atan2(dpx, dpy), r1, w0
     spread = math.acos(min(max(ratio, -1.0), 1.0))
-    best = 0
-    xs = np.empty((2, 3))
-    res = np.empty(2)
-    for a in range(2):
-        phi = base + spread if a == 0 else base - spread
-        c, s = math.cos(phi), math.sin(phi)
-        qx = c * attachments[i, 0] - s * attachments[i, 1]
-        qy = s * attachments[i, 0] + c * attachments[i, 1]
-        xs[a, 0] = anchors[i, 0] + L[i] * uix - qx     # t from cable i, Eq. (2)
-        xs[a, 1] = anchors[i, 1] + L[i] * uiy - qy
-        xs[a, 2] = phi
-        other = dpy * c + dpx * s if k == 0 else dpx * c - dpy * s
-        res[a] = abs(other - w_other)                  # the unused component decides
+    c0, s0 = math.cos(base + spread), math.sin(base + spread)
+    c1, s1 = math.cos(base - spread), math.sin(base - spread)
+    pix, piy = attachments[i, 0], attachments[i, 1]
+    qx0, qy0, qx1, qy1 = c0 * pix - s0 * piy, s0 * pix + c0 * piy, c1 * pix - s1 * piy, \
+        s1 * pix + c1 * piy
+    # t from cable i (Eq. 2); the unused component decides, unless there is a guess
+    x0, y0 = anchors[i, 0] + L[i] * uix - qx0, anchors[i, 1] + L[i] * uiy - qy0
+    x1, y1 = anchors[i, 0] + L[i] * uix - qx1, anchors[i, 1] + L[i] * uiy - qy1
     if use_guess:
-        best = _nearest(xs[0, 0], xs[0, 1], xs[0, 2], xs[1, 0], xs[1, 1], xs[1, 2], guess)
+        best = _nearest(x0, y0, base + spread, x1, y1, base - spread, guess)
+    elif k == 0:
+        best = _argmin2(abs(dpy * c0 + dpx * s0 - w_other), abs(dpy * c1 + dpx * s1 - w_other))
     else:
-        best = _argmin2(res[0], res[1])
-    x, y, phi = xs[best, 0], xs[best, 1], wrap(xs[best, 2])
+        best = _argmin2(abs(dpx * c0 - dpy * s0 - w_other), abs(dpx * c1 - dpy * s1 - w_other))
+    if best == 0:
+        x, y, phi = x0, y0, wrap(base + spread)
+    else:
+        x, y, phi = x1, y1, wrap(base - spread)
     pose[0], pose[1], pose[2] = x, y, phi
     if not R > 1e-9:
         return False
     # F = [r_i (2); (r_j)_k] = 0, r = b + rho u - Q p' - t: dr/dt = -I,
-    # dr/dphi = -E Q p', dr/drho = u, dr/dtheta = rho u_perp
+    # dr/dphi = -E Q p' = (qy, -qx), dr/drho = u, dr/dtheta = rho u_perp.
+    # Rows of Fx: (-1, 0, q_iy), (0, -1, -q_ix), cable j's component k.
+    qix, qiy, qjx, qjy = _rotated(attachments[i, 0], attachments[i, 1], attachments[j, 0],
+                                   attachments[j, 1], phi)
+    f20, f21, f22 = (-1.0, 0.0, qjy) if k == 0 else (0.0, -1.0, -qjx)
+    a0, a1, a2 = 1.0 + f20 * f20, f20 * f21, -qiy + f20 * f22     # A = Fx^T Fx
+    a3, a4, a5 = 1.0 + f21 * f21, qix + f21 * f22, qiy * qiy + qix * qix + f22 * f22
+    # columns of B = Fx^T Fz: rho_i, theta_i (rows 0, 1), rho_j, theta_j (row 2)
+    zj_rho = ujx if k == 0 else ujy
+    zj_theta = -L[j] * ujy if k == 0 else L[j] * ujx
+    m0 = m1 = m2 = m3 = m4 = m5 = 0.0
+    for z in range(4):
+        if z < 2:
+            z0, z1 = (uix, uiy) if z == 0 else (-L[i] * uiy, L[i] * uix)
+            b0, b1, b2 = -z0, -z1, qiy * z0 - qix * z1
+            var = sl[i] * sl[i] if z == 0 else st[i] * st[i]
+        else:
+            z2 = zj_rho if z == 2 else zj_theta
+            b0, b1, b2 = f20 * z2, f21 * z2, f22 * z2
+            var = sl[j] * sl[j] if z == 2 else st[j] * st[j]
+        m0 += var * b0 * b0
+        m1 += var * b0 * b1
+        m2 += var * b0 * b2
+        m3 += var * b1 * b1
+        m4 += var * b1 * b2
+        m5 += var * b2 * b2
+    return _sandwich(a0, a1, a2, a3, a4, a5, m0, m1, m2, m3, m4, m5, cov)
+
+
+@njit(cache=True)
+def _rotated(pix, piy, pjx, pjy, phi):
+    """``Q(phi) p'_i`` and ``Q(phi) p'_j``."""
     c, s = math.cos(phi), math.sin(phi)
-    qix = c * attachments[i, 0] - s * attachments[i, 1]
-    qiy = s * attachments[i, 0] + c * attachments[i, 1]
-    qjx = c * attachments[j, 0] - s * attachments[j, 1]
-    qjy = s * attachments[j, 0] + c * attachments[j, 1]
-    Fx = np.zeros((3, 3))
-    Fz = np.zeros((3, 4))
-    Fx[0, 0], Fx[0, 2] = -1.0, qiy                     # -E Q p' = (qy, -qx)
-    Fx[1, 1], Fx[1, 2] = -1.0, -qix
-    Fx[2, k], Fx[2, 2] = -1.0, (qjy if k == 0 else -qjx)
-    Fz[0, 0], Fz[0, 1] = uix, -L[i] * uiy              # u and rho u_perp
-    Fz[1, 0], Fz[1, 1] = uiy, L[i] * uix
-    Fz[2, 2] = ujx if k == 0 else ujy
-    Fz[2, 3] = -L[j] * ujy if k == 0 else L[j] * ujx
-    var = (sl[i] * sl[i], st[i] * st[i], sl[j] * sl[j], st[j] * st[j])
-    a = np.zeros(6)
-    m = np.zeros(6)
-    for r in range(3):
-        _add_outer(a, Fx[r, 0], Fx[r, 1], Fx[r, 2], 1.0)
-    for z in range(4):                                 # columns of B = Fx^T Fz
-        b0 = Fx[0, 0] * Fz[0, z] + Fx[1, 0] * Fz[1, z] + Fx[2, 0] * Fz[2, z]
-        b1 = Fx[0, 1] * Fz[0, z] + Fx[1, 1] * Fz[1, z] + Fx[2, 1] * Fz[2, z]
-        b2 = Fx[0, 2] * Fz[0, z] + Fx[1, 2] * Fz[1, z] + Fx[2, 2] * Fz[2, z]
-        _add_outer(m, b0, b1, b2, var[z])
-    return _sandwich(a, m, cov)
+    return c * pix - s * piy, s * pix + c * piy, c * pjx - s * pjy, s * pjx + c * pjy
 
 
 @njit(cache=True)
@@ -363,21 +375,21 @@ def half_angle_minimiser(H00, H01, H11, g0, g1, c0):
     p = C - B * B / 3.0                                # t^3 + p t + q, T = t - B/3
     q = 2.0 * B * B * B / 27.0 - B * C / 3.0 + D
     disc = 0.25 * q * q + p * p * p / 27.0
-    roots = np.empty(3)
     count = 1
     if disc > 0.0 or p >= 0.0:                         # one real root (Cardano)
         A = -math.copysign(_cbrt(0.5 * abs(q) + math.sqrt(max(disc, 0.0))), q)
-        roots[0] = (A - p / (3.0 * A) if A != 0.0 else 0.0) - B / 3.0
+        r0 = (A - p / (3.0 * A) if A != 0.0 else 0.0) - B / 3.0
+        r1 = r2 = r0
     else:                                              # three real roots
         r = 2.0 * math.sqrt(-p / 3.0)
-        arg = min(max(3.0 * q / (p * r), -1.0), 1.0)
-        th = math.acos(arg) / 3.0
-        for k in range(3):
-            roots[k] = r * math.cos(th - 2.0 * math.pi * k / 3.0) - B / 3.0
+        th = math.acos(min(max(3.0 * q / (p * r), -1.0), 1.0)) / 3.0
+        r0 = r * math.cos(th) - B / 3.0
+        r1 = r * math.cos(th - 2.0 * math.pi / 3.0) - B / 3.0
+        r2 = r * math.cos(th - 4.0 * math.pi / 3.0) - B / 3.0
         count = 3
     best, cost = math.nan, math.inf
     for k in range(count):
-        t = _polish(a, b, c, d, roots[k])
+        t = _polish(a, b, c, d, r0 if k == 0 else (r1 if k == 1 else r2))
         K = (((k4 * t + k3) * t + k2) * t + k1) * t + k0
         if K < cost:
             best, cost = t, K
@@ -499,13 +511,20 @@ def finish_row(anchors, attachments, L, cos_t, sin_t, sl, st, ok, has_cov, singu
 # -------------------------------------------------------------------- drivers
 @njit(cache=True)
 def solve_row(method, anchors, attachments, L, T, ml, ma, sl, st, guess, has_guess,
-              pose, cov, used_l, used_a):
-    """One row of :func:`solve_serial` / :func:`solve_parallel`; returns ``(valid, chi2, dof)``."""
+              pose, cov, used_l, used_a, work):
+    """
+    One row of :func:`solve_serial` / :func:`solve_parallel`; returns ``(valid, chi2, dof)``.
+
+    Arguments are the drivers' rows (``L[k]``, ..., ``used_a[k]``) and ``work``,
+    a (4, n) scratch array.
+    """
     n = anchors.shape[0]
-    work = np.empty((4, n))
     cos_t, sin_t = work[2], work[3]
     for i in range(n):
-        cos_t[i], sin_t[i] = math.cos(T[i]), math.sin(T[i])
+        if ma[i]:
+            cos_t[i], sin_t[i] = math.cos(T[i]), math.sin(T[i])
+        else:
+            cos_t[i], sin_t[i] = 1.0, 0.0                 # (cos, sin of the 0 there)
     use_guess = (has_guess and math.isfinite(guess[0]) and math.isfinite(guess[1])
                  and math.isfinite(guess[2]))
     if method == ANGLES:
@@ -564,20 +583,24 @@ def solve_serial(method, anchors, attachments, L, T, ml, ma, sl, st, guess, has_
         Measurements the estimate is computed from; False where not valid.
 
     """
+    work = np.empty((4, anchors.shape[0]))
     for k in range(L.shape[0]):
         valid[k], chi2[k], dof[k] = solve_row(
             method, anchors, attachments, L[k], T[k], ml[k], ma[k], sl, st, guess[k],
-            has_guess[k], pose[k], cov[k], used_l[k], used_a[k])
+            has_guess[k], pose[k], cov[k], used_l[k], used_a[k], work)
 
 
 @njit(parallel=True, cache=True)
 def solve_parallel(method, anchors, attachments, L, T, ml, ma, sl, st, guess, has_guess,
                    pose, cov, valid, chi2, dof, used_l, used_a):
-    """:func:`solve_serial` with ``prange`` over the rows (same arguments, same results)."""
-    for k in prange(L.shape[0]):
-        valid[k], chi2[k], dof[k] = solve_row(
-            method, anchors, attachments, L[k], T[k], ml[k], ma[k], sl, st, guess[k],
-            has_guess[k], pose[k], cov[k], used_l[k], used_a[k])
+    """:func:`solve_serial` with ``prange`` over blocks of rows (same arguments, same results)."""
+    N = L.shape[0]
+    for b in prange((N + _BLOCK - 1) // _BLOCK):
+        work = np.empty((4, anchors.shape[0]))
+        for k in range(b * _BLOCK, min(N, (b + 1) * _BLOCK)):
+            valid[k], chi2[k], dof[k] = solve_row(
+                method, anchors, attachments, L[k], T[k], ml[k], ma[k], sl, st, guess[k],
+                has_guess[k], pose[k], cov[k], used_l[k], used_a[k], work)
 
 
 def solve(method, anchors, attachments, L, T, ml, ma, sl, st, guess=None, has_guess=None,
