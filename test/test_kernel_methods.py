@@ -274,3 +274,24 @@ def test_monte_carlo_covariance(method):
     ref = out[1].mean(axis=0)
     sd = np.sqrt(np.diag(ref))
     np.testing.assert_allclose(C / np.outer(sd, sd), ref / np.outer(sd, sd), atol=0.04)
+
+
+def test_one_compiled_signature_for_every_input_flavour():
+    """solve() brings lists, int masks, writable or read-only arrays to one signature."""
+    assert methods.warmup() >= 0.0
+    before = len(methods.solve_serial.signatures), len(methods.solve_parallel.signatures)
+    g = ROBOTS['4cables']
+    L, T = g.inverse_kinematics(np.array([[1.5, 1.0, 0.2], [1.2, 0.9, -0.1]]))
+    ref = methods.solve('paper', g.anchors, g.attachments, L, T, np.ones_like(L, bool),
+                        np.ones_like(T, bool), g.length_stddev, g.angle_stddev)
+    ro = L.copy()
+    ro.flags.writeable = False
+    for parallel in (False, True):
+        got = methods.solve('paper', g.anchors.copy(), g.attachments.tolist(), ro,
+                            np.asfortranarray(T), np.ones(L.shape, int), np.ones_like(T, bool),
+                            list(g.length_stddev), g.angle_stddev.copy(), guess=[[1, 1, 0]] * 2,
+                            parallel=parallel)
+        for a, b in zip(ref, got):
+            np.testing.assert_array_equal(a, b)
+    assert (len(methods.solve_serial.signatures),
+            len(methods.solve_parallel.signatures)) == before == (1, 1)

@@ -35,7 +35,7 @@ from .loop_closure import minimise_on_circle, pose_from_v, reduce_weighted
 from .newton import evaluate
 
 __all__ = ['ANGLES', 'THREE_COMPONENTS', 'PAPER', 'METHOD_CODES', 'solve', 'solve_row',
-           'solve_serial', 'solve_parallel', 'finish_row', 'half_angle_minimiser']
+           'solve_serial', 'solve_parallel', 'finish_row', 'half_angle_minimiser', 'warmup']
 
 ANGLES, THREE_COMPONENTS, PAPER = 0, 1, 2
 #: method name -> code of :func:`solve_serial` / :func:`solve_parallel`
@@ -603,19 +603,40 @@ def solve_parallel(method, anchors, attachments, L, T, ml, ma, sl, st, guess, ha
                 has_guess[k], pose[k], cov[k], used_l[k], used_a[k], work)
 
 
+def _frozen(a):
+    """C-contiguous float64, read-only (the geometry's own arrays pass through)."""
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    if a.flags.writeable:
+        a = a.view()
+        a.flags.writeable = False
+    return a
+
+
+def _plain(a, dtype):
+    """C-contiguous ``dtype``, writable (copied only where it is not already)."""
+    a = np.ascontiguousarray(a, dtype=dtype)
+    return a if a.flags.writeable else a.copy()
+
+
 def solve(method, anchors, attachments, L, T, ml, ma, sl, st, guess=None, has_guess=None,
           parallel=None):
     """
     Allocate the outputs and run :func:`solve_serial` or :func:`solve_parallel`.
 
+    The inputs are brought to the one signature the drivers are compiled for
+    (numba compiles one more per other layout, dtype or writability, ~15 s):
+    ``anchors``, ``attachments``, ``sl``, ``st`` C-contiguous float64 and
+    read-only (as :class:`Geometry` holds them), everything else
+    C-contiguous and writable, the masks bool.
+
     Parameters
     ----------
     method : str or int
         ``'angles'``, ``'three_components'``, ``'paper'`` or its code.
-    anchors, attachments, L, T, ml, ma, sl, st : ndarray
-        As :func:`solve_serial` (float64 / bool, C-contiguous).
-    guess : ndarray, shape (N, 3) [m, m, rad], optional
-    has_guess : ndarray of bool, shape (N,), optional
+    anchors, attachments, L, T, ml, ma, sl, st : array_like
+        As :func:`solve_serial`.
+    guess : array_like, shape (N, 3) [m, m, rad], optional
+    has_guess : array_like of bool, shape (N,), optional
         Default: the rows of ``guess`` that are finite.
     parallel : bool, optional
         Default: the parallel driver from 64 rows on.
@@ -628,12 +649,16 @@ def solve(method, anchors, attachments, L, T, ml, ma, sl, st, guess=None, has_gu
 
     """
     code = METHOD_CODES[method] if isinstance(method, str) else method
+    L, T = _plain(L, np.float64), _plain(T, np.float64)
+    ml, ma = _plain(ml, np.bool_), _plain(ma, np.bool_)
     N, n = L.shape
     if guess is None:
         guess = np.zeros((N, 3))
         has_guess = np.zeros(N, dtype=np.bool_)
-    elif has_guess is None:
-        has_guess = np.isfinite(guess).all(axis=1)
+    else:
+        guess = _plain(guess, np.float64)
+        has_guess = _plain(np.isfinite(guess).all(axis=1) if has_guess is None else has_guess,
+                           np.bool_)
     pose = np.empty((N, 3))
     cov = np.empty((N, 3, 3))
     valid = np.empty(N, dtype=np.bool_)
@@ -642,6 +667,28 @@ def solve(method, anchors, attachments, L, T, ml, ma, sl, st, guess=None, has_gu
     used_l = np.empty((N, n), dtype=np.bool_)
     used_a = np.empty((N, n), dtype=np.bool_)
     run = solve_parallel if (N >= 64 if parallel is None else parallel) else solve_serial
-    run(code, anchors, attachments, L, T, ml, ma, sl, st, guess, has_guess, pose, cov, valid,
-        chi2, dof, used_l, used_a)
+    run(code, _frozen(anchors), _frozen(attachments), L, T, ml, ma, _frozen(sl), _frozen(st),
+        guess, has_guess, pose, cov, valid, chi2, dof, used_l, used_a)
     return pose, cov, valid, chi2, dof, used_l, used_a
+
+
+def warmup():
+    """
+    Compile (first run) or load (cached) both drivers; return the seconds it took.
+
+    One call per method and driver on a small 3-cable problem, with the
+    argument types of :func:`solve`.
+    """
+    import time
+    t0 = time.perf_counter()
+    anchors = np.array([[0.0, 2.0], [2.0, 2.0], [2.0, 0.0]])
+    attachments = np.array([[-0.2, 0.1], [0.2, 0.1], [0.2, -0.1]])
+    L = np.array([[1.3, 1.3, 1.2]])
+    T = np.array([[-0.8, -2.3, 2.4]])
+    ones = np.ones((1, 3), dtype=np.bool_)
+    sd = np.full(3, 0.01)
+    for code in (ANGLES, THREE_COMPONENTS, PAPER):
+        for parallel in (False, True):
+            solve(code, anchors, attachments, L, T, ones, ones, sd, sd, np.zeros((1, 3)),
+                  parallel=parallel)
+    return time.perf_counter() - t0
