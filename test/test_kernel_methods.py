@@ -295,3 +295,29 @@ def test_one_compiled_signature_for_every_input_flavour():
             np.testing.assert_array_equal(a, b)
     assert (len(methods.solve_serial.signatures),
             len(methods.solve_parallel.signatures)) == before == (1, 1)
+
+
+def test_half_angle_cubic_matches_the_companion_eigenvalues():
+    """The closed-form cubic (polished) gives the numpy twin's least-cost root."""
+    from types import SimpleNamespace
+    from cdpm_fk.core.loop_closure import paper_half_angle_minimiser
+    rng = np.random.default_rng(13)
+    N = 20000               # random reduced problems |A v - d|^2 over many scales
+    A = rng.standard_normal((N, 3, 2)) * rng.choice([0.01, 1.0, 100.0], size=(N, 1, 1))
+    d = rng.standard_normal((N, 3)) * rng.choice([0.0, 0.1, 1.0, 10.0], size=(N, 1))
+    H = np.einsum('nki,nkj->nij', A, A)
+    g = np.einsum('nki,nk->ni', A, d)
+    c0 = np.einsum('nk,nk->n', d, d)
+    ref = paper_half_angle_minimiser(SimpleNamespace(H=H, g=g, c0=c0))
+    got = np.array([methods.half_angle_minimiser(H[k, 0, 0], H[k, 0, 1], H[k, 1, 1], g[k, 0],
+                                                 g[k, 1], c0[k]) for k in range(N)])
+    assert np.all(np.isfinite(ref)) and np.all(np.isfinite(got))
+    np.testing.assert_allclose(wrap_angle(2.0 * np.arctan(got) - 2.0 * np.arctan(ref)), 0.0,
+                               atol=1e-12)
+    # the three-real-root branch is exercised (the quartic is not convex in T)
+    k4 = H[:, 0, 0] + 2.0 * g[:, 0] + c0
+    k3, k2 = -4.0 * (H[:, 0, 1] + g[:, 1]), -2.0 * H[:, 0, 0] + 4.0 * H[:, 1, 1] + 2.0 * c0
+    k1 = 4.0 * (H[:, 0, 1] - g[:, 1])
+    B, C, D = 3.0 * k3 / (4.0 * k4), 2.0 * k2 / (4.0 * k4), k1 / (4.0 * k4)
+    p, q = C - B * B / 3.0, 2.0 * B ** 3 / 27.0 - B * C / 3.0 + D
+    assert np.mean(q * q / 4.0 + p ** 3 / 27.0 < 0.0) > 0.05

@@ -21,7 +21,7 @@ Covariances: first-order (sandwich) ``A^-1 Fx^T Fz S_z Fz^T Fx A^-1`` with
 information of the used measurements at the pose for ``'paper'``.
 
 Every method is one row function; :func:`solve_serial` (a single solve, no
-thread start) and :func:`solve_parallel` (``prange`` over rows) call the same
+thread start) and :func:`solve_parallel` (``prange`` over blocks of rows) call the same
 :func:`solve_row`, so a batch row equals the single solve bit for bit.
 """
 
