@@ -289,7 +289,7 @@ def three_components_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, 
     # dr/dphi = -E Q p' = (qy, -qx), dr/drho = u, dr/dtheta = rho u_perp.
     # Rows of Fx: (-1, 0, q_iy), (0, -1, -q_ix), cable j's component k.
     qix, qiy, qjx, qjy = _rotated(attachments[i, 0], attachments[i, 1], attachments[j, 0],
-                                   attachments[j, 1], phi)
+                                  attachments[j, 1], phi)
     f20, f21, f22 = (-1.0, 0.0, qjy) if k == 0 else (0.0, -1.0, -qjx)
     a0, a1, a2 = 1.0 + f20 * f20, f20 * f21, -qiy + f20 * f22     # A = Fx^T Fx
     a3, a4, a5 = 1.0 + f21 * f21, qix + f21 * f22, qiy * qiy + qix * qix + f22 * f22
