@@ -38,8 +38,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from cdpm_fk import cramer_rao_bound, estimate, Geometry, METHODS, wrap_angle  # noqa: E402
-from cdpm_fk.core.loop_closure import (minimise_on_circle, pose_from_v,  # noqa: E402
-                                       reduce_weighted)
+from cdpm_fk.core.kernels.loop_closure import (minimise_on_circle,  # noqa: E402
+                                               pose_from_v, reduce_weighted)
 
 PAPER_LENGTH_STDDEV_M = 0.015
 PAPER_ANGLE_STDDEV_RAD = np.deg2rad(1.15)
@@ -113,11 +113,15 @@ def loop_closure_start(geometry, L, T, sl, st):
     ndarray, shape (N, 3)
 
     """
-    w_along = np.broadcast_to(1.0 / sl, L.shape)           # Sigma_i = s^2 u u' + ...
-    w_perp = 1.0 / (L * st)                                # ... rho^2 s_theta^2 up up'
-    sysm = reduce_weighted(geometry, lengths=L, angles=T, w_along=w_along, w_perp=w_perp)
-    v = minimise_on_circle(sysm.H, sysm.g)[0]              # global minimiser first
-    return pose_from_v(sysm, v[:, 0])
+    a_along = np.broadcast_to(1.0 / sl ** 2, L.shape)      # Sigma_i = s^2 u u' + ...
+    a_perp = 1.0 / (L * st) ** 2                           # ... rho^2 s_theta^2 up up'
+    out = np.empty((L.shape[0], 3))
+    for k in range(L.shape[0]):                            # (one compiled call a row)
+        red = reduce_weighted(geometry.anchors, geometry.attachments, L[k], np.cos(T[k]),
+                              np.sin(T[k]), a_along[k], a_perp[k])
+        v = minimise_on_circle(*red[2:7])                  # global minimiser first
+        out[k] = pose_from_v(*red[8:17], v[0], v[1])
+    return out
 
 
 def scipy_ml(geometry, L, T, sl, st, x0, *, method='trf', jac=True):

@@ -4,13 +4,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from reference_numpy import build_rows, circle_cost, reduce_to_circle
 from scipy import stats
 
 from cdpm_fk import cramer_rao_bound, fisher_information, Geometry, wrap_angle
 from cdpm_fk.core import integrity
-from cdpm_fk.core.loop_closure import (build_rows, circle_cost, minimise_on_circle,
-                                       paper_half_angle_minimiser, reduce_to_circle,
-                                       reduce_weighted)
+from cdpm_fk.core.kernels import loop_closure as klc
+from cdpm_fk.core.kernels.methods import half_angle_minimiser
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config'
 G3 = Geometry.from_yaml(CONFIG / 'default_robot.yaml')
@@ -177,8 +177,11 @@ def _subsystem(sysm, k):
 
 
 def test_paper_half_angle_minimiser_matches_dense_scan():
+    """The compiled half-angle minimiser (the paper's cubic) against a dense scan."""
     L, T, wa, wp, sysm = _paper_system(1)
-    Th_hat = paper_half_angle_minimiser(sysm)
+    H, g = sysm.H, sysm.g
+    Th_hat = np.array([half_angle_minimiser(H[k, 0, 0], H[k, 0, 1], H[k, 1, 1], g[k, 0],
+                                            g[k, 1], sysm.c0[k]) for k in range(len(H))])
     assert np.all(np.isfinite(Th_hat))
     for k in range(len(Th_hat)):
         one = _subsystem(sysm, k)
@@ -201,17 +204,18 @@ def test_paper_half_angle_minimiser_matches_dense_scan():
 
 
 def test_minimise_on_circle_is_the_global_minimiser():
+    """The compiled secular-equation solver against a dense scan of the circle."""
     rng = np.random.default_rng(7)
     A = rng.standard_normal((200, 2, 2))
     H = A @ np.swapaxes(A, -1, -2) + np.where(rng.random(200) < 0.3, -0.5, 0.0)[:, None, None] \
         * np.eye(2)
     g = rng.standard_normal((200, 2)) * rng.choice([1e-3, 0.3, 3.0], (200, 1))
-    v = minimise_on_circle(H, g)[0]
     ang = np.linspace(-np.pi, np.pi, 200001)
     U = np.stack([np.cos(ang), np.sin(ang)], axis=-1)
     for k in range(200):
         c_grid = np.einsum('mi,ij,mj->m', U, H[k], U) - 2 * U @ g[k]
-        vk = v[k, 0]
+        vk = np.array(klc.minimise_on_circle(H[k, 0, 0], H[k, 0, 1], H[k, 1, 1], g[k, 0],
+                                             g[k, 1])[:2])
         c_hat = vk @ H[k] @ vk - 2 * g[k] @ vk
         assert np.hypot(*vk) == pytest.approx(1.0, abs=1e-12)
         assert c_hat <= c_grid.min() + 1e-9 * (1 + abs(c_grid.min()))
@@ -219,7 +223,7 @@ def test_minimise_on_circle_is_the_global_minimiser():
 
 @pytest.mark.parametrize('geometry', [G3, G4], ids=['3cables', '4cables'])
 def test_reduce_weighted_equals_the_row_stack_reduction(geometry):
-    """Explicit per-cable sums give the same reduced system as the (N, n, 2, 4) row stack."""
+    """The compiled per-cable sums give the reduced system of the numpy row stack."""
     rng = np.random.default_rng(11)
     N, n = 64, geometry.n
     L = rng.uniform(0.5, 2.5, (N, n))
@@ -228,13 +232,21 @@ def test_reduce_weighted_equals_the_row_stack_reduction(geometry):
     w_perp = rng.uniform(0.1, 50.0, (N, n)) * (rng.random((N, n)) > 0.2)
     ref = reduce_to_circle(*build_rows(geometry, lengths=L, angles=T, w_along=w_along,
                                        w_perp=w_perp))
-    fast = reduce_weighted(geometry, lengths=L, angles=T, w_along=w_along, w_perp=w_perp)
-    np.testing.assert_array_equal(fast.rows, ref.rows)
-    np.testing.assert_array_equal(fast.ok, ref.ok)
-    for name in ('H', 'g', 'Ntt_inv', 'Ntv', 'ht'):
-        a, b = getattr(fast, name), getattr(ref, name)
+    red = np.array([klc.reduce_weighted(geometry.anchors, geometry.attachments, L[k],
+                                        np.cos(T[k]), np.sin(T[k]), w_along[k] ** 2,
+                                        w_perp[k] ** 2) for k in range(N)])
+    ok, rows, H00, H01, H11, g0, g1, c0, i00, i01, i11, n02, n03, n12, n13, h0, h1 = red.T
+    np.testing.assert_array_equal(rows, ref.rows)
+    np.testing.assert_array_equal(ok.astype(bool), ref.ok)
+    got = {'H': np.stack([H00, H01, H01, H11], -1).reshape(N, 2, 2),
+           'g': np.stack([g0, g1], -1),
+           'Ntt_inv': np.stack([i00, i01, i01, i11], -1).reshape(N, 2, 2),
+           'Ntv': np.stack([n02, n03, n12, n13], -1).reshape(N, 2, 2),
+           'ht': np.stack([h0, h1], -1)}
+    for name, a in got.items():
+        b = getattr(ref, name)
         scale = np.max(np.abs(b), axis=tuple(range(1, b.ndim)), keepdims=True) + 1.0
         np.testing.assert_allclose(a / scale, b / scale, rtol=0, atol=1e-12, err_msg=name)
     # c0 = d^T d - ht^T Ntt^-1 ht cancels: compare on the scale of d^T d
     dd = np.sum((w_along ** 2 + w_perp ** 2) * (L + 3.0) ** 2, axis=-1)
-    np.testing.assert_allclose(fast.c0 / dd, ref.c0 / dd, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(c0 / dd, ref.c0 / dd, rtol=0, atol=1e-14)

@@ -1,22 +1,24 @@
 """
-Compiled 'angles', 'three_components' and 'paper' (kernels/methods.py) against estimate().
+Compiled methods (kernels/methods.py) against a numpy reference (test/reference_numpy.py).
 
 Thousands of random rows per robot (poses over the workspace, orientations over
 +-180 deg, noise from none to 3 sigma, missing and malformed readings, rows
 with or without a guess), exact three-angle data, degenerate rows and a
-point platform: the kernel gives today's numpy results (pose, covariance,
+point platform: the kernel gives the numpy reference's results (pose, covariance,
 validity, chi2, dof, used flags).  The serial driver (a single solve) and the
 parallel one (a batch) agree bit for bit.  The covariances are checked against
 finite differences of the kernel's own estimator and by Monte Carlo.
 """
 
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import yaml
+from reference_numpy import paper_half_angle_minimiser, reference_estimate
 
-from cdpm_fk import estimate, Geometry, wrap_angle
+from cdpm_fk import Geometry, wrap_angle
 from cdpm_fk.core import estimators
 from cdpm_fk.core.kernels import methods
 
@@ -67,8 +69,10 @@ def _kernel(g, L, T, guess, method, parallel=True):
 
 
 def _assert_matches(g, L, T, guess, method, mostly_well_posed=False):
-    """Kernel == estimate(method=...) row by row; return the kernel's outputs."""
-    ref = estimate(g, L, T, method=method, initial_guess=guess)
+    """Kernel == the numpy reference row by row; return the kernel's outputs."""
+    ref = SimpleNamespace(**dict(zip(
+        ('pose', 'covariance', 'valid', 'chi2', 'dof', 'used_lengths', 'used_angles'),
+        reference_estimate(g, L, T, method=method, initial_guess=guess))))
     pose, cov, valid, chi2, dof, used_l, used_a = out = _kernel(g, L, T, guess, method)
     np.testing.assert_array_equal(valid, ref.valid)
     np.testing.assert_array_equal(used_l, ref.used_lengths)
@@ -299,8 +303,6 @@ def test_one_compiled_signature_for_every_input_flavour():
 
 def test_half_angle_cubic_matches_the_companion_eigenvalues():
     """The closed-form cubic (polished) gives the numpy twin's least-cost root."""
-    from types import SimpleNamespace
-    from cdpm_fk.core.loop_closure import paper_half_angle_minimiser
     rng = np.random.default_rng(13)
     N = 20000               # random reduced problems |A v - d|^2 over many scales
     A = rng.standard_normal((N, 3, 2)) * rng.choice([0.01, 1.0, 100.0], size=(N, 1, 1))

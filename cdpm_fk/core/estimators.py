@@ -42,8 +42,6 @@ import numpy as np
 
 from . import integrity
 from .geometry import wrap_angle
-from .loop_closure import (minimise_on_circle, paper_half_angle_minimiser, pose_from_v,
-                           reduce_weighted)
 
 __all__ = ['Estimate', 'estimate', 'METHODS', 'STATUSES']
 
@@ -65,7 +63,6 @@ _NEWTON_TOL, _REL_TOL, _ABS_TOL = 1e-6, 1e-12, 1e-20
 _CONTRACTION = 1e-2
 _WELL_POSED = 1e-6        # ... and where the information's pivots keep this of their diagonal
 _MAX_ITER = 60
-_CHUNK_ROWS = 8192        # batch rows per vectorised pass
 _MIRROR_MARGIN = 25.0     # refine the mirror candidate too when it is this close
 _SAME_POSE_CHI2 = 16.27   # chi2_3(0.999): two exclusions giving poses this close agree
 _GUESS_MARGIN = 9.0       # a fit away from the guess must be better by this to win
@@ -262,28 +259,6 @@ def _weights(ml, ma, sl, st):
     return np.where(ml, 1.0 / sl, 0.0), np.where(ma, 1.0 / st, 0.0)
 
 
-def _pick_nearest(cand, guess):
-    """Index of the candidate pose (N, K, 3) nearest the guess (N, 3)."""
-    d = cand[..., :2] - guess[:, None, :2]
-    dphi = wrap_angle(cand[..., 2] - guess[:, None, 2])
-    cost = np.einsum('...i,...i->...', d, d) + (0.5 * dphi) ** 2   # 0.5 m per rad
-    return np.argmin(np.where(np.isfinite(cost), cost, np.inf), axis=-1)
-
-
-def _preferred_mode(geometry, cand, T, ma):
-    """
-    Index of the candidate (N, K, 3) to keep among exact solutions, without a guess.
-
-    Eq. (4b) only puts P_i on the line through b_i while theta_i is the direction
-    of a ray: prefer a solution with ``rho_i = u_i^T (P_i - b_i) > 0`` for every
-    measured angle (Eq. 4a), then the one with the smaller ``|phi|``.
-    """
-    d = geometry.platform_points(cand) - geometry.anchors  # (N, K, n, 2)
-    rho = np.cos(T)[:, None] * d[..., 0] + np.sin(T)[:, None] * d[..., 1]
-    behind = np.count_nonzero((rho <= 0.0) & ma[:, None], axis=-1)   # (N, K)
-    return np.argmin(behind * 10.0 + np.abs(wrap_angle(cand[..., 2])), axis=-1)
-
-
 def _usable_guess(guess):
     """Return the guess (N, 3), or None when no row is finite (a NaN row = no guess)."""
     if guess is not None and not np.any(np.all(np.isfinite(guess), axis=-1)):
@@ -462,129 +437,6 @@ def _profile_inflation(geometry, x, cov, L, wl, chi2):
     return np.where(keep[:, None, None], grow, 0.0)
 
 
-# ----------------------------------------------------------- the paper's methods
-def _sandwich(Fx, Fz, var_z):
-    """
-    Covariance of a least-squares / exactly determined estimator (first order).
-
-    For ``min ||F(x, z)||^2``: ``C = A^-1 Fx^T Fz S_z Fz^T Fx A^-1``, ``A = Fx^T Fx``.
-    """
-    A = np.einsum('...mi,...mj->...ij', Fx, Fx)
-    B = np.einsum('...mi,...mk->...ik', Fx, Fz)            # Fx^T Fz
-    mid = np.einsum('...ik,...k,...jk->...ij', B, var_z, B)
-    chol, pd = _chol3(A)
-    A_inv = _chol3_inverse(chol)
-    return A_inv @ mid @ A_inv, pd
-
-
-def _angles_method(geometry, L, T, ml, ma, sl, st, guess):
-    """Sect. 4: unweighted least squares of Eq. (4b), exact global minimum."""
-    zero = np.zeros_like(L)
-    sysm = reduce_weighted(geometry, lengths=zero, angles=T, w_along=zero,
-                           w_perp=ma.astype(float))
-    v, two, _ = minimise_on_circle(sysm.H, sysm.g)
-    cand = pose_from_v(sysm, v)                            # (N, 2, 3)
-    # Three angles give two exact solutions (two equal minima): the guess picks,
-    # else _preferred_mode.
-    pick = _preferred_mode(geometry, cand, T, ma)
-    if guess is not None:
-        pick = np.where(np.all(np.isfinite(guess), axis=-1), _pick_nearest(cand, guess), pick)
-    # (three rows are exactly determined: both are exact even where rounding leaves
-    # gamma_1 just above the hard-case test)
-    pick = np.where(two | (sysm.rows == 3), pick, 0)
-    x = np.take_along_axis(cand, pick[:, None, None], axis=1)[:, 0]
-    ok = sysm.ok & (sysm.rows >= 3)
-    # covariance: f_i = u_perp(theta_i)^T (b_i - Q p'_i - t); df/dx = -u_perp^T [I, E Q p']
-    # and df_i/dtheta_i = -u_i^T (b_i - Q p'_i - t) = rho_i at the solution.
-    P = geometry.platform_points(x)                        # (N, n, 2)
-    ux, uy = np.cos(T), np.sin(T)
-    c, s = np.cos(x[:, 2:3]), np.sin(x[:, 2:3])
-    px, py = geometry.attachments[:, 0], geometry.attachments[:, 1]
-    qx, qy = c * px - s * py, s * px + c * py
-    m = ma.astype(float)
-    Fx = -np.stack([-uy, ux, uy * qy + ux * qx], axis=-1) * m[..., None]
-    dd = P - geometry.anchors
-    Fz = np.einsum('...k,kl->...kl', (ux * dd[..., 0] + uy * dd[..., 1]) * m, np.eye(L.shape[1]))
-    cov, pd = _sandwich(Fx, Fz, np.broadcast_to(st ** 2, L.shape))
-    return x, cov, ok & pd, np.zeros_like(ml), ma
-
-
-def _three_components_method(geometry, L, T, ml, ma, sl, st, guess):
-    """Sect. 5.1: loop closure of cable i (x and y) and one component of cable j."""
-    N, n = L.shape
-    both = ml & ma
-    order = np.argsort(~both, axis=-1, kind='stable')     # cables with both first
-    i, j = order[:, 0], order[:, 1]
-    ok = np.count_nonzero(both, axis=-1) >= 2
-    rows = np.arange(N)
-    b, p = geometry.anchors, geometry.attachments
-    ui = np.stack([np.cos(T[rows, i]), np.sin(T[rows, i])], axis=-1)
-    uj = np.stack([np.cos(T[rows, j]), np.sin(T[rows, j])], axis=-1)
-    # w = b_j - b_i + rho_j u_j - rho_i u_i = Q (p'_j - p'_i)  (Eq. 2 of i minus j)
-    w = b[j] - b[i] + L[rows, j, None] * uj - L[rows, i, None] * ui
-    dp = p[j] - p[i]
-    R = np.hypot(dp[:, 0], dp[:, 1])
-    # component x: dpx c - dpy s = w_x ; component y: dpy c + dpx s = w_y
-    alpha = np.stack([dp[:, 0], dp[:, 1]], axis=-1)
-    beta = np.stack([-dp[:, 1], dp[:, 0]], axis=-1)
-    ratio = w / np.where(R > 0, R, 1.0)[:, None]
-    k = np.argmin(np.abs(ratio), axis=-1)                 # better conditioned component
-    ok &= R > 1e-9
-    base = np.arctan2(beta[rows, k], alpha[rows, k])
-    spread = np.arccos(np.clip(ratio[rows, k], -1.0, 1.0))
-    phis = np.stack([base + spread, base - spread], axis=-1)   # (N, 2)
-    cand = np.empty((N, 2, 3))
-    for a in range(2):
-        c, s = np.cos(phis[:, a]), np.sin(phis[:, a])
-        qi = np.stack([c * p[i, 0] - s * p[i, 1], s * p[i, 0] + c * p[i, 1]], axis=-1)
-        cand[:, a, :2] = b[i] + L[rows, i, None] * ui - qi  # t from cable i, Eq. (2)
-        cand[:, a, 2] = phis[:, a]
-    other = 1 - k                                          # the unused component decides
-    res = np.abs(np.stack([
-        np.where(other == 0, dp[:, 0] * np.cos(phis[:, a]) - dp[:, 1] * np.sin(phis[:, a]),
-                 dp[:, 1] * np.cos(phis[:, a]) + dp[:, 0] * np.sin(phis[:, a]))
-        - w[rows, other] for a in range(2)], axis=-1))
-    pick = np.argmin(res, axis=-1)
-    if guess is not None:                                  # ... unless there is a guess
-        pick = np.where(np.all(np.isfinite(guess), axis=-1), _pick_nearest(cand, guess), pick)
-    x = cand[rows, pick]
-    x[:, 2] = wrap_angle(x[:, 2])
-    # covariance: F = [r_i (2); (r_j)_k] = 0, r = b + rho u - Q p' - t
-    # dr/dt = -I, dr/dphi = -E Q p', dr/drho = u, dr/dtheta = rho u_perp
-    c, s = np.cos(x[:, 2]), np.sin(x[:, 2])
-    Fx = np.zeros((N, 3, 3))
-    Fz = np.zeros((N, 3, 4))
-    for row, (cab, comp, col) in enumerate(((i, 0, 0), (i, 1, 0), (j, k, 2))):
-        q = np.stack([c * p[cab, 0] - s * p[cab, 1], s * p[cab, 0] + c * p[cab, 1]], axis=-1)
-        eq = np.stack([-q[:, 1], q[:, 0]], axis=-1)        # E Q p'
-        u = np.stack([np.cos(T[rows, cab]), np.sin(T[rows, cab])], axis=-1)
-        uperp = np.stack([-u[:, 1], u[:, 0]], axis=-1)
-        comp = np.broadcast_to(comp, (N,))
-        Fx[rows, row, comp] = -1.0
-        Fx[:, row, 2] = -eq[rows, comp]
-        Fz[:, row, col] = u[rows, comp]
-        Fz[:, row, col + 1] = L[rows, cab] * uperp[rows, comp]
-    var_z = np.stack([sl[i] ** 2, st[i] ** 2, sl[j] ** 2, st[j] ** 2], axis=-1)
-    cov, pd = _sandwich(Fx, Fz, var_z)
-    used = np.zeros((N, n), dtype=bool)
-    used[rows, i] = used[rows, j] = True
-    return x, cov, ok & pd, used & ok[:, None], used & ok[:, None]
-
-
-def _paper_method(geometry, L, T, ml, ma, sl, st, guess):
-    """Sect. 5.2: half-angle weighted loop closure, propagation-of-variance weights."""
-    both = ml & ma
-    rho = np.where(both, L, 1.0)
-    sysm = reduce_weighted(geometry, lengths=L, angles=T,
-                           w_along=np.where(both, 1.0 / sl, 0.0),
-                           w_perp=np.where(both, 1.0 / (rho * st), 0.0))
-    Th = paper_half_angle_minimiser(sysm)                  # T = tan(phi / 2)
-    v = np.stack([1.0 - Th ** 2, 2.0 * Th], axis=-1) / (1.0 + Th ** 2)[:, None]   # Eq. (9)
-    x = pose_from_v(sysm, v)
-    ok = sysm.ok & (sysm.rows >= 4) & np.isfinite(Th)
-    return x, None, ok, both, both
-
-
 _FLAGS = {}        # read-only flag arrays of single estimates, by their kernel output
 
 
@@ -648,60 +500,43 @@ def _estimate(geometry, lengths, angles, length_stddev, angle_stddev, method, in
         raise ValueError(f'false_alarm_rate: must be in (0, 1), got {false_alarm_rate!r}')
     single, L, T, ml, ma, sl, st, guess = _prepare(geometry, lengths, angles, length_stddev,
                                                    angle_stddev, initial_guess)
-    if L.shape[0] > _CHUNK_ROWS and method != 'fusion':
-        # Rows are independent: chunks bound the working set (smaller ones pay
-        # numpy's per-call overhead more often, larger ones leave the cache) and
-        # give the same numbers as one call.  ('fusion' chunks its solve only and
-        # tests and excludes faults over the whole batch at once: _fusion_chunked.)
-        parts = [estimate(geometry, np.where(ml, L, np.nan)[k:k + _CHUNK_ROWS],
-                          np.where(ma, T, np.nan)[k:k + _CHUNK_ROWS],
-                          length_stddev=sl, angle_stddev=st, method=method,
-                          initial_guess=None if guess is None else guess[k:k + _CHUNK_ROWS],
-                          fault_exclusion=fault_exclusion, false_alarm_rate=false_alarm_rate)
-                 for k in range(0, L.shape[0], _CHUNK_ROWS)]
-        return Estimate(method=method, **{
-            f: np.concatenate([getattr(p, f) for p in parts])
-            for f in ('pose', 'covariance', 'valid', 'status', 'chi2', 'dof',
-                      'excluded_lengths', 'excluded_angles', 'used_lengths', 'used_angles')})
     if method == 'fusion':
         return _fusion_estimate(geometry, np.where(ml, L, np.nan), np.where(ma, T, np.nan),
                                 sl, st, guess, fault_exclusion, false_alarm_rate, single)
     guess = _usable_guess(guess)
     N, n = L.shape
-    excl = np.zeros((N, 2 * n), dtype=bool)
     if method == 'lengths':
         from .lengths import solve_lengths
         x, ok = solve_lengths(geometry, np.where(ml, L, np.nan), length_stddev=sl,
                               initial_guess=guess)
         x = np.array(x, dtype=float).reshape(N, 3)
         ok = np.asarray(ok, dtype=bool).reshape(N)
-        used_l, used_a, cov = ml & ok[:, None], np.zeros_like(ma), None
-    else:
-        impl = {'angles': _angles_method, 'three_components': _three_components_method,
-                'paper': _paper_method}[method]
-        x, cov, ok, used_l, used_a = impl(geometry, L, T, ml, ma, sl, st, guess)
-    x = np.where(ok[:, None], x, 0.0)
-    wl, wa = _weights(used_l, used_a, sl, st)
-    r, J = _evaluate(geometry, x, L, T, wl, wa)
-    A = np.einsum('...mi,...mj->...ij', J, J)
-    chol, pd = _chol3(A)
-    if cov is None:
-        cov = _chol3_inverse(chol)                     # first-order covariance of ML
-    chi2 = np.einsum('...m,...m->...', r, r)
-    dof = np.count_nonzero(wl, axis=-1) + np.count_nonzero(wa, axis=-1) - 3
-    valid = ok & np.all(np.isfinite(x), axis=-1) & np.all(
-        np.isfinite(cov), axis=(-2, -1)) & (pd | (method == 'three_components'))
+        used_l, used_a = ml & ok[:, None], np.zeros_like(ma)
+        x = np.where(ok[:, None], x, 0.0)
+        wl, wa = _weights(used_l, used_a, sl, st)
+        r, J = _evaluate(geometry, x, L, T, wl, wa)
+        chol, pd = _chol3(np.einsum('...mi,...mj->...ij', J, J))
+        cov = _chol3_inverse(chol)                         # first-order covariance of ML
+        chi2 = np.einsum('...m,...m->...', r, r)
+        dof = np.count_nonzero(wl, axis=-1) + np.count_nonzero(wa, axis=-1) - 3
+        valid = ok & pd & np.all(np.isfinite(x), axis=-1) & np.all(np.isfinite(cov),
+                                                                   axis=(-2, -1))
+        x = np.where(valid[:, None], x, np.nan)
+        x[:, 2] = wrap_angle(x[:, 2])
+        cov = _symmetric(cov)
+        cov[~valid] = np.nan
+        chi2 = np.where(valid, chi2, np.nan)
+        dof = np.where(valid, dof, 0)
+        used_l, used_a = used_l & valid[:, None], used_a & valid[:, None]
+    else:                                  # the paper's other methods, compiled
+        from .kernels import methods as km
+        x, cov, valid, chi2, dof, used_l, used_a = km.solve(
+            method, geometry.anchors, geometry.attachments, L, T, ml, ma, sl, st,
+            guess=guess)
     status = np.where(valid, 'ok', 'unobservable').astype('<U12')
-    valid = valid & np.all(np.isfinite(x), axis=-1) & np.all(np.isfinite(cov), axis=(-2, -1))
-    x = np.where(valid[:, None], x, np.nan)
-    x[:, 2] = wrap_angle(x[:, 2])
-    cov = _symmetric(cov)
-    cov[~valid] = np.nan                   # (a fresh array either way)
-    status = np.where(valid, status, 'unobservable')
-    chi2 = np.where(valid, chi2, np.nan)
-    used_l, used_a = used_l & valid[:, None], used_a & valid[:, None]
+    excl = np.zeros((N, 2 * n), dtype=bool)
     out = dict(pose=x, covariance=cov, valid=valid, status=status, chi2=chi2,
-               dof=np.where(valid, dof, 0), excluded_lengths=excl[:, :n],
+               dof=dof, excluded_lengths=excl[:, :n],
                excluded_angles=excl[:, n:], used_lengths=used_l, used_angles=used_a)
     if single:
         out = {k: (v[0] if k not in ('valid', 'status', 'chi2', 'dof') else v[0].item())

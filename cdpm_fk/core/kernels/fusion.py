@@ -236,7 +236,7 @@ def phi_scan(anchors, attachments, L, cos_t, sin_t, ml, ma, wl, wa, rho_w, cands
 def solve(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_guess, P,
           thr, thr3, fit, alt, target, runner, work, scan):
     """
-    Steps 1-3 for one row: the best fit into ``fit`` (``F_PD`` 0: none).
+    Run steps 1-3 for one row: the best fit into ``fit`` (``F_PD`` 0: none).
 
     ``L``, ``cos_t``, ``sin_t`` (n,) the measurements (read where ``ml``/``ma``);
     ``sl``, ``st`` (n,) standard deviations; ``thr``, ``thr3`` chi-square
@@ -375,7 +375,7 @@ def _jacobian_row(anchors, attachments, fit, k, n, sl, st):
 def fuse_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_guess, P, thr,
              thr3, fit, alt, target, runner, work, scan, cands, ml2, ma2, cov):
     """
-    Steps 1-4 for one row; returns ``(status, excluded index or -1)``.
+    Run steps 1-4 for one row; return ``(status, excluded index or -1)``.
 
     ``fit`` holds the final fit, ``cov`` (3, 3) its covariance (inflated where
     inconsistent); ``ml``, ``ma`` are updated to the measurements used.
@@ -510,7 +510,7 @@ O_POSE, O_COV, O_STATUS, O_CHI2, O_DOF, O_EXCLUDED, O_CONV, O_USED = 0, 3, 12, 1
 
 
 def out_columns(n):
-    """Number of output columns for an n-cable robot (``O_USED`` + 2n used flags)."""
+    """Return the output columns of an n-cable robot (``O_USED`` + 2n used flags)."""
     return O_USED + 2 * n
 
 

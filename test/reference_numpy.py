@@ -1,36 +1,16 @@
-r"""
-Exact global minimisers of loop-closure least-squares problems (Sect. 4, 5.2).
+"""
+Numpy reference of the loop-closure minimisers and the paper's non-fusion methods.
 
-The loop-closure residual of cable i (Eq. 2),
-
-.. math::
-    r_i = b_i + \rho_i u_i - Q(\phi) p'_i - t,
-    \qquad u_i = (\cos\theta_i, \sin\theta_i),
-
-is linear in the platform position ``t`` and in ``v = (cos phi, sin phi)``
-because ``Q(phi) p'_i = P_i v`` with ``P_i = [[p'_x, -p'_y], [p'_y, p'_x]]``.
-Projected on ``u_i`` and ``u_perp,i = (-sin theta_i, cos theta_i)`` it gives two
-scalar rows per cable; the ``u_perp`` row is Eq. (4b) and does not contain
-``rho_i``, so a cable with only an angle still gives one row.  A weighted sum
-of squared rows is a quadratic ``||M z - d||^2`` in ``z = (t, v)``;
-eliminating ``t`` leaves
-
-.. math::
-    C(v) = v^T H v - 2 g^T v + c_0, \qquad \|v\| = 1,
-
-whose global minimum on the unit circle is the trust-region sub-problem: the
-stationarity condition ``(H - lambda I) v = g`` with ``lambda <= lambda_min(H)``
-(the secular equation, NOTES.md).  No half-angle substitution, so no
-singularity at phi = +-pi and no pull toward phi = 0.
-
-Everything is vectorised over a leading batch axis N.  No rclpy here.
+A frozen copy of the vectorised numpy implementation the package had before its
+estimators became compiled kernels (``cdpm_fk/core/kernels``).  It is not part
+of the package: tests use it as an oracle written apart from the kernels
+(another implementation of the same equations, vectorised over rows instead of
+one row at a time), so a kernel cannot agree with itself only.
 """
 
 import numpy as np
 
-__all__ = ['LinearSystem', 'build_rows', 'reduce_to_circle', 'reduce_weighted',
-           'minimise_on_circle',
-           'pose_from_v', 'paper_half_angle_minimiser']
+from cdpm_fk.core.geometry import wrap_angle
 
 
 class LinearSystem:
@@ -387,3 +367,304 @@ def paper_half_angle_minimiser(sysm):
     best = np.argmin(cost, axis=-1)
     T = np.take_along_axis(Tr, best[..., None], axis=-1)[..., 0]
     return np.where(np.abs(lead) > 0, T, np.nan)
+
+
+def _per_cable_stddev(value, default, n, key):
+    if value is None:
+        return np.asarray(default, dtype=float)
+    a = np.asarray(value, dtype=float)
+    if a.ndim == 0:
+        a = np.full(n, float(a))
+    if a.shape != (n,):
+        raise ValueError(f'{key}: expected a scalar or shape ({n},), got shape {a.shape}')
+    if not np.all(np.isfinite(a)) or np.any(a <= 0.0):
+        raise ValueError(f'{key}: standard deviations must be finite and > 0, got {a.tolist()}')
+    return a
+
+
+def _measurements(values, n, key, single):
+    if values is None:
+        return None
+    a = np.asarray(values, dtype=float)
+    if a.ndim not in (1, 2) or a.shape[-1] != n:
+        raise ValueError(f'{key}: expected shape ({n},) or (N, {n}) for a {n}-cable robot, '
+                         f'got shape {a.shape}')
+    return a
+
+
+def _prepare(geometry, lengths, angles, length_stddev, angle_stddev, initial_guess):
+    n = geometry.n
+    L = _measurements(lengths, n, 'lengths', None)
+    T = _measurements(angles, n, 'angles', None)
+    shapes = {a.shape for a in (L, T) if a is not None}
+    if len(shapes) > 1:
+        raise ValueError(f'lengths and angles must have the same shape, got {sorted(shapes)}')
+    shape = shapes.pop() if shapes else (n,)
+    single = len(shape) == 1
+    N = 1 if single else shape[0]
+    L = np.full((N, n), np.nan) if L is None else L.reshape(N, n)
+    T = np.full((N, n), np.nan) if T is None else T.reshape(N, n)
+    ml = np.isfinite(L) & (L > 0.0)                     # zero/negative lengths are missing
+    ma = np.isfinite(T)
+    sl = _per_cable_stddev(length_stddev, geometry.length_stddev, n, 'length_stddev')
+    st = _per_cable_stddev(angle_stddev, geometry.angle_stddev, n, 'angle_stddev')
+    guess = None
+    if initial_guess is not None:
+        guess = np.asarray(initial_guess, dtype=float)
+        if guess.shape not in ((3,), (N, 3)):
+            raise ValueError(f'initial_guess: expected shape (3,) or ({N}, 3), '
+                             f'got {guess.shape}')
+        guess = np.broadcast_to(guess, (N, 3)).copy()
+    return single, np.where(ml, L, 0.0), np.where(ma, wrap_angle(np.where(ma, T, 0.0)), 0.0), \
+        ml, ma, sl, st, guess
+
+
+def _chol3_entries(a00, a01, a02, a11, a12, a22):
+    """Cholesky factor (6, N) of SPD matrices given by their upper entries, and a PD flag."""
+    with np.errstate(invalid='ignore', divide='ignore'):
+        l11 = np.sqrt(a00)
+        l21, l31 = a01 / l11, a02 / l11
+        p22 = a11 - l21 * l21
+        l22 = np.sqrt(p22)
+        l32 = (a12 - l31 * l21) / l22
+        p33 = a22 - l31 * l31 - l32 * l32
+        l33 = np.sqrt(p33)
+        ok = (a00 > 0) & (p22 > 1e-10 * a11) & (p33 > 1e-10 * a22)
+    return np.stack([l11, l21, l31, l22, l32, l33]), ok
+
+
+def _chol3(A):
+    """
+    Cholesky factor entries of SPD (N, 3, 3) matrices and a positive-definite flag.
+
+    The flag also requires every pivot to keep a fraction > 1e-10 of its diagonal
+    (the information in that direction is not all explained by the others).
+    """
+    return _chol3_entries(A[..., 0, 0], A[..., 1, 0], A[..., 2, 0], A[..., 1, 1],
+                          A[..., 2, 1], A[..., 2, 2])
+
+
+def _chol3_inverse(Lf):
+    """``A^-1 = L^-T L^-1`` from the Cholesky factor (covariance from information)."""
+    l11, l21, l31, l22, l32, l33 = Lf
+    with np.errstate(invalid='ignore', divide='ignore'):
+        m11, m22, m33 = 1.0 / l11, 1.0 / l22, 1.0 / l33  # M = L^-1 (lower)
+        m21 = -l21 * m11 * m22
+        m32 = -l32 * m22 * m33
+        m31 = -(l31 * m11 + l32 * m21) * m33
+    C = np.empty(l11.shape + (3, 3))
+    C[..., 0, 0] = m11 * m11 + m21 * m21 + m31 * m31     # (M^T M)_ij = sum_k M_ki M_kj
+    C[..., 1, 1] = m22 * m22 + m32 * m32
+    C[..., 2, 2] = m33 * m33
+    C[..., 0, 1] = C[..., 1, 0] = m21 * m22 + m31 * m32
+    C[..., 0, 2] = C[..., 2, 0] = m31 * m33
+    C[..., 1, 2] = C[..., 2, 1] = m32 * m33
+    return C
+
+
+def _symmetric(C):
+    """``(C + C^T) / 2`` over the last two axes."""
+    return 0.5 * (C + np.swapaxes(C, -1, -2))
+
+
+def _evaluate(geometry, x, L, T, wl, wa):
+    """
+    Whitened residuals ``r = W^1/2 (z - h(x))`` and Jacobian at poses x (N, 3).
+
+    ``wl``, ``wa`` (N, n) are ``1/sigma`` where used and 0 elsewhere.  (The
+    Newton iteration of ``'fusion'`` uses :func:`_newton_terms` instead.)
+    """
+    rho, theta, J_rho, J_theta = geometry.measurement_model(x)
+    r = np.concatenate([(L - rho) * wl, wrap_angle(T - theta) * wa], axis=-1)
+    J = np.concatenate([J_rho * wl[..., None], J_theta * wa[..., None]], axis=-2)
+    return r, J
+
+
+def _weights(ml, ma, sl, st):
+    return np.where(ml, 1.0 / sl, 0.0), np.where(ma, 1.0 / st, 0.0)
+
+
+def _pick_nearest(cand, guess):
+    """Index of the candidate pose (N, K, 3) nearest the guess (N, 3)."""
+    d = cand[..., :2] - guess[:, None, :2]
+    dphi = wrap_angle(cand[..., 2] - guess[:, None, 2])
+    cost = np.einsum('...i,...i->...', d, d) + (0.5 * dphi) ** 2   # 0.5 m per rad
+    return np.argmin(np.where(np.isfinite(cost), cost, np.inf), axis=-1)
+
+
+def _preferred_mode(geometry, cand, T, ma):
+    """
+    Index of the candidate (N, K, 3) to keep among exact solutions, without a guess.
+
+    Eq. (4b) only puts P_i on the line through b_i while theta_i is the direction
+    of a ray: prefer a solution with ``rho_i = u_i^T (P_i - b_i) > 0`` for every
+    measured angle (Eq. 4a), then the one with the smaller ``|phi|``.
+    """
+    d = geometry.platform_points(cand) - geometry.anchors  # (N, K, n, 2)
+    rho = np.cos(T)[:, None] * d[..., 0] + np.sin(T)[:, None] * d[..., 1]
+    behind = np.count_nonzero((rho <= 0.0) & ma[:, None], axis=-1)   # (N, K)
+    return np.argmin(behind * 10.0 + np.abs(wrap_angle(cand[..., 2])), axis=-1)
+
+
+def _usable_guess(guess):
+    """Return the guess (N, 3), or None when no row is finite (a NaN row = no guess)."""
+    if guess is not None and not np.any(np.all(np.isfinite(guess), axis=-1)):
+        return None
+    return guess
+
+
+def _sandwich(Fx, Fz, var_z):
+    """
+    Covariance of a least-squares / exactly determined estimator (first order).
+
+    For ``min ||F(x, z)||^2``: ``C = A^-1 Fx^T Fz S_z Fz^T Fx A^-1``, ``A = Fx^T Fx``.
+    """
+    A = np.einsum('...mi,...mj->...ij', Fx, Fx)
+    B = np.einsum('...mi,...mk->...ik', Fx, Fz)            # Fx^T Fz
+    mid = np.einsum('...ik,...k,...jk->...ij', B, var_z, B)
+    chol, pd = _chol3(A)
+    A_inv = _chol3_inverse(chol)
+    return A_inv @ mid @ A_inv, pd
+
+
+def _angles_method(geometry, L, T, ml, ma, sl, st, guess):
+    """Sect. 4: unweighted least squares of Eq. (4b), exact global minimum."""
+    zero = np.zeros_like(L)
+    sysm = reduce_weighted(geometry, lengths=zero, angles=T, w_along=zero,
+                           w_perp=ma.astype(float))
+    v, two, _ = minimise_on_circle(sysm.H, sysm.g)
+    cand = pose_from_v(sysm, v)                            # (N, 2, 3)
+    # Three angles give two exact solutions (two equal minima): the guess picks,
+    # else _preferred_mode.
+    pick = _preferred_mode(geometry, cand, T, ma)
+    if guess is not None:
+        pick = np.where(np.all(np.isfinite(guess), axis=-1), _pick_nearest(cand, guess), pick)
+    # (three rows are exactly determined: both are exact even where rounding leaves
+    # gamma_1 just above the hard-case test)
+    pick = np.where(two | (sysm.rows == 3), pick, 0)
+    x = np.take_along_axis(cand, pick[:, None, None], axis=1)[:, 0]
+    ok = sysm.ok & (sysm.rows >= 3)
+    # covariance: f_i = u_perp(theta_i)^T (b_i - Q p'_i - t); df/dx = -u_perp^T [I, E Q p']
+    # and df_i/dtheta_i = -u_i^T (b_i - Q p'_i - t) = rho_i at the solution.
+    P = geometry.platform_points(x)                        # (N, n, 2)
+    ux, uy = np.cos(T), np.sin(T)
+    c, s = np.cos(x[:, 2:3]), np.sin(x[:, 2:3])
+    px, py = geometry.attachments[:, 0], geometry.attachments[:, 1]
+    qx, qy = c * px - s * py, s * px + c * py
+    m = ma.astype(float)
+    Fx = -np.stack([-uy, ux, uy * qy + ux * qx], axis=-1) * m[..., None]
+    dd = P - geometry.anchors
+    Fz = np.einsum('...k,kl->...kl', (ux * dd[..., 0] + uy * dd[..., 1]) * m, np.eye(L.shape[1]))
+    cov, pd = _sandwich(Fx, Fz, np.broadcast_to(st ** 2, L.shape))
+    return x, cov, ok & pd, np.zeros_like(ml), ma
+
+
+def _three_components_method(geometry, L, T, ml, ma, sl, st, guess):
+    """Sect. 5.1: loop closure of cable i (x and y) and one component of cable j."""
+    N, n = L.shape
+    both = ml & ma
+    order = np.argsort(~both, axis=-1, kind='stable')     # cables with both first
+    i, j = order[:, 0], order[:, 1]
+    ok = np.count_nonzero(both, axis=-1) >= 2
+    rows = np.arange(N)
+    b, p = geometry.anchors, geometry.attachments
+    ui = np.stack([np.cos(T[rows, i]), np.sin(T[rows, i])], axis=-1)
+    uj = np.stack([np.cos(T[rows, j]), np.sin(T[rows, j])], axis=-1)
+    # w = b_j - b_i + rho_j u_j - rho_i u_i = Q (p'_j - p'_i)  (Eq. 2 of i minus j)
+    w = b[j] - b[i] + L[rows, j, None] * uj - L[rows, i, None] * ui
+    dp = p[j] - p[i]
+    R = np.hypot(dp[:, 0], dp[:, 1])
+    # component x: dpx c - dpy s = w_x ; component y: dpy c + dpx s = w_y
+    alpha = np.stack([dp[:, 0], dp[:, 1]], axis=-1)
+    beta = np.stack([-dp[:, 1], dp[:, 0]], axis=-1)
+    ratio = w / np.where(R > 0, R, 1.0)[:, None]
+    k = np.argmin(np.abs(ratio), axis=-1)                 # better conditioned component
+    ok &= R > 1e-9
+    base = np.arctan2(beta[rows, k], alpha[rows, k])
+    spread = np.arccos(np.clip(ratio[rows, k], -1.0, 1.0))
+    phis = np.stack([base + spread, base - spread], axis=-1)   # (N, 2)
+    cand = np.empty((N, 2, 3))
+    for a in range(2):
+        c, s = np.cos(phis[:, a]), np.sin(phis[:, a])
+        qi = np.stack([c * p[i, 0] - s * p[i, 1], s * p[i, 0] + c * p[i, 1]], axis=-1)
+        cand[:, a, :2] = b[i] + L[rows, i, None] * ui - qi  # t from cable i, Eq. (2)
+        cand[:, a, 2] = phis[:, a]
+    other = 1 - k                                          # the unused component decides
+    res = np.abs(np.stack([
+        np.where(other == 0, dp[:, 0] * np.cos(phis[:, a]) - dp[:, 1] * np.sin(phis[:, a]),
+                 dp[:, 1] * np.cos(phis[:, a]) + dp[:, 0] * np.sin(phis[:, a]))
+        - w[rows, other] for a in range(2)], axis=-1))
+    pick = np.argmin(res, axis=-1)
+    if guess is not None:                                  # ... unless there is a guess
+        pick = np.where(np.all(np.isfinite(guess), axis=-1), _pick_nearest(cand, guess), pick)
+    x = cand[rows, pick]
+    x[:, 2] = wrap_angle(x[:, 2])
+    # covariance: F = [r_i (2); (r_j)_k] = 0, r = b + rho u - Q p' - t
+    # dr/dt = -I, dr/dphi = -E Q p', dr/drho = u, dr/dtheta = rho u_perp
+    c, s = np.cos(x[:, 2]), np.sin(x[:, 2])
+    Fx = np.zeros((N, 3, 3))
+    Fz = np.zeros((N, 3, 4))
+    for row, (cab, comp, col) in enumerate(((i, 0, 0), (i, 1, 0), (j, k, 2))):
+        q = np.stack([c * p[cab, 0] - s * p[cab, 1], s * p[cab, 0] + c * p[cab, 1]], axis=-1)
+        eq = np.stack([-q[:, 1], q[:, 0]], axis=-1)        # E Q p'
+        u = np.stack([np.cos(T[rows, cab]), np.sin(T[rows, cab])], axis=-1)
+        uperp = np.stack([-u[:, 1], u[:, 0]], axis=-1)
+        comp = np.broadcast_to(comp, (N,))
+        Fx[rows, row, comp] = -1.0
+        Fx[:, row, 2] = -eq[rows, comp]
+        Fz[:, row, col] = u[rows, comp]
+        Fz[:, row, col + 1] = L[rows, cab] * uperp[rows, comp]
+    var_z = np.stack([sl[i] ** 2, st[i] ** 2, sl[j] ** 2, st[j] ** 2], axis=-1)
+    cov, pd = _sandwich(Fx, Fz, var_z)
+    used = np.zeros((N, n), dtype=bool)
+    used[rows, i] = used[rows, j] = True
+    return x, cov, ok & pd, used & ok[:, None], used & ok[:, None]
+
+
+def _paper_method(geometry, L, T, ml, ma, sl, st, guess):
+    """Sect. 5.2: half-angle weighted loop closure, propagation-of-variance weights."""
+    both = ml & ma
+    rho = np.where(both, L, 1.0)
+    sysm = reduce_weighted(geometry, lengths=L, angles=T,
+                           w_along=np.where(both, 1.0 / sl, 0.0),
+                           w_perp=np.where(both, 1.0 / (rho * st), 0.0))
+    Th = paper_half_angle_minimiser(sysm)                  # T = tan(phi / 2)
+    v = np.stack([1.0 - Th ** 2, 2.0 * Th], axis=-1) / (1.0 + Th ** 2)[:, None]   # Eq. (9)
+    x = pose_from_v(sysm, v)
+    ok = sysm.ok & (sysm.rows >= 4) & np.isfinite(Th)
+    return x, None, ok, both, both
+
+
+def reference_estimate(geometry, lengths, angles, *, method, initial_guess=None,
+                       length_stddev=None, angle_stddev=None):
+    """
+    ``estimate(..., method=method)`` for 'angles', 'three_components' and 'paper' (batch).
+
+    Returns ``(pose, covariance, valid, chi2, dof, used_lengths, used_angles)``
+    with a leading row axis, NaN where not valid.
+    """
+    with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
+        single, L, T, ml, ma, sl, st, guess = _prepare(geometry, lengths, angles, length_stddev,
+                                                       angle_stddev, initial_guess)
+        guess = _usable_guess(guess)
+        impl = {'angles': _angles_method, 'three_components': _three_components_method,
+                'paper': _paper_method}[method]
+        x, cov, ok, used_l, used_a = impl(geometry, L, T, ml, ma, sl, st, guess)
+        x = np.where(ok[:, None], x, 0.0)
+        wl, wa = _weights(used_l, used_a, sl, st)
+        r, J = _evaluate(geometry, x, L, T, wl, wa)
+        A = np.einsum('...mi,...mj->...ij', J, J)
+        chol, pd = _chol3(A)
+        if cov is None:
+            cov = _chol3_inverse(chol)
+        chi2 = np.einsum('...m,...m->...', r, r)
+        dof = np.count_nonzero(wl, axis=-1) + np.count_nonzero(wa, axis=-1) - 3
+        valid = ok & np.all(np.isfinite(x), axis=-1) & np.all(
+            np.isfinite(cov), axis=(-2, -1)) & (pd | (method == 'three_components'))
+        x = np.where(valid[:, None], x, np.nan)
+        x[:, 2] = wrap_angle(x[:, 2])
+        cov = _symmetric(cov)
+        cov[~valid] = np.nan
+        chi2 = np.where(valid, chi2, np.nan)
+        return (x, cov, valid, chi2, np.where(valid, dof, 0), used_l & valid[:, None],
+                used_a & valid[:, None])
