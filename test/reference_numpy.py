@@ -322,7 +322,7 @@ def paper_half_angle_minimiser(sysm):
     Sect. 5.2 as published: minimise ``(1 + T^2)^2 C(v(T))`` over ``T = tan(phi/2)``.
 
     The paper's residual is ``f_i = (1 + T^2) r_i`` (Eq. 10-11, with the sign of
-    ``2 P'_x T`` in Eq. 10b corrected, NOTES.md), so its cost is
+    ``2 P'_x T`` in Eq. 10b corrected, docs/math.md section 6), so its cost is
     ``(1 + T^2)^2`` times the loop-closure cost.  With ``x, y`` eliminated this is
     the quartic
 

@@ -8,7 +8,7 @@ cable angles (``sigma_theta,i``),
     I(x) = J^T \Sigma_z^{-1} J, \qquad
     J = \partial [\rho; \theta] / \partial (x, y, \phi),
 
-and every unbiased estimator has ``Cov >= I^-1`` (NOTES.md).  No rclpy here.
+and every unbiased estimator has ``Cov >= I^-1`` (docs/math.md, section 10).  No rclpy here.
 """
 
 import numpy as np

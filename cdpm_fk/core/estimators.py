@@ -1,7 +1,7 @@
 r"""
 Forward-kinematics estimators of a planar CDPM: the paper's and the project's best.
 
-``estimate`` is the one entry point (API fixed in DESIGN.md).  Methods:
+``estimate`` is the one entry point (its contract: docs/estimators.md).  Methods:
 
 ``'lengths'``
     Sect. 3: cable lengths only (all 3-RPR assembly modes for three cables,
@@ -16,7 +16,7 @@ Forward-kinematics estimators of a planar CDPM: the paper's and the project's be
     Sect. 5.2 as published (Eq. 10b sign fixed): weighted loop closure in the
     half-angle ``T = tan(phi/2)``, propagation-of-variance weights.  Kept as
     the comparison point: it minimises ``(1 + T^2)^2`` times the weighted cost,
-    which biases phi toward 0 and breaks down near +-180 deg (NOTES.md).
+    which biases phi toward 0 and breaks down near +-180 deg (docs/math.md, sect. 6).
 ``'fusion'`` (default)
     Maximum likelihood under Gaussian length and angle noise with per-cable
     standard deviations, from every present measurement:
@@ -26,13 +26,15 @@ Forward-kinematics estimators of a planar CDPM: the paper's and the project's be
         + \frac{\mathrm{wrap}(\theta_i - \theta_i(x))^2}{\sigma_{\theta,i}^2}
 
     started from the exact global minimiser of the propagation-of-variance
-    weighted loop closure (no half-angle: :mod:`cdpm_fk.core.loop_closure`), then
-    Gauss-Newton on the raw residuals.  Its covariance is the inverse Fisher
-    information at the estimate (the Cramer-Rao bound, which it attains), and a
-    chi-square test with single-fault exclusion guards it (:mod:`cdpm_fk.core.integrity`).
+    weighted loop closure (no half-angle), then Newton on the raw residuals; an
+    orientation scan where the loop closure is undetermined or its fit fails
+    the chi-square test.  Its covariance is the inverse Fisher information at
+    the estimate (the Cramer-Rao bound, which it attains), and a chi-square
+    test with single-fault exclusion guards it (:mod:`cdpm_fk.core.kernels.fusion`).
 
-Every method accepts (n,) or (N, n) inputs, NaN = missing, and is vectorised
-over N.  No rclpy here.
+Every method runs in a compiled kernel (:mod:`cdpm_fk.core.kernels`), the same
+code for one row and, on every core, for a batch: inputs are (n,) or (N, n),
+NaN = missing.  No rclpy here.
 """
 
 from dataclasses import dataclass
