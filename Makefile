@@ -29,7 +29,7 @@ export ROS_LOG_DIR := $(CURDIR)/.ros/log
 export PYTHONPATH := $(CURDIR)$(if $(PYTHONPATH),:$(PYTHONPATH))
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: venv demo test bench eval colcon lint clean
+.PHONY: venv kernels demo test bench eval colcon lint clean
 
 venv: $(STAMP)
 
@@ -39,19 +39,23 @@ $(STAMP): requirements.txt
 	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.txt
 	@touch $(STAMP)
 
-demo: $(STAMP)
+# compile the kernels once (or load them from the cache) before the processes that use them
+kernels: $(STAMP)
+	$(PY) -m cdpm_fk.core.kernels
+
+demo: kernels
 	$(PY) -m cdpm_fk.tools.demo --duration $(DURATION) $(if $(ROBOT),--geometry-file $(ROBOT))
 
-test: $(STAMP)
+test: kernels
 	$(PY) -m pytest test $(PYTEST_ARGS)
 
 lint: $(STAMP)
 	$(PY) -m pytest test/test_flake8.py test/test_pep257.py
 
-bench: $(STAMP)
+bench: kernels
 	$(PY) bench/run_all.py --out docs
 
-eval: $(STAMP)
+eval: kernels
 	$(PY) -m cdpm_fk.tools.evaluate --out docs
 
 colcon: $(STAMP)

@@ -81,11 +81,14 @@ def warmup():
     """
     Compile (first run) or load (cached) every kernel; return the seconds it took.
 
-    Runs each public kernel once on a small problem, with the argument types
-    the estimators pass, so that the first real call costs no compilation.
+    Runs each public entry point once on a small problem, with the argument
+    types the estimators pass, so that the first real call costs no
+    compilation.
     """
     import time
     t0 = time.perf_counter()
     from .. import estimators
+    from . import methods
     estimators.warmup()
+    methods.warmup()
     return time.perf_counter() - t0
