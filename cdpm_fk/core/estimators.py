@@ -43,6 +43,7 @@ import math
 import numpy as np
 
 from . import integrity
+from .kernels import fusion as kf
 from .geometry import wrap_angle
 
 __all__ = ['Estimate', 'estimate', 'METHODS', 'STATUSES']
@@ -551,7 +552,6 @@ _KERNEL_STATUS = np.array(STATUSES)
 
 
 def _kernel_params(fault_exclusion):
-    from .kernels import fusion as kf
     P = np.zeros(kf.N_PARAMS)
     P[kf.P_MAX_ITER] = _MAX_ITER
     P[kf.P_REL_TOL], P[kf.P_NEWTON_TOL], P[kf.P_ABS_TOL] = _REL_TOL, _NEWTON_TOL, _ABS_TOL
@@ -568,30 +568,34 @@ def _kernel_params(fault_exclusion):
 _PARAMS = {}
 
 
+def _fusion_constants(n, fault_exclusion, false_alarm_rate):
+    """The kernel's constants (parameters and thresholds), cached by their key."""
+    key = (fault_exclusion, false_alarm_rate, n)
+    C = _PARAMS.get(key)
+    if C is None:
+        dof = np.arange(2 * n + 1)
+        C = _PARAMS[key] = kf.constants(_kernel_params(fault_exclusion),
+                                        integrity.chi2_threshold(dof, false_alarm_rate),
+                                        integrity.chi2_threshold(dof, 1e-3))
+        C.setflags(write=False)
+    return C
+
+
 def _fusion_kernel(geometry, L, T, sl, st, guess, fault_exclusion, false_alarm_rate):
     """Run the compiled fusion over rows; return the output array (N, columns)."""
-    from .kernels import fusion as kf
     n = geometry.n
     N = L.shape[0]
-    key = (fault_exclusion, false_alarm_rate, n)
-    consts = _PARAMS.get(key)
-    if consts is None:
-        dof = np.arange(2 * n + 1)
-        consts = _PARAMS[key] = (_kernel_params(fault_exclusion),
-                                 integrity.chi2_threshold(dof, false_alarm_rate),
-                                 integrity.chi2_threshold(dof, 1e-3))
-    G = _geometry_table(geometry, sl, st)
+    C = _fusion_constants(n, fault_exclusion, false_alarm_rate)
     Z = np.empty((N, 2 * n + 3))
     Z[:, :n], Z[:, n:2 * n] = L, T
     Z[:, 2 * n:] = np.nan if guess is None else guess
     out = np.empty((N, kf.out_columns(n)))
-    (kf.fuse_batch if N > 1 else kf.fuse_serial)(G, Z, *consts, out)
+    (kf.fuse_batch if N > 1 else kf.fuse_serial)(_geometry_table(geometry, sl, st), Z, C, out)
     return out
 
 
 def _fusion_estimate(geometry, L, T, sl, st, guess, fault_exclusion, false_alarm_rate, single):
     """``'fusion'`` through the compiled kernel; the Estimate."""
-    from .kernels import fusion as kf
     n = geometry.n
     out = _fusion_kernel(geometry, L, T, sl, st, guess, fault_exclusion, false_alarm_rate)
     N = out.shape[0]
@@ -664,10 +668,8 @@ def _single_fusion(geometry, lengths, angles, initial_guess, fault_exclusion,
     if not (_plain_vector(lengths, n) and _plain_vector(angles, n)
             and _plain_vector(initial_guess, 3)):
         return None
-    from .kernels import fusion as kf
-    key = (fault_exclusion, false_alarm_rate, n)
-    consts = _PARAMS.get(key)
-    if consts is None:
+    C = _PARAMS.get((fault_exclusion, false_alarm_rate, n))
+    if C is None:
         return None
     Z = np.empty((1, 2 * n + 3))
     z = Z[0]
@@ -675,11 +677,10 @@ def _single_fusion(geometry, lengths, angles, initial_guess, fault_exclusion,
     z[n:2 * n] = np.nan if angles is None else angles
     z[2 * n:] = np.nan if initial_guess is None else initial_guess
     out = np.empty((1, kf.out_columns(n)))
-    kf.fuse_serial(_geometry_table(geometry, None, None), Z, *consts, out)
+    kf.fuse_serial(_geometry_table(geometry, None, None), Z, C, out)
     o = out[0]
     code = int(o[kf.O_STATUS])
-    if code < kf.UNOBSERVABLE and not o[kf.O_USED + n:kf.O_USED + 2 * n].any() \
-            and o[kf.O_USED:kf.O_USED + n].sum() >= 4:
+    if o[kf.O_N_ANGLES] == 0.0 and o[kf.O_N_LENGTHS] >= 4.0:
         return None                     # lengths only: the phi profile (general path)
     key = o[kf.O_EXCLUDED:].tobytes()
     flags = _FLAGS.get(key)

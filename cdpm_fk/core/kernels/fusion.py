@@ -55,14 +55,14 @@ SCAN_STARTS = 4                  # ... and its best local minima refined
 COVER_SIGMA = 3.0                # a runner-up minimum is covered within 3 sigma
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def _guess_distance(fit, guess):
     """Distance used to pick between fits near a guess: 0.5 m per rad."""
     dphi = wrap(fit[F_X + 2] - guess[2])
     return (fit[F_X] - guess[0]) ** 2 + (fit[F_X + 1] - guess[1]) ** 2 + (0.5 * dphi) ** 2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def _behind(anchors, attachments, fit, cos_t, sin_t, ma):
     """Measured angles whose ray points away from the platform point (Eq. 4a)."""
     c, s = math.cos(fit[F_X + 2]), math.sin(fit[F_X + 2])
@@ -76,7 +76,7 @@ def _behind(anchors, attachments, fit, cos_t, sin_t, ma):
     return k
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def _same(fit, alt, limit):
     """Whether ``alt``'s pose is within ``limit`` (``d^T A d``, A of ``fit``) of ``fit``'s."""
     return mahalanobis2(fit[F_L], fit[F_L + 1], fit[F_L + 2], fit[F_L + 3], fit[F_L + 4],
@@ -84,21 +84,21 @@ def _same(fit, alt, limit):
                         wrap(alt[F_X + 2] - fit[F_X + 2])) <= limit
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def _refine(anchors, attachments, x, y, phi, L, cos_t, sin_t, wl, wa, out, P, target):
     refine(anchors, attachments, x, y, phi, L, cos_t, sin_t, wl, wa, out, int(P[P_MAX_ITER]),
            P[P_REL_TOL], P[P_NEWTON_TOL], P[P_ABS_TOL], P[P_CONTRACTION], P[P_WELL_POSED],
            target, P[P_JOIN])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def _keep_runner(runner, cand):
     """Remember ``cand`` as the runner-up minimum where it fits better than the last one."""
     if not runner[F_PD] > 0.0 or cand[F_CHI2] < runner[F_CHI2]:
         runner[:] = cand
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def _consider(anchors, attachments, fit, alt, runner, guess, has_guess, tie_rule, cos_t,
               sin_t, ma, P):
     """Keep ``alt`` in ``fit`` where it is the better of the two fits (step 3)."""
@@ -134,7 +134,7 @@ def _consider(anchors, attachments, fit, alt, runner, guess, has_guess, tie_rule
         _keep_runner(runner, alt)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def phi_scan(anchors, attachments, L, cos_t, sin_t, ml, ma, wl, wa, rho_w, cands):
     r"""
     Global search over the orientation for any subset of measurements: starts into ``cands``.
@@ -232,7 +232,7 @@ def phi_scan(anchors, attachments, L, cos_t, sin_t, ml, ma, wl, wa, rho_w, cands
     return m
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def solve(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_guess, P,
           thr, thr3, fit, alt, target, runner, work, scan):
     """
@@ -354,7 +354,7 @@ def solve(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_gues
     fit[F_M] = n_len + n_ang
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def _jacobian_row(anchors, attachments, fit, k, n, sl, st):
     """Whitened Jacobian row of measurement k (lengths 0..n-1, angles n..2n-1) at the fit."""
     i = k if k < n else k - n
@@ -371,7 +371,7 @@ def _jacobian_row(anchors, attachments, fit, k, n, sl, st):
     return -w * uy, w * ux, w * (uy * qy + ux * qx)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def fuse_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_guess, P, thr,
              thr3, fit, alt, target, runner, work, scan, cands, ml2, ma2, cov):
     """
@@ -468,7 +468,7 @@ def fuse_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_g
     return INCONSISTENT, -1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def _cover_runner(fit, runner, cov, P):
     r"""
     Grow ``cov`` to cover a second minimum that explains the data almost as well.
@@ -498,7 +498,7 @@ def _cover_runner(fit, runner, cov, P):
             cov[b, a] = cov[a, b]                # exactly symmetric
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def _fill_cov(cov, c):
     cov[0, 0], cov[0, 1], cov[0, 2] = c[0], c[1], c[2]
     cov[1, 0], cov[1, 1], cov[1, 2] = c[1], c[3], c[4]
@@ -506,7 +506,8 @@ def _fill_cov(cov, c):
 
 
 # output columns of the batch drivers (one float64 row per estimate)
-O_POSE, O_COV, O_STATUS, O_CHI2, O_DOF, O_EXCLUDED, O_CONV, O_USED = 0, 3, 12, 13, 14, 15, 16, 17
+(O_POSE, O_COV, O_STATUS, O_CHI2, O_DOF, O_EXCLUDED, O_CONV, O_N_LENGTHS, O_N_ANGLES,
+ O_USED) = 0, 3, 12, 13, 14, 15, 16, 17, 18, 19
 
 
 def out_columns(n):
@@ -514,10 +515,18 @@ def out_columns(n):
     return O_USED + 2 * n
 
 
-@njit(cache=True)
-def _block(lo, hi, G, Z, P, thr, thr3, out):
+def constants(P, thr, thr3):
+    """Pack the parameters and the two threshold tables into the one array the drivers take."""
+    return np.concatenate([P, thr, thr3])
+
+
+@njit(cache=True, error_model='numpy')
+def _block(lo, hi, G, Z, C, out):
     """Rows ``lo`` to ``hi`` (exclusive) of :func:`fuse_batch`, with one scratch set."""
     n = G.shape[0]
+    P = C[:N_PARAMS]
+    thr = C[N_PARAMS:N_PARAMS + 2 * n + 1]
+    thr3 = C[N_PARAMS + 2 * n + 1:N_PARAMS + 4 * n + 2]
     anchors = np.ascontiguousarray(G[:, 0:2])
     attachments = np.ascontiguousarray(G[:, 2:4])
     sl = np.ascontiguousarray(G[:, 4])
@@ -564,13 +573,17 @@ def _block(lo, hi, G, Z, P, thr, thr3, out):
         o[O_DOF] = fit[F_M] - 3.0 if valid else 0.0
         o[O_EXCLUDED] = ex
         o[O_CONV] = fit[F_CONV]
+        n_len = n_ang = 0
         for i in range(n):
             o[O_USED + i] = 1.0 if (valid and ml[i]) else 0.0
             o[O_USED + n + i] = 1.0 if (valid and ma[i]) else 0.0
+            n_len += valid and ml[i]
+            n_ang += valid and ma[i]
+        o[O_N_LENGTHS], o[O_N_ANGLES] = n_len, n_ang
 
 
-@njit(parallel=True, cache=True)
-def fuse_batch(G, Z, P, thr, thr3, out):
+@njit(parallel=True, cache=True, error_model='numpy')
+def fuse_batch(G, Z, C, out):
     """
     Fuse every row of ``Z``; blocks of rows on every core.
 
@@ -582,22 +595,22 @@ def fuse_batch(G, Z, P, thr, thr3, out):
     Z : ndarray, shape (N, 2 n + 3)
         Per row: lengths [m] (NaN or <= 0: missing), cable angles [rad] (NaN:
         missing), the initial guess ``(x, y, phi)`` (NaN: none).
-    P : ndarray, shape (N_PARAMS,)
-        Parameters (``P_*``).
-    thr, thr3 : ndarray, shape (2 n + 1,)
-        Chi-square thresholds by dof at the false-alarm rate and at 1e-3.
+    C : ndarray, shape (N_PARAMS + 4 n + 2,)
+        :func:`constants`: the parameters (``P_*``), then the chi-square
+        thresholds by dof (0 to 2 n) at the false-alarm rate and at 1e-3.
     out : ndarray, shape (N, out_columns(n))
         Pose, covariance (row-major), status code, chi2, dof, excluded
-        measurement (lengths first, -1: none), converged flag, used lengths,
-        used angles; NaN pose, covariance and chi2 where unobservable.
+        measurement (lengths first, -1: none), converged flag, the numbers of
+        lengths and angles used, used lengths, used angles (``O_*``); NaN
+        pose, covariance and chi2 where no pose.
 
     """
     N = Z.shape[0]
     for b in prange((N + BLOCK - 1) // BLOCK):
-        _block(b * BLOCK, min(N, (b + 1) * BLOCK), G, Z, P, thr, thr3, out)
+        _block(b * BLOCK, min(N, (b + 1) * BLOCK), G, Z, C, out)
 
 
-@njit(cache=True)
-def fuse_serial(G, Z, P, thr, thr3, out):
+@njit(cache=True, error_model='numpy')
+def fuse_serial(G, Z, C, out):
     """:func:`fuse_batch` on one thread (a single solve: no thread pool to wake)."""
-    _block(0, Z.shape[0], G, Z, P, thr, thr3, out)
+    _block(0, Z.shape[0], G, Z, C, out)

@@ -44,7 +44,7 @@ _BLOCK = 256               # rows per prange iteration (one scratch array each)
 
 
 # --------------------------------------------------------------- candidates
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def _nearest(x0, y0, p0, x1, y1, p1, guess):
     """Index (0 or 1) of the candidate pose nearer the guess (0.5 m per rad); ties: 0."""
     d0 = (x0 - guess[0]) ** 2 + (y0 - guess[1]) ** 2 + (0.5 * wrap(p0 - guess[2])) ** 2
@@ -56,7 +56,7 @@ def _nearest(x0, y0, p0, x1, y1, p1, guess):
     return 1 if d1 < d0 else 0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def _argmin2(a, b):
     """``np.argmin((a, b))``: the first NaN, else the first minimum."""
     if a != a:
@@ -66,7 +66,7 @@ def _argmin2(a, b):
     return 1 if b < a else 0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def _behind(anchors, attachments, cos_t, sin_t, ma, x, y, phi):
     """Measured cables whose platform point lies behind the anchor, ``u_i^T (P_i - b_i) <= 0``."""
     c, s = math.cos(phi), math.sin(phi)
@@ -82,7 +82,7 @@ def _behind(anchors, attachments, cos_t, sin_t, ma, x, y, phi):
 
 
 # ------------------------------------------------------------------ sandwich
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def _sandwich(a0, a1, a2, a3, a4, a5, m0, m1, m2, m3, m4, m5, cov):
     """
     ``cov = A^-1 M A^-1`` (not symmetrised) into (3, 3) ``cov``; False where A is singular.
@@ -116,7 +116,7 @@ def _sandwich(a0, a1, a2, a3, a4, a5, m0, m1, m2, m3, m4, m5, cov):
 
 
 # -------------------------------------------------------------------- methods
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def angles_row(anchors, attachments, L, cos_t, sin_t, ma, st, guess, use_guess,
                pose, cov, used_l, used_a, work):
     """
@@ -205,7 +205,7 @@ def angles_row(anchors, attachments, L, cos_t, sin_t, ma, st, guess, use_guess,
     return _sandwich(a0, a1, a2, a3, a4, a5, m0, m1, m2, m3, m4, m5, cov)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def three_components_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess,
                          use_guess, pose, cov, used_l, used_a):
     """
@@ -315,19 +315,19 @@ def three_components_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, 
     return _sandwich(a0, a1, a2, a3, a4, a5, m0, m1, m2, m3, m4, m5, cov)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def _rotated(pix, piy, pjx, pjy, phi):
     """``Q(phi) p'_i`` and ``Q(phi) p'_j``."""
     c, s = math.cos(phi), math.sin(phi)
     return c * pix - s * piy, s * pix + c * piy, c * pjx - s * pjy, s * pjx + c * pjy
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def _cubic_value(a, b, c, d, t):
     return ((a * t + b) * t + c) * t + d
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def _polish(a, b, c, d, t):
     """Newton steps on the cubic from a closed-form root; keep the best residual."""
     best, fb = t, abs(_cubic_value(a, b, c, d, t))
@@ -343,12 +343,12 @@ def _polish(a, b, c, d, t):
     return best
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def _cbrt(x):
     return math.copysign(abs(x) ** (1.0 / 3.0), x)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def half_angle_minimiser(H00, H01, H11, g0, g1, c0):
     r"""
     Sect. 5.2: ``T = tan(phi/2)`` minimising ``K(T) = (1 + T^2)^2 C(v(T))``; NaN if none.
@@ -396,7 +396,7 @@ def half_angle_minimiser(H00, H01, H11, g0, g1, c0):
     return best
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def paper_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, pose, used_l, used_a,
               work):
     """
@@ -435,7 +435,7 @@ def paper_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, pose, used_
 
 
 # ---------------------------------------------------------------- evaluation
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def finish_row(anchors, attachments, L, cos_t, sin_t, sl, st, ok, has_cov, singular_ok,
                pose, cov, used_l, used_a, work):
     """
@@ -509,7 +509,7 @@ def finish_row(anchors, attachments, L, cos_t, sin_t, sl, st, ok, has_cov, singu
 
 
 # -------------------------------------------------------------------- drivers
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def solve_row(method, anchors, attachments, L, T, ml, ma, sl, st, guess, has_guess,
               pose, cov, used_l, used_a, work):
     """
@@ -543,7 +543,7 @@ def solve_row(method, anchors, attachments, L, T, ml, ma, sl, st, guess, has_gue
                       method == THREE_COMPONENTS, pose, cov, used_l, used_a, work)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model='numpy')
 def solve_serial(method, anchors, attachments, L, T, ml, ma, sl, st, guess, has_guess,
                  pose, cov, valid, chi2, dof, used_l, used_a):
     """
@@ -590,7 +590,7 @@ def solve_serial(method, anchors, attachments, L, T, ml, ma, sl, st, guess, has_
             has_guess[k], pose[k], cov[k], used_l[k], used_a[k], work)
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, error_model='numpy')
 def solve_parallel(method, anchors, attachments, L, T, ml, ma, sl, st, guess, has_guess,
                    pose, cov, valid, chi2, dof, used_l, used_a):
     """:func:`solve_serial` with ``prange`` over blocks of rows (same arguments, same results)."""
