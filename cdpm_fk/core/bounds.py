@@ -42,13 +42,18 @@ def fisher_information(geometry, pose, *, length_stddev=None, angle_stddev=None,
                          else np.asarray(angle_stddev, dtype=float), (geometry.n,))
     if np.any(~(sl > 0)) or np.any(~(st > 0)):
         raise ValueError('length_stddev and angle_stddev must be > 0')
-    J_rho, J_theta = geometry.measurement_jacobians(pose)
+    with np.errstate(invalid='ignore', divide='ignore'):
+        # a platform point on its anchor (rho = 0) has no cable direction: NaN
+        J_rho, J_theta = geometry.measurement_jacobians(pose)
     wl = 1.0 / sl ** 2 * (1.0 if use_lengths is None else np.asarray(use_lengths, float))
     wa = 1.0 / st ** 2 * (1.0 if use_angles is None else np.asarray(use_angles, float))
-    return (np.einsum('...ki,...k,...kj->...ij', J_rho, np.broadcast_to(wl, J_rho.shape[:-1]),
-                      J_rho)
-            + np.einsum('...ki,...k,...kj->...ij', J_theta,
-                        np.broadcast_to(wa, J_theta.shape[:-1]), J_theta))
+    wl = np.broadcast_to(wl, J_rho.shape[:-1])
+    wa = np.broadcast_to(wa, J_theta.shape[:-1])
+    # a measurement not in use contributes nothing, even where its Jacobian is NaN
+    J_rho = np.where(wl[..., None] > 0, J_rho, 0.0)
+    J_theta = np.where(wa[..., None] > 0, J_theta, 0.0)
+    return (np.einsum('...ki,...k,...kj->...ij', J_rho, wl, J_rho)
+            + np.einsum('...ki,...k,...kj->...ij', J_theta, wa, J_theta))
 
 
 def cramer_rao_bound(geometry, pose, *, length_stddev=None, angle_stddev=None,
@@ -58,13 +63,17 @@ def cramer_rao_bound(geometry, pose, *, length_stddev=None, angle_stddev=None,
 
     Same parameters as :func:`fisher_information`; returns its inverse, shape
     (3, 3) or (N, 3, 3) [m^2, m rad, rad^2]; NaN where the pose is unobservable
-    from the measurements in use.
+    from the measurements in use, and where the information is not finite (a
+    platform point on the anchor of a cable in use: no cable direction).
     """
     info = fisher_information(geometry, pose, length_stddev=length_stddev,
                               angle_stddev=angle_stddev, use_lengths=use_lengths,
                               use_angles=use_angles)
     out = np.full(info.shape, np.nan)
-    ok = np.linalg.cond(info) < 1e12
+    finite = np.all(np.isfinite(info), axis=(-2, -1))
+    ok = np.array(finite)   # (N,) or 0-d
+    if np.any(finite):      # np.linalg.cond raises on NaN (SVD does not converge)
+        ok[finite] = np.linalg.cond(info[finite]) < 1e12
     if np.any(ok):
         out[ok] = np.linalg.inv(info[ok])   # the bound *is* the inverse information
     return out
