@@ -3,6 +3,7 @@
 import dataclasses
 from pathlib import Path
 import re
+import time
 
 import numpy as np
 import pytest
@@ -317,3 +318,216 @@ def test_subset_and_transformed():
     # the arm readings do not change when the whole frame moves
     np.testing.assert_allclose(wrap_angle(gt.theta_to_arm(theta_t) - G4.theta_to_arm(theta)),
                                0.0, atol=1e-12)
+
+
+# ------------------------------------------------ strict robot YAML (issue 13 items 7-9)
+HEAD = 'frame_id: base\nsensors: {length_stddev: 0.01, angle_stddev: 0.02}\n'
+CABLES = ('cables:\n'
+          '  - {name: c1, anchor: [0, 2], attachment: [-0.2, 0.1]}\n'
+          '  - {name: c2, anchor: [2, 2], attachment: [0.2, 0.1]}\n'
+          '  - {name: c3, anchor: [2, 0], attachment: [0.2, -0.1]}\n')
+GOOD = HEAD + CABLES
+BLOCK = ('frame_id: base\nsensors:\n  length_stddev: 0.01\n  angle_stddev: 0.02\ncables:\n'
+         '  - name: c1\n    anchor: [0, 2]\n    attachment: [-0.2, 0.1]\n'
+         '  - name: c2\n    anchor: [2, 2]\n    attachment: [0.2, 0.1]\n'
+         '  - name: c3\n    anchor: [2, 0]\n    attachment: [0.2, -0.1]\n')
+
+
+def _alias_bomb(levels=9, under='cables'):
+    """Return the billion-laughs file: ``levels`` of nine aliases each, under ``under``."""
+    rows = ['l0: &l0 [lol, lol, lol, lol, lol, lol, lol, lol, lol]']
+    rows += [f'l{k}: &l{k} [' + ', '.join([f'*l{k - 1}'] * 9) + ']' for k in range(1, levels)]
+    return 'bomb:\n' + ''.join(f'  {r}\n' for r in rows) + f'{under}: *l{levels - 1}\n'
+
+
+def _cable_line(i, name, extra=''):
+    return f'  - {{name: {name}, anchor: [{0.001 * i}, 2.0], attachment: [0.1, 0.2]{extra}}}\n'
+
+
+def _many_cables(n, last_extra=''):
+    return HEAD + 'cables:\n' + ''.join(
+        _cable_line(i, f'c{i}', last_extra if i == n - 1 else '') for i in range(n))
+
+
+_C2 = re.escape("cables[1] ('c2')")
+# (id, file text, regex the message (which starts with "<file>: ") must contain)
+STRICT_CASES = [
+    # duplicate keys (item 7)
+    ('duplicate_top_key', GOOD + 'frame_id: other\n',
+     r"key 'frame_id': duplicate key \(at 1:1 and 7:1, line:column\); each key may appear once"),
+    ('duplicate_sensor_key', HEAD.replace('angle_stddev', 'length_stddev') + CABLES,
+     r"key 'sensors.length_stddev': duplicate key"),
+    ('duplicate_cable_key',
+     GOOD.replace('[2, 2], attachment', '[2, 2], anchor: [3, 3], attachment'),
+     _C2 + r": key 'anchor': duplicate key \(at 5:16 and 5:32, line:column\)"),
+    ('duplicate_cable_key_block', BLOCK.replace('    anchor: [2, 2]\n',
+                                                '    anchor: [2, 2]\n    anchor: [2, 3]\n'),
+     _C2 + r": key 'anchor': duplicate key \(at 10:5 and 11:5"),
+    ('duplicate_workspace_key', GOOD + 'workspace: {x: [0, 1], y: [0, 1], x: [0, 2]}\n',
+     r"key 'workspace.x': duplicate key"),
+    ('duplicate_name_key', GOOD.replace('{name: c3,', '{name: c3, name: c4,'),
+     re.escape("cables[2] ('c3'): key 'name': duplicate key")),
+    # unknown and misspelt keys (item 7)
+    ('misspelt_cable_key', GOOD.replace('{name: c2,', '{name: c2, lenght_stddev: 0.02,'),
+     _C2 + r": key 'lenght_stddev': unknown key; did you mean 'length_stddev'\?$"),
+    ('misspelt_attachment', GOOD.replace('[2, 2], attachment', '[2, 2], atachment'),
+     _C2 + r": key 'atachment': unknown key; did you mean 'attachment'\?$"),
+    ('misspelt_top_key', GOOD.replace('sensors:', 'sensor:'),
+     r"key 'sensor': unknown key; did you mean 'sensors'\?$"),
+    ('misspelt_sensor_key', GOOD.replace('angle_stddev', 'angel_stddev'),
+     r"key 'sensors.angel_stddev': unknown key; did you mean 'sensors.angle_stddev'\?$"),
+    ('misspelt_workspace_key', GOOD + 'workspace: {x: [0, 1], yy: [0, 1]}\n',
+     r"key 'workspace.yy': unknown key; did you mean 'workspace.y'\?$"),
+    ('unknown_cable_key', GOOD.replace('{name: c2,', '{name: c2, colour: red,'),
+     _C2 + r": key 'colour': unknown key; valid keys: name, anchor, attachment, length_joint"),
+    ('unknown_top_key', GOOD + 'robot_name: r2\n',
+     r"key 'robot_name': unknown key; valid keys: frame_id, sensors, workspace, cables$"),
+    ('numeric_key', GOOD + '7: 3\n', r"key 7: unknown key; valid keys"),
+    ('sequence_key', GOOD + '? [1, 2]\n: 3\n', r'a key must be a plain name, got a sequence'),
+    ('merge_key', GOOD.replace('{name: c2,', '{<<: {angle_sign: -1}, name: c2,'),
+     _C2 + r": key '<<': merge keys are not allowed in a robot file"),
+    # aliases, anchors, size, depth, big numbers (item 8)
+    ('alias_bomb_under_cables', HEAD + _alias_bomb(),
+     r'not valid YAML at line 4, column 7: YAML anchors \(&l0\) and aliases are not allowed'),
+    ('alias_bomb_as_name', HEAD + _alias_bomb(under='x') + CABLES.replace('c1', '*l8'),
+     r'YAML anchors \(&l0\) and aliases are not allowed'),
+    ('alias_only', GOOD.replace('{name: c1,', '{name: *c1,'),
+     r'not valid YAML at line 4, column 12: YAML aliases \(\*c1\) and anchors are not allowed'),
+    ('anchor_only', GOOD.replace('[0, 2]', '&a [0, 2]'), r'YAML anchors \(&a\) and aliases'),
+    ('int_400_digits', GOOD.replace('[0, 2]', '[' + '7' * 400 + ', 2]'),
+     r'not valid YAML at line 4, column 25: integer of 400 digits is out of range \(at most 30\)'),
+    ('int_5000_digits', GOOD.replace('0.01', '1' * 5000), r'integer of 5000 digits is out of'),
+    ('int_beyond_float', GOOD.replace('[0, 2]', '[' + '9' * 25 + '0' * 300 + '.0, 2]'),
+     re.escape("cables[0] ('c1')") + r": key 'anchor': expected \[x, y\], two finite"),
+    ('flow_nesting_5000', GOOD + 'workspace: ' + '[' * 5000 + ']' * 5000 + '\n',
+     r'not valid YAML at line 7, column \d+: (exceeded maximum nesting depth|nested deeper)'),
+    ('flow_mapping_nesting_500', GOOD + 'workspace: ' + '{a: ' * 500 + '1' + '}' * 500 + '\n',
+     r'not valid YAML at line 7, column \d+: nested deeper than 16 levels'),
+    ('block_nesting_5000', GOOD + 'workspace:\n' + '- ' * 5000 + '1\n',
+     r'not valid YAML at line 8, column 31: nested deeper than 16 levels'),
+    ('block_mapping_nesting_40', GOOD + 'workspace:\n' + ''.join(
+        ' ' * (2 * k) + f'k{k}:\n' for k in range(1, 40)) + ' ' * 80 + 'v: 1\n',
+     r'not valid YAML at line \d+, column \d+: nested deeper than 16 levels'),
+    ('file_too_large', GOOD + '#' * (130 * 1024) + '\n',
+     r'robot geometry file is larger than 128 KiB; refused unread$'),
+    ('huge_string_value', GOOD.replace('{name: c1,', '{name: c1, angle_joint: ' + 'j' * 100000
+                                       + ', angle_offset: x,'),
+     re.escape("cables[0] ('c1'): key 'angle_offset': must be a finite number, got 'x'")),
+    ('huge_name_in_message', GOOD.replace('{name: c2,', '{name: ' + 'n' * 100000 + ', x: 1,'),
+     r"cables\[1\] \('n+\.\.\.n+'\): key 'x': unknown key"),
+    ('python_tag', GOOD.replace('[0, 2]', '!!python/object/apply:os.system [ls]'),
+     r'not valid YAML at line 4, column 24: could not determine a constructor'),
+    ('float_exponent_string_elsewhere', GOOD.replace('0.01', '1e-2x'),
+     r"key 'sensors.length_stddev': must be a finite positive number, got '1e-2x'"),
+    # duplicate anchors among many cables, late in a large file (item 9)
+    ('coincident_anchor_1900_cables', _many_cables(1900).replace('[1.0, 2.0]', '[0.5, 2.0]'),
+     re.escape("cables[1000] ('c1000'): key 'anchor': coincides with the anchor of "
+               "cables[500] ('c500')")),
+    ('misspelt_key_last_of_1900', _many_cables(1900, ', angle_sigh: -1'),
+     re.escape("cables[1899] ('c1899'): key 'angle_sigh': unknown key; did you mean "
+               "'angle_sign'?")),
+]
+
+
+@pytest.mark.parametrize('text, pattern', [c[1:] for c in STRICT_CASES],
+                         ids=[c[0] for c in STRICT_CASES])
+def test_strict_yaml_one_short_line_in_under_a_second(tmp_path, text, pattern):
+    path = tmp_path / 'robot.yaml'
+    path.write_text(text)
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError) as info:
+        Geometry.from_yaml(path)
+    elapsed = time.perf_counter() - t0
+    message = str(info.value)
+    assert message.startswith(f'{path}: ') and re.search(pattern, message), message
+    assert '\n' not in message and len(message) <= 300, message
+    assert elapsed < 1.0, f'{elapsed:.2f} s'
+
+
+@pytest.mark.parametrize('case', ['alias_bomb_under_cables', 'flow_nesting_5000',
+                                  'flow_mapping_nesting_500', 'int_400_digits',
+                                  'duplicate_cable_key', 'sequence_key', 'merge_key'])
+def test_strict_yaml_without_libyaml(case):
+    """The pure-Python parser (PyYAML without libyaml) refuses the same files, as fast."""
+    from cdpm_fk.core.geometry import _load_yaml
+    text = dict((c[0], c[1]) for c in STRICT_CASES)[case]
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError) as info:
+        _load_yaml(text, 'robot.yaml', fast=False)
+    message = str(info.value)
+    assert message.startswith('robot.yaml: ') and '\n' not in message and len(message) <= 300
+    assert time.perf_counter() - t0 < 1.0
+
+
+@pytest.mark.parametrize('fast', [True, False], ids=['libyaml', 'python'])
+@pytest.mark.parametrize('config', ['default_robot.yaml', 'four_cable_robot.yaml'])
+def test_strict_loader_reads_the_configs_as_pyyaml_does(config, fast):
+    from cdpm_fk.core.geometry import _load_yaml
+    text = (CONFIG / config).read_text()
+    assert _load_yaml(text, config, fast=fast) == yaml.safe_load(text)
+    g = Geometry.from_yaml(CONFIG / config)
+    ref = Geometry.from_dict(yaml.safe_load(text))
+    for key in ('anchors', 'attachments', 'length_stddev', 'angle_stddev', 'angle_offset',
+                'angle_sign'):
+        np.testing.assert_array_equal(getattr(g, key), getattr(ref, key))
+    assert (g.names, g.length_joints, g.angle_joints, g.frame_id, g.workspace) \
+        == (ref.names, ref.length_joints, ref.angle_joints, ref.frame_id, ref.workspace)
+
+
+@pytest.mark.parametrize('text, expect', [
+    ('1e-2', 0.01), ('1E-2', 0.01), ('+2e-2', 0.02), ('1.5e-2', 0.015), ('1.0e5', 1e5),
+    ('.5e-1', 0.05), ('0.01', 0.01), ('!!float 1e-2', 0.01)])
+def test_yaml_12_exponent_floats_are_numbers(tmp_path, text, expect):
+    """Read ``1e-2`` as a float, where PyYAML's YAML 1.1 resolver reads a string."""
+    path = tmp_path / 'robot.yaml'
+    path.write_text(GOOD.replace('length_stddev: 0.01', f'length_stddev: {text}'))
+    np.testing.assert_array_equal(Geometry.from_yaml(path).length_stddev, expect)
+    assert Geometry.from_yaml(path).length_stddev.dtype == float
+
+
+def test_block_and_flow_styles_and_every_optional_key_load(tmp_path):
+    path = tmp_path / 'robot.yaml'
+    path.write_text(BLOCK + 'workspace: {x: [0.5, 1.5], y: [0.4, 1.3]}\n')
+    g = Geometry.from_yaml(path)
+    assert g.names == ('c1', 'c2', 'c3') and g.workspace == ((0.5, 1.5), (0.4, 1.3))
+    path.write_text(GOOD.replace('{name: c2,', '{name: c2, length_joint: r2, angle_joint: a2, '
+                                 'angle_offset: 3.14, angle_sign: -1, length_stddev: 2e-2, '
+                                 'angle_stddev: 1e-1,'))
+    g = Geometry.from_yaml(path)
+    assert g.length_joints[1] == 'r2' and g.angle_joints[1] == 'a2'
+    np.testing.assert_array_equal(g.length_stddev, [0.01, 0.02, 0.01])
+    np.testing.assert_array_equal(g.angle_stddev, [0.02, 0.1, 0.02])
+
+
+def test_from_dict_refuses_unknown_keys_and_oversized_numbers():
+    robot = _robot()
+    robot['cables'][2]['angle_ofset'] = 0.1
+    with pytest.raises(ValueError, match=re.escape("geometry: cables[2] ('c3'): key "
+                                                   "'angle_ofset': unknown key; did you mean "
+                                                   "'angle_offset'?")):
+        Geometry.from_dict(robot)
+    robot = _robot()
+    robot['sensors']['length_stddev'] = 10 ** 400            # OverflowError before
+    with pytest.raises(ValueError, match=r"key 'sensors.length_stddev': must be a finite "
+                                         r"positive number, got 1000.*0000$"):
+        Geometry.from_dict(robot)
+    with pytest.raises(ValueError, match=r"key 'anchors': expected an \(n, 2\) array"):
+        Geometry(anchors=[[10 ** 400, 0], [1, 0], [0, 1]], attachments=P3)
+
+
+def test_duplicate_anchor_check_is_vectorised():
+    n = 2000
+    anchors = np.column_stack([np.cos(np.arange(n)), np.sin(np.arange(n))]) * 3.0
+    line = np.column_stack([np.zeros(n), np.arange(n) * 1e-3])      # all on one vertical
+    for a in (anchors, line):
+        t0 = time.perf_counter()
+        Geometry(anchors=a, attachments=np.zeros((n, 2)))
+        assert time.perf_counter() - t0 < 0.1
+    a = line.copy()
+    a[1500] = a[700] + [3e-7, -4e-7]
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match=re.escape(
+            "geometry: cables[1500] ('cable_1501'): key 'anchor': coincides with the anchor "
+            "of cables[700] ('cable_701')")):
+        Geometry(anchors=a, attachments=np.zeros((n, 2)))
+    assert time.perf_counter() - t0 < 0.1

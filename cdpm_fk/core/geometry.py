@@ -16,8 +16,10 @@ Nothing here imports rclpy.
 """
 
 from dataclasses import dataclass, field
+import difflib
 import math
 from pathlib import Path
+import reprlib
 from typing import Optional, Tuple
 
 import numpy as np
@@ -28,6 +30,36 @@ DEFAULT_LENGTH_STDDEV_M = 0.015
 DEFAULT_ANGLE_STDDEV_RAD = 0.02
 DEFAULT_FRAME_ID = 'cdpm_base'
 _MIN_ANCHOR_DISTANCE_M = 1e-6
+
+#: The robot YAML's keys, at every level (README "Robot YAML").
+TOP_KEYS = ('frame_id', 'sensors', 'workspace', 'cables')
+SENSOR_KEYS = ('length_stddev', 'angle_stddev')
+WORKSPACE_KEYS = ('x', 'y')
+CABLE_KEYS = ('name', 'anchor', 'attachment', 'length_joint', 'angle_joint', 'angle_offset',
+              'angle_sign', 'length_stddev', 'angle_stddev')
+#: Bounds on the work a robot file may cause (issue 13 item 8): its size, the
+#: nesting of its collections, the digits of an integer, the length of a message.
+MAX_FILE_BYTES = 128 * 1024
+MAX_DEPTH = 16
+MAX_INT_DIGITS = 30
+MAX_MESSAGE = 300
+_PAIR_BUDGET = 1 << 20    # anchor pairs per slice of the duplicate-anchor check
+
+_repr = reprlib.Repr()
+_repr.maxstring = _repr.maxother = _repr.maxlong = 48
+_repr.maxlist = _repr.maxtuple = _repr.maxdict = _repr.maxset = 4
+_repr.maxlevel = 2
+
+
+def _short(value):
+    """Return a bounded repr of ``value`` for an error message (never the whole thing)."""
+    return _repr.repr(value)
+
+
+def _one_line(message):
+    """Return ``message`` on one line of at most :data:`MAX_MESSAGE` characters."""
+    text = ' '.join(str(message).split())
+    return text if len(text) <= MAX_MESSAGE else text[:MAX_MESSAGE - 3] + '...'
 
 
 def wrap_angle(angle):
@@ -81,10 +113,214 @@ def _frozen(a):
 def _where(source, index=None, name=None, key=None):
     parts = [str(source) if source else 'geometry']
     if index is not None:
-        parts.append(f'cables[{index}]' + (f' ({name!r})' if name else ''))
+        parts.append(f'cables[{index}]' + (f' ({_short(name)})' if name else ''))
     if key is not None:
-        parts.append(f'key {key!r}')
+        parts.append(f'key {_short(key)}')
     return ': '.join(parts)
+
+
+def _unknown_keys(mapping, valid, src, index=None, name=None, prefix=''):
+    """Raise ValueError on the first key of ``mapping`` not in ``valid`` (closest suggested)."""
+    for key in mapping:
+        if key in valid:
+            continue
+        close = difflib.get_close_matches(key, valid, n=1, cutoff=0.6) \
+            if isinstance(key, str) else []
+        hint = f"did you mean '{prefix}{close[0]}'?" if close else \
+            f'valid keys: {", ".join(valid)}'
+        shown = prefix + key if isinstance(key, str) else key
+        raise ValueError(f'{_where(src, index, name, shown)}: unknown key; {hint}')
+
+
+def _first_coincident(anchors, tol):
+    """
+    Return ``(i, j)``, j < i, the first anchor pair closer than ``tol`` (least i, then j).
+
+    Sorted along the axis with more distinct values, only pairs within ``tol``
+    along it are compared (O(n log n) for any sensible frame; 2000 anchors take
+    about a millisecond), in slices of at most :data:`_PAIR_BUDGET` pairs.
+    """
+    n = anchors.shape[0]
+    axis = int(np.unique(anchors[:, 1]).size > np.unique(anchors[:, 0]).size)
+    order = np.argsort(anchors[:, axis], kind='stable')
+    s = anchors[order, axis]
+    # candidates of sorted k: k+1 .. hi-1 (s <= s_k + tol; side='right' keeps ties
+    # even where s_k + tol rounds to s_k)
+    counts = np.searchsorted(s, s + tol, side='right') - np.arange(n) - 1
+    ends = np.cumsum(counts)
+    best = None
+    start = 0
+    while start < n:
+        stop = max(int(np.searchsorted(ends, ends[start] - counts[start] + _PAIR_BUDGET,
+                                       side='right')), start + 1)
+        c = counts[start:stop]
+        total = int(c.sum())
+        if total:
+            k = np.repeat(np.arange(start, stop), c)
+            m = k + 1 + np.arange(total) - np.repeat(np.cumsum(c) - c, c)
+            a, b = order[k], order[m]
+            hit = np.hypot(anchors[a, 0] - anchors[b, 0], anchors[a, 1] - anchors[b, 1]) < tol
+            if hit.any():
+                i, j = np.maximum(a, b)[hit], np.minimum(a, b)[hit]
+                r = np.lexsort((j, i))[0]
+                pair = (int(i[r]), int(j[r]))
+                best = pair if best is None else min(best, pair)
+        start = stop
+    return best
+
+
+# ------------------------------------------------------------ strict YAML loader
+_LOADERS = {}
+
+
+def _strict_loader(fast=True):
+    """
+    Return the strict robot-file loader class (built once; PyYAML imported lazily).
+
+    libyaml's parser where available (fast; it caps flow nesting at 1000 itself),
+    PyYAML's Python composer on top of it with the checks, ``SafeConstructor``.
+    """
+    if fast in _LOADERS:
+        return _LOADERS[fast]
+    import re
+
+    import yaml
+    from yaml.composer import Composer
+    from yaml.constructor import ConstructorError, SafeConstructor
+    from yaml.events import AliasEvent
+    from yaml.resolver import Resolver
+
+    try:
+        if not fast:
+            raise ImportError('the pure-Python parser asked for')
+        from yaml._yaml import CParser
+        bases = (CParser,)
+    except ImportError:                     # PyYAML without libyaml
+        from yaml.parser import Parser
+        from yaml.reader import Reader
+        from yaml.scanner import Scanner
+        bases = (Reader, Scanner, Parser)
+
+    class _Refused(yaml.MarkedYAMLError):
+        pass
+
+    class StrictLoader(Composer, *bases, SafeConstructor, Resolver):
+        def __init__(self, stream):
+            bases[0].__init__(self, stream)
+            for base in bases[1:]:
+                base.__init__(self)
+            Composer.__init__(self)
+            SafeConstructor.__init__(self)
+            Resolver.__init__(self)
+            self._depth = 0
+
+        def compose_node(self, parent, index):
+            event = self.peek_event()
+            if isinstance(event, AliasEvent):
+                raise _Refused(problem=f'YAML aliases (*{_short(event.anchor)[1:-1]}) and '
+                               f'anchors are not allowed in a robot file; write the value out',
+                               problem_mark=event.start_mark)
+            if getattr(event, 'anchor', None) is not None:
+                raise _Refused(problem=f'YAML anchors (&{_short(event.anchor)[1:-1]}) and '
+                               f'aliases are not allowed in a robot file; write the value out',
+                               problem_mark=event.start_mark)
+            self._depth += 1
+            if self._depth > MAX_DEPTH:
+                raise _Refused(problem=f'nested deeper than {MAX_DEPTH} levels',
+                               problem_mark=event.start_mark)
+            try:
+                return super().compose_node(parent, index)
+            finally:
+                self._depth -= 1
+
+        def construct_yaml_int(self, node):
+            digits = sum(ch.isdigit() for ch in node.value)
+            if digits > MAX_INT_DIGITS:
+                raise ConstructorError(None, None, f'integer of {digits} digits is out of '
+                                       f'range (at most {MAX_INT_DIGITS})', node.start_mark)
+            return super().construct_yaml_int(node)
+
+    StrictLoader.add_constructor('tag:yaml.org,2002:int', StrictLoader.construct_yaml_int)
+    # YAML 1.2 floats PyYAML's YAML 1.1 resolver reads as strings: 1e-2, 1.0e5, 5E3
+    StrictLoader.add_implicit_resolver(
+        'tag:yaml.org,2002:float',
+        re.compile(r'^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$'),
+        list('-+0123456789.'))
+    _LOADERS[fast] = StrictLoader, yaml
+    return _LOADERS[fast]
+
+
+def _key_path(prefix, key):
+    return f'{prefix}.{key}' if prefix else key
+
+
+def _check_keys(node, src, prefix='', index=None, name=None):
+    """
+    Refuse duplicate keys, non-scalar keys and merge keys anywhere under ``node``.
+
+    Walks the composed node tree (its depth is bounded by the composer), naming
+    the cable (``cables[i] ('name')``) and the key path in the message.
+    """
+    from yaml.nodes import MappingNode, ScalarNode, SequenceNode
+    if isinstance(node, SequenceNode):
+        for i, item in enumerate(node.value):
+            if prefix == 'cables' and index is None:
+                label = None
+                if isinstance(item, MappingNode):
+                    label = next((v.value for k, v in item.value if isinstance(k, ScalarNode)
+                                  and k.value == 'name' and isinstance(v, ScalarNode)), None)
+                _check_keys(item, src, '', i, label)
+            else:
+                _check_keys(item, src, f'{prefix}[{i}]', index, name)
+        return
+    if not isinstance(node, MappingNode):
+        return
+    seen = {}
+    for key, value in node.value:
+        line = f'{key.start_mark.line + 1}:{key.start_mark.column + 1}'    # line:column
+        if key.tag == 'tag:yaml.org,2002:merge':
+            raise ValueError(f'{_where(src, index, name, _key_path(prefix, "<<"))}: merge keys '
+                             f'are not allowed in a robot file (at {line})')
+        if not isinstance(key, ScalarNode):
+            raise ValueError(f'{_where(src, index, name, prefix or None)}: a key must be a '
+                             f'plain name, got a {key.id} (at {line})')
+        if key.value in seen:
+            raise ValueError(f'{_where(src, index, name, _key_path(prefix, key.value))}: '
+                             f'duplicate key (at {seen[key.value]} and {line}, line:column); '
+                             f'each key may appear once')
+        seen[key.value] = line
+        _check_keys(value, src, _key_path(prefix, key.value), index, name)
+
+
+def _load_yaml(text, path, fast=True):
+    """Parse a robot file strictly (see :meth:`Geometry.from_yaml`); one-line ValueError."""
+    loader_cls, yaml = _strict_loader(fast)
+    loader = loader_cls(text)
+    try:
+        try:
+            node = loader.get_single_node()
+        except yaml.YAMLError as e:
+            mark = getattr(e, 'problem_mark', None)
+            at = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
+            raise ValueError(_one_line(f'{path}: not valid YAML{at}: '
+                                       f'{getattr(e, "problem", None) or e}')) from None
+        if node is None:
+            return None
+        try:
+            _check_keys(node, path)
+        except ValueError as e:
+            raise ValueError(_one_line(e)) from None
+        try:
+            return loader.construct_document(node)
+        except yaml.YAMLError as e:
+            mark = getattr(e, 'problem_mark', None)
+            at = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
+            raise ValueError(_one_line(f'{path}: not valid YAML{at}: '
+                                       f'{getattr(e, "problem", None) or e}')) from None
+        except (ValueError, OverflowError, RecursionError) as e:
+            raise ValueError(_one_line(f'{path}: not valid YAML: {e}')) from None
+    finally:
+        loader.dispose()
 
 
 @dataclass(frozen=True, eq=False)
@@ -147,12 +383,12 @@ class Geometry:
             raise ValueError(f'{_where(src, key="attachments")}: expected shape ({n}, 2) '
                              f'like the anchors, got {attachments.shape}')
         names = self._names(self.names, n, 'names', [f'cable_{i + 1}' for i in range(n)], src)
-        for i in range(n):
-            for j in range(i):
-                if np.hypot(*(anchors[i] - anchors[j])) < _MIN_ANCHOR_DISTANCE_M:
-                    raise ValueError(
-                        f'{_where(src, i, names[i], "anchor")}: coincides with the anchor '
-                        f'of cables[{j}] ({names[j]!r}); anchors must be distinct')
+        pair = _first_coincident(anchors, _MIN_ANCHOR_DISTANCE_M)
+        if pair is not None:
+            i, j = pair
+            raise ValueError(
+                f'{_where(src, i, names[i], "anchor")}: coincides with the anchor '
+                f'of cables[{j}] ({_short(names[j])}); anchors must be distinct')
         set_(self, 'anchors', _frozen(anchors))
         set_(self, 'attachments', _frozen(attachments))
         set_(self, 'names', names)
@@ -173,11 +409,11 @@ class Geometry:
         if bad.size:
             i = int(bad[0])
             raise ValueError(f'{_where(src, i, names[i], "angle_sign")}: must be +1 or -1, '
-                             f'got {sign[i]!r}')
+                             f'got {float(sign[i])!r}')
         set_(self, 'angle_sign', _frozen(sign))
         if not isinstance(self.frame_id, str) or not self.frame_id.strip():
             raise ValueError(f'{_where(src, key="frame_id")}: must be a non-empty string, '
-                             f'got {self.frame_id!r}')
+                             f'got {_short(self.frame_id)}')
         if self.workspace is not None:
             set_(self, 'workspace', self._workspace(self.workspace, src))
 
@@ -186,9 +422,9 @@ class Geometry:
     def _points(value, key, src):
         try:
             a = np.array(value, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f'{_where(src, key=key)}: expected an (n, 2) array of numbers, '
-                             f'got {value!r}') from None
+        except (TypeError, ValueError, OverflowError):
+            raise ValueError(f'{_where(src, key=key)}: expected an (n, 2) array of finite '
+                             f'numbers, got {_short(value)}') from None
         if a.ndim != 2 or a.shape[1] != 2:
             raise ValueError(f'{_where(src, key=key)}: expected shape (n, 2), got {a.shape}')
         if not np.all(np.isfinite(a)):
@@ -203,6 +439,11 @@ class Geometry:
             return tuple(default)
         if isinstance(value, str):
             raise ValueError(f'{_where(src, key=key)}: expected {n} names, got a string')
+        try:
+            value = tuple(value)
+        except TypeError:
+            raise ValueError(f'{_where(src, key=key)}: expected {n} names, got '
+                             f'{_short(value)}') from None
         names = tuple(value)
         if len(names) != n:
             raise ValueError(f'{_where(src, key=key)}: expected {n} names, got {len(names)}')
@@ -210,7 +451,7 @@ class Geometry:
         for i, nm in enumerate(names):
             if not isinstance(nm, str) or not nm.strip():
                 raise ValueError(f'{_where(src, i, None, key)}: must be a non-empty string, '
-                                 f'got {nm!r}')
+                                 f'got {_short(nm)}')
             if nm in seen:
                 raise ValueError(f'{_where(src, i, nm, key)}: duplicate of cables[{seen[nm]}]; '
                                  f'names must be unique')
@@ -221,9 +462,9 @@ class Geometry:
     def _per_cable(value, n, key, names, src, positive=False):
         try:
             a = np.array(value, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f'{_where(src, key=key)}: expected a number or {n} numbers, '
-                             f'got {value!r}') from None
+        except (TypeError, ValueError, OverflowError):
+            raise ValueError(f'{_where(src, key=key)}: expected a number or {n} finite '
+                             f'numbers, got {_short(value)}') from None
         if a.ndim == 0:
             a = np.full(n, float(a))
         if a.shape != (n,):
@@ -232,20 +473,20 @@ class Geometry:
         for i in range(n):
             if not math.isfinite(a[i]) or (positive and a[i] <= 0.0):
                 raise ValueError(f'{_where(src, i, names[i], key)}: must be a finite '
-                                 f'{"positive " if positive else ""}number, got {a[i]!r}')
+                                 f'{"positive " if positive else ""}number, got {float(a[i])!r}')
         return a
 
     @staticmethod
     def _workspace(value, src):
         try:
             ws = np.array(value, dtype=float)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             ws = None
         if ws is None or ws.shape != (2, 2) or not np.all(np.isfinite(ws)) \
                 or not np.all(ws[:, 0] < ws[:, 1]):
             raise ValueError(f'{_where(src, key="workspace")}: expected '
                              f'{{x: [xmin, xmax], y: [ymin, ymax]}} with min < max, '
-                             f'got {value!r}')
+                             f'got {_short(value)}')
         return ((float(ws[0, 0]), float(ws[0, 1])), (float(ws[1, 0]), float(ws[1, 1])))
 
     # --------------------------------------------------------------------- YAML
@@ -254,36 +495,56 @@ class Geometry:
         """
         Load and validate the robot YAML (format in the README).
 
+        The file is read strictly: at most :data:`MAX_FILE_BYTES`, no duplicate
+        keys, no unknown keys, no aliases or anchors, no merge keys, nesting at
+        most :data:`MAX_DEPTH`, integers of at most :data:`MAX_INT_DIGITS`
+        digits; ``1e-2`` is a float (YAML 1.2, where PyYAML's YAML 1.1 reads a
+        string).
+
         Raises
         ------
         ValueError
-            If the file cannot be read, is not YAML, or any key is missing or
-            invalid; the message names the file, the cable and the key.
+            If the file cannot be read, is not YAML, or any key is missing,
+            unknown, duplicated or invalid; one line of at most
+            :data:`MAX_MESSAGE` characters naming the file, the cable and the key.
 
         """
-        import yaml
         path = str(path)
         try:
-            with open(path, encoding='utf-8') as f:
-                text = f.read()
+            with open(path, 'rb') as f:
+                raw = f.read(MAX_FILE_BYTES + 1)
         except OSError as e:
-            raise ValueError(f'{path}: cannot read robot geometry file: '
-                             f'{e.strerror or e}') from None
+            raise ValueError(_one_line(f'{path}: cannot read robot geometry file: '
+                                       f'{e.strerror or e}')) from None
+        if len(raw) > MAX_FILE_BYTES:
+            raise ValueError(f'{path}: robot geometry file is larger than '
+                             f'{MAX_FILE_BYTES // 1024} KiB; refused unread')
+        try:
+            text = raw.decode('utf-8')
         except UnicodeDecodeError as e:
             raise ValueError(f'{path}: robot geometry file is not UTF-8 text: byte {e.start} '
                              f'cannot be decoded') from None
+        data = _load_yaml(text, path)
         try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as e:
-            mark = getattr(e, 'problem_mark', None)
-            at = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
-            raise ValueError(f'{path}: not valid YAML{at}: '
-                             f'{getattr(e, "problem", None) or e}') from None
-        return cls.from_dict(data, source=path)
+            return cls.from_dict(data, source=path)
+        except ValueError as e:
+            raise ValueError(_one_line(e)) from None
 
     @classmethod
     def from_dict(cls, data, *, source=None):
-        """Build from the parsed robot YAML mapping (see :meth:`from_yaml`)."""
+        """
+        Build from the parsed robot YAML mapping (see :meth:`from_yaml`).
+
+        Unknown keys at any level are errors, with the closest valid key suggested.
+        """
+        try:
+            return cls._from_dict(data, source)
+        except (OverflowError, RecursionError, TypeError) as e:   # pragma: no cover - guard
+            raise ValueError(_one_line(f'{source or "geometry"}: invalid robot geometry: '
+                                       f'{type(e).__name__}: {e}')) from None
+
+    @classmethod
+    def _from_dict(cls, data, source):
         src = source or 'geometry'
         if data is None:
             raise ValueError(f'{src}: file is empty; expected a mapping with keys '
@@ -291,6 +552,7 @@ class Geometry:
         if not isinstance(data, dict):
             raise ValueError(f'{src}: expected a mapping with keys frame_id, sensors, cables; '
                              f'got {type(data).__name__}')
+        _unknown_keys(data, TOP_KEYS, src)
         for key in ('frame_id', 'sensors', 'cables'):
             if key not in data:
                 raise ValueError(f'{_where(src, key=key)}: required key is missing')
@@ -298,8 +560,9 @@ class Geometry:
         if not isinstance(sensors, dict):
             raise ValueError(f'{_where(src, key="sensors")}: expected a mapping with '
                              f'length_stddev and angle_stddev')
+        _unknown_keys(sensors, SENSOR_KEYS, src, prefix='sensors.')
         defaults = {}
-        for key in ('length_stddev', 'angle_stddev'):
+        for key in SENSOR_KEYS:
             if key not in sensors:
                 raise ValueError(f'{_where(src, key="sensors." + key)}: required key is missing')
             defaults[key] = cls._scalar(sensors[key], src, None, None, 'sensors.' + key,
@@ -317,15 +580,17 @@ class Geometry:
         for i, c in enumerate(cables):
             if not isinstance(c, dict):
                 raise ValueError(f'{_where(src, i)}: expected a mapping with name, anchor, '
-                                 f'attachment; got {c!r}')
+                                 f'attachment; got {_short(c)}')
+            label = c.get('name') if isinstance(c.get('name'), str) else None
+            _unknown_keys(c, CABLE_KEYS, src, i, label)
             for key in ('name', 'anchor', 'attachment'):
                 if key not in c:
-                    raise ValueError(f'{_where(src, i, c.get("name"), key)}: required key '
+                    raise ValueError(f'{_where(src, i, label, key)}: required key '
                                      f'is missing')
             name = c['name']
             if not isinstance(name, str) or not name.strip():
                 raise ValueError(f'{_where(src, i, None, "name")}: must be a non-empty string, '
-                                 f'got {name!r}')
+                                 f'got {_short(name)}')
             cols['names'].append(name)
             for key, col in (('anchor', 'anchors'), ('attachment', 'attachments')):
                 cols[col].append(cls._point(c[key], src, i, name, key))
@@ -333,9 +598,9 @@ class Geometry:
                 jn = c.get(key, name)
                 if not isinstance(jn, str) or not jn.strip():
                     raise ValueError(f'{_where(src, i, name, key)}: must be a non-empty string, '
-                                     f'got {jn!r}')
+                                     f'got {_short(jn)}')
                 cols[col].append(jn)
-            for key in ('length_stddev', 'angle_stddev'):
+            for key in SENSOR_KEYS:
                 cols[key].append(cls._scalar(c.get(key, defaults[key]), src, i, name, key,
                                              positive=True))
             cols['angle_offset'].append(cls._scalar(c.get('angle_offset', 0.0), src, i, name,
@@ -344,28 +609,41 @@ class Geometry:
                                                   'angle_sign'))
         workspace = data.get('workspace')
         if workspace is not None:
-            if not isinstance(workspace, dict) or set(workspace) != {'x', 'y'}:
+            if isinstance(workspace, dict):
+                _unknown_keys(workspace, WORKSPACE_KEYS, src, prefix='workspace.')
+            if not isinstance(workspace, dict) or set(workspace) != set(WORKSPACE_KEYS):
                 raise ValueError(f'{_where(src, key="workspace")}: expected '
-                                 f'{{x: [xmin, xmax], y: [ymin, ymax]}}, got {workspace!r}')
+                                 f'{{x: [xmin, xmax], y: [ymin, ymax]}}, got {_short(workspace)}')
             workspace = (workspace['x'], workspace['y'])
         return cls(frame_id=data['frame_id'], workspace=workspace, source=source, **cols)
 
     @staticmethod
-    def _scalar(value, src, i, name, key, positive=False):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) \
-                or not math.isfinite(value) or (positive and value <= 0):
-            raise ValueError(f'{_where(src, i, name, key)}: must be a finite '
-                             f'{"positive " if positive else ""}number, got {value!r}')
-        return float(value)
+    def _finite(value):
+        """Return ``value`` as a float if it is a finite real number (not bool), else None."""
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            return None
+        try:
+            v = float(value)
+        except OverflowError:              # an int beyond the float range
+            return None
+        return v if math.isfinite(v) else None
 
-    @staticmethod
-    def _point(value, src, i, name, key):
-        if not isinstance(value, (list, tuple)) or len(value) != 2 or any(
-                isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
-                for v in value):
+    @classmethod
+    def _scalar(cls, value, src, i, name, key, positive=False):
+        v = cls._finite(value)
+        if v is None or (positive and v <= 0):
+            raise ValueError(f'{_where(src, i, name, key)}: must be a finite '
+                             f'{"positive " if positive else ""}number, got {_short(value)}')
+        return v
+
+    @classmethod
+    def _point(cls, value, src, i, name, key):
+        xy = [cls._finite(v) for v in value] \
+            if isinstance(value, (list, tuple)) and len(value) == 2 else None
+        if xy is None or None in xy:
             raise ValueError(f'{_where(src, i, name, key)}: expected [x, y], two finite '
-                             f'numbers in metres, got {value!r}')
-        return [float(value[0]), float(value[1])]
+                             f'numbers in metres, got {_short(value)}')
+        return xy
 
     # --------------------------------------------------------------- kinematics
     @property
