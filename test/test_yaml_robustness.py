@@ -50,6 +50,16 @@ CASES = {
     'string_anchor': (HEAD + cables(GOOD[0], ("['2', x]", '[0.2, 0.1]'), GOOD[2]),
                       "cables[1] ('c2'): key 'anchor'"),
     'not_utf8': (b'frame_id: base\n\xff\xfe\x00garbage\n', 'geometry'),
+    # issue 13 items 7-8: strict YAML, bounded work and message
+    'misspelt_key': (HEAD + cables(*GOOD).replace('{name: c2,', '{name: c2, lenght_stddev: 1,'),
+                     "cables[1] ('c2'): key 'lenght_stddev': unknown key; did you mean "
+                     "'length_stddev'?"),
+    'duplicate_key': (HEAD + 'frame_id: other\n' + cables(*GOOD),
+                      "key 'frame_id': duplicate key"),
+    'alias_bomb': (HEAD + 'l0: &l0 [lol, lol, lol, lol, lol, lol, lol, lol, lol]\n'
+                   + ''.join(f'l{k}: &l{k} [' + ', '.join([f'*l{k - 1}'] * 9) + ']\n'
+                             for k in range(1, 9)) + 'cables: *l8\n',
+                   'YAML anchors (&l0) and aliases are not allowed'),
 }
 
 NODES = {'fusion_node': 'cdpm_fk.ros.fusion_node',
@@ -83,3 +93,4 @@ def test_malformed_yaml_stops_both_nodes_with_one_line(start_process, tmp_path, 
         line = errors[0]
         assert line.startswith(f'{name}: error: '), (name, line)
         assert str(path) in line and expect in line, (name, line)
+        assert len(line) <= 400, (name, len(line))
