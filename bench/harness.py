@@ -29,7 +29,8 @@ Each problem is estimated three ways (``single``: (n,) input; ``batch``: a
 
 ``chi2_mismatch``
     the reported ``est.chi2`` differs from the chi-square recomputed here at
-    the returned pose over the measurements it reports as used (relative 1e-6);
+    the returned pose over the measurements it reports as used (relative 1e-6),
+    or is negative;
 ``worse_covered``, ``worse_flagged``, ``worse_ok_uncovered``
     the returned pose's cost over all present measurements exceeds the optimum
     by more than 1e-6 relative (to max(optimum, 1)); then the optimum lies
@@ -309,7 +310,8 @@ def check_problem(p, rng=None):
             continue
         recomputed = chi2_at(e['pose'], p, e['used_l'], e['used_a'])
         r['chi2_recomputed'] = recomputed
-        if not abs(recomputed - e['chi2']) <= CHI2_ATOL + CHI2_RTOL * abs(recomputed):
+        if not abs(recomputed - e['chi2']) <= CHI2_ATOL + CHI2_RTOL * abs(recomputed) \
+                or e['chi2'] < 0.0:        # a sum of squares (issue 13: -1.8e-43 was seen)
             r['classes'].append('chi2_mismatch')
         cost = chi2_at(e['pose'], p)
         excess = (cost - opt_chi2) / max(opt_chi2, 1.0)

@@ -119,6 +119,15 @@ def test_classification_of_made_up_estimates(monkeypatch, kw, expect):
         assert res['variants'][v]['classes'] == expect
 
 
+def test_negative_chi2_is_a_mismatch(monkeypatch):
+    """A sum of squares below 0 (issue 13 saw -1.8e-43) is flagged even within tolerance."""
+    p = harness.draw_problem(5, 1, noise_free=True, missing=False)
+    monkeypatch.setattr(harness, '_run_estimate', _fake(p['truth'], chi2=-1.8e-43))
+    res = harness.check_problem(p)
+    assert res['opt_chi2'] < 1e-20
+    assert all(r['classes'] == ['chi2_mismatch'] for r in res['variants'].values())
+
+
 def test_report_and_command_line(tmp_path, capsys):
     out = tmp_path / 'harness.md'
     assert harness.main(['--problems', '3', '--seed', '7', '--out', str(out)]) == 0
