@@ -341,19 +341,19 @@ def _severity(cls, r):
     return 0.0
 
 
-def run(problems, seed=0, worst=5, progress=False):
+def run(problems, seed=0, worst=3, progress=False):
     """
     Run ``problems`` random problems; return the summary.
 
     Summary: ``counts[variant][class]``, ``problems_with[class]`` (any
     variant), ``kinds`` (measurement thinning counts), ``worst[class]`` (up to
-    ``worst`` cases with their full inputs), ``seconds``.
+    ``worst`` cases per variant with their full inputs), ``seconds``.
     """
     t0 = time.perf_counter()
     counts = {v: {c: 0 for c in CLASSES} for v in VARIANTS}
     any_counts = {c: 0 for c in CLASSES}
     kinds = {}
-    cases = {c: [] for c in CLASSES}
+    cases = {(c, v): [] for c in CLASSES for v in VARIANTS}
     for i in range(problems):
         p = draw_problem(seed, i)
         kinds[p['kind']] = kinds.get(p['kind'], 0) + 1
@@ -363,16 +363,17 @@ def run(problems, seed=0, worst=5, progress=False):
             for c in r['classes']:
                 counts[v][c] += 1
                 seen.add(c)
-                cases[c].append((_severity(c, r), i, v, p, res, r))
+                cases[c, v].append((_severity(c, r), i, v, p, res, r))
         for c in seen:
             any_counts[c] += 1
-        for c in CLASSES:                    # keep the worst few only
-            cases[c] = sorted(cases[c], key=lambda t: -t[0])[:worst]
+        for key in cases:                    # keep the worst few only
+            cases[key] = sorted(cases[key], key=lambda t: -t[0])[:worst]
         if progress and (i + 1) % 100 == 0:
             print(f'{i + 1}/{problems} problems, {time.perf_counter() - t0:.0f} s, '
                   f'{any_counts}', file=sys.stderr, flush=True)
     return dict(problems=problems, seed=seed, counts=counts, problems_with=any_counts,
-                kinds=kinds, worst={c: [_case(*t[1:]) for t in cases[c]] for c in CLASSES},
+                kinds=kinds, worst={c: [_case(*t[1:]) for v in VARIANTS for t in cases[c, v]]
+                                    for c in CLASSES},
                 seconds=time.perf_counter() - t0)
 
 
@@ -439,7 +440,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.strip().split('\n')[0])
     ap.add_argument('--problems', type=int, default=3000)
     ap.add_argument('--seed', type=int, default=0)
-    ap.add_argument('--worst', type=int, default=5, help='worst cases kept per class')
+    ap.add_argument('--worst', type=int, default=3,
+                    help='worst cases kept per class and variant')
     ap.add_argument('--out', help='write the Markdown report here')
     args = ap.parse_args(argv)
     summary = run(args.problems, args.seed, args.worst, progress=True)
