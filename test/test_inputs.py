@@ -202,6 +202,14 @@ def test_valid_inputs_come_out_as_prepare_makes_them(case):
         np.testing.assert_array_equal(got.has_guess, np.all(np.isfinite(guess), axis=-1))
         usable = estimators._usable_guess(guess)
         assert (got.guess_or_none() is None) == (usable is None)
+    # the drop-in tuple: _prepare's, its guess through _usable_guess
+    mine = got.as_prepare()
+    theirs = (single, L, T, ml, ma, sl, st,
+              None if guess is None else estimators._usable_guess(guess))
+    assert mine[0] is theirs[0] and (mine[7] is None) == (theirs[7] is None)
+    for a, b in zip(mine[1:], theirs[1:]):
+        if b is not None:
+            np.testing.assert_array_equal(a, b)
 
 
 def test_defaults_and_flags():

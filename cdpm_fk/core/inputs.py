@@ -88,6 +88,17 @@ class Inputs:
         """Return :attr:`guess`, or None when no row has a usable guess."""
         return self.guess if np.any(self.has_guess) else None
 
+    def as_prepare(self):
+        """
+        Return the tuple ``estimators._prepare`` returns, for a drop-in switch.
+
+        ``(single, L, T, has_length, has_angle, length_stddev, angle_stddev,
+        guess)`` with the guess already through ``_usable_guess`` (None when no
+        row has one).
+        """
+        return (self.single, self.lengths, self.angles, self.has_length, self.has_angle,
+                self.length_stddev, self.angle_stddev, self.guess_or_none())
+
 
 def _real_array(value, key, *, allow_mask):
     """
