@@ -13,6 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import reference_numpy
+
 from cdpm_fk import cramer_rao_bound, fisher_information, Geometry
 from cdpm_fk.core import estimators
 from cdpm_fk.core.inputs import Inputs, METHODS, prepare_inputs
@@ -132,9 +134,9 @@ def test_methods_are_the_estimators():
 # ------------------------------------------------------------ valid inputs
 def _legacy(geometry, lengths=None, angles=None, length_stddev=None, angle_stddev=None,
             initial_guess=None):
-    """Return what ``estimators._prepare`` makes of valid inputs today."""
-    return estimators._prepare(geometry, lengths, angles, length_stddev, angle_stddev,
-                               initial_guess)
+    """Return what the former ``estimators._prepare`` (test/reference_numpy.py) makes of them."""
+    return reference_numpy._prepare(geometry, lengths, angles, length_stddev, angle_stddev,
+                                    initial_guess)
 
 
 def _rng_batch(geometry, N, seed):
@@ -200,12 +202,12 @@ def test_valid_inputs_come_out_as_prepare_makes_them(case):
     else:
         np.testing.assert_array_equal(got.guess, guess)
         np.testing.assert_array_equal(got.has_guess, np.all(np.isfinite(guess), axis=-1))
-        usable = estimators._usable_guess(guess)
+        usable = reference_numpy._usable_guess(guess)
         assert (got.guess_or_none() is None) == (usable is None)
     # the drop-in tuple: _prepare's, its guess through _usable_guess
     mine = got.as_prepare()
     theirs = (single, L, T, ml, ma, sl, st,
-              None if guess is None else estimators._usable_guess(guess))
+              None if guess is None else reference_numpy._usable_guess(guess))
     assert mine[0] is theirs[0] and (mine[7] is None) == (theirs[7] is None)
     for a, b in zip(mine[1:], theirs[1:]):
         if b is not None:

@@ -16,10 +16,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import yaml
-from reference_numpy import paper_half_angle_minimiser, reference_estimate
+from reference_numpy import _prepare, paper_half_angle_minimiser, reference_estimate
 
 from cdpm_fk import Geometry, wrap_angle
-from cdpm_fk.core import estimators
 from cdpm_fk.core.kernels import methods
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config'
@@ -63,7 +62,7 @@ def _random_rows(g, N, seed):
 
 def _kernel(g, L, T, guess, method, parallel=True):
     """Run the driver on the inputs estimate() prepares (its own _prepare)."""
-    _, Lp, Tp, ml, ma, sl, st, gs = estimators._prepare(g, L, T, None, None, guess)
+    _, Lp, Tp, ml, ma, sl, st, gs = _prepare(g, L, T, None, None, guess)
     return methods.solve(method, g.anchors, g.attachments, Lp, Tp, ml, ma, sl, st, gs,
                          parallel=parallel)
 
@@ -269,7 +268,7 @@ def test_monte_carlo_covariance(method):
     N, k = 20000, 0.05
     L = L0 + k * g.length_stddev * rng.standard_normal((N, g.n))
     T = T0 + k * g.angle_stddev * rng.standard_normal((N, g.n))
-    ll = estimators._prepare(g, L, T, k * g.length_stddev, k * g.angle_stddev, None)
+    ll = _prepare(g, L, T, k * g.length_stddev, k * g.angle_stddev, None)
     out = methods.solve(method, g.anchors, g.attachments, *ll[1:7])
     assert np.all(out[2])
     err = out[0] - pose

@@ -43,6 +43,7 @@ import math
 import numpy as np
 
 from . import integrity
+from .inputs import prepare_inputs
 from .kernels import fusion as kf
 from .geometry import wrap_angle
 
@@ -127,56 +128,6 @@ class Estimate:
 
 
 # ----------------------------------------------------------------------- input
-def _per_cable_stddev(value, default, n, key):
-    if value is None:
-        return np.asarray(default, dtype=float)
-    a = np.asarray(value, dtype=float)
-    if a.ndim == 0:
-        a = np.full(n, float(a))
-    if a.shape != (n,):
-        raise ValueError(f'{key}: expected a scalar or shape ({n},), got shape {a.shape}')
-    if not np.all(np.isfinite(a)) or np.any(a <= 0.0):
-        raise ValueError(f'{key}: standard deviations must be finite and > 0, got {a.tolist()}')
-    return a
-
-
-def _measurements(values, n, key, single):
-    if values is None:
-        return None
-    a = np.asarray(values, dtype=float)
-    if a.ndim not in (1, 2) or a.shape[-1] != n:
-        raise ValueError(f'{key}: expected shape ({n},) or (N, {n}) for a {n}-cable robot, '
-                         f'got shape {a.shape}')
-    return a
-
-
-def _prepare(geometry, lengths, angles, length_stddev, angle_stddev, initial_guess):
-    n = geometry.n
-    L = _measurements(lengths, n, 'lengths', None)
-    T = _measurements(angles, n, 'angles', None)
-    shapes = {a.shape for a in (L, T) if a is not None}
-    if len(shapes) > 1:
-        raise ValueError(f'lengths and angles must have the same shape, got {sorted(shapes)}')
-    shape = shapes.pop() if shapes else (n,)
-    single = len(shape) == 1
-    N = 1 if single else shape[0]
-    L = np.full((N, n), np.nan) if L is None else L.reshape(N, n)
-    T = np.full((N, n), np.nan) if T is None else T.reshape(N, n)
-    ml = np.isfinite(L) & (L > 0.0)                     # zero/negative lengths are missing
-    ma = np.isfinite(T)
-    sl = _per_cable_stddev(length_stddev, geometry.length_stddev, n, 'length_stddev')
-    st = _per_cable_stddev(angle_stddev, geometry.angle_stddev, n, 'angle_stddev')
-    guess = None
-    if initial_guess is not None:
-        guess = np.asarray(initial_guess, dtype=float)
-        if guess.shape not in ((3,), (N, 3)):
-            raise ValueError(f'initial_guess: expected shape (3,) or ({N}, 3), '
-                             f'got {guess.shape}')
-        guess = np.broadcast_to(guess, (N, 3)).copy()
-    return single, np.where(ml, L, 0.0), np.where(ma, wrap_angle(np.where(ma, T, 0.0)), 0.0), \
-        ml, ma, sl, st, guess
-
-
 # ----------------------------------------------------------- linear algebra 3x3
 def _chol3_entries(a00, a01, a02, a11, a12, a22):
     """Cholesky factor (6, N) of SPD matrices given by their upper entries, and a PD flag."""
@@ -260,13 +211,6 @@ def _evaluate(geometry, x, L, T, wl, wa):
 
 def _weights(ml, ma, sl, st):
     return np.where(ml, 1.0 / sl, 0.0), np.where(ma, 1.0 / st, 0.0)
-
-
-def _usable_guess(guess):
-    """Return the guess (N, 3), or None when no row is finite (a NaN row = no guess)."""
-    if guess is not None and not np.any(np.all(np.isfinite(guess), axis=-1)):
-        return None
-    return guess
 
 
 def _trilaterate(cz, L, present):
@@ -497,16 +441,14 @@ def estimate(geometry, lengths=None, angles=None, *, length_stddev=None, angle_s
 
 def _estimate(geometry, lengths, angles, length_stddev, angle_stddev, method, initial_guess,
               fault_exclusion, false_alarm_rate):
-    if method not in METHODS:
-        raise ValueError(f'method: expected one of {METHODS}, got {method!r}')
-    if not 0.0 < false_alarm_rate < 1.0:
-        raise ValueError(f'false_alarm_rate: must be in (0, 1), got {false_alarm_rate!r}')
-    single, L, T, ml, ma, sl, st, guess = _prepare(geometry, lengths, angles, length_stddev,
-                                                   angle_stddev, initial_guess)
+    single, L, T, ml, ma, sl, st, guess = prepare_inputs(
+        geometry, lengths=lengths, angles=angles, length_stddev=length_stddev,
+        angle_stddev=angle_stddev, initial_guess=initial_guess, method=method,
+        fault_exclusion=fault_exclusion, false_alarm_rate=false_alarm_rate).as_prepare()
     if method == 'fusion':
         return _fusion_estimate(geometry, np.where(ml, L, np.nan), np.where(ma, T, np.nan),
-                                sl, st, guess, fault_exclusion, false_alarm_rate, single)
-    guess = _usable_guess(guess)
+                                sl, st, guess, bool(fault_exclusion), float(false_alarm_rate),
+                                single)
     N, n = L.shape
     if method == 'lengths':
         from .lengths import solve_lengths
