@@ -12,11 +12,16 @@ For each measurement set (docs/math.md):
    than ``mirror_margin`` cost units), or has two equal minima, both are refined.
 2. **Newton** on the raw residuals (:func:`.newton.refine`).
 3. **More starts** where one is not enough: the guess where one kind of
-   measurement only is present (twin poses), the guess and then the global
-   lengths-only search where the loop closure is undetermined or singular.
-   Of two fits the better one wins; with a guess, the one nearer the guess
-   unless the other fits better by ``guess_margin`` in chi-square; two fits
-   within ``same_minimum`` (``d^T A d``) are one minimum (the first is kept).
+   measurement only is present (twin poses); the guess and a global search
+   where the loop closure is undetermined or its fit singular (the exact
+   assembly modes of three lengths, else an orientation scan:
+   :func:`phi_scan`); the scan also where the fit fails the chi-square test
+   (a wrong basin is no fault) and where lengths the loop closure cannot use
+   (no angle) outweigh fewer than three cables with both.  Of two fits the better one wins; between
+   equal ones (exactly determined) the guess, else the mode with every ray
+   pointing from its anchor and the smaller ``|phi|``; two fits within
+   ``same_minimum`` (``d^T A d``) are one minimum.  A runner-up minimum within
+   ``ambiguity`` in chi-square is covered by the covariance (:func:`_cover_runner`).
 4. **Integrity**: a chi-square test at the false-alarm rate; on failure every
    used, redundant measurement is excluded in turn and the problem solved from
    scratch (steps 1-3).  The best exclusion is kept where it passes and no
@@ -42,9 +47,9 @@ from .newton import (chi2_at, F_A, F_CHI2, F_CONV, F_JOINED, F_L, F_M, F_PD, F_X
 
 # parameter vector (one float64 array: a stable kernel signature)
 (P_MAX_ITER, P_REL_TOL, P_NEWTON_TOL, P_ABS_TOL, P_CONTRACTION, P_WELL_POSED,
- P_MIRROR_MARGIN, P_GUESS_MARGIN, P_SAME_MINIMUM, P_JOIN, P_SAME_POSE,
- P_EXPLAIN_MARGIN, P_FAULT_EXCLUSION, P_AMBIGUITY) = range(14)
-N_PARAMS = 14
+ P_MIRROR_MARGIN, P_SAME_MINIMUM, P_JOIN, P_SAME_POSE, P_EXPLAIN_MARGIN,
+ P_FAULT_EXCLUSION, P_AMBIGUITY) = range(13)
+N_PARAMS = 13
 
 # status codes (cdpm_fk.core.estimators.STATUSES in this order)
 OK, EXCLUDED, INCONSISTENT, UNOBSERVABLE, UNCONVERGED = 0, 1, 2, 3, 4
@@ -111,11 +116,8 @@ def _consider(anchors, attachments, fit, alt, runner, guess, has_guess, tie_rule
     c_fit, c_alt = fit[F_CHI2], alt[F_CHI2]
     if not (fit[F_PD] > 0.0 and fit[F_CONV] > 0.0):
         better = True
-    elif has_guess:                              # continuity: nearer the guess, unless
-        nearer = _guess_distance(alt, guess) < _guess_distance(fit, guess)
-        better = c_alt < c_fit + (P[P_GUESS_MARGIN] if nearer else -P[P_GUESS_MARGIN])
-    else:
-        better = c_alt < c_fit - 1e-9 * (1.0 + c_fit)
+    else:                                        # the better fit (a close runner-up is
+        better = c_alt < c_fit - 1e-9 * (1.0 + c_fit)   # covered by the covariance)
     if (tie_rule and not better and fit[F_PD] > 0.0
             and abs(c_alt - c_fit) <= 1e-9 * (1.0 + c_fit)):
         # equal fits (exactly determined): the guess, else every ray pointing from its
@@ -234,26 +236,27 @@ def phi_scan(anchors, attachments, L, cos_t, sin_t, ml, ma, wl, wa, rho_w, cands
 
 @njit(cache=True, error_model='numpy')
 def solve(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_guess, P,
-          thr, thr3, fit, alt, target, runner, work, scan):
+          thr, fit, alt, target, runner, work, scan):
     """
     Run steps 1-3 for one row: the best fit into ``fit`` (``F_PD`` 0: none).
 
     ``L``, ``cos_t``, ``sin_t`` (n,) the measurements (read where ``ml``/``ma``);
-    ``sl``, ``st`` (n,) standard deviations; ``thr``, ``thr3`` chi-square
-    thresholds by dof at the false-alarm rate and at 1e-3 (the tracking test);
+    ``sl``, ``st`` (n,) standard deviations; ``thr`` the chi-square
+    thresholds by dof at the false-alarm rate;
     ``runner`` receives the runner-up minimum (``F_PD`` 0: none); ``alt``,
     ``target`` fit-sized, ``work`` (6, n) and ``scan`` (SCAN_STARTS, 4) scratch.
     """
     n = anchors.shape[0]
     wl, wa, a_along, a_perp, rho_w, pose = work[0], work[1], work[2], work[3], work[4], work[5]
     angle_only = False
-    n_len = n_ang = 0
+    n_len = n_ang = n_both = 0
     for i in range(n):
         wl[i] = 1.0 / sl[i] if ml[i] else 0.0
         wa[i] = 1.0 / st[i] if ma[i] else 0.0
         a_along[i] = wl[i] * wl[i] if (ml[i] and ma[i]) else 0.0
         n_len += ml[i]
         n_ang += ma[i]
+        n_both += ml[i] and ma[i]
         angle_only = angle_only or (ma[i] and not ml[i])
         rho_w[i] = L[i]
     target[F_PD] = 0.0
@@ -321,20 +324,20 @@ def solve(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_gues
     dof = n_len + n_ang - 3
     search = False
     if not (ok and fit[F_PD] > 0.0 and fit[F_CONV] > 0.0):
-        search = True
-        target[F_PD] = 0.0
-        if has_guess:                            # tracking: the fit from the guess, kept
+        search = True                            # undetermined loop closure: the guess
+        if has_guess:                            # and the global search are the starts
+            target[:] = fit
             _refine(anchors, attachments, guess[0], guess[1], guess[2], L, cos_t, sin_t, wl,
-                    wa, alt, P, target)          # where it passes the test
-            if alt[F_PD] > 0.0 and (alt[F_CONV] > 0.0 or not fit[F_PD] > 0.0):
-                fit[:] = alt
-                if fit[F_CONV] > 0.0 and (dof < 1 or fit[F_CHI2] <= thr3[dof]):
-                    search = False
+                    wa, alt, P, target)
+            _consider(anchors, attachments, fit, alt, runner, guess, has_guess, True, cos_t,
+                      sin_t, ma, P)
     elif dof >= 1 and fit[F_CHI2] > thr[dof]:
         search = True                            # failed: maybe a wrong basin, not a fault
+    elif n_len > n_both and n_both < 3:
+        search = True                            # lengths the loop closure cannot use
     if search:
         found = False
-        if n_ang == 0 and n_len >= 3:            # the global lengths-only search
+        if n_ang == 0 and n_len == 3:            # three lengths: the exact assembly modes
             if solve_lengths_row(anchors, attachments, L, ml, sl, guess, has_guess, True,
                                  pose):
                 found = True
@@ -373,7 +376,7 @@ def _jacobian_row(anchors, attachments, fit, k, n, sl, st):
 
 @njit(cache=True, error_model='numpy')
 def fuse_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_guess, P, thr,
-             thr3, fit, alt, target, runner, work, scan, cands, ml2, ma2, cov):
+             fit, alt, target, runner, work, scan, cands, ml2, ma2, cov):
     """
     Run steps 1-4 for one row; return ``(status, excluded index or -1)``.
 
@@ -384,7 +387,7 @@ def fuse_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_g
     """
     n = anchors.shape[0]
     solve(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_guess, P, thr,
-          thr3, fit, alt, target, runner, work, scan)
+          fit, alt, target, runner, work, scan)
     cov[:] = math.nan
     if not fit[F_PD] > 0.0:
         return UNOBSERVABLE, -1
@@ -417,7 +420,7 @@ def fuse_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_g
             else:
                 ma2[k - n] = False
             solve(anchors, attachments, L, cos_t, sin_t, ml2, ma2, sl, st, guess, has_guess,
-                  P, thr, thr3, cands[k], alt, target, cands[2 * n], work, scan)
+                  P, thr, cands[k], alt, target, cands[2 * n], work, scan)
             if not cands[k, F_PD] > 0.0:
                 cands[k, F_CHI2] = math.inf
                 continue
@@ -515,9 +518,9 @@ def out_columns(n):
     return O_USED + 2 * n
 
 
-def constants(P, thr, thr3):
-    """Pack the parameters and the two threshold tables into the one array the drivers take."""
-    return np.concatenate([P, thr, thr3])
+def constants(P, thr):
+    """Pack the parameters and the threshold table into the one array the drivers take."""
+    return np.concatenate([P, thr])
 
 
 @njit(cache=True, error_model='numpy')
@@ -526,7 +529,6 @@ def _block(lo, hi, G, Z, C, out):
     n = G.shape[0]
     P = C[:N_PARAMS]
     thr = C[N_PARAMS:N_PARAMS + 2 * n + 1]
-    thr3 = C[N_PARAMS + 2 * n + 1:N_PARAMS + 4 * n + 2]
     anchors = np.ascontiguousarray(G[:, 0:2])
     attachments = np.ascontiguousarray(G[:, 2:4])
     sl = np.ascontiguousarray(G[:, 4])
@@ -560,7 +562,7 @@ def _block(lo, hi, G, Z, C, out):
             guess[k] = Z[r, 2 * n + k]
             has_guess = has_guess and math.isfinite(guess[k])
         st_, ex = fuse_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess,
-                           has_guess, P, thr, thr3, fit, alt, target, runner, work, scan,
+                           has_guess, P, thr, fit, alt, target, runner, work, scan,
                            cands, ml2, ma2, cov)
         o = out[r]
         valid = st_ != UNOBSERVABLE and st_ != UNCONVERGED
@@ -595,9 +597,9 @@ def fuse_batch(G, Z, C, out):
     Z : ndarray, shape (N, 2 n + 3)
         Per row: lengths [m] (NaN or <= 0: missing), cable angles [rad] (NaN:
         missing), the initial guess ``(x, y, phi)`` (NaN: none).
-    C : ndarray, shape (N_PARAMS + 4 n + 2,)
+    C : ndarray, shape (N_PARAMS + 2 n + 1,)
         :func:`constants`: the parameters (``P_*``), then the chi-square
-        thresholds by dof (0 to 2 n) at the false-alarm rate and at 1e-3.
+        thresholds by dof (0 to 2 n) at the false-alarm rate.
     out : ndarray, shape (N, out_columns(n))
         Pose, covariance (row-major), status code, chi2, dof, excluded
         measurement (lengths first, -1: none), converged flag, the numbers of
