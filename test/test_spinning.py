@@ -55,3 +55,31 @@ def test_a_callback_failing_while_the_context_is_up_propagates(node_and_executor
     with pytest.raises(RuntimeError, match='a bug in a callback'):
         spin(executor, ros_context, period_s=0.05)
     assert ros_context.ok()
+
+
+def test_a_stop_signal_ends_the_spin_and_a_second_is_ignored(node_and_executor, ros_context):
+    import os
+    import signal
+
+    from cdpm_fk.ros.spinning import StopRequest
+
+    node, executor = node_and_executor
+    previous = signal.getsignal(signal.SIGINT)
+    stop = StopRequest().install()
+    ticks = []
+
+    def tick():
+        ticks.append(1)
+        if len(ticks) == 3:
+            os.kill(os.getpid(), signal.SIGINT)     # no KeyboardInterrupt: a flag
+            os.kill(os.getpid(), signal.SIGINT)     # the second one: ignored
+
+    node.create_timer(0.01, tick)
+    try:
+        spin(executor, ros_context, period_s=0.05, stop=stop)
+    finally:
+        stop.uninstall()
+    assert stop.requested and stop.signum == signal.SIGINT and stop.count == 2
+    assert len(ticks) >= 3 and ros_context.ok()     # the context is ours to shut down
+    assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN   # a late one cannot kill
+    signal.signal(signal.SIGINT, previous)

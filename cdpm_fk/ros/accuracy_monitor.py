@@ -22,6 +22,7 @@ import bisect
 from collections import deque
 import json
 import math
+import sys
 
 import numpy as np
 
@@ -324,7 +325,7 @@ try:  # the pure parts above stay importable without rclpy
     from sensor_msgs.msg import JointState
 
     from .qos import DIAGNOSTICS_QOS, MONITOR_IN_QOS, MONITOR_SENSOR_QOS
-    from .spinning import run_node
+    from .spinning import print_help, run_node
 
 except ImportError:  # pragma: no cover - rclpy missing: only the pure parts work
     Node = object
@@ -612,11 +613,20 @@ class AccuracyMonitor(Node):
         return summary
 
 
+def _help():
+    from io import StringIO
+    out = StringIO()
+    print_help(NODE_NAME, __doc__.split('\n\n')[0],
+               [(k, d, t) for k, (d, t) in PARAMETERS.items()], file=out)
+    return out.getvalue().rstrip('\n')
+
+
 def main(args=None):
-    """Entry point of ``accuracy_monitor``: table on SIGINT; one error line on bad input."""
-    run_node(AccuracyMonitor, name=NODE_NAME, args=args, errors=(ValueError, ParameterException),
-             on_exit=lambda node: node.finish())
+    """Entry point of ``accuracy_monitor``: table on SIGINT; 2 and one error line on bad input."""
+    return run_node(AccuracyMonitor, name=NODE_NAME, args=args,
+                    errors=(ValueError, ParameterException),
+                    on_exit=lambda node: node.finish(), help_text=_help)
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

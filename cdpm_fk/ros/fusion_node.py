@@ -20,8 +20,6 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
@@ -32,7 +30,7 @@ from .fusion_params import declare_and_read, ParameterError
 from ..core.geometry import default_geometry_file, Geometry
 from .pairing import ApproximatePairer
 from .qos import DIAGNOSTICS_QOS, POSE_QOS, sensor_in_qos
-from .spinning import make_executor, spin
+from .spinning import make_executor, print_help, run_node, spin
 from ..core.tracking import ConstantVelocityTracker
 
 __all__ = ['FusionNode', 'make_executor', 'spin', 'main']   # executors: cdpm_fk.ros.spinning
@@ -529,30 +527,24 @@ def _finite_spd(pose, cov):
     return d2 > 0.0
 
 
+def _help():
+    from io import StringIO
+    from .fusion_params import PARAMETERS
+    out = StringIO()
+    print_help('fusion_node', __doc__.split('\n\n')[0],
+               [(sp.name, sp.default, sp.description) for sp in PARAMETERS], file=out)
+    return out.getvalue().rstrip('\n')
+
+
 def main(args=None):
-    """Console script ``fusion_node``: returns the exit code (0 ok, 1 configuration error)."""
-    try:
-        rclpy.init(args=args)
-    except Exception as e:  # noqa: BLE001 - bad --ros-args: one line, no traceback
-        print(f'fusion_node: error: {e}', file=sys.stderr)
-        return 2
-    node = None
-    rc = 0
-    try:
-        node = FusionNode()
-        executor = make_executor()
-        executor.add_node(node)
-        spin(executor)
-    except ParameterError as e:
-        print(f'fusion_node: error: {e}', file=sys.stderr)
-        rc = 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return rc
+    """
+    Console script ``fusion_node``; returns the exit code.
+
+    0 after SIGINT/SIGTERM or ``--help``, 2 (:data:`~cdpm_fk.ros.spinning.EXIT_USAGE`)
+    for a bad parameter, robot file or command line.
+    """
+    return run_node(FusionNode, name='fusion_node', args=args, errors=(ParameterError,),
+                    help_text=_help)
 
 
 if __name__ == '__main__':

@@ -20,6 +20,7 @@ docs/simulation.md and in their descriptors (``ros2 param describe``).
 
 from collections import deque
 import math
+import sys
 
 from geometry_msgs.msg import Point, PoseStamped
 from rclpy.exceptions import ParameterException
@@ -31,7 +32,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from ..core.geometry import default_geometry_file, Geometry
 from .qos import SENSOR_OUT_QOS
 from ..sim.simulation import _number, parse_faults, parse_trajectory, SensorModel, SensorSimulator
-from .spinning import run_node
+from .spinning import print_help, run_node
 
 __all__ = ['SimSensorNode', 'main', 'PARAMETERS']
 
@@ -233,10 +234,19 @@ class SimSensorNode(Node):
         self._marker_pub.publish(msg)
 
 
+def _help():
+    from io import StringIO
+    out = StringIO()
+    print_help(NODE_NAME, __doc__.split('\n\n')[0],
+               [(k, d, t) for k, (d, t) in PARAMETERS.items()], file=out)
+    return out.getvalue().rstrip('\n')
+
+
 def main(args=None):
-    """Entry point of ``sim_sensor_node``: one error line and exit code 2 on bad input."""
-    run_node(SimSensorNode, name=NODE_NAME, args=args, errors=(ValueError, ParameterException))
+    """Entry point of ``sim_sensor_node``; returns the exit code (2 on bad input)."""
+    return run_node(SimSensorNode, name=NODE_NAME, args=args,
+                    errors=(ValueError, ParameterException), help_text=_help)
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())
