@@ -324,6 +324,7 @@ try:  # the pure parts above stay importable without rclpy
     from rcl_interfaces.msg import ParameterDescriptor
     from sensor_msgs.msg import JointState
 
+    from .fusion_params import warn_unknown_parameters
     from .qos import DIAGNOSTICS_QOS, MONITOR_IN_QOS, MONITOR_SENSOR_QOS
     from .spinning import print_help, run_node
 
@@ -374,7 +375,9 @@ class AccuracyMonitor(Node):
         for name, (default, text) in PARAMETERS.items():
             dyn = isinstance(default, float)
             p[name] = self.declare_parameter(
-                name, default, ParameterDescriptor(description=text, dynamic_typing=dyn)).value
+                name, default, ParameterDescriptor(description=text, dynamic_typing=dyn,
+                                                   read_only=True)).value
+        warn_unknown_parameters(self)
         self.geometry = Geometry.from_yaml(p['geometry_file'] or default_geometry_file())
         g = self.geometry
         self.length_stddev = self._stddev(p['length_stddev_m'], g.length_stddev,

@@ -26,19 +26,26 @@ from sensor_msgs.msg import JointState
 from .. import estimate as _core_estimate
 from .conversions import (ANGLES, fill_odometry_msg, fill_pose_msg, JointStateParser,
                           LENGTHS, MESSAGE_REJECT_REASONS, VALUE_REJECT_REASONS)
-from .fusion_params import declare_and_read, ParameterError
+from .fusion_params import declare_and_read, ParameterError, warn_unknown_parameters
+from .integrity_alarm import IntegrityAlarm
 from ..core.geometry import default_geometry_file, Geometry
 from .pairing import ApproximatePairer
 from .qos import DIAGNOSTICS_QOS, POSE_QOS, sensor_in_qos
 from .spinning import make_executor, print_help, run_node, spin
 from ..core.tracking import ConstantVelocityTracker
 
-__all__ = ['FusionNode', 'make_executor', 'spin', 'main']   # executors: cdpm_fk.ros.spinning
+# make_executor, spin: from cdpm_fk.ros.spinning (kept importable from here)
+__all__ = ['FusionNode', 'FusionLogic', 'make_executor', 'spin', 'main']
 
 _KIND_NAMES = ('cable_lengths', 'cable_angles')
 _NS = 1_000_000_000
 #: An initial guess older than this is not used to pick the assembly mode [s].
 _GUESS_MAX_AGE_S = 1.0
+#: False-alarm rate of the core's fault detection (``estimate(false_alarm_rate=...)``).
+FALSE_ALARM_RATE = 1e-3
+#: After both inputs were stale, the first message waits this long (wall time, at
+#: least; ``slop_s`` if longer) for its partner before it is estimated alone [s].
+_RESUME_WAIT_MIN_S = 0.005
 
 
 class _Counters:
@@ -67,72 +74,103 @@ class _Counters:
         self.solve_time_s_sum = 0.0
         self.solve_time_s_max = 0.0
         self.solves = 0
+        self.alarms = 0                      # integrity alarms raised (WARN)
 
 
-class FusionNode(Node):
+class FusionLogic:
     """
-    Fuse cable lengths and cable angles into the platform pose.
+    Everything of the fusion node but its lifecycle (a mixin of both fusion nodes).
 
-    Parameters
-    ----------
-    node_name : str
-    lengths_topic, angles_topic : str
-        Inputs (``sensor_msgs/JointState``).
-    pose_topic, odom_topic, diagnostics_topic : str
-        Outputs.
-    sensor_qos : QoSProfile, optional
-        Input QoS; default sensor data (best effort) with depth ``qos_depth``.
-    pose_qos, diagnostics_qos : QoSProfile
-    estimate_fn : callable, optional
-        Replaces :func:`cdpm_fk.estimate` (same signature); for tests.
-    **node_kwargs
-        Passed to :class:`rclpy.node.Node` (``context``, ``namespace``,
-        ``parameter_overrides``, ...).
-
-    Raises
-    ------
-    ParameterError
-        Invalid parameter or geometry file; one line naming the parameter or
-        the file, cable and key.  The node is destroyed before raising.
-
+    Shared by :class:`FusionNode` and
+    :class:`~cdpm_fk.ros.fusion_lifecycle_node.FusionLifecycleNode`; a mixin
+    of an rclpy ``Node`` (it uses the node's parameters, logger, clock,
+    publishers and subscriptions).  :meth:`_configure` reads and validates the
+    parameters and the robot file; :meth:`_create_outputs` /
+    :meth:`_create_inputs` make the publishers / the subscriptions and the
+    diagnostics timer; :meth:`_destroy_inputs` / :meth:`_destroy_outputs` undo
+    them.
     """
 
-    def __init__(self, node_name='fusion_node', *, lengths_topic='cable_lengths',
-                 angles_topic='cable_angles', pose_topic='pose', odom_topic='odom',
-                 diagnostics_topic='/diagnostics', sensor_qos=None, pose_qos=POSE_QOS,
-                 diagnostics_qos=DIAGNOSTICS_QOS, estimate_fn=None, **node_kwargs):
-        super().__init__(node_name, **node_kwargs)
-        try:
-            self._configure()
-        except ParameterError:
-            self.destroy_node()
-            raise
-        p = self.params
+    def _init_fusion(self, *, lengths_topic, angles_topic, pose_topic, odom_topic,
+                     diagnostics_topic, sensor_qos, pose_qos, diagnostics_qos, estimate_fn):
+        self._topics = {'lengths': lengths_topic, 'angles': angles_topic, 'pose': pose_topic,
+                        'odom': odom_topic, 'diagnostics': diagnostics_topic}
+        self._sensor_qos_arg = sensor_qos
+        self._pose_qos = pose_qos
+        self._diagnostics_qos = diagnostics_qos
         self._estimate = estimate_fn or _core_estimate
-        qos_in = sensor_qos if sensor_qos is not None else sensor_in_qos(p.qos_depth)
+        self._subs = []
+        self._pose_pub = self._odom_pub = self._diag_pub = None
+        self._diag_timer = self._hold_timer = None
         self._pose_msg = PoseWithCovarianceStamped()
         self._odom_msg = Odometry()
-        self._pose_pub = self.create_publisher(PoseWithCovarianceStamped, pose_topic, pose_qos)
+
+    def _create_outputs(self, create_publisher):
+        """Create the pose, odom and diagnostics publishers with ``create_publisher``."""
+        p, t = self.params, self._topics
+        self._pose_pub = create_publisher(PoseWithCovarianceStamped, t['pose'], self._pose_qos)
         self._odom_pub = None
         if p.use_filter and p.publish_odom:
-            self._odom_pub = self.create_publisher(Odometry, odom_topic, pose_qos)
-        self._diag_pub = self.create_publisher(DiagnosticArray, diagnostics_topic,
-                                               diagnostics_qos)
+            self._odom_pub = create_publisher(Odometry, t['odom'], self._pose_qos)
+        self._diag_pub = create_publisher(DiagnosticArray, t['diagnostics'],
+                                          self._diagnostics_qos)
+
+    def _create_inputs(self):
+        """Subscribe to both inputs and start the diagnostics timer."""
+        p, t = self.params, self._topics
+        qos_in = (self._sensor_qos_arg if self._sensor_qos_arg is not None
+                  else sensor_in_qos(p.qos_depth))
         self._subs = [
-            self.create_subscription(JointState, lengths_topic,
+            self.create_subscription(JointState, t['lengths'],
                                      lambda m: self._on_joint_state(m, LENGTHS), qos_in),
-            self.create_subscription(JointState, angles_topic,
+            self.create_subscription(JointState, t['angles'],
                                      lambda m: self._on_joint_state(m, ANGLES), qos_in),
         ]
         self._diag_timer = self.create_timer(p.diagnostics_period_s, self._publish_diagnostics)
+
+    def _destroy_inputs(self):
+        """Unsubscribe, stop the diagnostics timer, drop a message held for its partner."""
+        for sub in self._subs:
+            self.destroy_subscription(sub)
+        self._subs = []
+        for timer in (self._diag_timer, self._hold_timer):
+            if timer is not None:
+                self.destroy_timer(timer)
+        self._diag_timer = self._hold_timer = None
+        self._held = None
+
+    def _destroy_outputs(self, destroy_publisher):
+        """Destroy the publishers with ``destroy_publisher``."""
+        for pub in (self._pose_pub, self._odom_pub, self._diag_pub):
+            if pub is not None:
+                destroy_publisher(pub)
+        self._pose_pub = self._odom_pub = self._diag_pub = None
+
+    def resolved_topics(self):
+        """Return the resolved (namespaced, remapped) names of the existing topics."""
+        out = {}
+        if self._subs:
+            out['lengths'], out['angles'] = (s.topic_name for s in self._subs)
+        for key, pub in (('pose', self._pose_pub), ('odom', self._odom_pub),
+                         ('diagnostics', self._diag_pub)):
+            if pub is not None:
+                out[key] = pub.topic_name
+        return out
+
+    def _log_start(self):
+        p, r = self.params, self.resolved_topics()
+        odom = f' + {r["odom"]!r}' if 'odom' in r else ''
         self.get_logger().info(
-            f'fusing {lengths_topic!r} + {angles_topic!r} -> {pose_topic!r} for '
+            f'fusing {r["lengths"]!r} + {r["angles"]!r} -> {r["pose"]!r}{odom} for '
             f'{self.geometry.n} cables from {self.geometry.source}, frame {self.frame_id!r}, '
-            f'slop {p.slop_s * 1e3:.3g} ms, filter {"on" if p.use_filter else "off"}')
+            f'slop {p.slop_s * 1e3:.3g} ms, filter {"on" if p.use_filter else "off"}, '
+            f'diagnostics on {r["diagnostics"]!r} as {self.diagnostics_name()!r}')
 
     # ------------------------------------------------------------------ set-up
     def _configure(self):
+        """Read and validate the parameters and the robot file; reset all state."""
         p = declare_and_read(self)
+        warn_unknown_parameters(self)
         path = p.geometry_file or str(default_geometry_file())
         try:
             g = Geometry.from_yaml(path)
@@ -177,6 +215,9 @@ class FusionNode(Node):
         self._last_invalid_status = None
         self._warned_at = {}
         self._diag_prev = None
+        self._held = None          # (kind, stamp_ns, values): waiting for its partner
+        self.alarm = IntegrityAlarm(FALSE_ALARM_RATE)
+        self._last_alarm = None    # reason of the last integrity alarm
 
     # ------------------------------------------------------------------ helpers
     def _warn(self, key, text):
@@ -195,6 +236,7 @@ class FusionNode(Node):
     def reset(self, why):
         """Forget pairing queues, stamp ordering, filter state and initial guess."""
         self.counters.resets += 1
+        self._release_held()
         self._pairer.reset()
         self._last_stamp_ns = [None, None]
         self._last_out_ns = -1
@@ -258,6 +300,10 @@ class FusionNode(Node):
             return self._reject(topic, parsed.reject)
         self._last_stamp_ns[topic] = stamp_ns
         c.accepted[topic] += 1
+        # both kinds silent until now: a resuming stream's first message waits for its
+        # partner instead of being estimated alone (issue 13, item 10)
+        resuming = self._first_rx_s is not None and self._stale(LENGTHS, now_s) and \
+            self._stale(ANGLES, now_s)
         if self._first_rx_s is None:
             self._first_rx_s = now_s
         lengths, arms = parsed.lengths, parsed.arm_angles
@@ -269,12 +315,22 @@ class FusionNode(Node):
             c.combined += 1
             return self._process(stamp_ns, lengths, arms)
         kind = LENGTHS if lengths is not None else ANGLES
+        values = lengths if kind == LENGTHS else arms
+        held = self._held
+        if held is not None:
+            if held[0] != kind and abs(held[1] - stamp_ns) <= self._pairer.slop_ns:
+                self._release_held()
+                c.pairs_formed += 1
+                pair = {kind: values, held[0]: held[2]}
+                return self._process(max(stamp_ns, held[1]), pair[LENGTHS], pair[ANGLES])
+            self._flush_held()           # not its partner: estimated alone first
         if self._stale(1 - kind, now_s):
-            c.single_kind += 1
-            self._warn('single.' + str(kind),
-                       f'{_KIND_NAMES[1 - kind]}: no valid data for more than '
-                       f'{self._stale_s:g} s; estimating from {_KIND_NAMES[kind]} only')
-            return self._process(stamp_ns, lengths, arms)
+            if resuming:
+                self._held = (kind, stamp_ns, values)
+                self._hold_timer = self.create_timer(
+                    max(self.params.slop_s, _RESUME_WAIT_MIN_S), self._flush_held)
+                return None
+            return self._process_single(kind, stamp_ns, lengths, arms)
         try:
             pair = self._pairer.add(kind, stamp_ns, lengths if kind == LENGTHS else arms)
         except ValueError:     # older than the newest of its kind (other topic carried it)
@@ -282,6 +338,35 @@ class FusionNode(Node):
         if pair is not None:
             c.pairs_formed += 1
             self._process(pair[0], pair[1], pair[2])
+
+    def _process_single(self, kind, stamp_ns, lengths, arms):
+        self.counters.single_kind += 1
+        self._warn('single.' + str(kind),
+                   f'{_KIND_NAMES[1 - kind]}: no valid data for more than '
+                   f'{self._stale_s:g} s; estimating from {_KIND_NAMES[kind]} only')
+        return self._process(stamp_ns, lengths, arms)
+
+    def _release_held(self):
+        if self._hold_timer is not None:
+            self.destroy_timer(self._hold_timer)
+            self._hold_timer = None
+        held, self._held = self._held, None
+        return held
+
+    def _flush_held(self):
+        """Estimate the held message alone (its partner did not come)."""
+        held = self._release_held()
+        if held is None:
+            return
+        kind, stamp_ns, values = held
+        try:
+            self._process_single(kind, stamp_ns, values if kind == LENGTHS else None,
+                                 values if kind == ANGLES else None)
+        except Exception as e:  # noqa: BLE001 - as in the input callback
+            if self.context.ok():
+                self.counters.internal_errors += 1
+                self._warn('internal_error', f'held message dropped by an internal error: '
+                                             f'{type(e).__name__}: {e}')
 
     # ------------------------------------------------------------------ estimate
     def _process(self, stamp_ns, lengths, arm_angles):
@@ -366,11 +451,16 @@ class FusionNode(Node):
                 c.excluded_angles[i] += 1
                 excluded.append(f'{names[i]} angle')
             self._last_excluded = excluded
-            self._warn('excluded', f'excluded as a gross fault: {", ".join(excluded)}')
+            self.get_logger().debug(f'excluded as a gross fault: {", ".join(excluded)}')
         elif status == 'inconsistent':
             c.inconsistent += 1
-            self._warn('inconsistent', f'measurements inconsistent (chi2 {est.chi2:.1f} for '
-                                       f'{est.dof} dof); covariance inflated')
+            self.get_logger().debug(f'measurements inconsistent (chi2 {est.chi2:.1f} for '
+                                    f'{est.dof} dof); covariance inflated')
+        reason = self.alarm.update(status, excluded)
+        if reason is not None:
+            c.alarms += 1
+            self._last_alarm = reason
+            self._warn('integrity', reason)
         self._last_est = (status, float(getattr(est, 'chi2', math.nan)),
                           int(getattr(est, 'dof', 0)), excluded)
 
@@ -381,9 +471,10 @@ class FusionNode(Node):
         now_s = time.monotonic()
         snap = (now_s, list(c.received), c.published, c.pairs_formed, sum(c.rejected.values()),
                 sum(c.rejected_values.values()), list(self._pairer.dropped), c.invalid,
-                c.excluded, c.inconsistent, c.single_kind, c.solves, c.solve_time_s_sum)
+                c.excluded, c.inconsistent, c.single_kind, c.solves, c.solve_time_s_sum,
+                c.alarms)
         prev = self._diag_prev or (self._started_s, [0, 0], 0, 0, 0, 0, [0, 0], 0, 0, 0, 0, 0,
-                                   0.0)
+                                   0.0, 0)
         self._diag_prev = snap
         period = max(now_s - prev[0], 1e-9)
         rate_in = [(snap[1][k] - prev[1][k]) / period for k in (0, 1)]
@@ -397,7 +488,9 @@ class FusionNode(Node):
         d_incons = snap[9] - prev[9]
         d_single = snap[10] - prev[10]
         d_solves = snap[11] - prev[11]
-        solve_mean_ms = ((snap[12] - prev[12]) / d_solves * 1e3) if d_solves else math.nan
+        # no solve in the period: 0 with solves_period = 0 (never nan)
+        solve_mean_ms = ((snap[12] - prev[12]) / d_solves * 1e3) if d_solves else 0.0
+        d_alarms = snap[13] - prev[13]
         stale = [self._stale(k, now_s) for k in (0, 1)]
         age = [(now_s - t) if t is not None else math.inf for t in self._last_valid_rx_s]
 
@@ -426,13 +519,13 @@ class FusionNode(Node):
                      + f'; estimating from {_KIND_NAMES[1 - k]} only')
         if d_invalid and published:
             raise_to(DiagnosticStatus.WARN, f'{d_invalid} estimates unobservable')
-        if d_excl:
-            names = self._last_excluded
-            raise_to(DiagnosticStatus.WARN, f'gross fault excluded in {d_excl} estimates '
-                                            f'(last: {", ".join(names)})')
-        if d_incons:
-            raise_to(DiagnosticStatus.WARN, f'{d_incons} estimates failed the chi-square '
-                                            f'test (covariance inflated)')
+        # exclusions and failed chi-square tests at the false-alarm rate are expected:
+        # WARN only while the integrity alarm holds (see cdpm_fk.ros.integrity_alarm)
+        if d_alarms or self.alarm.active():
+            raise_to(DiagnosticStatus.WARN, f'integrity: {self._last_alarm} (in the period: '
+                                            f'{d_excl} excluded, {d_incons} inconsistent; '
+                                            f'last excluded: '
+                                            f'{", ".join(self._last_excluded) or "none"})')
         if d_rej or d_rej_val:
             raise_to(DiagnosticStatus.WARN, f'rejected {d_rej} messages and {d_rej_val} '
                                             f'joint values')
@@ -445,9 +538,8 @@ class FusionNode(Node):
         else:
             message = '; '.join(problems)
 
-        status = DiagnosticStatus(level=level, name=f'{self.get_name()}: pose estimate',
-                                  hardware_id=self.geometry.source or 'cdpm',
-                                  message=message)
+        status = DiagnosticStatus(level=level, name=self.diagnostics_name(),
+                                  hardware_id=self.diagnostics_hardware_id(), message=message)
         last = self._last_est or ('none', math.nan, 0, [])
         mode = ('none' if stale[0] and stale[1] else
                 'lengths_only' if stale[1] else 'angles_only' if stale[0] else 'fusion')
@@ -484,6 +576,10 @@ class FusionNode(Node):
         values += [(f'rejected.{r}', str(k)) for r, k in c.rejected.items()]
         values += [(f'rejected_values.{r}', str(k)) for r, k in c.rejected_values.items()]
         values += [
+            ('integrity_alarm', 'active' if self.alarm.active() else 'none'),
+            ('integrity_alarms', str(c.alarms)),
+            ('integrity_window', f'{self.alarm.events} of {self.alarm.estimates}'),
+            ('solves_period', str(d_solves)),
             ('solve_time_ms_mean', f'{solve_mean_ms:.3f}'),
             ('solve_time_ms_max', f'{c.solve_time_s_max * 1e3:.3f}'),
             ('resets', str(c.resets)),
@@ -494,11 +590,67 @@ class FusionNode(Node):
         status.values = [KeyValue(key=k, value=v) for k, v in values]
         return status
 
+    def diagnostics_name(self):
+        """Return the status name: ``/robot2/fusion_node: pose estimate`` (fully qualified)."""
+        return f'{self.get_fully_qualified_name()}: pose estimate'
+
+    def diagnostics_hardware_id(self):
+        """Return the ``hardware_id``: the fully qualified node name and the robot file."""
+        return f'{self.get_fully_qualified_name()} {self.geometry.source or "cdpm"}'
+
     def _publish_diagnostics(self):
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.status = [self.diagnostics_status()]
         self._diag_pub.publish(msg)
+
+
+class FusionNode(FusionLogic, Node):
+    """
+    Fuse cable lengths and cable angles into the platform pose.
+
+    Parameters
+    ----------
+    node_name : str
+    lengths_topic, angles_topic : str
+        Inputs (``sensor_msgs/JointState``).
+    pose_topic, odom_topic, diagnostics_topic : str
+        Outputs.
+    sensor_qos : QoSProfile, optional
+        Input QoS; default sensor data (best effort) with depth ``qos_depth``.
+    pose_qos, diagnostics_qos : QoSProfile
+    estimate_fn : callable, optional
+        Replaces :func:`cdpm_fk.estimate` (same signature); for tests.
+    **node_kwargs
+        Passed to :class:`rclpy.node.Node` (``context``, ``namespace``,
+        ``parameter_overrides``, ...).
+
+    Raises
+    ------
+    ParameterError
+        Invalid parameter or geometry file; one line naming the parameter or
+        the file, cable and key.  The node is destroyed before raising.
+
+    """
+
+    def __init__(self, node_name='fusion_node', *, lengths_topic='cable_lengths',
+                 angles_topic='cable_angles', pose_topic='pose', odom_topic='odom',
+                 diagnostics_topic='/diagnostics', sensor_qos=None, pose_qos=POSE_QOS,
+                 diagnostics_qos=DIAGNOSTICS_QOS, estimate_fn=None, **node_kwargs):
+        super().__init__(node_name, **node_kwargs)
+        self._init_fusion(lengths_topic=lengths_topic, angles_topic=angles_topic,
+                          pose_topic=pose_topic, odom_topic=odom_topic,
+                          diagnostics_topic=diagnostics_topic, sensor_qos=sensor_qos,
+                          pose_qos=pose_qos, diagnostics_qos=diagnostics_qos,
+                          estimate_fn=estimate_fn)
+        try:
+            self._configure()
+        except ParameterError:
+            self.destroy_node()
+            raise
+        self._create_outputs(self.create_publisher)
+        self._create_inputs()
+        self._log_start()
 
 
 def _finite_spd(pose, cov):

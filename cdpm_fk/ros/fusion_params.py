@@ -10,11 +10,12 @@ file, cable and key).
 """
 
 from dataclasses import dataclass
+import difflib
 import math
 from typing import Optional
 
 __all__ = ['PARAMETERS', 'ParamSpec', 'FusionParams', 'ParameterError', 'declare_and_read',
-           'from_values', 'METHODS']
+           'from_values', 'METHODS', 'unknown_parameter_messages', 'warn_unknown_parameters']
 
 #: Estimator methods of the core (``estimate(..., method=...)``).
 METHODS = ('fusion', 'paper', 'three_components', 'lengths', 'angles')
@@ -204,9 +205,54 @@ def declare_and_read(node) -> FusionParams:
             else:
                 descriptor.integer_range = [IntegerRange(
                     from_value=int(spec.low), to_value=int(spec.high))]
+        if node.has_parameter(spec.name):     # configured before (a lifecycle node)
+            values[spec.name] = node.get_parameter(spec.name).value
+            continue
         try:
             param = node.declare_parameter(spec.name, spec.default, descriptor)
         except Exception as e:  # noqa: BLE001 - rclpy raises several kinds here
             raise ParameterError(f'parameter {spec.name!r}: {e}') from None
         values[spec.name] = param.value
     return from_values(values)
+
+
+def unknown_parameter_messages(given, declared):
+    """
+    One warning per name in ``given`` that is not ``declared``, naming the closest one.
+
+    ``qos_overrides.*`` (rclpy's QoS overrides) are not parameters of ours and
+    are skipped.
+
+    Examples
+    --------
+    >>> unknown_parameter_messages(['slopp_s', 'slop_s'], ['slop_s', 'method'])
+    ["unknown parameter 'slopp_s' ignored; did you mean 'slop_s'?"]
+
+    """
+    declared = sorted(declared)
+    out = []
+    for name in sorted(set(given) - set(declared)):
+        if name.startswith('qos_overrides.'):
+            continue
+        close = difflib.get_close_matches(name, declared, n=1, cutoff=0.6)
+        hint = f"; did you mean {close[0]!r}?" if close else \
+            f" (declared: {', '.join(declared)})"
+        out.append(f'unknown parameter {name!r} ignored{hint}')
+    return out
+
+
+def warn_unknown_parameters(node):
+    """
+    WARN for each parameter given to ``node`` (``-p``, ``--params-file``) it does not declare.
+
+    Call after declaring.  The names given are the node's parameter overrides
+    (what rclpy collected from the command line and the params files for this
+    node, ``/**`` included); a misspelt ``slopp_s`` would otherwise be ignored
+    in silence.  Returns the messages.
+    """
+    overrides = getattr(node, '_parameter_overrides', None) or {}
+    declared = [name for name in getattr(node, '_parameters', {})]
+    messages = unknown_parameter_messages(overrides, declared)
+    for text in messages:
+        node.get_logger().warning(text)
+    return messages

@@ -30,6 +30,7 @@ from sensor_msgs.msg import JointState
 from visualization_msgs.msg import Marker, MarkerArray
 
 from ..core.geometry import default_geometry_file, Geometry
+from .fusion_params import warn_unknown_parameters
 from .qos import SENSOR_OUT_QOS
 from ..sim.simulation import _number, parse_faults, parse_trajectory, SensorModel, SensorSimulator
 from .spinning import print_help, run_node
@@ -136,19 +137,23 @@ class SimSensorNode(Node):
     # ------------------------------------------------------------- parameters
     def _declare_and_read(self):
         out = {}
+        # every parameter is read once at start-up, so every one is read-only
         for name, (default, text) in PARAMETERS.items():
             if name == 'faults':
-                descriptor = ParameterDescriptor(description=text, dynamic_typing=True)
+                descriptor = ParameterDescriptor(description=text, dynamic_typing=True,
+                                                 read_only=True)
             elif isinstance(default, float):
                 # dynamic so that '-p rate_hz:=100' (an integer) is accepted too
-                descriptor = ParameterDescriptor(description=text, dynamic_typing=True)
+                descriptor = ParameterDescriptor(description=text, dynamic_typing=True,
+                                                 read_only=True)
             elif name == 'geometry_file':
                 descriptor = ParameterDescriptor(description=text, read_only=True,
                                                  type=ParameterType.PARAMETER_STRING)
             else:
-                descriptor = ParameterDescriptor(description=text)
+                descriptor = ParameterDescriptor(description=text, read_only=True)
             value = self.declare_parameter(name, default, descriptor).value
             out[name] = value
+        warn_unknown_parameters(self)
         faults = out['faults']
         if faults is None:
             out['faults'] = ''
