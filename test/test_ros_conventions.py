@@ -292,3 +292,33 @@ def test_diagnostics_without_solves_report_zero_not_nan(make_node):
     assert values['solves_period'] == '1' and float(values['solve_time_ms_mean']) > 0
     values = {kv.key: kv.value for kv in node.diagnostics_status().values}
     assert values['solves_period'] == '0' and values['solve_time_ms_mean'] == '0.000'
+
+
+# ------------------------------------------------------------------ accuracy monitor logging
+@pytest.mark.timeout(60)
+def test_monitor_logs_through_ros_waiting_once(start_process, ros_context, ros_namespace):
+    ns = ros_namespace
+    proc = start_process([sys.executable, '-m', 'cdpm_fk.ros.accuracy_monitor', '--ros-args',
+                          '-r', f'__ns:={ns}', '-p', f'geometry_file:={DEFAULT_YAML}',
+                          '-p', 'print_period_s:=0.05', '-p', 'diagnostics_period_s:=0.05',
+                          '-r', f'/diagnostics:={ns}/diagnostics'], name='monitor')
+    listener = Node('listener', namespace=ns, context=ros_context)
+    diags = []
+    listener.create_subscription(DiagnosticArray, 'diagnostics', diags.append, 10)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(listener)
+    try:
+        # 20 diagnostics periods = 20 print periods of the monitor, no data
+        assert wait_for(lambda: len(diags) >= 20, 30.0,
+                        spin=lambda: ex.spin_once(timeout_sec=0.01)), proc.output()
+    finally:
+        ex.shutdown()
+        listener.destroy_node()
+    proc.stop_cleanly()
+    lines = proc.output().splitlines()
+    waiting = [ln for ln in lines if 'waiting for matched' in ln]
+    assert len(waiting) == 1, lines
+    assert waiting[0].startswith('[INFO] [') and f'[{ns[1:]}.accuracy_monitor]' in waiting[0]
+    summary = [k for k, ln in enumerate(lines) if ln.endswith(']: summary:')]
+    assert len(summary) == 1 and lines[summary[0]].startswith('[INFO] ['), lines
+    assert any('fused poses matched of' in ln for ln in lines[summary[0]:])

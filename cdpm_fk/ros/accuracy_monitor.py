@@ -9,9 +9,10 @@ Cramer-Rao bound at the true poses.  With ``baselines`` it also subscribes to
 ``cable_lengths`` / ``cable_angles`` and runs the core's lengths-only and
 angles-only estimators on the same data, for comparison.
 
-Prints one line per ``print_period_s`` and a summary table on exit (SIGINT),
-writes the summary as JSON to ``summary_file`` if set, and publishes its
-figures on ``/diagnostics``.
+Logs (ROS logger, INFO) one live line per ``print_period_s`` (while no pose is
+matched yet: "waiting ..." once, then at most every ``WAITING_REPEAT_S``) and
+the summary table on exit (SIGINT/SIGTERM), writes the summary as JSON to
+``summary_file`` if set, and publishes its figures on ``/diagnostics``.
 
 The statistics (:class:`AccuracyStats`, :class:`StampMatcher`,
 :func:`format_summary`) are plain Python/numpy, tested without spinning.
@@ -23,6 +24,7 @@ from collections import deque
 import json
 import math
 import sys
+import time
 
 import numpy as np
 
@@ -32,6 +34,8 @@ __all__ = ['AccuracyStats', 'StampMatcher', 'format_summary', 'format_live',
            'CHI2_95_3DOF', 'AccuracyMonitor', 'main']
 
 NODE_NAME = 'accuracy_monitor'
+#: While no pose is matched, the "waiting" line is repeated at most this often [s].
+WAITING_REPEAT_S = 30.0
 #: 95 % quantile of the chi-square distribution with 3 degrees of freedom.
 CHI2_95_3DOF = 7.814727903251178
 #: Index of (x, y, yaw) in the 6x6 ROS pose covariance (x, y, z, rot x, rot y, rot z).
@@ -349,7 +353,7 @@ PARAMETERS = {
                                         'for the baselines [s].'),
     'baselines': (['lengths', 'angles'], 'Core methods run on the sensor topics for '
                                          'comparison (lengths, angles, paper, ...).'),
-    'print_period_s': (1.0, 'Period of the live line on stdout [s]; 0 = none.'),
+    'print_period_s': (1.0, 'Period of the live log line (INFO) [s]; 0 = none.'),
     'diagnostics_period_s': (1.0, 'Period of /diagnostics [s].'),
     'summary_file': ('', 'Write the final summary as JSON here on exit; empty = no file.'),
 }
@@ -412,6 +416,7 @@ class AccuracyMonitor(Node):
         self._rows_fused = []       # (pose, cov3, true_pose, latency_s)
         self._rows_base = []        # (lengths, theta, true_pose)
         self._t_start_ns = self.get_clock().now().nanoseconds
+        self._waiting_logged_s = None
         self._matched_since = 0
         self._first_truth_ns = None
         self.truth_received = 0
@@ -575,7 +580,15 @@ class AccuracyMonitor(Node):
 
     def _on_print(self):
         self.flush()
-        print(format_live(self._elapsed_s(), self.summary()), flush=True)
+        summary = self.summary()
+        line = format_live(self._elapsed_s(), summary)
+        if not summary['fused']['n']:          # waiting: once, then throttled
+            now = time.monotonic()
+            if self._waiting_logged_s is not None and \
+                    now - self._waiting_logged_s < WAITING_REPEAT_S:
+                return
+            self._waiting_logged_s = now
+        self.get_logger().info(line)
 
     def _on_diagnostics(self):
         self.flush()
@@ -609,7 +622,7 @@ class AccuracyMonitor(Node):
         """Flush, print the final table and write ``summary_file`` (called on exit)."""
         self.flush()
         summary = self.summary()
-        print(format_summary(summary), flush=True)
+        self.get_logger().info('summary:\n' + format_summary(summary))
         if self.summary_file:
             with open(self.summary_file, 'w', encoding='utf-8') as f:
                 json.dump(summary, f, indent=2, allow_nan=True)

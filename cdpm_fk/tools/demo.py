@@ -257,11 +257,14 @@ def run_demo(*, duration_s, geometry_file, rate_hz=200.0, seed=1, trajectory='li
             print(f'cdpm_fk demo: {geometry_file}, {duration_s:g} s at {rate_hz:g} Hz, '
                   f'trajectory {trajectory!r}, seed {seed}; ROS_DOMAIN_ID='
                   f'{env["ROS_DOMAIN_ID"]}, namespace {namespace}', file=out, flush=True)
+            # the monitor logs its live lines through the ROS logger: to stdout, bare
+            monitor_env = dict(env, RCUTILS_LOGGING_USE_STDOUT='1',
+                               RCUTILS_CONSOLE_OUTPUT_FORMAT='{message}')
             monitor = Child('accuracy_monitor',
                             [py, '-m', 'cdpm_fk.ros.accuracy_monitor'] + ros_args
                             + ['-p', f'summary_file:={summary_file}', '-p', 'print_period_s:=1.0',
                                '-p', 'diagnostics_period_s:=0.25'],
-                            env, tmp, pipe_stdout=True)
+                            monitor_env, tmp, pipe_stdout=True)
             children.append(monitor)
             fusion = Child('fusion_node', [py, '-m', fusion_module] + ros_args, env, tmp)
             children.append(fusion)
