@@ -25,6 +25,7 @@ setup(
     entry_points={
         'console_scripts': [
             'fusion_node = cdpm_fk.ros.fusion_node:main',
+            'fusion_lifecycle_node = cdpm_fk.ros.fusion_lifecycle_node:main',
             'sim_sensor_node = cdpm_fk.ros.sim_sensor_node:main',
             'accuracy_monitor = cdpm_fk.ros.accuracy_monitor:main',
         ],

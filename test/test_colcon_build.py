@@ -19,7 +19,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parent.parent
 COLCON = Path(sys.executable).parent / 'colcon'
-EXECUTABLES = ('fusion_node', 'sim_sensor_node', 'accuracy_monitor')
+EXECUTABLES = ('fusion_node', 'fusion_lifecycle_node', 'sim_sensor_node', 'accuracy_monitor')
 
 
 @pytest.fixture(scope='module')
@@ -48,6 +48,9 @@ def test_install_layout(colcon_install):
     assert (prefix / 'share' / 'cdpm_fk' / 'package.xml').is_file()
     configs = sorted(p.name for p in (prefix / 'share' / 'cdpm_fk' / 'config').glob('*.yaml'))
     assert 'default_robot.yaml' in configs and 'four_cable_robot.yaml' in configs
+    assert 'ekf.yaml' in configs
+    launches = sorted(p.name for p in (prefix / 'share' / 'cdpm_fk' / 'launch').glob('*.py'))
+    assert launches == ['ekf.launch.py', 'fusion.launch.py', 'sim.launch.py']
     site = list(prefix.glob('lib/python3*/site-packages/cdpm_fk/core/estimators.py'))
     assert site, 'the Python package is not installed under lib/python3*/site-packages'
 

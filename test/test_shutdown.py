@@ -48,9 +48,10 @@ def test_two_sigints_under_load_exit_cleanly(ros_env, tmp_path, ros_namespace):
 
 
 @pytest.mark.timeout(60)
-@pytest.mark.parametrize('node', sorted(MODULES))
+@pytest.mark.parametrize('node', sorted(MODULES) + ['fusion_lifecycle_node'])
 def test_help_prints_usage_and_exits_0(ros_env, node):
-    r = subprocess.run([sys.executable, '-m', MODULES[node], '--help'], env=ros_env,
+    module = MODULES.get(node, f'cdpm_fk.ros.{node}')
+    r = subprocess.run([sys.executable, '-m', module, '--help'], env=ros_env,
                        capture_output=True, text=True, timeout=50)
     assert r.returncode == 0, r.stderr
     assert r.stdout.startswith(f'usage: ros2 run cdpm_fk {node}')
