@@ -215,6 +215,21 @@ def test_start_up_log_shows_resolved_topic_names(start_process, ros_namespace, t
     proc.stop_cleanly()
 
 
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize('module, marker', [('sim_sensor_node', 'publishing'),
+                                            ('accuracy_monitor', 'comparing')])
+def test_sim_and_monitor_log_resolved_topic_names(start_process, ros_namespace, module,
+                                                  marker):
+    ns = ros_namespace
+    proc = start_process([sys.executable, '-m', f'cdpm_fk.ros.{module}', '--ros-args',
+                          '-r', f'__ns:={ns}', '-r', 'ground_truth:=/mocap/truth',
+                          '-p', f'geometry_file:={DEFAULT_YAML}'], name=module)
+    assert wait_for(lambda: marker in proc.output() or not proc.alive(), 30.0), proc.output()
+    line = next(ln for ln in proc.output().splitlines() if marker in ln)
+    assert "'/mocap/truth'" in line and f"'{ns}/cable_lengths'" in line, line
+    proc.stop_cleanly()
+
+
 # ------------------------------------------------------------------ parameters
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize('cls', [SimSensorNode, AccuracyMonitor], ids=['sim', 'monitor'])

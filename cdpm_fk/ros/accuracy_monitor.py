@@ -438,6 +438,9 @@ class AccuracyMonitor(Node):
         self.create_timer(0.25, self.flush)
         if self.print_period_s > 0:
             self.create_timer(self.print_period_s, self._on_print)
+        subs = ' + '.join(repr(sub.topic_name) for sub in self.subscriptions)
+        self.get_logger().info(f'comparing {subs} (resolved names) on {g.n} cables from '
+                               f'{g.source}; diagnostics on {self._diag_pub.topic_name!r}')
 
     # ------------------------------------------------------------ parameters
     @staticmethod

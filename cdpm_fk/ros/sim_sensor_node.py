@@ -130,9 +130,11 @@ class SimSensorNode(Node):
             self._marker_pub = self.create_publisher(MarkerArray, markers_topic, 1)
             self._marker_timer = self.create_timer(1.0 / marker_rate, self._publish_markers)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        topics = ' + '.join(repr(pub.topic_name) for pub in self._pub.values())
         self.get_logger().info(
             f'simulating {g.n} cables from {path} at {self.rate_hz:g} Hz, '
-            f'trajectory {p["trajectory"]!r}, seed {seed}, {len(faults)} fault(s)')
+            f'trajectory {p["trajectory"]!r}, seed {seed}, {len(faults)} fault(s); '
+            f'publishing {topics}')
 
     # ------------------------------------------------------------- parameters
     def _declare_and_read(self):
