@@ -50,7 +50,8 @@ def test_install_layout(colcon_install):
     assert 'default_robot.yaml' in configs and 'four_cable_robot.yaml' in configs
     assert 'ekf.yaml' in configs
     launches = sorted(p.name for p in (prefix / 'share' / 'cdpm_fk' / 'launch').glob('*.py'))
-    assert launches == ['ekf.launch.py', 'fusion.launch.py', 'sim.launch.py']
+    assert launches == ['ekf.launch.py', 'fusion.launch.py', 'fusion_lifecycle.launch.py',
+                        'sim.launch.py']
     site = list(prefix.glob('lib/python3*/site-packages/cdpm_fk/core/estimators.py'))
     assert site, 'the Python package is not installed under lib/python3*/site-packages'
 

@@ -26,7 +26,7 @@ HAVE_LAUNCH = importlib.util.find_spec('launch') is not None and \
 
 def test_the_three_launch_files_exist():
     assert [p.name for p in LAUNCH_FILES] == ['ekf.launch.py', 'fusion.launch.py',
-                                              'sim.launch.py']
+                                              'fusion_lifecycle.launch.py', 'sim.launch.py']
 
 
 @pytest.mark.parametrize('path', LAUNCH_FILES, ids=lambda p: p.name)
@@ -36,7 +36,7 @@ def test_launch_file_validates_in_an_opaque_function_before_any_node(path):
     assert {'OpaqueFunction', 'validate', 'DeclareLaunchArgument'} <= names
     fn = next(n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == '_nodes')
     body = [ast.unparse(s) for s in fn.body]
-    first_node = next(k for k, s in enumerate(body) if 'Node(' in s)
+    first_node = next(k for k, s in enumerate(body) if 'Node(' in s)   # Node, LifecycleNode
     validated = next(k for k, s in enumerate(body) if 'validate(' in s)
     assert validated < first_node           # nothing is created before validation
     gen = next(n for n in tree.body if isinstance(n, ast.FunctionDef)

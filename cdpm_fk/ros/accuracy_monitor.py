@@ -598,7 +598,8 @@ class AccuracyMonitor(Node):
         s = self.stats['fused'].summary()
         st = DiagnosticStatus(name=f'{self.get_fully_qualified_name()}: fused pose vs '
                                    f'ground truth',
-                              hardware_id=self.geometry.frame_id)
+                              hardware_id=f'{self.get_fully_qualified_name()} '
+                                          f'{self.geometry.frame_id}')
         if self._matched_since == 0:
             st.level, st.message = DiagnosticStatus.WARN, 'no matched pose/ground_truth pairs'
         elif s['nees_n'] and (s['nees_mean'] > 2.0 * 3 or s['coverage95'] < 0.85):
