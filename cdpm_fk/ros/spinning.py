@@ -22,7 +22,6 @@ destroyed and rclpy shut down, once, from the main thread with the context still
 valid.  Any further SIGINT/SIGTERM is ignored.  Exit code 0 after a signal.
 """
 
-import difflib
 import signal
 import sys
 
@@ -30,8 +29,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
-__all__ = ['make_executor', 'spin', 'run_node', 'StopRequest', 'EXIT_USAGE', 'closest_name',
-           'print_help']
+__all__ = ['make_executor', 'spin', 'run_node', 'StopRequest', 'EXIT_USAGE', 'print_help']
 
 #: Exit code of every cdpm_fk node for a usage or configuration error (bad
 #: parameter, bad robot file, bad ``--ros-args``): 2, as argparse and most Unix
@@ -129,12 +127,6 @@ def spin(executor, context=None, *, period_s=0.1, stop=None):
             if ctx.ok():
                 raise
             return
-
-
-def closest_name(name, candidates):
-    """Return the candidate closest to ``name`` (difflib), or None if none is close."""
-    match = difflib.get_close_matches(name, list(candidates), n=1, cutoff=0.6)
-    return match[0] if match else None
 
 
 def print_help(name, description, parameters, file=None):
