@@ -9,9 +9,10 @@ Cramer-Rao bound at the true poses.  With ``baselines`` it also subscribes to
 ``cable_lengths`` / ``cable_angles`` and runs the core's lengths-only and
 angles-only estimators on the same data, for comparison.
 
-Prints one line per ``print_period_s`` and a summary table on exit (SIGINT),
-writes the summary as JSON to ``summary_file`` if set, and publishes its
-figures on ``/diagnostics``.
+Logs (ROS logger, INFO) one live line per ``print_period_s`` (while no pose is
+matched yet: "waiting ..." once, then at most every ``WAITING_REPEAT_S``) and
+the summary table on exit (SIGINT/SIGTERM), writes the summary as JSON to
+``summary_file`` if set, and publishes its figures on ``/diagnostics``.
 
 The statistics (:class:`AccuracyStats`, :class:`StampMatcher`,
 :func:`format_summary`) are plain Python/numpy, tested without spinning.
@@ -22,6 +23,8 @@ import bisect
 from collections import deque
 import json
 import math
+import sys
+import time
 
 import numpy as np
 
@@ -31,6 +34,8 @@ __all__ = ['AccuracyStats', 'StampMatcher', 'format_summary', 'format_live',
            'CHI2_95_3DOF', 'AccuracyMonitor', 'main']
 
 NODE_NAME = 'accuracy_monitor'
+#: While no pose is matched, the "waiting" line is repeated at most this often [s].
+WAITING_REPEAT_S = 30.0
 #: 95 % quantile of the chi-square distribution with 3 degrees of freedom.
 CHI2_95_3DOF = 7.814727903251178
 #: Index of (x, y, yaw) in the 6x6 ROS pose covariance (x, y, z, rot x, rot y, rot z).
@@ -323,8 +328,9 @@ try:  # the pure parts above stay importable without rclpy
     from rcl_interfaces.msg import ParameterDescriptor
     from sensor_msgs.msg import JointState
 
+    from .fusion_params import warn_unknown_parameters
     from .qos import DIAGNOSTICS_QOS, MONITOR_IN_QOS, MONITOR_SENSOR_QOS
-    from .spinning import run_node
+    from .spinning import print_help, run_node
 
 except ImportError:  # pragma: no cover - rclpy missing: only the pure parts work
     Node = object
@@ -338,6 +344,7 @@ def _yaw(q):
     return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
+READ_ONLY = True       # every parameter is read once at start-up (tools/params_doc)
 PARAMETERS = {
     'geometry_file': ('', 'Robot YAML for the bound and the baselines; empty = default.'),
     'length_stddev_m': (-1.0, 'Length stddev for the bound and baselines [m]; < 0 = YAML.'),
@@ -347,7 +354,7 @@ PARAMETERS = {
                                         'for the baselines [s].'),
     'baselines': (['lengths', 'angles'], 'Core methods run on the sensor topics for '
                                          'comparison (lengths, angles, paper, ...).'),
-    'print_period_s': (1.0, 'Period of the live line on stdout [s]; 0 = none.'),
+    'print_period_s': (1.0, 'Period of the live log line (INFO) [s]; 0 = none.'),
     'diagnostics_period_s': (1.0, 'Period of /diagnostics [s].'),
     'summary_file': ('', 'Write the final summary as JSON here on exit; empty = no file.'),
 }
@@ -373,7 +380,9 @@ class AccuracyMonitor(Node):
         for name, (default, text) in PARAMETERS.items():
             dyn = isinstance(default, float)
             p[name] = self.declare_parameter(
-                name, default, ParameterDescriptor(description=text, dynamic_typing=dyn)).value
+                name, default, ParameterDescriptor(description=text, dynamic_typing=dyn,
+                                                   read_only=True)).value
+        warn_unknown_parameters(self)
         self.geometry = Geometry.from_yaml(p['geometry_file'] or default_geometry_file())
         g = self.geometry
         self.length_stddev = self._stddev(p['length_stddev_m'], g.length_stddev,
@@ -408,6 +417,7 @@ class AccuracyMonitor(Node):
         self._rows_fused = []       # (pose, cov3, true_pose, latency_s)
         self._rows_base = []        # (lengths, theta, true_pose)
         self._t_start_ns = self.get_clock().now().nanoseconds
+        self._waiting_logged_s = None
         self._matched_since = 0
         self._first_truth_ns = None
         self.truth_received = 0
@@ -429,6 +439,9 @@ class AccuracyMonitor(Node):
         self.create_timer(0.25, self.flush)
         if self.print_period_s > 0:
             self.create_timer(self.print_period_s, self._on_print)
+        subs = ' + '.join(repr(sub.topic_name) for sub in self.subscriptions)
+        self.get_logger().info(f'comparing {subs} (resolved names) on {g.n} cables from '
+                               f'{g.source}; diagnostics on {self._diag_pub.topic_name!r}')
 
     # ------------------------------------------------------------ parameters
     @staticmethod
@@ -571,14 +584,23 @@ class AccuracyMonitor(Node):
 
     def _on_print(self):
         self.flush()
-        print(format_live(self._elapsed_s(), self.summary()), flush=True)
+        summary = self.summary()
+        line = format_live(self._elapsed_s(), summary)
+        if not summary['fused']['n']:          # waiting: once, then throttled
+            now = time.monotonic()
+            if self._waiting_logged_s is not None and \
+                    now - self._waiting_logged_s < WAITING_REPEAT_S:
+                return
+            self._waiting_logged_s = now
+        self.get_logger().info(line)
 
     def _on_diagnostics(self):
         self.flush()
         s = self.stats['fused'].summary()
         st = DiagnosticStatus(name=f'{self.get_fully_qualified_name()}: fused pose vs '
                                    f'ground truth',
-                              hardware_id=self.geometry.frame_id)
+                              hardware_id=f'{self.get_fully_qualified_name()} '
+                                          f'{self.geometry.frame_id}')
         if self._matched_since == 0:
             st.level, st.message = DiagnosticStatus.WARN, 'no matched pose/ground_truth pairs'
         elif s['nees_n'] and (s['nees_mean'] > 2.0 * 3 or s['coverage95'] < 0.85):
@@ -605,18 +627,27 @@ class AccuracyMonitor(Node):
         """Flush, print the final table and write ``summary_file`` (called on exit)."""
         self.flush()
         summary = self.summary()
-        print(format_summary(summary), flush=True)
+        self.get_logger().info('summary:\n' + format_summary(summary))
         if self.summary_file:
             with open(self.summary_file, 'w', encoding='utf-8') as f:
                 json.dump(summary, f, indent=2, allow_nan=True)
         return summary
 
 
+def _help():
+    from io import StringIO
+    out = StringIO()
+    print_help(NODE_NAME, __doc__.split('\n\n')[0],
+               [(k, d, t) for k, (d, t) in PARAMETERS.items()], file=out)
+    return out.getvalue().rstrip('\n')
+
+
 def main(args=None):
-    """Entry point of ``accuracy_monitor``: table on SIGINT; one error line on bad input."""
-    run_node(AccuracyMonitor, name=NODE_NAME, args=args, errors=(ValueError, ParameterException),
-             on_exit=lambda node: node.finish())
+    """Entry point of ``accuracy_monitor``: table on SIGINT; 2 and one error line on bad input."""
+    return run_node(AccuracyMonitor, name=NODE_NAME, args=args,
+                    errors=(ValueError, ParameterException),
+                    on_exit=lambda node: node.finish(), help_text=_help)
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

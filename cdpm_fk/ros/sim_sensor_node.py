@@ -20,6 +20,7 @@ docs/simulation.md and in their descriptors (``ros2 param describe``).
 
 from collections import deque
 import math
+import sys
 
 from geometry_msgs.msg import Point, PoseStamped
 from rclpy.exceptions import ParameterException
@@ -29,9 +30,10 @@ from sensor_msgs.msg import JointState
 from visualization_msgs.msg import Marker, MarkerArray
 
 from ..core.geometry import default_geometry_file, Geometry
+from .fusion_params import warn_unknown_parameters
 from .qos import SENSOR_OUT_QOS
 from ..sim.simulation import _number, parse_faults, parse_trajectory, SensorModel, SensorSimulator
-from .spinning import run_node
+from .spinning import print_help, run_node
 
 __all__ = ['SimSensorNode', 'main', 'PARAMETERS']
 
@@ -58,7 +60,7 @@ PARAMETERS = {
     'marker_rate_hz': (10.0, 'MarkerArray rate [Hz].'),
 }
 #: Parameters declared read-only (the others are read once too: a later set is refused).
-READ_ONLY = ('geometry_file',)
+READ_ONLY = True       # every parameter is read once at start-up (tools/params_doc)
 
 
 def yaw_to_quaternion(phi):
@@ -130,26 +132,32 @@ class SimSensorNode(Node):
             self._marker_pub = self.create_publisher(MarkerArray, markers_topic, 1)
             self._marker_timer = self.create_timer(1.0 / marker_rate, self._publish_markers)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        topics = ' + '.join(repr(pub.topic_name) for pub in self._pub.values())
         self.get_logger().info(
             f'simulating {g.n} cables from {path} at {self.rate_hz:g} Hz, '
-            f'trajectory {p["trajectory"]!r}, seed {seed}, {len(faults)} fault(s)')
+            f'trajectory {p["trajectory"]!r}, seed {seed}, {len(faults)} fault(s); '
+            f'publishing {topics}')
 
     # ------------------------------------------------------------- parameters
     def _declare_and_read(self):
         out = {}
+        # every parameter is read once at start-up, so every one is read-only
         for name, (default, text) in PARAMETERS.items():
             if name == 'faults':
-                descriptor = ParameterDescriptor(description=text, dynamic_typing=True)
+                descriptor = ParameterDescriptor(description=text, dynamic_typing=True,
+                                                 read_only=True)
             elif isinstance(default, float):
                 # dynamic so that '-p rate_hz:=100' (an integer) is accepted too
-                descriptor = ParameterDescriptor(description=text, dynamic_typing=True)
-            elif name in READ_ONLY:
+                descriptor = ParameterDescriptor(description=text, dynamic_typing=True,
+                                                 read_only=True)
+            elif name == 'geometry_file':
                 descriptor = ParameterDescriptor(description=text, read_only=True,
                                                  type=ParameterType.PARAMETER_STRING)
             else:
-                descriptor = ParameterDescriptor(description=text)
+                descriptor = ParameterDescriptor(description=text, read_only=True)
             value = self.declare_parameter(name, default, descriptor).value
             out[name] = value
+        warn_unknown_parameters(self)
         faults = out['faults']
         if faults is None:
             out['faults'] = ''
@@ -235,10 +243,19 @@ class SimSensorNode(Node):
         self._marker_pub.publish(msg)
 
 
+def _help():
+    from io import StringIO
+    out = StringIO()
+    print_help(NODE_NAME, __doc__.split('\n\n')[0],
+               [(k, d, t) for k, (d, t) in PARAMETERS.items()], file=out)
+    return out.getvalue().rstrip('\n')
+
+
 def main(args=None):
-    """Entry point of ``sim_sensor_node``: one error line and exit code 2 on bad input."""
-    run_node(SimSensorNode, name=NODE_NAME, args=args, errors=(ValueError, ParameterException))
+    """Entry point of ``sim_sensor_node``; returns the exit code (2 on bad input)."""
+    return run_node(SimSensorNode, name=NODE_NAME, args=args,
+                    errors=(ValueError, ParameterException), help_text=_help)
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

@@ -65,7 +65,10 @@ def _literal_tables(module):
             found[stmt.targets[0].id] = ast.literal_eval(stmt.value)
     if 'PARAMETERS' not in found:
         raise RuntimeError(f'{origin}: no module-level PARAMETERS table')
-    return found['PARAMETERS'], tuple(found.get('READ_ONLY', ()))
+    read_only = found.get('READ_ONLY', ())
+    # READ_ONLY = True: every parameter of the module is read-only
+    return found['PARAMETERS'], (tuple(found['PARAMETERS']) if read_only is True
+                                 else tuple(read_only))
 
 
 def _number(value):
