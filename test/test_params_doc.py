@@ -37,8 +37,11 @@ def test_sim_and_monitor_rows_are_their_tables():
         rows = params_doc.parameter_rows(node)
         assert {r['name']: (r['default'], r['description']) for r in rows} == dict(
             module.PARAMETERS)
-    ro = {r['name'] for r in params_doc.parameter_rows('sim_sensor_node') if r['read_only']}
-    assert ro == set(sim_sensor_node.READ_ONLY)
+    for node, module in (('sim_sensor_node', sim_sensor_node),
+                         ('accuracy_monitor', accuracy_monitor)):
+        # every parameter of these two is read once at start-up: all read-only
+        assert module.READ_ONLY is True
+        assert all(r['read_only'] for r in params_doc.parameter_rows(node))
 
 
 def test_check_reports_a_stale_file(tmp_path):

@@ -510,7 +510,7 @@ _PARAMS = {}
 
 
 def _fusion_constants(n, fault_exclusion, false_alarm_rate):
-    """The kernel's constants (parameters and thresholds), cached by their key."""
+    """Return the kernel's constants (parameters and thresholds), cached by their key."""
     key = (fault_exclusion, false_alarm_rate, n)
     C = _PARAMS.get(key)
     if C is None:

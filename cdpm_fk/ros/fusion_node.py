@@ -28,6 +28,7 @@ from .conversions import (ANGLES, fill_odometry_msg, fill_pose_msg, JointStatePa
                           LENGTHS, MESSAGE_REJECT_REASONS, VALUE_REJECT_REASONS)
 from .fusion_params import declare_and_read, ParameterError, warn_unknown_parameters
 from .integrity_alarm import IntegrityAlarm
+from ..core import kernels
 from ..core.geometry import default_geometry_file, Geometry
 from .pairing import ApproximatePairer
 from .qos import DIAGNOSTICS_QOS, POSE_QOS, sensor_in_qos
@@ -179,6 +180,11 @@ class FusionLogic:
         self.params = p
         self.geometry = g
         self.frame_id = p.frame_id or g.frame_id
+        # compile the estimation kernels (first start) or load them from the cache, before
+        # any message can arrive: the first estimate then costs no compilation
+        seconds = kernels.warmup()
+        self.get_logger().info(f'estimation kernels ready in {seconds:.1f} s (cache: '
+                               f'{kernels.cache_dir() or "none: compiled every start"})')
         self._length_stddev = p.length_stddev if p.length_stddev > 0 else None
         self._angle_stddev = p.angle_stddev if p.angle_stddev > 0 else None
         span = max(float(np.hypot(*(a - b))) for a in g.anchors for b in g.anchors)
