@@ -126,8 +126,8 @@ def record(anchors, attachments, x, y, phi, L, cos_t, sin_t, wl, wa, fit):
     for k in range(6):
         fit[F_A + k] = ev[4 + k]
     f = chol3(ev[4], ev[5], ev[6], ev[7], ev[8], ev[9])
-    for k in range(6):
-        fit[F_L + k] = f[1 + k]
+    fit[F_L], fit[F_L + 1], fit[F_L + 2] = f[1], f[2], f[3]
+    fit[F_L + 3], fit[F_L + 4], fit[F_L + 5] = f[4], f[5], f[6]
     fit[F_PD] = 1.0 if (f[0] and math.isfinite(ev[0])) else 0.0
 
 
