@@ -93,7 +93,7 @@ def test_modes_match_numpy(reference):
 @pytest.mark.parametrize('name', ROBOTS)
 def test_solve_lengths_matches_numpy(reference, name):
     """
-    Same ok, same pose; or, rarely, a better minimum than numpy's.
+    Same ok, same pose; or, rarely, a better (never a worse) minimum than numpy's.
 
     The numpy Gauss-Newton stops where its line search finds no decrease, which
     on the flat phi valley of the 4-cable robot can be short of the minimum
@@ -116,9 +116,9 @@ def test_solve_lengths_matches_numpy(reference, name):
             d = pose_distance(pose[ok], ref[ok])
             other = d > 1e-8
             assert other.mean() < 0.005
-            better = chi2(g, rho[ok][other], sigma, pose[ok][other]) \
-                < chi2(g, rho[ok][other], sigma, ref[ok][other])
-            assert np.all(better)
+            # (or the same flat minimum: poses 1e-8 apart with one chi-square)
+            assert np.all(chi2(g, rho[ok][other], sigma, pose[ok][other])
+                          <= chi2(g, rho[ok][other], sigma, ref[ok][other]) + 1e-9)
 
 
 @pytest.mark.parametrize('name', ROBOTS)

@@ -187,23 +187,30 @@ def solve_lengths(geometry, lengths, *, length_stddev, initial_guess=None, exact
     n = geometry.n
     a = _as_lengths(lengths, n)
     single = a.ndim == 1
-    rho = np.atleast_2d(a)
+    rho = np.ascontiguousarray(a.reshape(-1, n))
     N = rho.shape[0]
-    sigma = np.ascontiguousarray(np.broadcast_to(np.asarray(length_stddev, dtype=float), (n,)))
-    guess = np.full((N, 3), np.nan)
-    if initial_guess is not None:
+    if not rho.flags.writeable:        # one compiled signature: writable arrays
+        rho = rho.copy()
+    sigma = np.array(np.broadcast_to(np.asarray(length_stddev, dtype=float), (n,)))
+    guess = np.empty((N, 3))
+    if initial_guess is None:
+        guess.fill(np.nan)
+        has_guess = np.zeros(N, dtype=bool)
+    else:
         g = np.asarray(initial_guess, dtype=float)
         if g.shape not in ((3,), (N, 3)):
             raise ValueError(f'initial_guess: expected shape (3,) or ({N}, 3), got {g.shape}')
         guess[:] = g
-    has_guess = np.isfinite(guess).all(axis=1)
-    present = np.isfinite(rho)
-    exact = np.ascontiguousarray(np.broadcast_to(np.asarray(exact_three, dtype=bool), (N,)))
+        has_guess = np.isfinite(guess).all(axis=1)
+    if isinstance(exact_three, (bool, np.bool_)):
+        exact = np.full(N, bool(exact_three))
+    else:
+        exact = np.ascontiguousarray(np.broadcast_to(np.asarray(exact_three, dtype=bool), (N,)))
     pose = np.empty((N, 3))
     ok = np.empty(N, dtype=bool)
     run = _kernel.solve_lengths_batch if N >= _PARALLEL_ROWS else _kernel.solve_lengths_rows
-    run(geometry.anchors, geometry.attachments, np.where(present, rho, 0.0), present, sigma,
-        guess, has_guess, exact, _workspace(geometry), pose, ok)
+    run(geometry.anchors, geometry.attachments, rho, ~np.isnan(rho), sigma, guess, has_guess,
+        exact, _workspace(geometry), pose, ok)       # (rho is read where present only)
     if single:
         return pose[0], bool(ok[0])
     return pose, ok

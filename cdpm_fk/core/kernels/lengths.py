@@ -45,6 +45,8 @@ RESIDUAL_TOL = 1e-9                 # max |rho_hat - rho| / scale of a valid mod
 DUPLICATE_TOL = 1e-7                # modes closer than this (scaled) are one mode
 SMALL_DET = 1e-6                    # |det A| / scale^2 below which circles are used too
 TRIM_TOL = 1e-13                    # relative size of a vanishing leading coefficient
+ABERTH_ITER = 80                    # sweeps of the polynomial root finder
+ABERTH_TOL = 1e-14                  # ... until every root moves less than this (relative)
 POLISH_STEPS = 4                    # Newton steps on the three length equations
 POLISH_MU = 1e-13                   # (J^T J + mu I) of the polish
 GRID_STARTS = 8                     # phi grid of the fallback starts
@@ -61,54 +63,91 @@ LS_WELL_POSED = 1e-6
 
 # ------------------------------------------------------------- 3-RPR modes
 @njit(cache=True)
-def _conv(a, b):
-    """Product of two Laurent polynomials (coefficient arrays, lowest power first)."""
-    out = np.zeros(a.size + b.size - 1, np.complex128)
-    for i in range(a.size):
-        for j in range(b.size):
-            out[i + j] += a[i] * b[j]
-    return out
+def _trig(c, s, Bx0, By0, Bx1, By1, dx0, dy0, dx1, dy1, r02, r12, r22):
+    """``F = |adj(A) c|^2 - rho_1^2 det(A)^2`` at ``(cos phi, sin phi) = (c, s)``."""
+    ex0 = Bx0 - c * dx0 + s * dy0                   # e_k = B_k - Q d_k
+    ey0 = By0 - s * dx0 - c * dy0
+    ex1 = Bx1 - c * dx1 + s * dy1
+    ey1 = By1 - s * dx1 - c * dy1
+    ck0 = ex0 * ex0 + ey0 * ey0 + (r02 - r12)       # c_k = |e_k|^2 + rho_1^2 - rho_k^2
+    ck1 = ex1 * ex1 + ey1 * ey1 + (r02 - r22)
+    D = 4.0 * (ex0 * ey1 - ey0 * ex1)               # det A, A_k = 2 e_k^T
+    w0 = 2.0 * (ey1 * ck0 - ey0 * ck1)              # w = adj(A) c
+    w1 = 2.0 * (ex0 * ck1 - ex1 * ck0)
+    return w0 * w0 + w1 * w1 - r02 * D * D
 
 
-@njit(cache=True)
-def _affine(k, alpha, beta):
-    """Coefficients (z^-1, z^0, z^1) of ``k + alpha cos(phi) + beta sin(phi)``."""
-    out = np.empty(3, np.complex128)
-    out[0] = complex(alpha, beta) / 2.0      # cos = (z + 1/z) / 2, sin = (z - 1/z) / 2i
-    out[1] = k
-    out[2] = complex(alpha, -beta) / 2.0
-    return out
+_DFT_N = 7                                          # samples: exact for degree <= 3
+_DFT_C = np.cos(2.0 * np.pi * np.arange(_DFT_N) / _DFT_N)
+_DFT_S = np.sin(2.0 * np.pi * np.arange(_DFT_N) / _DFT_N)
 
 
 @njit(cache=True)
 def _sextic(Bx0, By0, Bx1, By1, dx0, dy0, dx1, dy1, r0, r1, r2):
     """
-    Coefficients of ``F`` as a Laurent polynomial, powers z^-3 .. z^3 (7,).
+    Coefficients of ``F`` as a Laurent polynomial in ``z``, powers z^-3 .. z^3 (7,).
 
     ``B_k = b_k - b_1`` and ``d_k = p'_k - p'_1`` (k = 2, 3 as 0, 1) and the
-    three lengths, all scaled.
+    three lengths, all scaled.  ``F`` is a real trigonometric polynomial of
+    degree 3, so its seven samples at ``phi_m = 2 pi m / 7`` give its
+    coefficients exactly (a 7-point DFT, ``c_-j = conj(c_j)``).
     """
-    # e_k = B_k - Q d_k:  x = Bx - c dx + s dy,  y = By - s dx - c dy
-    ex0 = _affine(Bx0, -dx0, dy0)
-    ey0 = _affine(By0, -dy0, -dx0)
-    ex1 = _affine(Bx1, -dx1, dy1)
-    ey1 = _affine(By1, -dy1, -dx1)
-    # |e_k|^2 = |B_k|^2 + |d_k|^2 - 2 B_k . Q d_k, then c_k = |e_k|^2 + rho_1^2 - rho_k^2
-    c0 = _affine(Bx0 ** 2 + By0 ** 2 + dx0 ** 2 + dy0 ** 2,
-                 -2.0 * (Bx0 * dx0 + By0 * dy0), -2.0 * (By0 * dx0 - Bx0 * dy0))
-    c1 = _affine(Bx1 ** 2 + By1 ** 2 + dx1 ** 2 + dy1 ** 2,
-                 -2.0 * (Bx1 * dx1 + By1 * dy1), -2.0 * (By1 * dx1 - Bx1 * dy1))
-    c0[1] += r0 ** 2 - r1 ** 2
-    c1[1] += r0 ** 2 - r2 ** 2
-    A00, A01, A10, A11 = 2.0 * ex0, 2.0 * ey0, 2.0 * ex1, 2.0 * ey1     # A_k = 2 e_k^T
-    D = _conv(A00, A11) - _conv(A01, A10)                           # D = det A
-    w0 = _conv(A11, c0) - _conv(A01, c1)                            # w = adj(A) c
-    w1 = _conv(A00, c1) - _conv(A10, c0)
-    F = _conv(w0, w0) + _conv(w1, w1) - r0 ** 2 * _conv(D, D)       # |w|^2 - rho_1^2 D^2
+    r02, r12, r22 = r0 * r0, r1 * r1, r2 * r2
+    f = np.empty(_DFT_N)
+    for m in range(_DFT_N):
+        f[m] = _trig(_DFT_C[m], _DFT_S[m], Bx0, By0, Bx1, By1, dx0, dy0, dx1, dy1,
+                     r02, r12, r22)
     out = np.empty(7, np.complex128)
-    for j in range(7):                      # F is real on |z| = 1; z^+-4 vanish exactly
-        out[j] = 0.5 * (F[j + 1] + np.conj(F[7 - j]))
+    for j in range(4):                              # c_j = mean_m f_m exp(-i j phi_m)
+        re = im = 0.0
+        for m in range(_DFT_N):
+            q = (j * m) % _DFT_N
+            re += f[m] * _DFT_C[q]
+            im -= f[m] * _DFT_S[q]
+        out[3 + j] = complex(re / _DFT_N, im / _DFT_N)
+        out[3 - j] = complex(re / _DFT_N, -im / _DFT_N)
     return out
+
+
+@njit(cache=True)
+def _aberth(coef, z):
+    """
+    All roots of the monic polynomial ``coef`` (lowest power first) into ``z``.
+
+    Aberth-Ehrlich simultaneous iteration (cubic convergence for simple
+    roots) from points near the unit circle, where the roots of a
+    self-inversive polynomial cluster; False where it has not converged to
+    ``ABERTH_TOL`` in ``ABERTH_ITER`` sweeps (the caller falls back to the
+    companion matrix's eigenvalues).
+    """
+    m = z.size
+    for k in range(m):
+        z[k] = 0.9 * complex(math.cos(2.0 * math.pi * k / m + 0.4),
+                             math.sin(2.0 * math.pi * k / m + 0.4))
+    for _ in range(ABERTH_ITER):
+        worst = 0.0
+        for k in range(m):
+            zk = z[k]
+            p = coef[m]
+            dp = 0.0j
+            for i in range(m - 1, -1, -1):  # Horner: p and p'
+                dp = dp * zk + p
+                p = p * zk + coef[i]
+            if p == 0.0:
+                continue
+            ratio = p / dp
+            s = 0.0j
+            for j in range(m):
+                if j != k:
+                    s += 1.0 / (zk - z[j])
+            w = ratio / (1.0 - ratio * s)
+            if not (math.isfinite(w.real) and math.isfinite(w.imag)):
+                return False
+            z[k] = zk - w
+            worst = max(worst, abs(w) / max(abs(zk), 1.0))
+        if worst <= ABERTH_TOL:
+            return True
+    return False
 
 
 @njit(cache=True)
@@ -127,13 +166,18 @@ def _unit_roots(F, phi):
     if k == 0:
         return
     m = 2 * k
-    C = np.zeros((m, m), np.complex128)     # companion matrix of z^0 .. z^2k
-    for i in range(m - 1):
-        C[i + 1, i] = 1.0
     lead = F[3 + k]
-    for i in range(m):
-        C[i, m - 1] = -F[3 - k + i] / lead
-    z = np.linalg.eigvals(C)
+    coef = np.empty(m + 1, np.complex128)   # z^0 .. z^2k, monic
+    for i in range(m + 1):
+        coef[i] = F[3 - k + i] / lead
+    z = np.empty(m, np.complex128)
+    if not _aberth(coef, z):                # (rare: clustered roots) the companion matrix
+        C = np.zeros((m, m), np.complex128)
+        for i in range(m - 1):
+            C[i + 1, i] = 1.0
+        for i in range(m):
+            C[i, m - 1] = -coef[i]
+        z = np.linalg.eigvals(C)
     for i in range(m):
         if abs(abs(z[i]) - 1.0) < UNIT_CIRCLE_TOL:
             phi[i] = math.atan2(z[i].imag, z[i].real)
@@ -274,8 +318,8 @@ def modes3_row(anchors, attachments, i0, i1, i2, rho, out):
         ey1 = Bs[1, 1] - s * ds[1, 0] - c * ds[1, 1]
         ck0 = ex0 ** 2 + ey0 ** 2 + (r02 - r[1] ** 2)
         ck1 = ex1 ** 2 + ey1 ** 2 + (r02 - r[2] ** 2)
-        D = 4.0 * (ex0 * ey1 - ey0 * ex1)
-        w0 = 2.0 * (ey1 * ck0 - ey0 * ck1)
+        D = 4.0 * (ex0 * ey1 - ey0 * ex1)                       # det A
+        w0 = 2.0 * (ey1 * ck0 - ey0 * ck1)                      # adj(A) c
         w1 = 2.0 * (ex0 * ck1 - ex1 * ck0)
         cand[3 * j, 0], cand[3 * j, 1] = w0 / D if D != 0.0 else np.nan, \
             w1 / D if D != 0.0 else np.nan
