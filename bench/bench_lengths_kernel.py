@@ -65,7 +65,7 @@ print(t1 - t0, t2 - t1)
 
 
 def numpy_reference():
-    """The numpy lengths module of ``NUMPY_COMMIT`` (None outside a git checkout)."""
+    """Load the numpy lengths module of ``NUMPY_COMMIT`` (None outside a git checkout)."""
     try:
         src = subprocess.run(['git', '-C', str(ROOT), 'show',
                               f'{NUMPY_COMMIT}:cdpm_fk/core/lengths.py'],

@@ -27,7 +27,7 @@ ROBOTS = {name: Geometry.from_yaml(CONFIG / f'{name}.yaml')
 
 @pytest.fixture(scope='module')
 def reference():
-    """The numpy lengths module of ``NUMPY_COMMIT``, or skip."""
+    """Load the numpy lengths module of ``NUMPY_COMMIT``, or skip."""
     try:
         src = subprocess.run(['git', '-C', str(ROOT), 'show',
                               f'{NUMPY_COMMIT}:cdpm_fk/core/lengths.py'],

@@ -270,6 +270,7 @@ def modes3_row(anchors, attachments, i0, i1, i2, rho, out):
     -------
     int
         Number of modes (0 .. 6).
+
     """
     out[:] = np.nan
     cab = (i0, i1, i2)
@@ -510,11 +511,12 @@ def solve_lengths_row(anchors, attachments, rho, present, sigma, guess, has_gues
     More lengths (or three beyond a fold and not ``exact_three``): the
     weighted least-squares cost ``sum ((|t + Q p'_i - b_i| - rho_i) / sigma_i)^2``
     minimised by :func:`newton.refine` from every assembly mode of every
-    triple of present cables (n <= 5; for n > 6 the first and the last three
+    triple of present cables (n <= 5; for n > 5 the first and the last three
     present), from ``GRID_STARTS`` phi values with linear ``t`` where no triple
     has a mode, and from the guess.  The pick: without a guess the least
     chi-square; with one, the minimum nearest the guess among those within
     ``CHI2_MARGIN`` of the least.  A minimum must have a finite chi-square.
+
     """
     n = anchors.shape[0]
     out_pose[:] = np.nan

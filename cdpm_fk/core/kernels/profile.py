@@ -161,6 +161,7 @@ def profile_growth_row(anchors, attachments, x, cov, L, wl, chi2, out):
         The cost at ``x``.
     out : ndarray, shape (3, 3)
         The growth (add it to ``cov``); zeros where the profile is quadratic.
+
     """
     out[:] = 0.0
     n = anchors.shape[0]
