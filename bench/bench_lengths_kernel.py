@@ -127,7 +127,7 @@ def main():
     nan = np.full(4, np.nan)
     lines = ['# Lengths-only kernels: speed', '',
              f'4-cable robot, noisy lengths, numpy reference = `{NUMPY_COMMIT}`. '
-             f'{os.cpu_count()} cores.', '',
+             f'{os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at the start.', '',
              '| figure | kernel | numpy |', '|---|---|---|']
 
     def row(label, kernel, numpy_fn, unit='us'):
@@ -158,18 +158,19 @@ def main():
         lambda: per_call_us(lambda: estimate(g, rho[(k := pick())], nan, method='lengths',
                                              initial_guess=X[k]), a.repeat), None)
 
-    def batch_per_row(fn, N, guess):
+    def batch_per_row(fn, N, guess, clock):
         Xb, rb = problem(N)
-        t0 = time.perf_counter()
+        t0 = clock()
         fn(g, rb, length_stddev=sl, initial_guess=Xb if guess else None)
-        return 1e6 * (time.perf_counter() - t0) / N
+        return 1e6 * (clock() - t0) / N
 
     solve_lengths(g, rho, length_stddev=sl)
     for guess in (False, True):
-        row(f'`solve_lengths` batch per row, {"guess" if guess else "no guess"} '
-            f'(kernel N = {a.rows}, numpy N = {a.ref_rows})',
-            lambda: batch_per_row(solve_lengths, a.rows, guess),
-            lambda: batch_per_row(ref.solve_lengths, a.ref_rows, guess))
+        for clock, what in ((time.perf_counter, 'wall'), (time.process_time, 'CPU, all threads')):
+            row(f'`solve_lengths` batch per row, {"guess" if guess else "no guess"}, {what} '
+                f'(kernel N = {a.rows}, numpy N = {a.ref_rows})',
+                lambda: batch_per_row(solve_lengths, a.rows, guess, clock),
+                lambda: batch_per_row(ref.solve_lengths, a.ref_rows, guess, clock))
 
     # profile growth, one row
     from cdpm_fk.core import estimators
