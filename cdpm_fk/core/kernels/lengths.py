@@ -13,8 +13,10 @@ rho_1^2``, affine in ``v``.  With ``w = adj(A) c`` and ``D = det A``,
 
 a trigonometric polynomial of degree 3 (its ``cos 4phi``, ``sin 4phi`` terms
 cancel); ``z^3 F`` with ``z = exp(i phi)`` is the classic sextic, and its
-unit-modulus roots (companion-matrix eigenvalues) are the real assembly
-modes.  Each candidate is polished by Newton steps on the three length
+unit-modulus roots are the real assembly modes.  Its coefficients are the
+exact 7-point DFT of ``F`` sampled around the circle (:func:`_sextic`), its
+roots found by Aberth-Ehrlich iteration (the companion matrix's eigenvalues
+where that does not converge: clustered roots).  Each candidate is polished by Newton steps on the three length
 equations and kept only if it reproduces them (:func:`modes3_row`).
 
 More cables, or three noisy lengths with no exact mode: weighted least
