@@ -15,8 +15,8 @@ a trigonometric polynomial of degree 3 (its ``cos 4phi``, ``sin 4phi`` terms
 cancel); ``z^3 F`` with ``z = exp(i phi)`` is the classic sextic, and its
 unit-modulus roots are the real assembly modes.  Its coefficients are the
 exact 7-point DFT of ``F`` sampled around the circle (:func:`_sextic`), its
-roots found by Aberth-Ehrlich iteration (the companion matrix's eigenvalues
-where that does not converge: clustered roots).  Each candidate is polished by Newton steps on the three length
+roots found by Aberth-Ehrlich iteration (:func:`_aberth`; no LAPACK, so no
+SciPy at run time).  Each candidate is polished by Newton steps on the three length
 equations and kept only if it reproduces them (:func:`modes3_row`).
 
 More cables, or three noisy lengths with no exact mode: weighted least
@@ -47,7 +47,7 @@ RESIDUAL_TOL = 1e-9                 # max |rho_hat - rho| / scale of a valid mod
 DUPLICATE_TOL = 1e-7                # modes closer than this (scaled) are one mode
 SMALL_DET = 1e-6                    # |det A| / scale^2 below which circles are used too
 TRIM_TOL = 1e-13                    # relative size of a vanishing leading coefficient
-ABERTH_ITER = 80                    # sweeps of the polynomial root finder
+ABERTH_ITER = 60                    # sweeps of the polynomial root finder
 ABERTH_TOL = 1e-14                  # ... until every root moves less than this (relative)
 POLISH_STEPS = 4                    # Newton steps on the three length equations
 POLISH_MU = 1e-13                   # (J^T J + mu I) of the polish
@@ -112,20 +112,22 @@ def _sextic(Bx0, By0, Bx1, By1, dx0, dy0, dx1, dy1, r0, r1, r2):
 
 
 @njit(cache=True)
-def _aberth(coef, z):
+def _aberth(coef, z, radius, offset):
     """
     All roots of the monic polynomial ``coef`` (lowest power first) into ``z``.
 
-    Aberth-Ehrlich simultaneous iteration (cubic convergence for simple
-    roots) from points near the unit circle, where the roots of a
-    self-inversive polynomial cluster; False where it has not converged to
-    ``ABERTH_TOL`` in ``ABERTH_ITER`` sweeps (the caller falls back to the
-    companion matrix's eigenvalues).
+    Aberth-Ehrlich simultaneous iteration (cubic convergence for simple roots,
+    linear for clustered ones) from points on a circle of ``radius`` near the
+    unit circle, where the roots of a self-inversive polynomial cluster,
+    until every root moves by less than ``ABERTH_TOL`` (relative) or for
+    ``ABERTH_ITER`` sweeps (clustered roots, known only to their conditioning:
+    the iterates are kept; the polish and the residual test decide).  Returns
+    False where an iterate became non-finite.
     """
     m = z.size
     for k in range(m):
-        z[k] = 0.9 * complex(math.cos(2.0 * math.pi * k / m + 0.4),
-                             math.sin(2.0 * math.pi * k / m + 0.4))
+        a = 2.0 * math.pi * k / m + offset
+        z[k] = radius * complex(math.cos(a), math.sin(a))
     for _ in range(ABERTH_ITER):
         worst = 0.0
         for k in range(m):
@@ -148,8 +150,8 @@ def _aberth(coef, z):
             z[k] = zk - w
             worst = max(worst, abs(w) / max(abs(zk), 1.0))
         if worst <= ABERTH_TOL:
-            return True
-    return False
+            break
+    return True
 
 
 @njit(cache=True)
@@ -173,13 +175,8 @@ def _unit_roots(F, phi):
     for i in range(m + 1):
         coef[i] = F[3 - k + i] / lead
     z = np.empty(m, np.complex128)
-    if not _aberth(coef, z):                # (rare: clustered roots) the companion matrix
-        C = np.zeros((m, m), np.complex128)
-        for i in range(m - 1):
-            C[i + 1, i] = 1.0
-        for i in range(m):
-            C[i, m - 1] = -coef[i]
-        z = np.linalg.eigvals(C)
+    if not (_aberth(coef, z, 0.9, 0.4) or _aberth(coef, z, 1.2, 1.3)):
+        return                              # (two iterates met twice: no candidates)
     for i in range(m):
         if abs(abs(z[i]) - 1.0) < UNIT_CIRCLE_TOL:
             phi[i] = math.atan2(z[i].imag, z[i].real)
