@@ -140,11 +140,14 @@ def _aberth(coef, z, radius, offset):
             if p == 0.0:
                 continue
             ratio = p / dp
-            s = 0.0j
+            sr = si = 0.0                   # s = sum_j 1 / (z_k - z_j)
             for j in range(m):
                 if j != k:
-                    s += 1.0 / (zk - z[j])
-            w = ratio / (1.0 - ratio * s)
+                    dr, di = zk.real - z[j].real, zk.imag - z[j].imag
+                    q = 1.0 / (dr * dr + di * di)
+                    sr += dr * q
+                    si -= di * q
+            w = ratio / (1.0 - ratio * complex(sr, si))
             if not (math.isfinite(w.real) and math.isfinite(w.imag)):
                 return False
             z[k] = zk - w
