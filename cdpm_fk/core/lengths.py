@@ -214,3 +214,21 @@ def solve_lengths(geometry, lengths, *, length_stddev, initial_guess=None, exact
     if single:
         return pose[0], bool(ok[0])
     return pose, ok
+
+
+def warmup(geometry):
+    """
+    Compile (first run) or load (cached) the lengths kernels with the types used here.
+
+    Runs :func:`assembly_modes` and :func:`solve_lengths` (with and without a
+    guess, one row and a ``prange`` batch) on ``geometry``'s reference pose,
+    so that no later call compiles.
+    """
+    x = np.zeros(3)
+    if geometry.workspace is not None:
+        x[:2] = np.mean(np.asarray(geometry.workspace, dtype=float), axis=1)
+    rho = geometry.inverse_kinematics(x)[0]
+    for rows in (rho, np.tile(rho, (_PARALLEL_ROWS, 1))):
+        assembly_modes(geometry, rows)
+        solve_lengths(geometry, rows, length_stddev=geometry.length_stddev)
+        solve_lengths(geometry, rows, length_stddev=geometry.length_stddev, initial_guess=x)

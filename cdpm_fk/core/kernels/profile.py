@@ -277,3 +277,14 @@ def profile_growth_rows(anchors, attachments, x, cov, L, wl, chi2, out):
     """:func:`profile_growth_row` over rows, serially."""
     for k in range(x.shape[0]):
         profile_growth_row(anchors, attachments, x[k], cov[k], L[k], wl[k], chi2[k], out[k])
+
+
+def warmup(anchors, attachments):
+    """Compile (first run) or load (cached) the profile kernels for these geometry arrays."""
+    n = anchors.shape[0]
+    x = np.zeros((1, 3))
+    cov = np.eye(3)[None] * 1e-4
+    L, wl = np.ones((1, n)), np.ones((1, n))
+    out = np.empty((1, 3, 3))
+    profile_growth_rows(anchors, attachments, x, cov, L, wl, np.zeros(1), out)
+    profile_growth_batch(anchors, attachments, x, cov, L, wl, np.zeros(1), out)
