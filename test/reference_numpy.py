@@ -8,9 +8,23 @@ of the package: tests use it as an oracle written apart from the kernels
 one row at a time), so a kernel cannot agree with itself only.
 """
 
+import math
+
 import numpy as np
 
 from cdpm_fk.core.geometry import wrap_angle
+
+# the lengths-only profile's constants and the Newton tolerances of its twin fits
+_NEWTON_TOL, _REL_TOL, _ABS_TOL = 1e-6, 1e-12, 1e-20
+_CONTRACTION = 1e-2
+_WELL_POSED = 1e-6        # ... and where the information's pivots keep this of their diagonal
+_MAX_ITER = 60
+_SAME_POSE_CHI2 = 16.27   # chi2_3(0.999): two exclusions giving poses this close agree
+_PROFILE_K = np.arange(-8.0, 9.0)   # lengths only: profile at phi_hat + k sigma_phi
+_PROFILE_ITER = 4
+_PROFILE_STEP = np.radians(5.0)     # ... and every 5 deg around the circle beyond that
+_PROFILE_FAR = np.arange(_PROFILE_STEP, np.pi, _PROFILE_STEP)
+_PROFILE_FAR = np.concatenate([-_PROFILE_FAR[::-1], _PROFILE_FAR])   # offsets around the circle
 
 
 class LinearSystem:
@@ -668,3 +682,180 @@ def reference_estimate(geometry, lengths, angles, *, method, initial_guess=None,
         chi2 = np.where(valid, chi2, np.nan)
         return (x, cov, valid, chi2, np.where(valid, dof, 0), used_l & valid[:, None],
                 used_a & valid[:, None])
+
+
+# ---------------------------------------------- the lengths-only phi profile
+def _sym3(A6):
+    """Symmetric (N, 3, 3) matrices from their upper entries (6, N) (00 01 02 11 12 22)."""
+    return A6[[0, 1, 2, 1, 3, 4, 2, 4, 5]].T.reshape(-1, 3, 3)
+
+
+def _trilaterate(cz, L, present):
+    """
+    Least-squares positions t (..., complex) for fixed orientations, from lengths.
+
+    ``|t - c_i| = rho_i`` with ``c_i = b_i - Q(phi) p'_i`` (complex, cable-major
+    (n, ...)); subtracting the mean of the squared equations over the present
+    cables leaves a linear system ``sum a_i a_i^T t = sum a_i r_i`` with ``a_i =
+    2 (c_i - mean c)``, solved in complex form (:func:`_solve_sym2`).  NaN where
+    the present cables leave t undetermined.  ``L``, ``present`` broadcast to
+    (n, ...).
+    """
+    m = present.astype(float)
+    k = np.maximum(m.sum(0), 1.0)
+    e = np.where(present, cz.real ** 2 + cz.imag ** 2 - np.where(present, L, 0.0) ** 2, 0.0)
+    a = 2.0 * (cz - (m * cz).sum(0) / k) * m
+    r = (e - (m * e).sum(0) / k) * m
+    trace = (a.real ** 2 + a.imag ** 2).sum(0)
+    return _solve_sym2(0.5 * trace, 0.5 * (a * a).sum(0), (a * r).sum(0), 1e-12 * trace ** 2)
+
+
+def _solve_sym2(alpha, beta, B, floor):
+    """
+    Solve ``A t = b`` for symmetric 2x2 ``A = sum w a a^T`` (vectors as complex numbers).
+
+    ``alpha = tr(A) / 2`` and ``beta = sum w a^2 / 2 = (A00 - A11) / 2 + i A01``
+    give ``A t = alpha t + beta conj(t)``, so ``t = (alpha B - beta conj(B)) /
+    det`` with ``det = alpha^2 - |beta|^2 = det(A)`` and ``B = b0 + i b1``; NaN
+    where ``det <= floor``.
+    """
+    det = alpha * alpha - (beta.real ** 2 + beta.imag ** 2)
+    return (alpha * B - beta * B.conj()) / np.where(det > floor, det, np.nan)
+
+
+def _narrow_twins(geometry, x, L, wl, chi2, xg, dg, far, narrow):
+    """
+    Refine the far profile minima of rows whose phi peak is narrower than the step.
+
+    The two lowest local minima of the coarse far profile ``dg`` (N, G) at points
+    ``xg`` (N, G, 3) are refined by Gauss-Newton on the lengths-only cost; a
+    refined minimum outside the estimate's ``_SAME_POSE_CHI2`` ellipsoid is a
+    twin of mass ``sqrt(2 pi) sigma_phi exp(-(chi2_t - chi2) / 2)``.  Returns
+    ``(rows, offsets (R, 3), masses (R,))`` or None.
+    """
+    if not narrow.any():
+        return None
+    cand = far & narrow[:, None] & np.isfinite(dg)
+    lower = np.full_like(dg, np.inf)
+    upper = np.full_like(dg, np.inf)
+    lower[:, 1:], upper[:, :-1] = dg[:, :-1], dg[:, 1:]
+    cand &= (dg <= lower) & (dg <= upper)
+    score = np.where(cand, dg, np.inf)
+    best = np.argsort(score, axis=-1)[:, :2]               # (N, 2)
+    rows, j = np.nonzero(np.isfinite(np.take_along_axis(score, best, axis=-1)))
+    if rows.size == 0:
+        return None
+    k = best[rows, j]
+    fx, fchi2, fA, fchol, fpd = _refine_lengths_only(geometry, xg[rows, k], L[rows], wl[rows])
+    cov = _chol3_inverse(fchol)
+    d = fx - x[rows]
+    d[:, 2] = wrap_angle(d[:, 2])
+    info = _sym3(fA)                                       # information at the twin
+    keep = fpd & (np.einsum('ri,rij,rj->r', d, info, d) > _SAME_POSE_CHI2)
+    # the two candidates of a row may be one twin: keep the first of a pair
+    second = np.r_[False, (rows[1:] == rows[:-1])]
+    dd = d - np.roll(d, 1, axis=0)
+    dd[:, 2] = wrap_angle(dd[:, 2])
+    dup = second & (np.einsum('ri,rij,rj->r', dd, info, dd) <= _SAME_POSE_CHI2) \
+        & np.roll(keep, 1)
+    keep &= ~dup
+    mass = math.sqrt(2.0 * math.pi) * np.sqrt(cov[:, 2, 2]) * np.exp(
+        -0.5 * np.clip(fchi2 - chi2[rows], 0.0, None))
+    keep &= np.isfinite(mass)
+    return rows[keep], d[keep], mass[keep]
+
+
+def _refine_lengths_only(geometry, x0, L, wl):
+    """
+    Lengths-only fits from starts x0 (R, 3), through the compiled Newton refinement.
+
+    Returns ``(x (R, 3), chi2 (R,), A (6, R), chol (6, R), pd (R,))``: the pose,
+    its chi-square, information (upper entries) and Cholesky factor, and
+    whether the fit converged to a positive definite information.
+    """
+    from .kernels import newton as kn
+    R = x0.shape[0]
+    out = np.zeros((R, kn.FIT_SIZE))
+    zero = np.zeros_like(L)
+    kn.refine_rows(geometry.anchors, geometry.attachments, np.ascontiguousarray(x0, float),
+                   np.ascontiguousarray(L, float), zero, np.ascontiguousarray(wl, float), zero,
+                   _MAX_ITER, _REL_TOL, _NEWTON_TOL, _ABS_TOL, _CONTRACTION, _WELL_POSED, out)
+    pd = (out[:, kn.F_PD] > 0.0) & (out[:, kn.F_CONV] > 0.0)
+    return (out[:, kn.F_X:kn.F_X + 3], out[:, kn.F_CHI2], out[:, kn.F_A:kn.F_A + 6].T,
+            out[:, kn.F_L:kn.F_L + 6].T, pd)
+
+
+def _profile_inflation(geometry, x, cov, L, wl, chi2):
+    r"""
+    Covariance growth (N, 3, 3) for a lengths-only cost that is not quadratic in phi.
+
+    Along the profile ``chi2_p(phi) = min_t chi2(t, phi)``, with ``t`` re-fitted
+    by Gauss-Newton at ``phi_hat + k sigma_phi`` (k in ``_PROFILE_K``, started
+    from the conditional mean) and, beyond that, every ``_PROFILE_STEP`` around
+    the circle (started by trilateration), the points ``x_k`` and likelihood
+    weights ``w_k = exp(-(chi2_p - chi2) / 2)`` give the second moment
+    ``M = sum q_k w_k d_k d_k^T / sum q_k w_k`` about the estimate
+    (``d_k = x_k - x_hat``, ``q_k`` the phi spacing, at most
+    ``sqrt(2 pi) sigma_phi`` far out): curvature, flat stretches and a twin
+    minimum anywhere in phi included.  The covariance keeps its
+    spread across the valley, ``C - sigma_phi^2 c c^T`` with
+    ``c = C e_phi / sigma_phi^2``, and takes ``M`` along it; the growth
+    ``M - sigma_phi^2 c c^T`` is returned where it enlarges the phi variance
+    (for a quadratic cost it is ~0).
+    """
+    N = x.shape[0]
+    sphi2 = cov[:, 2, 2]
+    sphi = np.sqrt(sphi2)
+    col = cov[:, :, 2] / sphi2[:, None]                    # d x / d phi, conditional mean
+    dl = _PROFILE_K[None, :] * sphi[:, None]               # (N, K) local offsets
+    dg = np.broadcast_to(_PROFILE_FAR, (N, _PROFILE_FAR.size))     # (N, G) far ones
+    far = np.abs(dg) > (np.abs(_PROFILE_K).max() + 0.5) * sphi[:, None]
+    dphi = np.concatenate([dl, dg], axis=1)                # (N, K + G)
+    # phi spacing as the quadrature weight; where the peak is narrower than the
+    # step the far points only locate twin minima, refined below
+    narrow = math.sqrt(2.0 * math.pi) * sphi < _PROFILE_STEP
+    q = np.concatenate([np.broadcast_to(sphi[:, None], dl.shape),
+                        np.where(far & ~narrow[:, None], _PROFILE_STEP, 0.0)], axis=1)
+    xs = x[:, None, :] + dphi[..., None] * col[:, None, :]  # conditional mean ...
+    K = dl.shape[1]
+    xs[:, K:, 2] = x[:, None, 2] + dg                       # ... and trilateration far out
+    # positions as complex numbers: the platform point minus the anchor is t - c_i
+    # with c_i = b_i - Q(phi) p'_i, fixed while t is re-fitted; cable-major (n, N,
+    # K + G), so that the sums over the few cables add whole arrays
+    anchors, points = geometry.anchors, geometry.attachments
+    cz = (anchors[:, 0] + 1j * anchors[:, 1])[:, None, None] \
+        - np.exp(1j * xs[..., 2]) * (points[:, 0] + 1j * points[:, 1])[:, None, None]
+    Lk, wk = L.T[:, :, None], wl.T[:, :, None]
+    t = np.empty(xs.shape[:2], dtype=complex)               # (N, K + G)
+    t[:, :K] = xs[:, :K, 0] + 1j * xs[:, :K, 1]
+    t[:, K:] = _trilaterate(cz[:, :, K:], Lk, wk > 0.0)
+    # Gauss-Newton in t, phi fixed: the length rows of J are the unit vectors u,
+    # the information sum w^2 u u^T has the trace sum w^2
+    w2 = wk * wk
+    alpha = 0.5 * w2.sum(0)
+    for _ in range(_PROFILE_ITER):                          # (as _solve_sym2, but no step
+        z = t - cz                                          # where det <= 0)
+        rho = np.abs(z)
+        u = z / rho
+        wu = w2 * u
+        beta, B = 0.5 * (wu * u).sum(0), ((Lk - rho) * wu).sum(0)
+        det = alpha * alpha - (beta.real ** 2 + beta.imag ** 2)
+        t = t + (alpha * B - beta * B.conj()) / np.where(det > 0.0, det, np.inf)
+    xs[..., 0], xs[..., 1] = t.real, t.imag
+    delta = np.sum(((Lk - np.abs(t - cz)) * wk) ** 2, axis=0) - chi2[:, None]
+    delta[np.isnan(delta)] = np.inf                       # no fit there
+    w = q * np.exp(-0.5 * np.clip(delta, 0.0, None))
+    d = xs - x[:, None, :]
+    d[np.isnan(d)] = 0.0
+    d[..., 2] = dphi
+    S0 = np.einsum('nk,nki,nkj->nij', w, d, d)
+    W0 = w.sum(axis=-1)
+    tw = _narrow_twins(geometry, x, L, wl, chi2, xs[:, K:], delta[:, K:], far, narrow)
+    if tw is not None:                                     # point masses of refined twins
+        rows, dt, wt = tw
+        np.add.at(S0, rows, wt[:, None, None] * np.einsum('ri,rj->rij', dt, dt))
+        np.add.at(W0, rows, wt)
+    M = S0 / W0[:, None, None]
+    grow = M - sphi2[:, None, None] * np.einsum('ni,nj->nij', col, col)
+    keep = np.isfinite(grow).all(axis=(-2, -1)) & (M[:, 2, 2] > sphi2)
+    return np.where(keep[:, None, None], grow, 0.0)

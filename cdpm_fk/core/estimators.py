@@ -38,14 +38,13 @@ NaN = missing.  No rclpy here.
 """
 
 from dataclasses import dataclass
-import math
 
 import numpy as np
 
 from . import integrity
 from .inputs import prepare_inputs
 from .kernels import fusion as kf
-from .geometry import wrap_angle
+from .kernels import methods as km
 
 __all__ = ['Estimate', 'estimate', 'METHODS', 'STATUSES']
 
@@ -68,16 +67,11 @@ _CONTRACTION = 1e-2
 _WELL_POSED = 1e-6        # ... and where the information's pivots keep this of their diagonal
 _MAX_ITER = 60
 _MIRROR_MARGIN = 25.0     # refine the mirror candidate too when it is this close
-_SAME_POSE_CHI2 = 16.27   # chi2_3(0.999): two exclusions giving poses this close agree
+_SAME_POSE_CHI2 = integrity.chi2_ppf(0.999, 3)   # two exclusions giving poses this close agree
 _EXPLAIN_MARGIN = 9.0     # a rival exclusion fitting worse by this (likelihood 1:90) loses
 _AMBIGUITY = 9.0          # a second minimum this close in chi2 is covered by the covariance
 _SAME_MINIMUM = 1e-6      # two fits this close (d^T A d, i.e. 1e-3 sigma) are one minimum
 _JOIN = 0.01              # a second start this close (0.1 sigma) to the first fit joins it
-_PROFILE_K = np.arange(-8.0, 9.0)   # lengths only: profile at phi_hat + k sigma_phi
-_PROFILE_ITER = 4
-_PROFILE_STEP = np.radians(5.0)     # ... and every 5 deg around the circle beyond that
-_PROFILE_FAR = np.arange(_PROFILE_STEP, np.pi, _PROFILE_STEP)
-_PROFILE_FAR = np.concatenate([-_PROFILE_FAR[::-1], _PROFILE_FAR])   # offsets around the circle
 
 
 @dataclass(frozen=True, eq=False)
@@ -124,263 +118,6 @@ class Estimate:
             raise ValueError('excluded_names is for a single estimate; index the batch first')
         return ([f'{nm}/length' for nm, e in zip(geometry.names, self.excluded_lengths) if e]
                 + [f'{nm}/angle' for nm, e in zip(geometry.names, self.excluded_angles) if e])
-
-
-# ----------------------------------------------------------------------- input
-# ----------------------------------------------------------- linear algebra 3x3
-def _chol3_entries(a00, a01, a02, a11, a12, a22):
-    """Cholesky factor (6, N) of SPD matrices given by their upper entries, and a PD flag."""
-    with np.errstate(invalid='ignore', divide='ignore'):
-        l11 = np.sqrt(a00)
-        l21, l31 = a01 / l11, a02 / l11
-        p22 = a11 - l21 * l21
-        l22 = np.sqrt(p22)
-        l32 = (a12 - l31 * l21) / l22
-        p33 = a22 - l31 * l31 - l32 * l32
-        l33 = np.sqrt(p33)
-        ok = (a00 > 0) & (p22 > 1e-10 * a11) & (p33 > 1e-10 * a22)
-    return np.stack([l11, l21, l31, l22, l32, l33]), ok
-
-
-def _chol3(A):
-    """
-    Cholesky factor entries of SPD (N, 3, 3) matrices and a positive-definite flag.
-
-    The flag also requires every pivot to keep a fraction > 1e-10 of its diagonal
-    (the information in that direction is not all explained by the others).
-    """
-    return _chol3_entries(A[..., 0, 0], A[..., 1, 0], A[..., 2, 0], A[..., 1, 1],
-                          A[..., 2, 1], A[..., 2, 2])
-
-
-def _chol3_solve(Lf, b):
-    """Solve ``L L^T x = b`` for factors (6, N) and right-hand sides b (3, N)."""
-    l11, l21, l31, l22, l32, l33 = Lf
-    with np.errstate(invalid='ignore', divide='ignore'):
-        y1 = b[0] / l11                                # L y = b
-        y2 = (b[1] - l21 * y1) / l22
-        y3 = (b[2] - l31 * y1 - l32 * y2) / l33
-        x3 = y3 / l33                                  # L^T x = y
-        x2 = (y2 - l32 * x3) / l22
-        x1 = (y1 - l21 * x2 - l31 * x3) / l11
-    return np.stack([x1, x2, x3])
-
-
-def _sym3(A6):
-    """Symmetric (N, 3, 3) matrices from their upper entries (6, N) (00 01 02 11 12 22)."""
-    return A6[[0, 1, 2, 1, 3, 4, 2, 4, 5]].T.reshape(-1, 3, 3)
-
-
-def _symmetric(C):
-    """``(C + C^T) / 2`` over the last two axes."""
-    return 0.5 * (C + np.swapaxes(C, -1, -2))
-
-
-def _chol3_inverse(Lf):
-    """``A^-1 = L^-T L^-1`` from the Cholesky factor (covariance from information)."""
-    l11, l21, l31, l22, l32, l33 = Lf
-    with np.errstate(invalid='ignore', divide='ignore'):
-        m11, m22, m33 = 1.0 / l11, 1.0 / l22, 1.0 / l33  # M = L^-1 (lower)
-        m21 = -l21 * m11 * m22
-        m32 = -l32 * m22 * m33
-        m31 = -(l31 * m11 + l32 * m21) * m33
-    C = np.empty(l11.shape + (3, 3))
-    C[..., 0, 0] = m11 * m11 + m21 * m21 + m31 * m31     # (M^T M)_ij = sum_k M_ki M_kj
-    C[..., 1, 1] = m22 * m22 + m32 * m32
-    C[..., 2, 2] = m33 * m33
-    C[..., 0, 1] = C[..., 1, 0] = m21 * m22 + m31 * m32
-    C[..., 0, 2] = C[..., 2, 0] = m31 * m33
-    C[..., 1, 2] = C[..., 2, 1] = m32 * m33
-    return C
-
-
-# ------------------------------------------------------------ ML machinery
-def _evaluate(geometry, x, L, T, wl, wa):
-    """
-    Whitened residuals ``r = W^1/2 (z - h(x))`` and Jacobian at poses x (N, 3).
-
-    ``wl``, ``wa`` (N, n) are ``1/sigma`` where used and 0 elsewhere.  (The
-    Newton iteration of ``'fusion'`` uses :func:`_newton_terms` instead.)
-    """
-    rho, theta, J_rho, J_theta = geometry.measurement_model(x)
-    r = np.concatenate([(L - rho) * wl, wrap_angle(T - theta) * wa], axis=-1)
-    J = np.concatenate([J_rho * wl[..., None], J_theta * wa[..., None]], axis=-2)
-    return r, J
-
-
-def _weights(ml, ma, sl, st):
-    return np.where(ml, 1.0 / sl, 0.0), np.where(ma, 1.0 / st, 0.0)
-
-
-def _trilaterate(cz, L, present):
-    """
-    Least-squares positions t (..., complex) for fixed orientations, from lengths.
-
-    ``|t - c_i| = rho_i`` with ``c_i = b_i - Q(phi) p'_i`` (complex, cable-major
-    (n, ...)); subtracting the mean of the squared equations over the present
-    cables leaves a linear system ``sum a_i a_i^T t = sum a_i r_i`` with ``a_i =
-    2 (c_i - mean c)``, solved in complex form (:func:`_solve_sym2`).  NaN where
-    the present cables leave t undetermined.  ``L``, ``present`` broadcast to
-    (n, ...).
-    """
-    m = present.astype(float)
-    k = np.maximum(m.sum(0), 1.0)
-    e = np.where(present, cz.real ** 2 + cz.imag ** 2 - np.where(present, L, 0.0) ** 2, 0.0)
-    a = 2.0 * (cz - (m * cz).sum(0) / k) * m
-    r = (e - (m * e).sum(0) / k) * m
-    trace = (a.real ** 2 + a.imag ** 2).sum(0)
-    return _solve_sym2(0.5 * trace, 0.5 * (a * a).sum(0), (a * r).sum(0), 1e-12 * trace ** 2)
-
-
-def _solve_sym2(alpha, beta, B, floor):
-    """
-    Solve ``A t = b`` for symmetric 2x2 ``A = sum w a a^T`` (vectors as complex numbers).
-
-    ``alpha = tr(A) / 2`` and ``beta = sum w a^2 / 2 = (A00 - A11) / 2 + i A01``
-    give ``A t = alpha t + beta conj(t)``, so ``t = (alpha B - beta conj(B)) /
-    det`` with ``det = alpha^2 - |beta|^2 = det(A)`` and ``B = b0 + i b1``; NaN
-    where ``det <= floor``.
-    """
-    det = alpha * alpha - (beta.real ** 2 + beta.imag ** 2)
-    return (alpha * B - beta * B.conj()) / np.where(det > floor, det, np.nan)
-
-
-def _narrow_twins(geometry, x, L, wl, chi2, xg, dg, far, narrow):
-    """
-    Refine the far profile minima of rows whose phi peak is narrower than the step.
-
-    The two lowest local minima of the coarse far profile ``dg`` (N, G) at points
-    ``xg`` (N, G, 3) are refined by Gauss-Newton on the lengths-only cost; a
-    refined minimum outside the estimate's ``_SAME_POSE_CHI2`` ellipsoid is a
-    twin of mass ``sqrt(2 pi) sigma_phi exp(-(chi2_t - chi2) / 2)``.  Returns
-    ``(rows, offsets (R, 3), masses (R,))`` or None.
-    """
-    if not narrow.any():
-        return None
-    cand = far & narrow[:, None] & np.isfinite(dg)
-    lower = np.full_like(dg, np.inf)
-    upper = np.full_like(dg, np.inf)
-    lower[:, 1:], upper[:, :-1] = dg[:, :-1], dg[:, 1:]
-    cand &= (dg <= lower) & (dg <= upper)
-    score = np.where(cand, dg, np.inf)
-    best = np.argsort(score, axis=-1)[:, :2]               # (N, 2)
-    rows, j = np.nonzero(np.isfinite(np.take_along_axis(score, best, axis=-1)))
-    if rows.size == 0:
-        return None
-    k = best[rows, j]
-    fx, fchi2, fA, fchol, fpd = _refine_lengths_only(geometry, xg[rows, k], L[rows], wl[rows])
-    cov = _chol3_inverse(fchol)
-    d = fx - x[rows]
-    d[:, 2] = wrap_angle(d[:, 2])
-    info = _sym3(fA)                                       # information at the twin
-    keep = fpd & (np.einsum('ri,rij,rj->r', d, info, d) > _SAME_POSE_CHI2)
-    # the two candidates of a row may be one twin: keep the first of a pair
-    second = np.r_[False, (rows[1:] == rows[:-1])]
-    dd = d - np.roll(d, 1, axis=0)
-    dd[:, 2] = wrap_angle(dd[:, 2])
-    dup = second & (np.einsum('ri,rij,rj->r', dd, info, dd) <= _SAME_POSE_CHI2) \
-        & np.roll(keep, 1)
-    keep &= ~dup
-    mass = math.sqrt(2.0 * math.pi) * np.sqrt(cov[:, 2, 2]) * np.exp(
-        -0.5 * np.clip(fchi2 - chi2[rows], 0.0, None))
-    keep &= np.isfinite(mass)
-    return rows[keep], d[keep], mass[keep]
-
-
-def _refine_lengths_only(geometry, x0, L, wl):
-    """
-    Lengths-only fits from starts x0 (R, 3), through the compiled Newton refinement.
-
-    Returns ``(x (R, 3), chi2 (R,), A (6, R), chol (6, R), pd (R,))``: the pose,
-    its chi-square, information (upper entries) and Cholesky factor, and
-    whether the fit converged to a positive definite information.
-    """
-    from .kernels import newton as kn
-    R = x0.shape[0]
-    out = np.zeros((R, kn.FIT_SIZE))
-    zero = np.zeros_like(L)
-    kn.refine_rows(geometry.anchors, geometry.attachments, np.ascontiguousarray(x0, float),
-                   np.ascontiguousarray(L, float), zero, np.ascontiguousarray(wl, float), zero,
-                   _MAX_ITER, _REL_TOL, _NEWTON_TOL, _ABS_TOL, _CONTRACTION, _WELL_POSED, out)
-    pd = (out[:, kn.F_PD] > 0.0) & (out[:, kn.F_CONV] > 0.0)
-    return (out[:, kn.F_X:kn.F_X + 3], out[:, kn.F_CHI2], out[:, kn.F_A:kn.F_A + 6].T,
-            out[:, kn.F_L:kn.F_L + 6].T, pd)
-
-
-def _profile_inflation(geometry, x, cov, L, wl, chi2):
-    r"""
-    Covariance growth (N, 3, 3) for a lengths-only cost that is not quadratic in phi.
-
-    Along the profile ``chi2_p(phi) = min_t chi2(t, phi)``, with ``t`` re-fitted
-    by Gauss-Newton at ``phi_hat + k sigma_phi`` (k in ``_PROFILE_K``, started
-    from the conditional mean) and, beyond that, every ``_PROFILE_STEP`` around
-    the circle (started by trilateration), the points ``x_k`` and likelihood
-    weights ``w_k = exp(-(chi2_p - chi2) / 2)`` give the second moment
-    ``M = sum q_k w_k d_k d_k^T / sum q_k w_k`` about the estimate
-    (``d_k = x_k - x_hat``, ``q_k`` the phi spacing, at most
-    ``sqrt(2 pi) sigma_phi`` far out): curvature, flat stretches and a twin
-    minimum anywhere in phi included.  The covariance keeps its
-    spread across the valley, ``C - sigma_phi^2 c c^T`` with
-    ``c = C e_phi / sigma_phi^2``, and takes ``M`` along it; the growth
-    ``M - sigma_phi^2 c c^T`` is returned where it enlarges the phi variance
-    (for a quadratic cost it is ~0).
-    """
-    N = x.shape[0]
-    sphi2 = cov[:, 2, 2]
-    sphi = np.sqrt(sphi2)
-    col = cov[:, :, 2] / sphi2[:, None]                    # d x / d phi, conditional mean
-    dl = _PROFILE_K[None, :] * sphi[:, None]               # (N, K) local offsets
-    dg = np.broadcast_to(_PROFILE_FAR, (N, _PROFILE_FAR.size))     # (N, G) far ones
-    far = np.abs(dg) > (np.abs(_PROFILE_K).max() + 0.5) * sphi[:, None]
-    dphi = np.concatenate([dl, dg], axis=1)                # (N, K + G)
-    # phi spacing as the quadrature weight; where the peak is narrower than the
-    # step the far points only locate twin minima, refined below
-    narrow = math.sqrt(2.0 * math.pi) * sphi < _PROFILE_STEP
-    q = np.concatenate([np.broadcast_to(sphi[:, None], dl.shape),
-                        np.where(far & ~narrow[:, None], _PROFILE_STEP, 0.0)], axis=1)
-    xs = x[:, None, :] + dphi[..., None] * col[:, None, :]  # conditional mean ...
-    K = dl.shape[1]
-    xs[:, K:, 2] = x[:, None, 2] + dg                       # ... and trilateration far out
-    # positions as complex numbers: the platform point minus the anchor is t - c_i
-    # with c_i = b_i - Q(phi) p'_i, fixed while t is re-fitted; cable-major (n, N,
-    # K + G), so that the sums over the few cables add whole arrays
-    anchors, points = geometry.anchors, geometry.attachments
-    cz = (anchors[:, 0] + 1j * anchors[:, 1])[:, None, None] \
-        - np.exp(1j * xs[..., 2]) * (points[:, 0] + 1j * points[:, 1])[:, None, None]
-    Lk, wk = L.T[:, :, None], wl.T[:, :, None]
-    t = np.empty(xs.shape[:2], dtype=complex)               # (N, K + G)
-    t[:, :K] = xs[:, :K, 0] + 1j * xs[:, :K, 1]
-    t[:, K:] = _trilaterate(cz[:, :, K:], Lk, wk > 0.0)
-    # Gauss-Newton in t, phi fixed: the length rows of J are the unit vectors u,
-    # the information sum w^2 u u^T has the trace sum w^2
-    w2 = wk * wk
-    alpha = 0.5 * w2.sum(0)
-    for _ in range(_PROFILE_ITER):                          # (as _solve_sym2, but no step
-        z = t - cz                                          # where det <= 0)
-        rho = np.abs(z)
-        u = z / rho
-        wu = w2 * u
-        beta, B = 0.5 * (wu * u).sum(0), ((Lk - rho) * wu).sum(0)
-        det = alpha * alpha - (beta.real ** 2 + beta.imag ** 2)
-        t = t + (alpha * B - beta * B.conj()) / np.where(det > 0.0, det, np.inf)
-    xs[..., 0], xs[..., 1] = t.real, t.imag
-    delta = np.sum(((Lk - np.abs(t - cz)) * wk) ** 2, axis=0) - chi2[:, None]
-    delta[np.isnan(delta)] = np.inf                       # no fit there
-    w = q * np.exp(-0.5 * np.clip(delta, 0.0, None))
-    d = xs - x[:, None, :]
-    d[np.isnan(d)] = 0.0
-    d[..., 2] = dphi
-    S0 = np.einsum('nk,nki,nkj->nij', w, d, d)
-    W0 = w.sum(axis=-1)
-    tw = _narrow_twins(geometry, x, L, wl, chi2, xs[:, K:], delta[:, K:], far, narrow)
-    if tw is not None:                                     # point masses of refined twins
-        rows, dt, wt = tw
-        np.add.at(S0, rows, wt[:, None, None] * np.einsum('ri,rj->rij', dt, dt))
-        np.add.at(W0, rows, wt)
-    M = S0 / W0[:, None, None]
-    grow = M - sphi2[:, None, None] * np.einsum('ni,nj->nij', col, col)
-    keep = np.isfinite(grow).all(axis=(-2, -1)) & (M[:, 2, 2] > sphi2)
-    return np.where(keep[:, None, None], grow, 0.0)
 
 
 _FLAGS = {}        # read-only flag arrays of single estimates, by their kernel output
@@ -449,34 +186,9 @@ def _estimate(geometry, lengths, angles, length_stddev, angle_stddev, method, in
                                 sl, st, guess, bool(fault_exclusion), float(false_alarm_rate),
                                 single)
     N, n = L.shape
-    if method == 'lengths':
-        from .lengths import solve_lengths
-        x, ok = solve_lengths(geometry, np.where(ml, L, np.nan), length_stddev=sl,
-                              initial_guess=guess)
-        x = np.array(x, dtype=float).reshape(N, 3)
-        ok = np.asarray(ok, dtype=bool).reshape(N)
-        used_l, used_a = ml & ok[:, None], np.zeros_like(ma)
-        x = np.where(ok[:, None], x, 0.0)
-        wl, wa = _weights(used_l, used_a, sl, st)
-        r, J = _evaluate(geometry, x, L, T, wl, wa)
-        chol, pd = _chol3(np.einsum('...mi,...mj->...ij', J, J))
-        cov = _chol3_inverse(chol)                         # first-order covariance of ML
-        chi2 = np.einsum('...m,...m->...', r, r)
-        dof = np.count_nonzero(wl, axis=-1) + np.count_nonzero(wa, axis=-1) - 3
-        valid = ok & pd & np.all(np.isfinite(x), axis=-1) & np.all(np.isfinite(cov),
-                                                                   axis=(-2, -1))
-        x = np.where(valid[:, None], x, np.nan)
-        x[:, 2] = wrap_angle(x[:, 2])
-        cov = _symmetric(cov)
-        cov[~valid] = np.nan
-        chi2 = np.where(valid, chi2, np.nan)
-        dof = np.where(valid, dof, 0)
-        used_l, used_a = used_l & valid[:, None], used_a & valid[:, None]
-    else:                                  # the paper's other methods, compiled
-        from .kernels import methods as km
-        x, cov, valid, chi2, dof, used_l, used_a = km.solve(
-            method, geometry.anchors, geometry.attachments, L, T, ml, ma, sl, st,
-            guess=guess)
+    x, cov, valid, chi2, dof, used_l, used_a = km.solve(      # the paper's methods, compiled
+        method, geometry.anchors, geometry.attachments, L, T, ml, ma, sl, st, guess=guess,
+        workspace=_workspace(geometry))
     status = np.where(valid, 'ok', 'unobservable').astype('<U12')
     excl = np.zeros((N, 2 * n), dtype=bool)
     out = dict(pose=x, covariance=cov, valid=valid, status=status, chi2=chi2,
@@ -530,7 +242,8 @@ def _fusion_kernel(geometry, L, T, sl, st, guess, fault_exclusion, false_alarm_r
     Z[:, :n], Z[:, n:2 * n] = L, T
     Z[:, 2 * n:] = np.nan if guess is None else guess
     out = np.empty((N, kf.out_columns(n)))
-    (kf.fuse_batch if N > 1 else kf.fuse_serial)(_geometry_table(geometry, sl, st), Z, C, out)
+    run = kf.fuse_batch if N > 1 else kf.fuse_serial
+    run(_geometry_table(geometry, sl, st), _workspace(geometry), Z, C, out)
     return out
 
 
@@ -544,17 +257,7 @@ def _fusion_estimate(geometry, L, T, sl, st, guess, fault_exclusion, false_alarm
     code = out[:, kf.O_STATUS].astype(int)
     used = out[:, kf.O_USED:kf.O_USED + 2 * n] > 0.0
     used_l, used_a = used[:, :n], used[:, n:]
-    # lengths only (one redundant length or more): the cost can be far from quadratic
-    # in phi (4 cables barely fix it); cover its valley
     valid = code < kf.UNOBSERVABLE
-    rows = np.flatnonzero(valid & ~used_a.any(-1)
-                          & (used_l.sum(-1) >= 4))
-    if rows.size:
-        wl = np.where(used_l[rows], 1.0 / sl, 0.0)
-        with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
-            cov[rows] = _symmetric(cov[rows] + _profile_inflation(
-                geometry, pose[rows], cov[rows], np.where(used_l[rows], L[rows], 0.0), wl,
-                out[rows, kf.O_CHI2]))
     ex = out[:, kf.O_EXCLUDED].astype(int)
     excl = np.zeros((N, 2 * n), dtype=bool)
     hit = np.flatnonzero(ex >= 0)
@@ -583,6 +286,17 @@ def _geometry_table(geometry, sl, st):
     if sl is None and st is None:
         object.__setattr__(geometry, '_kernel_table', G)
     return G
+
+
+def _workspace(geometry):
+    """``(xmin, xmax, ymin, ymax)`` [m] of the geometry's workspace (NaN: none), cached."""
+    W = geometry.__dict__.get('_kernel_workspace')
+    if W is None:
+        W = np.full(4, np.nan) if geometry.workspace is None else \
+            np.array(geometry.workspace, dtype=float).reshape(4)
+        W.setflags(write=False)
+        object.__setattr__(geometry, '_kernel_workspace', W)
+    return W
 
 
 def _plain_vector(values, n):
@@ -617,11 +331,9 @@ def _single_fusion(geometry, lengths, angles, initial_guess, fault_exclusion,
     z[n:2 * n] = np.nan if angles is None else angles
     z[2 * n:] = np.nan if initial_guess is None else initial_guess
     out = np.empty((1, kf.out_columns(n)))
-    kf.fuse_serial(_geometry_table(geometry, None, None), Z, C, out)
+    kf.fuse_serial(_geometry_table(geometry, None, None), _workspace(geometry), Z, C, out)
     o = out[0]
     code = int(o[kf.O_STATUS])
-    if o[kf.O_N_ANGLES] == 0.0 and o[kf.O_N_LENGTHS] >= 4.0:
-        return None                     # lengths only: the phi profile (general path)
     key = o[kf.O_EXCLUDED:].tobytes()
     flags = _FLAGS.get(key)
     if flags is None:

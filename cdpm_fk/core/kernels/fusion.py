@@ -41,6 +41,7 @@ import numpy as np
 
 from .linalg import inverse3, mahalanobis2, quad3, TWO_PI, wrap
 from .lengths import solve_lengths_row
+from .profile import profile_growth_row
 from .loop_closure import minimise_on_circle, pose_from_v, reduce_weighted
 from .newton import (chi2_at, F_A, F_CHI2, F_CONV, F_JOINED, F_L, F_M, F_PD, F_X, FIT_SIZE,
                      refine)
@@ -236,7 +237,7 @@ def phi_scan(anchors, attachments, L, cos_t, sin_t, ml, ma, wl, wa, rho_w, cands
 
 @njit(cache=True, error_model='numpy')
 def solve(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_guess, P,
-          thr, fit, alt, target, runner, work, scan):
+          thr, fit, alt, target, runner, work, scan, workspace):
     """
     Run steps 1-3 for one row: the best fit into ``fit`` (``F_PD`` 0: none).
 
@@ -244,7 +245,9 @@ def solve(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_gues
     ``sl``, ``st`` (n,) standard deviations; ``thr`` the chi-square
     thresholds by dof at the false-alarm rate;
     ``runner`` receives the runner-up minimum (``F_PD`` 0: none); ``alt``,
-    ``target`` fit-sized, ``work`` (6, n) and ``scan`` (SCAN_STARTS, 4) scratch.
+    ``target`` fit-sized, ``work`` (6, n) and ``scan`` (SCAN_STARTS, 4) scratch;
+    ``workspace`` (4,) ``(xmin, xmax, ymin, ymax)`` ranks three-length modes
+    without a guess (NaN: none).
     """
     n = anchors.shape[0]
     wl, wa, a_along, a_perp, rho_w, pose = work[0], work[1], work[2], work[3], work[4], work[5]
@@ -339,7 +342,7 @@ def solve(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_gues
         found = False
         if n_ang == 0 and n_len == 3:            # three lengths: the exact assembly modes
             if solve_lengths_row(anchors, attachments, L, ml, sl, guess, has_guess, True,
-                                 pose):
+                                 workspace, pose):
                 found = True
                 target[:] = fit
                 _refine(anchors, attachments, pose[0], pose[1], pose[2], L, cos_t, sin_t, wl,
@@ -375,34 +378,62 @@ def _jacobian_row(anchors, attachments, fit, k, n, sl, st):
 
 
 @njit(cache=True, error_model='numpy')
+def _base_covariance(anchors, attachments, fit, L, ml, ma, sl, cov, wl, grow):
+    """
+    Fill ``cov`` with the fit's inverse information, grown along the phi profile.
+
+    Lengths only with a redundant length (four or more): the cost can be far
+    from quadratic in phi (four lengths barely fix it) and have a twin
+    minimum, so the covariance covers the profile likelihood's valley
+    (:func:`.profile.profile_growth_row`).
+    """
+    c = inverse3(fit[F_L], fit[F_L + 1], fit[F_L + 2], fit[F_L + 3], fit[F_L + 4], fit[F_L + 5])
+    _fill_cov(cov, c)
+    n_len = 0
+    for i in range(anchors.shape[0]):
+        if ma[i]:
+            return
+        n_len += ml[i]
+        wl[i] = 1.0 / sl[i] if ml[i] else 0.0
+    if n_len < 4:
+        return
+    profile_growth_row(anchors, attachments, fit[F_X:F_X + 3], cov, L, wl, fit[F_CHI2], grow)
+    for a in range(3):
+        for b in range(a, 3):
+            cov[a, b] = cov[b, a] = cov[a, b] + 0.5 * (grow[a, b] + grow[b, a])
+
+
+@njit(cache=True, error_model='numpy')
 def fuse_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_guess, P, thr,
-             fit, alt, target, runner, work, scan, cands, ml2, ma2, cov):
+             fit, alt, target, runner, work, scan, cands, ml2, ma2, cov, grow, workspace):
     """
     Run steps 1-4 for one row; return ``(status, excluded index or -1)``.
 
     ``fit`` holds the final fit, ``cov`` (3, 3) its covariance (inflated where
     inconsistent); ``ml``, ``ma`` are updated to the measurements used.
     ``thr`` thresholds at the false-alarm rate by dof; ``cands`` (2n + 1, FIT_SIZE)
-    and ``ml2``, ``ma2`` (n,) scratch for the exclusions.
+    and ``ml2``, ``ma2`` (n,) scratch for the exclusions, ``grow`` (3, 3) scratch.
     """
     n = anchors.shape[0]
     solve(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_guess, P, thr,
-          fit, alt, target, runner, work, scan)
+          fit, alt, target, runner, work, scan, workspace)
     cov[:] = math.nan
     if not fit[F_PD] > 0.0:
         return UNOBSERVABLE, -1
-    c = inverse3(fit[F_L], fit[F_L + 1], fit[F_L + 2], fit[F_L + 3], fit[F_L + 4], fit[F_L + 5])
-    _fill_cov(cov, c)
     if not fit[F_CONV] > 0.0:
         return UNCONVERGED, -1
+    _base_covariance(anchors, attachments, fit, L, ml, ma, sl, cov, work[0], grow)
     dof = int(fit[F_M]) - 3
     if P[P_FAULT_EXCLUSION] == 0.0 or dof < 1 or fit[F_CHI2] <= thr[dof]:
         if dof >= 1:
             _cover_runner(fit, runner, cov, P)
         return OK, -1
     chi2 = fit[F_CHI2]
-    spread = np.zeros((3, 3))
+    spread = grow
+    spread[:] = 0.0
     if dof >= 2:
+        c = inverse3(fit[F_L], fit[F_L + 1], fit[F_L + 2], fit[F_L + 3], fit[F_L + 4],
+                     fit[F_L + 5])
         jbest = -1
         for k in range(2 * n):
             cands[k, F_PD] = 0.0
@@ -420,8 +451,8 @@ def fuse_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_g
             else:
                 ma2[k - n] = False
             solve(anchors, attachments, L, cos_t, sin_t, ml2, ma2, sl, st, guess, has_guess,
-                  P, thr, cands[k], alt, target, cands[2 * n], work, scan)
-            if not cands[k, F_PD] > 0.0:
+                  P, thr, cands[k], alt, target, cands[2 * n], work, scan, workspace)
+            if not (cands[k, F_PD] > 0.0 and cands[k, F_CONV] > 0.0):
                 cands[k, F_CHI2] = math.inf
                 continue
             if jbest < 0 or cands[k, F_CHI2] < cands[jbest, F_CHI2]:
@@ -447,9 +478,8 @@ def fuse_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_g
                     ml[jbest] = False
                 else:
                     ma[jbest - n] = False
-                c = inverse3(fit[F_L], fit[F_L + 1], fit[F_L + 2], fit[F_L + 3], fit[F_L + 4],
-                             fit[F_L + 5])
-                _fill_cov(cov, c)
+                _base_covariance(anchors, attachments, fit, L, ml, ma, sl, cov, work[0],
+                                 grow)
                 return EXCLUDED, jbest
             # no single exclusion explains it: cover the explanations that pass (all
             # of them where none does)
@@ -524,7 +554,7 @@ def constants(P, thr):
 
 
 @njit(cache=True, error_model='numpy')
-def _block(lo, hi, G, Z, C, out):
+def _block(lo, hi, G, W, Z, C, out):
     """Rows ``lo`` to ``hi`` (exclusive) of :func:`fuse_batch`, with one scratch set."""
     n = G.shape[0]
     P = C[:N_PARAMS]
@@ -549,6 +579,7 @@ def _block(lo, hi, G, Z, C, out):
     sin_t = np.zeros(n)
     guess = np.zeros(3)
     cov = np.zeros((3, 3))
+    grow = np.zeros((3, 3))
     for r in range(lo, hi):
         for i in range(n):
             rho, th = Z[r, i], Z[r, n + i]
@@ -563,7 +594,7 @@ def _block(lo, hi, G, Z, C, out):
             has_guess = has_guess and math.isfinite(guess[k])
         st_, ex = fuse_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess,
                            has_guess, P, thr, fit, alt, target, runner, work, scan,
-                           cands, ml2, ma2, cov)
+                           cands, ml2, ma2, cov, grow, W)
         o = out[r]
         valid = st_ != UNOBSERVABLE and st_ != UNCONVERGED
         for k in range(3):
@@ -585,7 +616,7 @@ def _block(lo, hi, G, Z, C, out):
 
 
 @njit(parallel=True, cache=True, error_model='numpy')
-def fuse_batch(G, Z, C, out):
+def fuse_batch(G, W, Z, C, out):
     """
     Fuse every row of ``Z``; blocks of rows on every core.
 
@@ -609,10 +640,10 @@ def fuse_batch(G, Z, C, out):
     """
     N = Z.shape[0]
     for b in prange((N + BLOCK - 1) // BLOCK):
-        _block(b * BLOCK, min(N, (b + 1) * BLOCK), G, Z, C, out)
+        _block(b * BLOCK, min(N, (b + 1) * BLOCK), G, W, Z, C, out)
 
 
 @njit(cache=True, error_model='numpy')
-def fuse_serial(G, Z, C, out):
+def fuse_serial(G, W, Z, C, out):
     """:func:`fuse_batch` on one thread (a single solve: no thread pool to wake)."""
-    _block(0, Z.shape[0], G, Z, C, out)
+    _block(0, Z.shape[0], G, W, Z, C, out)

@@ -30,16 +30,18 @@ import math
 from numba import njit, prange
 import numpy as np
 
+from .lengths import solve_lengths_row
 from .linalg import chol3, inverse3, wrap
 from .loop_closure import minimise_on_circle, pose_from_v, reduce_weighted
 from .newton import evaluate
 
-__all__ = ['ANGLES', 'THREE_COMPONENTS', 'PAPER', 'METHOD_CODES', 'solve', 'solve_row',
+__all__ = ['ANGLES', 'THREE_COMPONENTS', 'PAPER', 'LENGTHS', 'METHOD_CODES', 'solve', 'solve_row',
            'solve_serial', 'solve_parallel', 'finish_row', 'half_angle_minimiser', 'warmup']
 
-ANGLES, THREE_COMPONENTS, PAPER = 0, 1, 2
+ANGLES, THREE_COMPONENTS, PAPER, LENGTHS = 0, 1, 2, 3
 #: method name -> code of :func:`solve_serial` / :func:`solve_parallel`
-METHOD_CODES = {'angles': ANGLES, 'three_components': THREE_COMPONENTS, 'paper': PAPER}
+METHOD_CODES = {'angles': ANGLES, 'three_components': THREE_COMPONENTS, 'paper': PAPER,
+                'lengths': LENGTHS}
 _BLOCK = 256               # rows per prange iteration (one scratch array each)
 
 
@@ -511,7 +513,7 @@ def finish_row(anchors, attachments, L, cos_t, sin_t, sl, st, ok, has_cov, singu
 # -------------------------------------------------------------------- drivers
 @njit(cache=True, error_model='numpy')
 def solve_row(method, anchors, attachments, L, T, ml, ma, sl, st, guess, has_guess,
-              pose, cov, used_l, used_a, work):
+              workspace, pose, cov, used_l, used_a, work):
     """
     One row of :func:`solve_serial` / :func:`solve_parallel`; returns ``(valid, chi2, dof)``.
 
@@ -536,23 +538,30 @@ def solve_row(method, anchors, attachments, L, T, ml, ma, sl, st, guess, has_gue
     elif method == PAPER:
         ok = paper_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, pose,
                        used_l, used_a, work)
+    elif method == LENGTHS:                  # Sect. 3: the lengths alone (kernels/lengths)
+        ok = solve_lengths_row(anchors, attachments, L, ml, sl, guess, use_guess, False,
+                               workspace, pose)
+        for i in range(n):
+            used_l[i] = ml[i] and ok
+            used_a[i] = False
     else:
         ok = False
         pose[0] = pose[1] = pose[2] = math.nan
-    return finish_row(anchors, attachments, L, cos_t, sin_t, sl, st, ok, method != PAPER,
+    return finish_row(anchors, attachments, L, cos_t, sin_t, sl, st, ok,
+                      method == ANGLES or method == THREE_COMPONENTS,
                       method == THREE_COMPONENTS, pose, cov, used_l, used_a, work)
 
 
 @njit(cache=True, error_model='numpy')
 def solve_serial(method, anchors, attachments, L, T, ml, ma, sl, st, guess, has_guess,
-                 pose, cov, valid, chi2, dof, used_l, used_a):
+                 workspace, pose, cov, valid, chi2, dof, used_l, used_a):
     """
     Estimate every row with a non-fusion method, one after the other (no threads).
 
     Parameters
     ----------
     method : int
-        :data:`ANGLES`, :data:`THREE_COMPONENTS` or :data:`PAPER` (any other
+        :data:`ANGLES`, :data:`THREE_COMPONENTS`, :data:`PAPER` or :data:`LENGTHS` (any other
         code: every row unobservable).
     anchors, attachments : ndarray, shape (n, 2), float64 [m]
         ``b_i`` (base frame), ``p'_i`` (platform frame).
@@ -587,12 +596,12 @@ def solve_serial(method, anchors, attachments, L, T, ml, ma, sl, st, guess, has_
     for k in range(L.shape[0]):
         valid[k], chi2[k], dof[k] = solve_row(
             method, anchors, attachments, L[k], T[k], ml[k], ma[k], sl, st, guess[k],
-            has_guess[k], pose[k], cov[k], used_l[k], used_a[k], work)
+            has_guess[k], workspace, pose[k], cov[k], used_l[k], used_a[k], work)
 
 
 @njit(parallel=True, cache=True, error_model='numpy')
 def solve_parallel(method, anchors, attachments, L, T, ml, ma, sl, st, guess, has_guess,
-                   pose, cov, valid, chi2, dof, used_l, used_a):
+                   workspace, pose, cov, valid, chi2, dof, used_l, used_a):
     """:func:`solve_serial` with ``prange`` over blocks of rows (same arguments, same results)."""
     N = L.shape[0]
     for b in prange((N + _BLOCK - 1) // _BLOCK):
@@ -600,7 +609,7 @@ def solve_parallel(method, anchors, attachments, L, T, ml, ma, sl, st, guess, ha
         for k in range(b * _BLOCK, min(N, (b + 1) * _BLOCK)):
             valid[k], chi2[k], dof[k] = solve_row(
                 method, anchors, attachments, L[k], T[k], ml[k], ma[k], sl, st, guess[k],
-                has_guess[k], pose[k], cov[k], used_l[k], used_a[k], work)
+                has_guess[k], workspace, pose[k], cov[k], used_l[k], used_a[k], work)
 
 
 def _frozen(a):
@@ -619,7 +628,7 @@ def _plain(a, dtype):
 
 
 def solve(method, anchors, attachments, L, T, ml, ma, sl, st, guess=None, has_guess=None,
-          parallel=None):
+          parallel=None, workspace=None):
     """
     Allocate the outputs and run :func:`solve_serial` or :func:`solve_parallel`.
 
@@ -640,6 +649,9 @@ def solve(method, anchors, attachments, L, T, ml, ma, sl, st, guess=None, has_gu
         Default: the rows of ``guess`` that are finite.
     parallel : bool, optional
         Default: the parallel driver from 64 rows on.
+    workspace : array_like, shape (2, 2) or (4,) [m], optional
+        ``((xmin, xmax), (ymin, ymax))``: ``'lengths'`` ranks three-cable
+        assembly modes by it without a guess.
 
     Returns
     -------
@@ -667,8 +679,9 @@ def solve(method, anchors, attachments, L, T, ml, ma, sl, st, guess=None, has_gu
     used_l = np.empty((N, n), dtype=np.bool_)
     used_a = np.empty((N, n), dtype=np.bool_)
     run = solve_parallel if (N >= 64 if parallel is None else parallel) else solve_serial
+    W = np.full(4, np.nan) if workspace is None else np.asarray(workspace, float).reshape(4)
     run(code, _frozen(anchors), _frozen(attachments), L, T, ml, ma, _frozen(sl), _frozen(st),
-        guess, has_guess, pose, cov, valid, chi2, dof, used_l, used_a)
+        guess, has_guess, _frozen(W), pose, cov, valid, chi2, dof, used_l, used_a)
     return pose, cov, valid, chi2, dof, used_l, used_a
 
 
@@ -687,7 +700,7 @@ def warmup():
     T = np.array([[-0.8, -2.3, 2.4]])
     ones = np.ones((1, 3), dtype=np.bool_)
     sd = np.full(3, 0.01)
-    for code in (ANGLES, THREE_COMPONENTS, PAPER):
+    for code in (ANGLES, THREE_COMPONENTS, PAPER, LENGTHS):
         for parallel in (False, True):
             solve(code, anchors, attachments, L, T, ones, ones, sd, sd, np.zeros((1, 3)),
                   parallel=parallel)
