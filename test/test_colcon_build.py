@@ -68,10 +68,17 @@ def test_installed_fusion_node_starts_and_stays_up(colcon_install, tmp_path, ros
     proc = subprocess.Popen(['bash', '-c', script], env=env, stdout=log,
                             stderr=subprocess.STDOUT, cwd=tmp_path)
     try:
-        deadline = time.monotonic() + 4.0
+        # a fresh install compiles the estimation kernels first (its own cache, beside
+        # the installed sources): wait for the node's line saying they are ready
+        deadline = time.monotonic() + 600.0
+        while time.monotonic() < deadline and proc.poll() is None and \
+                'estimation kernels ready' not in (tmp_path / 'fusion_node.log').read_text():
+            time.sleep(0.2)
+        deadline = time.monotonic() + 2.0
         while time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.1)
         out = (tmp_path / 'fusion_node.log').read_text()
+        assert 'estimation kernels ready' in out, out
         assert proc.poll() is None, f'installed fusion_node exited ({proc.returncode}):\n{out}'
         assert 'Traceback' not in out, out
     finally:

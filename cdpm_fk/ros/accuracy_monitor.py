@@ -28,6 +28,7 @@ import time
 
 import numpy as np
 
+from ..core import kernels
 from ..core.geometry import default_geometry_file, Geometry, wrap_angle
 
 __all__ = ['AccuracyStats', 'StampMatcher', 'format_summary', 'format_live',
@@ -646,7 +647,8 @@ def main(args=None):
     """Entry point of ``accuracy_monitor``: table on SIGINT; 2 and one error line on bad input."""
     return run_node(AccuracyMonitor, name=NODE_NAME, args=args,
                     errors=(ValueError, ParameterException),
-                    on_exit=lambda node: node.finish(), help_text=_help)
+                    on_exit=lambda node: node.finish(), help_text=_help,
+                    warmup=kernels.warmup)      # (its baselines call the estimators)
 
 
 if __name__ == '__main__':

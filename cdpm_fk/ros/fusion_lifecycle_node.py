@@ -27,6 +27,7 @@ import sys
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 
 from .fusion_node import FusionLogic
+from ..core import kernels
 from .fusion_params import ParameterError
 from .qos import DIAGNOSTICS_QOS, POSE_QOS
 from .spinning import print_help, run_node
@@ -162,7 +163,7 @@ def _help():
 def main(args=None):
     """Console script ``fusion_lifecycle_node``; returns the exit code (0, or 2)."""
     return run_node(FusionLifecycleNode, name=NODE_NAME, args=args, errors=(ParameterError,),
-                    help_text=_help)
+                    help_text=_help, warmup=kernels.warmup)
 
 
 if __name__ == '__main__':

@@ -702,7 +702,7 @@ def main(args=None):
     for a bad parameter, robot file or command line.
     """
     return run_node(FusionNode, name='fusion_node', args=args, errors=(ParameterError,),
-                    help_text=_help)
+                    help_text=_help, warmup=kernels.warmup)
 
 
 if __name__ == '__main__':

@@ -154,7 +154,7 @@ def _wants_help(args):
 
 
 def run_node(make_node, *, name, args=None, errors=(ValueError,), on_exit=None,
-             exit_code=EXIT_USAGE, help_text=None):
+             exit_code=EXIT_USAGE, help_text=None, warmup=None):
     """
     Run a node the Jazzy way: init, spin until a stop signal, finish, destroy, shut down.
 
@@ -164,7 +164,9 @@ def run_node(make_node, *, name, args=None, errors=(ValueError,), on_exit=None,
     node is destroyed, with the context still valid (e.g. to log a summary).
     SIGINT/SIGTERM (see :class:`StopRequest`) and ExternalShutdownException end
     the spin quietly.  ``help_text()`` returns the usage printed for
-    ``--help``.
+    ``--help``.  ``warmup()`` (e.g. compiling the estimation kernels, up to a
+    minute on a first start) runs before rclpy is initialised, where Ctrl-C
+    still interrupts it at once (exit code 0).
 
     Returns
     -------
@@ -175,6 +177,11 @@ def run_node(make_node, *, name, args=None, errors=(ValueError,), on_exit=None,
     if help_text is not None and _wants_help(args):
         print(help_text())
         return 0
+    if warmup is not None:
+        try:
+            warmup()
+        except KeyboardInterrupt:
+            return 0
     stop = StopRequest().install()
     try:
         return _run(make_node, name, args, errors, on_exit, exit_code, stop)

@@ -77,18 +77,24 @@ def _configure():
 _configure()
 
 
+_WARM = []          # seconds the first warm-up of this process took
+
+
 def warmup():
     """
     Compile (first run) or load (cached) every kernel; return the seconds it took.
 
     Runs each public entry point once on a small problem, with the argument
     types the estimators pass, so that the first real call costs no
-    compilation.
+    compilation.  Once per process: later calls return the first one's time.
     """
+    if _WARM:
+        return _WARM[0]
     import time
     t0 = time.perf_counter()
     from .. import estimators
     from . import methods
     estimators.warmup()
     methods.warmup()
-    return time.perf_counter() - t0
+    _WARM.append(time.perf_counter() - t0)
+    return _WARM[0]
