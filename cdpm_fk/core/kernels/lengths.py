@@ -210,18 +210,15 @@ def _solve3_general(M, b):
 
 
 @njit(cache=True)
-def _polish(B, P, r, X):
+def _polish(B, P, r, X, J, M, f, g):
     """
     Newton steps on the three length equations; returns ``max |rho_hat - rho|``.
 
     ``B``, ``P`` (3, 2) anchors and attachments, ``r`` (3,) lengths (all
-    scaled), ``X`` (3,) the candidate, updated in place (phi not wrapped).
-    Non-finite residuals give inf.
+    scaled), ``X`` (3,) the candidate, updated in place (phi not wrapped);
+    ``J``, ``M`` (3, 3) and ``f``, ``g`` (3,) scratch.  Non-finite residuals
+    give inf.
     """
-    J = np.empty((3, 3))
-    f = np.empty(3)
-    M = np.empty((3, 3))
-    g = np.empty(3)
     for step in range(POLISH_STEPS + 1):
         c, s = math.cos(X[2]), math.sin(X[2])
         for i in range(3):
@@ -307,6 +304,10 @@ def modes3_row(anchors, attachments, i0, i1, i2, rho, out):
     # candidates u = P_1 - b_1: slot 0 adj(A) c / det A; where det A is small, slots
     # 1, 2 the intersections of the circles of cable 1 and of the better one of 2, 3
     K = 3 * MAX_ASSEMBLY_MODES
+    J = np.empty((3, 3))                     # polish scratch
+    M = np.empty((3, 3))
+    f = np.empty(3)
+    g = np.empty(3)
     cand = np.full((K, 3), np.nan)
     res = np.full(K, np.inf)
     r02 = r[0] * r[0]
@@ -345,7 +346,7 @@ def modes3_row(anchors, attachments, i0, i1, i2, rho, out):
             cp, sp = math.cos(ph), math.sin(ph)
             cand[row, 0] += B[0, 0] - (cp * P[0, 0] - sp * P[0, 1])
             cand[row, 1] += B[0, 1] - (sp * P[0, 0] + cp * P[0, 1])
-            res[row] = _polish(B, P, r, cand[row])
+            res[row] = _polish(B, P, r, cand[row], J, M, f, g)
             cand[row, 2] = wrap(cand[row, 2])
     # valid ones, duplicates of an earlier valid one removed
     ok = np.zeros(K, np.bool_)
