@@ -20,7 +20,12 @@ orientations, the robots' own noise, the truth as ``initial_guess`` where noted)
   set (single-fault exclusion runs), with the guess, 300 sets;
 - ``missing length``: one length joint NaN, 4-cable robot, with the guess;
 - ``lengths only``: every angle NaN (the angle topic silent), 4-cable robot, with
-  the guess, 300 sets.
+  the guess, 300 sets;
+- the paper's methods ``'lengths'``, ``'angles'``, ``'three_components'``, ``'paper'``:
+  300 random sets each, single calls;
+- ``scipy trf``: ``scipy.optimize.least_squares`` on the ``single`` problem, analytic
+  Jacobian, started at the truth (the same in both trees: the ratio to this tree's
+  single fusion call is printed below the table).
 """
 
 import argparse
@@ -41,7 +46,12 @@ FIGURES = (('batch_us', 'batch, 4 cables, N = 100 000 [us/row]'),
            ('stuck_angle_4_us', 'stuck angle (10 deg), 4 cables [us]'),
            ('slack_4_us', 'slack cable (10 cm), 4 cables [us]'),
            ('missing_length_4_us', 'missing length joint, 4 cables [us]'),
-           ('lengths_only_4_us', 'lengths only, 4 cables, guess [us]'))
+           ('lengths_only_4_us', 'lengths only, 4 cables, guess [us]'),
+           ('method_lengths_us', "'lengths' single, 4 cables [us]"),
+           ('method_angles_us', "'angles' single, 4 cables [us]"),
+           ('method_three_components_us', "'three_components' single, 4 cables [us]"),
+           ('method_paper_us', "'paper' single, 4 cables [us]"),
+           ('scipy_trf_us', 'scipy trf, same problem as single, from the truth [us]'))
 
 
 def measure(config_dir):
@@ -105,7 +115,54 @@ def measure(config_dir):
     Lf[:, 0] = np.nan
     out['missing_length_4_us'] = per_call(g4, Lf, T, P)
     out['lengths_only_4_us'] = per_call(g4, L, np.full_like(T, np.nan), P)
+    L, T = noisy(g4, poses(g4, 300))
+    for method in ('lengths', 'angles', 'three_components', 'paper'):
+        best = np.inf
+        for _ in range(3):
+            t0 = time.perf_counter()
+            for k in range(len(L)):
+                estimate(g4, L[k], T[k], method=method)
+            best = min(best, (time.perf_counter() - t0) / len(L))
+        out[f'method_{method}_us'] = 1e6 * best
+    out['scipy_trf_us'] = _scipy_trf_us(g4, L1, T1, np.array(
+        [np.mean(g4.workspace[0]), np.mean(g4.workspace[1]), 0.2]))
     return out
+
+
+def _scipy_trf_us(g, L, T, x0, reps=200):
+    """Seconds [us] of ``scipy.optimize.least_squares`` (trf, analytic Jacobian) per solve."""
+    import time
+
+    import numpy as np
+    from scipy.optimize import least_squares
+    b, p = np.asarray(g.anchors), np.asarray(g.attachments)
+    sl, st = np.asarray(g.length_stddev), np.asarray(g.angle_stddev)
+
+    def fun(x):
+        c, s = np.cos(x[2]), np.sin(x[2])
+        q = np.column_stack([c * p[:, 0] - s * p[:, 1], s * p[:, 0] + c * p[:, 1]])
+        d = x[:2] + q - b
+        rho = np.hypot(d[:, 0], d[:, 1])
+        th = np.arctan2(d[:, 1], d[:, 0])
+        return np.concatenate([(L - rho) / sl, np.angle(np.exp(1j * (T - th))) / st])
+
+    def jac(x):
+        c, s = np.cos(x[2]), np.sin(x[2])
+        q = np.column_stack([c * p[:, 0] - s * p[:, 1], s * p[:, 0] + c * p[:, 1]])
+        d = x[:2] + q - b
+        rho = np.hypot(d[:, 0], d[:, 1])
+        u = d / rho[:, None]
+        eq = np.column_stack([-q[:, 1], q[:, 0]])                   # d q / d phi
+        Jr = -np.column_stack([u, (u * eq).sum(1)]) / sl[:, None]
+        up = np.column_stack([-u[:, 1], u[:, 0]])
+        Jt = -np.column_stack([up, (up * eq).sum(1)]) / (rho * st)[:, None]
+        return np.vstack([Jr, Jt])
+
+    least_squares(fun, x0, jac=jac, method='trf')
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        least_squares(fun, x0, jac=jac, method='trf')
+    return 1e6 * (time.perf_counter() - t0) / reps
 
 
 def _run(tree):
@@ -141,12 +198,17 @@ def main(argv=None):
         finally:
             subprocess.run(['git', 'worktree', 'remove', '--force', str(old_tree)], cwd=ROOT,
                            check=False)
-    lines = [f'Command: `python bench/compare_commits.py {args.rev} --rounds {args.rounds}` '
+    lines = [f'Command: `python bench/compare_commits.py {args.rev} --rounds {args.rounds}'
+             + (f' --out {args.out}' if args.out else '') + '` '
              f'({rev} beside the working tree at {head}; best of {args.rounds} alternating '
              'rounds)', '', f'| figure | {rev} | this tree | ratio |', '|---|---|---|---|']
+    scipy_new = min(r['scipy_trf_us'] for r in new)
     for key, label in FIGURES:
         a, b = min(r[key] for r in old), min(r[key] for r in new)
         lines.append(f'| {label} | {a:.2f} | {b:.2f} | {a / b:.2f}x |')
+    single_new = min(r['single_us'] for r in new)
+    lines += ['', f'scipy trf / this tree\'s single fusion call: {scipy_new / single_new:.0f}x '
+              '(the same 4-cable problem; scipy started at the truth).']
     md = '\n'.join(lines)
     print(md)
     if args.out:

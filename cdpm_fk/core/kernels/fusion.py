@@ -250,7 +250,8 @@ def solve(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_gues
     without a guess (NaN: none).
     """
     n = anchors.shape[0]
-    wl, wa, a_along, a_perp, rho_w, pose = work[0], work[1], work[2], work[3], work[4], work[5]
+    wl, wa, a_along, a_perp, rho_w = work[0], work[1], work[2], work[3], work[4]
+    pose = work[5, :3]                           # (n >= 3)
     angle_only = False
     n_len = n_ang = n_both = 0
     for i in range(n):
