@@ -68,6 +68,7 @@ _WELL_POSED = 1e-6        # ... and where the information's pivots keep this of 
 _MAX_ITER = 60
 _MIRROR_MARGIN = 25.0     # refine the mirror candidate too when it is this close
 _SAME_POSE_CHI2 = integrity.chi2_ppf(0.999, 3)   # two exclusions giving poses this close agree
+_GUESS_MARGIN = 9.0       # with a guess, a fit away from it must be better by this to win
 _EXPLAIN_MARGIN = 9.0     # a rival exclusion fitting worse by this (likelihood 1:90) loses
 _AMBIGUITY = 9.0          # a second minimum this close in chi2 is covered by the covariance
 _SAME_MINIMUM = 1e-6      # two fits this close (d^T A d, i.e. 1e-3 sigma) are one minimum
@@ -209,7 +210,7 @@ def _kernel_params(fault_exclusion):
     P[kf.P_MAX_ITER] = _MAX_ITER
     P[kf.P_REL_TOL], P[kf.P_NEWTON_TOL], P[kf.P_ABS_TOL] = _REL_TOL, _NEWTON_TOL, _ABS_TOL
     P[kf.P_CONTRACTION], P[kf.P_WELL_POSED] = _CONTRACTION, _WELL_POSED
-    P[kf.P_MIRROR_MARGIN] = _MIRROR_MARGIN
+    P[kf.P_MIRROR_MARGIN], P[kf.P_GUESS_MARGIN] = _MIRROR_MARGIN, _GUESS_MARGIN
     P[kf.P_SAME_MINIMUM], P[kf.P_JOIN] = _SAME_MINIMUM, _JOIN
     P[kf.P_SAME_POSE], P[kf.P_EXPLAIN_MARGIN] = _SAME_POSE_CHI2, _EXPLAIN_MARGIN
     P[kf.P_FAULT_EXCLUSION] = 1.0 if fault_exclusion else 0.0

@@ -13,15 +13,21 @@ For each measurement set (docs/math.md):
 2. **Newton** on the raw residuals (:func:`.newton.refine`).
 3. **More starts** where one is not enough: the guess where one kind of
    measurement only is present (twin poses); the guess and a global search
-   where the loop closure is undetermined or its fit singular (the exact
-   assembly modes of three lengths, else an orientation scan:
-   :func:`phi_scan`); the scan also where the fit fails the chi-square test
-   (a wrong basin is no fault) and where lengths the loop closure cannot use
-   (no angle) outweigh fewer than three cables with both.  Of two fits the better one wins; between
-   equal ones (exactly determined) the guess, else the mode with every ray
-   pointing from its anchor and the smaller ``|phi|``; two fits within
-   ``same_minimum`` (``d^T A d``) are one minimum.  A runner-up minimum within
-   ``ambiguity`` in chi-square is covered by the covariance (:func:`_cover_runner`).
+   where the loop closure is undetermined or its fit singular (lengths only:
+   the assembly modes of every cable triple, :func:`.lengths.solve_lengths_row`;
+   else an orientation scan, :func:`phi_scan`), except that for lengths only
+   a fit from the guess passing the chi-square test is kept (tracking; its
+   twin is in the phi profile's covariance); the scan also where the fit
+   fails the chi-square test (a wrong basin is no fault) and where lengths the
+   loop closure cannot use (no angle) outweigh fewer than three cables with
+   both.  Of two fits the
+   better one wins; with a guess (the previous pose), the one nearer the guess
+   unless the other fits better by ``guess_margin`` (continuity: twin poses of
+   one sensor kind); between equal ones (exactly determined) the guess, else
+   the mode with every ray pointing from its anchor and the smaller ``|phi|``;
+   two fits within ``same_minimum`` (``d^T A d``) are one minimum.  A runner-up
+   minimum within ``ambiguity`` in chi-square, the better one included where
+   the guess kept the other, is covered by the covariance (:func:`_cover_runner`).
 4. **Integrity**: a chi-square test at the false-alarm rate; on failure every
    used, redundant measurement is excluded in turn and the problem solved from
    scratch (steps 1-3).  The best exclusion is kept where it passes and no
@@ -48,9 +54,9 @@ from .newton import (chi2_at, F_A, F_CHI2, F_CONV, F_JOINED, F_L, F_M, F_PD, F_X
 
 # parameter vector (one float64 array: a stable kernel signature)
 (P_MAX_ITER, P_REL_TOL, P_NEWTON_TOL, P_ABS_TOL, P_CONTRACTION, P_WELL_POSED,
- P_MIRROR_MARGIN, P_SAME_MINIMUM, P_JOIN, P_SAME_POSE, P_EXPLAIN_MARGIN,
- P_FAULT_EXCLUSION, P_AMBIGUITY) = range(13)
-N_PARAMS = 13
+ P_MIRROR_MARGIN, P_GUESS_MARGIN, P_SAME_MINIMUM, P_JOIN, P_SAME_POSE, P_EXPLAIN_MARGIN,
+ P_FAULT_EXCLUSION, P_AMBIGUITY) = range(14)
+N_PARAMS = 14
 
 # status codes (cdpm_fk.core.estimators.STATUSES in this order)
 OK, EXCLUDED, INCONSISTENT, UNOBSERVABLE, UNCONVERGED = 0, 1, 2, 3, 4
@@ -117,8 +123,11 @@ def _consider(anchors, attachments, fit, alt, runner, guess, has_guess, tie_rule
     c_fit, c_alt = fit[F_CHI2], alt[F_CHI2]
     if not (fit[F_PD] > 0.0 and fit[F_CONV] > 0.0):
         better = True
-    else:                                        # the better fit (a close runner-up is
-        better = c_alt < c_fit - 1e-9 * (1.0 + c_fit)   # covered by the covariance)
+    elif has_guess:              # continuity: the fit nearer the guess (the previous pose)
+        nearer = _guess_distance(alt, guess) < _guess_distance(fit, guess)   # wins unless
+        better = c_alt < c_fit + (P[P_GUESS_MARGIN] if nearer else -P[P_GUESS_MARGIN])
+    else:                        # the other fits better by guess_margin (the loser, within
+        better = c_alt < c_fit - 1e-9 * (1.0 + c_fit)   # ambiguity, is covered anyway)
     if (tie_rule and not better and fit[F_PD] > 0.0
             and abs(c_alt - c_fit) <= 1e-9 * (1.0 + c_fit)):
         # equal fits (exactly determined): the guess, else every ray pointing from its
@@ -335,13 +344,18 @@ def solve(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_gues
                     wa, alt, P, target)
             _consider(anchors, attachments, fit, alt, runner, guess, has_guess, True, cos_t,
                       sin_t, ma, P)
+            # lengths only, tracking: a fit from the guess (the previous pose) that passes
+            # the test is kept; its twin, if any, is in the phi profile's covariance
+            if n_ang == 0 and fit[F_PD] > 0.0 and fit[F_CONV] > 0.0 and \
+                    (dof < 1 or fit[F_CHI2] <= thr[dof]):
+                search = False
     elif dof >= 1 and fit[F_CHI2] > thr[dof]:
         search = True                            # failed: maybe a wrong basin, not a fault
     elif n_len > n_both and n_both < 3:
         search = True                            # lengths the loop closure cannot use
     if search:
         found = False
-        if n_ang == 0 and n_len == 3:            # three lengths: the exact assembly modes
+        if n_ang == 0 and n_len >= 3:            # lengths only: every triple's assembly modes
             if solve_lengths_row(anchors, attachments, L, ml, sl, guess, has_guess, True,
                                  workspace, pose):
                 found = True
