@@ -246,7 +246,7 @@ def phi_scan(anchors, attachments, L, cos_t, sin_t, ml, ma, wl, wa, rho_w, cands
 
 @njit(cache=True, error_model='numpy')
 def solve(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_guess, P,
-          thr, fit, alt, target, runner, work, scan, workspace):
+          thr, fit, alt, target, runner, work, scan, workspace, rescan):
     """
     Run steps 1-3 for one row: the best fit into ``fit`` (``F_PD`` 0: none).
 
@@ -256,7 +256,9 @@ def solve(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_gues
     ``runner`` receives the runner-up minimum (``F_PD`` 0: none); ``alt``,
     ``target`` fit-sized, ``work`` (6, n) and ``scan`` (SCAN_STARTS, 4) scratch;
     ``workspace`` (4,) ``(xmin, xmax, ymin, ymax)`` ranks three-length modes
-    without a guess (NaN: none).
+    without a guess (NaN: none).  ``rescan``: scan where the fit fails the test
+    (not in the re-solves of fault exclusion: with the fault still in, every
+    other candidate fails anyway).
     """
     n = anchors.shape[0]
     wl, wa, a_along, a_perp, rho_w = work[0], work[1], work[2], work[3], work[4]
@@ -349,7 +351,7 @@ def solve(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_gues
             if n_ang == 0 and fit[F_PD] > 0.0 and fit[F_CONV] > 0.0 and \
                     (dof < 1 or fit[F_CHI2] <= thr[dof]):
                 search = False
-    elif dof >= 1 and fit[F_CHI2] > thr[dof]:
+    elif rescan and dof >= 1 and fit[F_CHI2] > thr[dof]:
         search = True                            # failed: maybe a wrong basin, not a fault
     elif n_len > n_both and n_both < 3:
         search = True                            # lengths the loop closure cannot use
@@ -431,7 +433,7 @@ def fuse_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_g
     """
     n = anchors.shape[0]
     solve(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_guess, P, thr,
-          fit, alt, target, runner, work, scan, workspace)
+          fit, alt, target, runner, work, scan, workspace, True)
     cov[:] = math.nan
     if not fit[F_PD] > 0.0:
         return UNOBSERVABLE, -1
@@ -466,7 +468,7 @@ def fuse_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_g
             else:
                 ma2[k - n] = False
             solve(anchors, attachments, L, cos_t, sin_t, ml2, ma2, sl, st, guess, has_guess,
-                  P, thr, cands[k], alt, target, cands[2 * n], work, scan, workspace)
+                  P, thr, cands[k], alt, target, cands[2 * n], work, scan, workspace, False)
             if not (cands[k, F_PD] > 0.0 and cands[k, F_CONV] > 0.0):
                 cands[k, F_CHI2] = math.inf
                 continue
