@@ -32,7 +32,7 @@ NODES = {
         'cdpm_fk.ros.fusion_params',
         'All read-only, read once at start-up and validated (type, range, choices) '
         'before use; a bad value or geometry file stops the node with one line naming '
-        'it and exit code 1. Integers are accepted for doubles.'),
+        'it and exit code 2. Integers are accepted for doubles.'),
     'sim_sensor_node': (
         'cdpm_fk.ros.sim_sensor_node',
         'Read once at start-up; a later `ros2 param set` of any of them is refused with '
