@@ -1,7 +1,8 @@
 # cdpm_fk: one obvious way to run everything.
 #   make demo    simulated robot + fusion + live accuracy against ground truth
 #   make test    unit, node/topic, lint and colcon tests
-#   make bench   solver and node benchmarks (writes docs/benchmarks.md)
+#   make bench   solver, node, harness and compile benchmarks (docs/benchmarks.md), and the
+#                core beside the commit before the kernels (docs/compare_91a032f.md)
 #   make eval    the paper's simulation study (tables + figures under docs/)
 #   (run by hand without --out docs, both write under build/ instead: a quick run
 #   never overwrites the committed results)
@@ -54,6 +55,7 @@ lint: $(STAMP)
 
 bench: kernels
 	$(PY) bench/run_all.py --out docs
+	$(PY) bench/compare_commits.py 91a032f --rounds 2 --out docs/compare_91a032f.md
 
 eval: kernels
 	$(PY) -m cdpm_fk.tools.evaluate --out docs

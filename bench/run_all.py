@@ -2,12 +2,14 @@
 """
 Run every benchmark and combine the reports into <out>/benchmarks.md.
 
-Runs ``bench/bench_solvers.py --out <out>/bench_solvers.md`` and, when it exists,
-``bench/bench_node.py --out <out>/bench_node.md``, each as a subprocess with this
-interpreter, then writes ``<out>/benchmarks.md`` with both reports and the
-commands, and appends the committed soak report (``docs/soak.md``, made by
-``bench/soak.py --duration-s 600 --out docs/soak.md``: ten minutes, so it is not
-rerun here).  Usage: ``python bench/run_all.py [--quick] [--out DIR]``.
+Runs ``bench/bench_solvers.py --out <out>/bench_solvers.md``,
+``bench/bench_node.py --out <out>/bench_node.md``, the randomized check against an
+independent ML solver (``bench/harness.py --problems 3000``, 300 with
+``--quick``) and the compile benchmark (``bench/bench_compile.py --rounds 1``),
+each as a subprocess with this interpreter, then writes ``<out>/benchmarks.md``
+with their reports and the commands, and appends the committed soak report
+(``docs/soak.md``, made by ``bench/soak.py --duration-s 600 --out docs/soak.md``:
+ten minutes, so it is not rerun here).  Usage: ``python bench/run_all.py [--quick] [--out DIR]``.
 
 ``<out>`` is ``build/bench`` (ignored by git) unless given, so a quick or trial
 run never overwrites the committed results; ``make bench`` passes ``--out docs``.
@@ -35,6 +37,11 @@ def run(script, out, extra):
     return shown, rc, time.perf_counter() - t0
 
 
+def args_quick(extra):
+    """Whether the run is a quick one (``--quick`` among the scripts' extra arguments)."""
+    return '--quick' in extra
+
+
 def parse_args(argv=None):
     """Parse the command line; ``out`` is a resolved Path."""
     ap = argparse.ArgumentParser(description=__doc__.strip().split('\n')[0])
@@ -55,12 +62,16 @@ def main(argv=None):
     extra = ['--quick'] if args.quick else []
     sections, failed = [], []
     for script, name, title in (('bench_solvers.py', 'bench_solvers.md', 'Solvers'),
-                                ('bench_node.py', 'bench_node.md', 'Node')):
+                                ('bench_node.py', 'bench_node.md', 'Node'),
+                                ('harness.py', 'harness.md', 'Never confidently wrong'),
+                                ('bench_compile.py', 'bench_compile.md', 'Compilation')):
         if not (ROOT / 'bench' / script).is_file():
             sections.append((title, None, f'`bench/{script}` is not in the repository yet.'))
             continue
         out = docs / name
-        shown, rc, dt = run(script, out, extra)
+        args = {'harness.py': ['--problems', '300' if args_quick(extra) else '3000'],
+                'bench_compile.py': ['--rounds', '1']}.get(script, extra)
+        shown, rc, dt = run(script, out, args)
         if rc != 0:
             failed.append(script)
             body = f'`{shown}` failed (exit code {rc}) after {dt:.0f} s.'
