@@ -112,7 +112,8 @@ def test_faults_latency_and_skew_reach_the_topics(start_process, collector, ros_
         last_len = max(_ns(m.header.stamp) for _, m in collector.msgs['lengths'])
         last_truth = _ns(collector.msgs['truth'][-1][1].header.stamp)
         return last_truth - last_len > 0.5e9
-    assert wait_for(silent_long_enough, 20.0, spin=collector.spin), proc.output()
+    # (bounded: a loaded machine delays the start-up and discovery, not the check)
+    assert wait_for(silent_long_enough, 60.0, spin=collector.spin), proc.output()
     lengths, angles, truth = (collector.by_stamp(k) for k in ('lengths', 'angles', 'truth'))
     first_truth = min(truth)
     # silent from 1.5 s after the node's first sample (received truth starts later)

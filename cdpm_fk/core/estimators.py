@@ -42,7 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import integrity
-from .inputs import prepare_inputs
+from .inputs import guess_margin_value, prepare_inputs
 from .kernels import fusion as kf
 from .kernels import methods as km
 
@@ -68,7 +68,6 @@ _WELL_POSED = 1e-6        # ... and where the information's pivots keep this of 
 _MAX_ITER = 60
 _MIRROR_MARGIN = 25.0     # refine the mirror candidate too when it is this close
 _SAME_POSE_CHI2 = integrity.chi2_ppf(0.999, 3)   # two exclusions giving poses this close agree
-_GUESS_MARGIN = 9.0       # with a guess, a fit away from it must be better by this to win
 _EXPLAIN_MARGIN = 9.0     # a rival exclusion fitting worse by this (likelihood 1:90) loses
 _AMBIGUITY = 9.0          # a second minimum this close in chi2 is covered by the covariance
 _SAME_MINIMUM = 1e-6      # two fits this close (d^T A d, i.e. 1e-3 sigma) are one minimum
@@ -127,7 +126,7 @@ _FLAGS = {}        # read-only flag arrays of single estimates, by their kernel 
 # ------------------------------------------------------------------- entry point
 def estimate(geometry, lengths=None, angles=None, *, length_stddev=None, angle_stddev=None,
              method='fusion', initial_guess=None, fault_exclusion=True,
-             false_alarm_rate=1e-3):
+             false_alarm_rate=1e-3, guess_margin=0.0):
     """
     Estimate the platform pose from cable lengths and/or cable angles.
 
@@ -150,6 +149,13 @@ def estimate(geometry, lengths=None, angles=None, *, length_stddev=None, angle_s
         fault where redundancy allows.
     false_alarm_rate : float
         Probability of the chi-square test failing on fault-free data.
+    guess_margin : float
+        ``'fusion'`` with ``initial_guess`` (tracking): of two local fits the
+        one nearer the guess is kept unless the other fits better by this much
+        in chi-square (the nodes pass 9: a twin pose of one sensor kind must
+        not capture the track on noise).  0 (default): the better fit wins.
+        Either way a second minimum within 9 of the estimate's chi-square is
+        covered by its covariance.
 
     Returns
     -------
@@ -164,20 +170,22 @@ def estimate(geometry, lengths=None, angles=None, *, length_stddev=None, angle_s
 
     """
     if (method == 'fusion' and length_stddev is None and angle_stddev is None
-            and type(fault_exclusion) is bool and type(false_alarm_rate) is float):
+            and type(fault_exclusion) is bool and type(false_alarm_rate) is float
+            and type(guess_margin) is float):
         est = _single_fusion(geometry, lengths, angles, initial_guess, fault_exclusion,
-                             false_alarm_rate)
+                             false_alarm_rate, guess_margin)
         if est is not None:
             return est
     # Missing rows carry NaN through the vectorised arithmetic by design (they are
     # masked at the end): keep numpy's floating-point warnings out of callers' logs.
     with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
         return _estimate(geometry, lengths, angles, length_stddev, angle_stddev, method,
-                         initial_guess, fault_exclusion, false_alarm_rate)
+                         initial_guess, fault_exclusion, false_alarm_rate,
+                         guess_margin_value(guess_margin))
 
 
 def _estimate(geometry, lengths, angles, length_stddev, angle_stddev, method, initial_guess,
-              fault_exclusion, false_alarm_rate):
+              fault_exclusion, false_alarm_rate, guess_margin):
     single, L, T, ml, ma, sl, st, guess = prepare_inputs(
         geometry, lengths=lengths, angles=angles, length_stddev=length_stddev,
         angle_stddev=angle_stddev, initial_guess=initial_guess, method=method,
@@ -185,7 +193,7 @@ def _estimate(geometry, lengths, angles, length_stddev, angle_stddev, method, in
     if method == 'fusion':
         return _fusion_estimate(geometry, np.where(ml, L, np.nan), np.where(ma, T, np.nan),
                                 sl, st, guess, bool(fault_exclusion), float(false_alarm_rate),
-                                single)
+                                guess_margin, single)
     N, n = L.shape
     x, cov, valid, chi2, dof, used_l, used_a = km.solve(      # the paper's methods, compiled
         method, geometry.anchors, geometry.attachments, L, T, ml, ma, sl, st, guess=guess,
@@ -205,12 +213,12 @@ def _estimate(geometry, lengths, angles, length_stddev, angle_stddev, method, in
 _KERNEL_STATUS = np.array(STATUSES)
 
 
-def _kernel_params(fault_exclusion):
+def _kernel_params(fault_exclusion, guess_margin):
     P = np.zeros(kf.N_PARAMS)
     P[kf.P_MAX_ITER] = _MAX_ITER
     P[kf.P_REL_TOL], P[kf.P_NEWTON_TOL], P[kf.P_ABS_TOL] = _REL_TOL, _NEWTON_TOL, _ABS_TOL
     P[kf.P_CONTRACTION], P[kf.P_WELL_POSED] = _CONTRACTION, _WELL_POSED
-    P[kf.P_MIRROR_MARGIN], P[kf.P_GUESS_MARGIN] = _MIRROR_MARGIN, _GUESS_MARGIN
+    P[kf.P_MIRROR_MARGIN], P[kf.P_GUESS_MARGIN] = _MIRROR_MARGIN, guess_margin
     P[kf.P_SAME_MINIMUM], P[kf.P_JOIN] = _SAME_MINIMUM, _JOIN
     P[kf.P_SAME_POSE], P[kf.P_EXPLAIN_MARGIN] = _SAME_POSE_CHI2, _EXPLAIN_MARGIN
     P[kf.P_FAULT_EXCLUSION] = 1.0 if fault_exclusion else 0.0
@@ -222,23 +230,24 @@ def _kernel_params(fault_exclusion):
 _PARAMS = {}
 
 
-def _fusion_constants(n, fault_exclusion, false_alarm_rate):
+def _fusion_constants(n, fault_exclusion, false_alarm_rate, guess_margin):
     """Return the kernel's constants (parameters and thresholds), cached by their key."""
-    key = (fault_exclusion, false_alarm_rate, n)
+    key = (fault_exclusion, false_alarm_rate, n, guess_margin)
     C = _PARAMS.get(key)
     if C is None:
         dof = np.arange(2 * n + 1)
-        C = _PARAMS[key] = kf.constants(_kernel_params(fault_exclusion),
+        C = _PARAMS[key] = kf.constants(_kernel_params(fault_exclusion, guess_margin),
                                         integrity.chi2_threshold(dof, false_alarm_rate))
         C.setflags(write=False)
     return C
 
 
-def _fusion_kernel(geometry, L, T, sl, st, guess, fault_exclusion, false_alarm_rate):
+def _fusion_kernel(geometry, L, T, sl, st, guess, fault_exclusion, false_alarm_rate,
+                   guess_margin=0.0):
     """Run the compiled fusion over rows; return the output array (N, columns)."""
     n = geometry.n
     N = L.shape[0]
-    C = _fusion_constants(n, fault_exclusion, false_alarm_rate)
+    C = _fusion_constants(n, fault_exclusion, false_alarm_rate, guess_margin)
     Z = np.empty((N, 2 * n + 3))
     Z[:, :n], Z[:, n:2 * n] = L, T
     Z[:, 2 * n:] = np.nan if guess is None else guess
@@ -248,10 +257,12 @@ def _fusion_kernel(geometry, L, T, sl, st, guess, fault_exclusion, false_alarm_r
     return out
 
 
-def _fusion_estimate(geometry, L, T, sl, st, guess, fault_exclusion, false_alarm_rate, single):
+def _fusion_estimate(geometry, L, T, sl, st, guess, fault_exclusion, false_alarm_rate,
+                     guess_margin, single):
     """``'fusion'`` through the compiled kernel; the Estimate."""
     n = geometry.n
-    out = _fusion_kernel(geometry, L, T, sl, st, guess, fault_exclusion, false_alarm_rate)
+    out = _fusion_kernel(geometry, L, T, sl, st, guess, fault_exclusion, false_alarm_rate,
+                         guess_margin)
     N = out.shape[0]
     pose = out[:, kf.O_POSE:kf.O_POSE + 3]
     cov = out[:, kf.O_COV:kf.O_COV + 9].reshape(N, 3, 3)
@@ -312,7 +323,7 @@ def _plain_vector(values, n):
 
 
 def _single_fusion(geometry, lengths, angles, initial_guess, fault_exclusion,
-                   false_alarm_rate):
+                   false_alarm_rate, guess_margin):
     """
     One ``'fusion'`` estimate on the lean lane (the 1 kHz node's call), or None.
 
@@ -323,7 +334,7 @@ def _single_fusion(geometry, lengths, angles, initial_guess, fault_exclusion,
     if not (_plain_vector(lengths, n) and _plain_vector(angles, n)
             and _plain_vector(initial_guess, 3)):
         return None
-    C = _PARAMS.get((fault_exclusion, false_alarm_rate, n))
+    C = _PARAMS.get((fault_exclusion, false_alarm_rate, n, guess_margin))
     if C is None:
         return None
     Z = np.empty((1, 2 * n + 3))

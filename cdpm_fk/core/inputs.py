@@ -25,6 +25,7 @@ Nothing here imports rclpy.
 """
 
 from dataclasses import dataclass
+import math
 import numbers
 
 import numpy as np
@@ -199,6 +200,19 @@ def _rate(value):
     if not 0.0 < rate < 1.0:
         raise ValueError(f'false_alarm_rate: must be in (0, 1), got {value!r}')
     return rate
+
+
+def guess_margin_value(value):
+    """Return ``guess_margin`` as a float >= 0 [chi-square units], or raise ValueError."""
+    if type(value) is float and 0.0 <= value < math.inf:     # the common case, fast
+        return value
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise ValueError(f'guess_margin: expected a real number >= 0 (chi-square units), '
+                         f'got {value!r}'[:300])
+    margin = float(value)
+    if not 0.0 <= margin < math.inf:
+        raise ValueError(f'guess_margin: must be finite and >= 0, got {value!r}'[:300])
+    return margin
 
 
 def prepare_inputs(geometry, *, lengths=None, angles=None, length_stddev=None,

@@ -42,6 +42,8 @@ _KIND_NAMES = ('cable_lengths', 'cable_angles')
 _NS = 1_000_000_000
 #: An initial guess older than this is not used to pick the assembly mode [s].
 _GUESS_MAX_AGE_S = 1.0
+#: tracking: a fit away from the previous pose must fit better by this (chi-square) to win
+TRACKING_MARGIN = 9.0
 #: False-alarm rate of the core's fault detection (``estimate(false_alarm_rate=...)``).
 FALSE_ALARM_RATE = 1e-3
 #: After both inputs were stale, the first message waits this long (wall time, at
@@ -393,7 +395,9 @@ class FusionLogic:
             with np.errstate(all='ignore'):
                 est = self._estimate(g, lengths=L, angles=T, length_stddev=self._length_stddev,
                                      angle_stddev=self._angle_stddev,
-                                     method=self.params.method, initial_guess=guess)
+                                     method=self.params.method, initial_guess=guess,
+                                     **({'guess_margin': TRACKING_MARGIN}
+                                        if self.params.method == 'fusion' else {}))
         except Exception as e:  # noqa: BLE001 - the node must survive any core failure
             c.estimator_errors += 1
             self._warn('estimator_error', f'estimator failed: {type(e).__name__}: {e}')

@@ -15,15 +15,15 @@ For each measurement set (docs/math.md):
    measurement only is present (twin poses); the guess and a global search
    where the loop closure is undetermined or its fit singular (lengths only:
    the assembly modes of every cable triple, :func:`.lengths.solve_lengths_row`;
-   else an orientation scan, :func:`phi_scan`), except that for lengths only
-   a fit from the guess passing the chi-square test is kept (tracking; its
-   twin is in the phi profile's covariance); the scan also where the fit
+   else an orientation scan, :func:`phi_scan`), except that when tracking
+   with lengths only a fit from the guess passing the chi-square test is kept
+   (its twin is in the phi profile's covariance); the scan also where the fit
    fails the chi-square test (a wrong basin is no fault) and where lengths the
    loop closure cannot use (no angle) outweigh fewer than three cables with
-   both.  Of two fits the
-   better one wins; with a guess (the previous pose), the one nearer the guess
-   unless the other fits better by ``guess_margin`` (continuity: twin poses of
-   one sensor kind); between equal ones (exactly determined) the guess, else
+   both.  Of two fits the better one wins; when tracking (``guess_margin`` > 0, as the nodes call
+   it) the one nearer the guess unless the other fits better by
+   ``guess_margin`` (continuity: twin poses of one sensor kind); between equal
+   ones (within ``TIE``: exactly determined) the guess, else
    the mode with every ray pointing from its anchor and the smaller ``|phi|``;
    two fits within ``same_minimum`` (``d^T A d``) are one minimum.  A runner-up
    minimum within ``ambiguity`` in chi-square, the better one included where
@@ -65,6 +65,7 @@ BLOCK = 64                       # rows per parallel work item (scratch allocate
 SCAN_STEPS = 72                  # orientations of the global scan (every 5 deg)
 SCAN_STARTS = 4                  # ... and its best local minima refined
 COVER_SIGMA = 3.0                # a runner-up minimum is covered within 3 sigma
+TIE = 1e-6                       # fits this close in chi2 (relative to 1 + chi2) are equal
 
 
 @njit(cache=True, error_model='numpy')
@@ -123,13 +124,15 @@ def _consider(anchors, attachments, fit, alt, runner, guess, has_guess, tie_rule
     c_fit, c_alt = fit[F_CHI2], alt[F_CHI2]
     if not (fit[F_PD] > 0.0 and fit[F_CONV] > 0.0):
         better = True
-    elif has_guess:              # continuity: the fit nearer the guess (the previous pose)
-        nearer = _guess_distance(alt, guess) < _guess_distance(fit, guess)   # wins unless
+    elif has_guess and P[P_GUESS_MARGIN] > 0.0:
+        # tracking: the fit nearer the guess (the previous pose) wins unless the other
+        # fits better by guess_margin (the loser, within ambiguity, is covered anyway)
+        nearer = _guess_distance(alt, guess) < _guess_distance(fit, guess)
         better = c_alt < c_fit + (P[P_GUESS_MARGIN] if nearer else -P[P_GUESS_MARGIN])
-    else:                        # the other fits better by guess_margin (the loser, within
-        better = c_alt < c_fit - 1e-9 * (1.0 + c_fit)   # ambiguity, is covered anyway)
+    else:                                        # the better fit
+        better = c_alt < c_fit - TIE * (1.0 + c_fit)
     if (tie_rule and not better and fit[F_PD] > 0.0
-            and abs(c_alt - c_fit) <= 1e-9 * (1.0 + c_fit)):
+            and abs(c_alt - c_fit) <= TIE * (1.0 + c_fit)):
         # equal fits (exactly determined): the guess, else every ray pointing from its
         # anchor, then the smaller |phi|
         if has_guess:
@@ -348,8 +351,8 @@ def solve(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_gues
                       sin_t, ma, P)
             # lengths only, tracking: a fit from the guess (the previous pose) that passes
             # the test is kept; its twin, if any, is in the phi profile's covariance
-            if n_ang == 0 and fit[F_PD] > 0.0 and fit[F_CONV] > 0.0 and \
-                    (dof < 1 or fit[F_CHI2] <= thr[dof]):
+            if P[P_GUESS_MARGIN] > 0.0 and n_ang == 0 and fit[F_PD] > 0.0 and \
+                    fit[F_CONV] > 0.0 and (dof < 1 or fit[F_CHI2] <= thr[dof]):
                 search = False
     elif rescan and dof >= 1 and fit[F_CHI2] > thr[dof]:
         search = True                            # failed: maybe a wrong basin, not a fault
