@@ -8,7 +8,7 @@ reason.  It works on plain sequences, so it is tested without rclpy.
 
 Outbound: :func:`covariance_6x6`, :func:`yaw_to_quaternion`,
 :func:`fill_pose_msg` and :func:`fill_odometry_msg` build the published
-messages.  Covariance layout (DESIGN.md): 6x6 row-major over
+messages.  Covariance layout (docs/fusion_node.md): 6x6 row-major over
 ``(x, y, z, rot x, rot y, rot z)``; the ``(x, y, yaw)`` block comes from the
 estimator, ``z``, roll and pitch get a small fixed variance on the diagonal
 (robot_localization's two_d_mode uses 1e-6), all their cross terms are 0.

@@ -27,7 +27,7 @@ SENSOR_IN_QOS = qos_profile_sensor_data
 #: The simulator's sensor and ground-truth publishers (reliable, depth 10).
 SENSOR_OUT_QOS = _keep_last(10, _RELIABLE)
 
-#: pose / odom outputs (reliable, depth 10), per DESIGN.md.
+#: pose / odom outputs (reliable, depth 10), as the README topic table lists.
 POSE_QOS = _keep_last(10, _RELIABLE)
 
 #: /diagnostics (reliable, depth 10), as diagnostic_updater does.

@@ -1,7 +1,7 @@
 """
 Simulated cable-length and cable-angle sensors as a ROS 2 node.
 
-Publishes (relative names, remappable; QoS per DESIGN.md):
+Publishes (relative names, remappable; QoS as the README topic table lists):
 
 * ``cable_lengths`` (sensor_msgs/JointState): position = cable length [m],
   names = the YAML's ``length_joint`` names.
