@@ -773,7 +773,7 @@ def _refine_lengths_only(geometry, x0, L, wl):
     its chi-square, information (upper entries) and Cholesky factor, and
     whether the fit converged to a positive definite information.
     """
-    from .kernels import newton as kn
+    from cdpm_fk.core.kernels import newton as kn
     R = x0.shape[0]
     out = np.zeros((R, kn.FIT_SIZE))
     zero = np.zeros_like(L)

@@ -2,8 +2,8 @@
 The compiled lengths-only kernels against the numpy implementations they replace.
 
 The numpy ``cdpm_fk/core/lengths.py`` is read from the commit before the
-kernels (git history, so these tests skip outside a checkout); the numpy
-``estimators._profile_inflation`` is imported while it exists.
+kernels (git history, so these tests skip outside a checkout); the
+numpy profile is the one kept as an oracle in ``test/reference_numpy.py``.
 """
 
 from pathlib import Path
@@ -207,32 +207,15 @@ PROFILE_ROBOTS = {
 
 
 @pytest.mark.parametrize('name', PROFILE_ROBOTS)
-def test_profile_growth_matches_numpy(name, monkeypatch):
+def test_profile_growth_matches_numpy(name):
     """
-    The kernel equals ``estimators._profile_inflation`` to 1e-8 of the covariance.
+    The kernel equals the numpy profile (test/reference_numpy.py) to 1e-8 of the covariance.
 
-    The numpy twin fits report the information of their last evaluation, one
-    step before the returned pose; ``newton.refine`` evaluates the fit at the
-    pose it returns.  The reference is given that convention (its twin fits
-    re-evaluated at their pose); unpatched, rows with a twin differ by up to
-    ~1e-3 relative, in the twin's mass only.
+    The numpy profile's twin fits are refined by ``newton.refine`` there too (the
+    fits evaluated at the pose they return): the comparison is of the profile
+    itself, its points, weights and moments.
     """
-    est = pytest.importorskip('cdpm_fk.core.estimators')
-    if not hasattr(est, '_profile_inflation'):
-        pytest.skip('the numpy profile is gone')
-    original = est._refine_lengths_only
-
-    def at_pose(geometry, x0, L, wl):
-        fit = original(geometry, x0, L, wl)
-        zero = np.zeros_like(L.T)
-        chi2_t, _, A, _ = est._newton_terms(geometry, fit.x.T, np.ascontiguousarray(L.T),
-                                            zero, zero, np.ascontiguousarray(wl.T), zero)
-        fit.A, fit.chi2 = A, chi2_t
-        fit.chol, pd = est._chol3_entries(*A)
-        fit.pd = pd & np.isfinite(chi2_t)
-        return fit
-
-    monkeypatch.setattr(est, '_refine_lengths_only', at_pose)
+    import reference_numpy as est
     g = PROFILE_ROBOTS[name]
     rng = np.random.default_rng(105)
     for noise, miss in ((1.0, 0.0), (3.0, 0.0), (1.0, 0.15)):
