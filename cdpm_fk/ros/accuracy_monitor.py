@@ -331,7 +331,7 @@ try:  # the pure parts above stay importable without rclpy
 
     from .fusion_params import warn_unknown_parameters
     from .qos import DIAGNOSTICS_QOS, MONITOR_IN_QOS, MONITOR_SENSOR_QOS
-    from .spinning import print_help, run_node
+    from .spinning import run_node, usage_text
 
 except ImportError:  # pragma: no cover - rclpy missing: only the pure parts work
     Node = object
@@ -636,11 +636,8 @@ class AccuracyMonitor(Node):
 
 
 def _help():
-    from io import StringIO
-    out = StringIO()
-    print_help(NODE_NAME, __doc__.split('\n\n')[0],
-               [(k, d, t) for k, (d, t) in PARAMETERS.items()], file=out)
-    return out.getvalue().rstrip('\n')
+    return usage_text(NODE_NAME, __doc__.split('\n\n')[0],
+                      [(k, d, t) for k, (d, t) in PARAMETERS.items()])
 
 
 def main(args=None):

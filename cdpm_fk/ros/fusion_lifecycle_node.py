@@ -30,7 +30,7 @@ from .fusion_node import FusionLogic
 from ..core import kernels
 from .fusion_params import ParameterError
 from .qos import DIAGNOSTICS_QOS, POSE_QOS
-from .spinning import print_help, run_node
+from .spinning import run_node, usage_text
 
 __all__ = ['FusionLifecycleNode', 'main', 'NODE_NAME']
 
@@ -151,13 +151,9 @@ class FusionLifecycleNode(FusionLogic, LifecycleNode):
 
 
 def _help():
-    from io import StringIO
-
     from .fusion_params import PARAMETERS
-    out = StringIO()
-    print_help(NODE_NAME, __doc__.split('\n\n')[0],
-               [(sp.name, sp.default, sp.description) for sp in PARAMETERS], file=out)
-    return out.getvalue().rstrip('\n')
+    return usage_text(NODE_NAME, __doc__.split('\n\n')[0],
+                      [(sp.name, sp.default, sp.description) for sp in PARAMETERS])
 
 
 def main(args=None):

@@ -32,7 +32,7 @@ from ..core import kernels
 from ..core.geometry import default_geometry_file, Geometry
 from .pairing import ApproximatePairer
 from .qos import DIAGNOSTICS_QOS, POSE_QOS, sensor_in_qos
-from .spinning import make_executor, print_help, run_node, spin
+from .spinning import make_executor, run_node, spin, usage_text
 from ..core.tracking import ConstantVelocityTracker
 
 # make_executor, spin: from cdpm_fk.ros.spinning (kept importable from here)
@@ -690,12 +690,9 @@ def _finite_spd(pose, cov):
 
 
 def _help():
-    from io import StringIO
     from .fusion_params import PARAMETERS
-    out = StringIO()
-    print_help('fusion_node', __doc__.split('\n\n')[0],
-               [(sp.name, sp.default, sp.description) for sp in PARAMETERS], file=out)
-    return out.getvalue().rstrip('\n')
+    return usage_text('fusion_node', __doc__.split('\n\n')[0],
+                      [(sp.name, sp.default, sp.description) for sp in PARAMETERS])
 
 
 def main(args=None):

@@ -33,7 +33,7 @@ from ..core.geometry import default_geometry_file, Geometry
 from .fusion_params import warn_unknown_parameters
 from .qos import SENSOR_OUT_QOS
 from ..sim.simulation import _number, parse_faults, parse_trajectory, SensorModel, SensorSimulator
-from .spinning import print_help, run_node
+from .spinning import run_node, usage_text
 
 __all__ = ['SimSensorNode', 'main', 'PARAMETERS']
 
@@ -244,11 +244,8 @@ class SimSensorNode(Node):
 
 
 def _help():
-    from io import StringIO
-    out = StringIO()
-    print_help(NODE_NAME, __doc__.split('\n\n')[0],
-               [(k, d, t) for k, (d, t) in PARAMETERS.items()], file=out)
-    return out.getvalue().rstrip('\n')
+    return usage_text(NODE_NAME, __doc__.split('\n\n')[0],
+                      [(k, d, t) for k, (d, t) in PARAMETERS.items()])
 
 
 def main(args=None):

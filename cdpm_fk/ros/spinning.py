@@ -29,7 +29,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
-__all__ = ['make_executor', 'spin', 'run_node', 'StopRequest', 'EXIT_USAGE', 'print_help']
+__all__ = ['make_executor', 'spin', 'run_node', 'StopRequest', 'EXIT_USAGE', 'usage_text']
 
 #: Exit code of every cdpm_fk node for a usage or configuration error (bad
 #: parameter, bad robot file, bad ``--ros-args``): 2, as argparse and most Unix
@@ -129,21 +129,20 @@ def spin(executor, context=None, *, period_s=0.1, stop=None):
             return
 
 
-def print_help(name, description, parameters, file=None):
+def usage_text(name, description, parameters):
     """
-    Print the usage of node ``name`` with its parameters ``[(name, default, text)]``.
+    Return the usage of node ``name`` with its parameters ``[(name, default, text)]``.
 
     What ``--help`` / ``-h`` before ``--ros-args`` prints (exit code 0).
     """
-    out = file or sys.stdout
-    print(f'usage: ros2 run cdpm_fk {name} [--help] [--ros-args -p NAME:=VALUE ... '
-          f'--params-file FILE -r FROM:=TO ...]\n', file=out)
-    print(description.strip() + '\n', file=out)
-    print('parameters (-p NAME:=VALUE):', file=out)
+    lines = [f'usage: ros2 run cdpm_fk {name} [--help] [--ros-args -p NAME:=VALUE ... '
+             f'--params-file FILE -r FROM:=TO ...]', '', description.strip(), '',
+             'parameters (-p NAME:=VALUE):']
     for pname, default, text in parameters:
-        print(f'  {pname} (default {default!r})\n      {text}', file=out)
-    print(f'\nexit codes: 0 after SIGINT/SIGTERM or --help, {EXIT_USAGE} for a bad '
-          f'parameter, robot file or command line', file=out)
+        lines += [f'  {pname} (default {default!r})', f'      {text}']
+    lines += ['', f'exit codes: 0 after SIGINT/SIGTERM or --help, {EXIT_USAGE} for a bad '
+              f'parameter, robot file or command line']
+    return '\n'.join(lines)
 
 
 def _wants_help(args):
