@@ -37,6 +37,7 @@ def main():
     a = ap.parse_args()
     import os
     clean = collections.Counter()
+    forced = collections.Counter()
     failures = []
     with tempfile.TemporaryDirectory(prefix='cdpm_sigint_') as tmp:
         isolate(a.domain_id, tmp)
@@ -50,8 +51,12 @@ def main():
                 for name, r in res.items():
                     if r['problems']:
                         failures.append((k, name, r['problems'], r['output'][-1500:]))
+                        keep = REPO / 'build' / 'double_sigint' / f'run{k}_{name}.log'
+                        keep.parent.mkdir(parents=True, exist_ok=True)
+                        keep.write_text(r['output'])
                     else:
                         clean[name] += 1
+                    forced[name] += bool(r['forced'])
                 print(f'run {k + 1}/{a.runs}: ' + ', '.join(
                     f'{n} {"ok" if not r["problems"] else "; ".join(r["problems"])}'
                     for n, r in res.items()), flush=True)
@@ -60,7 +65,8 @@ def main():
     print(f'\n{a.runs} runs, {a.hogs} CPU hogs, gaps {", ".join(f"{g * 1e3:g}" for g in GAPS_S)}'
           ' ms:')
     for name in harness.NODES:
-        print(f'  {name:18s} {clean[name]} of {a.runs} clean')
+        print(f'  {name:18s} {clean[name]} of {a.runs} clean '
+              f'({forced[name]} ended by the shutdown watchdog)')
     for k, name, problems, tail in failures[:5]:
         print(f'\n--- run {k} {name}: {problems}\n{tail}')
     return 0 if not failures else 1

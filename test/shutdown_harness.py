@@ -9,11 +9,13 @@ monitor logs a live line with matched poses), then sends each process SIGINT,
 and a second SIGINT ``gap_s`` later (the group signal of ``timeout`` plus the
 one launch forwards), and checks every exit: code 0, no ``Traceback``, no
 ``Fatal Python error``, no ``[FATAL]``, no ``terminate called``, and the
-monitor's summary table.  ``hog`` processes (``while True: pass``) load the CPU.
+monitor's summary table; a teardown the shutdown watchdog had to end is
+reported as ``forced``.  ``hog`` processes (``while True: pass``) load the CPU.
 """
 
 import os
 from pathlib import Path
+import shutil
 import signal
 import subprocess
 import sys
@@ -21,6 +23,8 @@ import time
 
 REPO = Path(__file__).resolve().parent.parent
 NODES = ('sim_sensor_node', 'fusion_node', 'accuracy_monitor')
+#: The line of a shutdown ended by the watchdog (cdpm_fk.ros.spinning).
+WATCHDOG_MARKER = 'shutdown watchdog:'
 BAD_MARKERS = ('Traceback', 'Fatal Python error', '[FATAL]', 'terminate called')
 #: A line of the monitor's final summary table.
 SUMMARY_MARKER = 'fused poses matched of'
@@ -40,6 +44,22 @@ def stop_hogs(hogs):
         h.kill()
     for h in hogs:
         h.wait(timeout=10)
+
+
+def _dump_stacks(proc, log):
+    """Append the C and Python stacks of a hung ``proc`` to ``log`` (gdb where installed)."""
+    gdb = shutil.which('gdb')
+    if gdb is None:
+        return
+    try:
+        r = subprocess.run([gdb, '-p', str(proc.pid), '-batch', '-ex', 'thread apply all bt',
+                            '-ex', 'thread apply all py-bt'], capture_output=True, text=True,
+                           timeout=60)
+        text = r.stdout + r.stderr
+    except (OSError, subprocess.TimeoutExpired) as e:
+        text = f'gdb failed: {e}'
+    with open(log, 'a') as f:
+        f.write('\n=== stacks of the hung process (gdb) ===\n' + text)
 
 
 def run_once(env, workdir, namespace, *, gap_s=0.002, ready_timeout_s=60.0,
@@ -95,6 +115,7 @@ def run_once(env, workdir, namespace, *, gap_s=0.002, ready_timeout_s=60.0,
             try:
                 rc = p.wait(timeout=exit_timeout_s)
             except subprocess.TimeoutExpired:
+                _dump_stacks(p, logs[name])
                 p.kill()
                 p.wait(timeout=10)
                 rc = 'hung'
@@ -112,5 +133,7 @@ def run_once(env, workdir, namespace, *, gap_s=0.002, ready_timeout_s=60.0,
         problems += [f'{m!r} in the output' for m in BAD_MARKERS if m in out]
         if name == 'accuracy_monitor' and SUMMARY_MARKER not in out:
             problems.append('no summary')
-        results[name].update(problems=problems, output=out)
+        # a teardown ended by the shutdown watchdog with exit 0: not a problem (the
+        # node was finished), but counted and shown
+        results[name].update(problems=problems, output=out, forced=WATCHDOG_MARKER in out)
     return results

@@ -13,6 +13,7 @@ runs 50.  Also: ``--help`` and the exit code of a bad geometry for each node.
 import signal
 import subprocess
 import sys
+import warnings
 
 from conftest import REPO, wait_for
 import pytest
@@ -32,7 +33,7 @@ MODULES = {'sim_sensor_node': 'cdpm_fk.ros.sim_sensor_node',
 @pytest.mark.timeout(400)
 def test_two_sigints_under_load_exit_cleanly(ros_env, tmp_path, ros_namespace):
     hogs = harness.start_hogs(1)
-    failures = []
+    failures, forced = [], []
     try:
         for k in range(RUNS):
             work = tmp_path / f'run{k}'
@@ -42,9 +43,12 @@ def test_two_sigints_under_load_exit_cleanly(ros_env, tmp_path, ros_namespace):
             assert set(res) == set(harness.NODES)
             failures += [(k, name, r['problems'], r['output'][-2000:])
                          for name, r in res.items() if r['problems']]
+            forced += [(k, name) for name, r in res.items() if r['forced']]
     finally:
         harness.stop_hogs(hogs)
     assert not failures, '\n'.join(f'run {k} {n}: {p}\n{out}' for k, n, p, out in failures)
+    if forced:
+        warnings.warn(f'teardowns ended by the shutdown watchdog (exit 0): {forced}')
 
 
 @pytest.mark.timeout(60)
