@@ -11,16 +11,21 @@ Conventions (Garant et al. 2017, Sect. 2; REP-103):
   angle ``theta_i`` is the direction of ``P_i - b_i`` from the base X axis.
 * The cable-angle sensor reports an arm angle ``a_i``; the cable angle is
   ``theta_i = angle_sign_i * a_i + angle_offset_i`` (identity by default).
+* Optionally (docs/pulleys.md) a cable leaves the frame over a pulley of radius
+  ``r_i`` centred on ``b_i``: ``rho_i`` is then the geometric length ``l_i``
+  (free segment plus wrapped arc) and ``theta_i`` the free segment's direction;
+  a reel reports ``length_scale_i * l_i + length_offset_i``.
 
 Nothing here imports rclpy.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import difflib
 import math
 from pathlib import Path
 import reprlib
-from typing import Optional, Tuple
+import types
+from typing import Mapping, Optional, Tuple
 
 import numpy as np
 
@@ -36,7 +41,12 @@ TOP_KEYS = ('frame_id', 'sensors', 'workspace', 'cables')
 SENSOR_KEYS = ('length_stddev', 'angle_stddev')
 WORKSPACE_KEYS = ('x', 'y')
 CABLE_KEYS = ('name', 'anchor', 'attachment', 'length_joint', 'angle_joint', 'angle_offset',
-              'angle_sign', 'length_stddev', 'angle_stddev')
+              'angle_sign', 'length_stddev', 'angle_stddev', 'pulley', 'length_offset',
+              'length_scale', 'uncertainty')
+PULLEY_KEYS = ('radius', 'side', 'entry_angle')
+#: Parameters whose 1-sigma uncertainty a robot file may state (``uncertainty``).
+UNCERTAINTY_KEYS = ('anchor', 'attachment', 'pulley_radius', 'length_offset', 'length_scale',
+                    'angle_offset')
 #: Bounds on the work a robot file may cause (issue 13 item 8): its size, the
 #: nesting of its collections, the digits of an integer, the length of a message.
 MAX_FILE_BYTES = 128 * 1024
@@ -347,6 +357,21 @@ class Geometry:
         Sensor mount: ``theta_i = angle_sign_i * arm_i + angle_offset_i``.
     workspace : ((xmin, xmax), (ymin, ymax)) [m], optional
         Region for simulation and evaluation grids.
+    pulley_radius : float or array_like, shape (n,) [m]
+        Radius of the pulley centred on the anchor the cable leaves the frame
+        over, >= 0; 0 (default) is a point anchor (docs/pulleys.md).
+    pulley_side : float or array_like, shape (n,), each +1 or -1
+        +1: the cable runs counter-clockwise around the pulley centre from the
+        reel to the platform; -1: clockwise.
+    pulley_entry_angle : float or array_like, shape (n,) [rad], base frame
+        Direction, seen from the pulley, in which the reel lies.
+    length_offset : float or array_like, shape (n,) [m]
+    length_scale : float or array_like, shape (n,), > 0
+        Reel encoder: reported length ``= length_scale * l + length_offset``.
+    parameter_stddev : mapping, optional
+        1-sigma uncertainty of the parameters, keys of :data:`UNCERTAINTY_KEYS`
+        -> float or (n,) (anchor and attachment: per coordinate); stored as a
+        read-only mapping of (n,) arrays, 0 where not given.
     source : str, optional
         Where the geometry came from (file path); used in error messages.
 
@@ -368,6 +393,12 @@ class Geometry:
     angle_offset: np.ndarray = 0.0
     angle_sign: np.ndarray = 1.0
     workspace: Optional[Tuple[Tuple[float, float], Tuple[float, float]]] = None
+    pulley_radius: np.ndarray = 0.0
+    pulley_side: np.ndarray = 1.0
+    pulley_entry_angle: np.ndarray = 0.0
+    length_offset: np.ndarray = 0.0
+    length_scale: np.ndarray = 1.0
+    parameter_stddev: Mapping[str, np.ndarray] = None
     source: Optional[str] = field(default=None, repr=False)
 
     def __post_init__(self):
@@ -416,6 +447,66 @@ class Geometry:
                              f'got {_short(self.frame_id)}')
         if self.workspace is not None:
             set_(self, 'workspace', self._workspace(self.workspace, src))
+        self._model_fields(n, names, src)
+
+    def _model_fields(self, n, names, src):
+        """Validate and freeze the pulley, reel and uncertainty fields (docs/pulleys.md)."""
+        set_ = object.__setattr__
+        radius = self._per_cable(self.pulley_radius, n, 'pulley.radius', names, src)
+        bad = np.flatnonzero(radius < 0.0)
+        if bad.size:
+            i = int(bad[0])
+            raise ValueError(f'{_where(src, i, names[i], "pulley.radius")}: must be >= 0 '
+                             f'(0: a point anchor), got {float(radius[i])!r}')
+        side = self._per_cable(self.pulley_side, n, 'pulley.side', names, src)
+        bad = np.flatnonzero(np.abs(np.abs(side) - 1.0) > 0)
+        if bad.size:
+            i = int(bad[0])
+            raise ValueError(f'{_where(src, i, names[i], "pulley.side")}: must be +1 or -1, '
+                             f'got {float(side[i])!r}')
+        entry = self._per_cable(self.pulley_entry_angle, n, 'pulley.entry_angle', names, src)
+        set_(self, 'pulley_radius', _frozen(radius))
+        set_(self, 'pulley_side', _frozen(side))
+        set_(self, 'pulley_entry_angle', _frozen(entry))
+        set_(self, 'length_offset',
+             _frozen(self._per_cable(self.length_offset, n, 'length_offset', names, src)))
+        set_(self, 'length_scale',
+             _frozen(self._per_cable(self.length_scale, n, 'length_scale', names, src,
+                                     positive=True)))
+        given = {} if self.parameter_stddev is None else self.parameter_stddev
+        if not isinstance(given, Mapping):
+            raise ValueError(f'{_where(src, key="uncertainty")}: expected a mapping of '
+                             f'{", ".join(UNCERTAINTY_KEYS)}, got {_short(given)}')
+        _unknown_keys(given, UNCERTAINTY_KEYS, src, prefix='uncertainty.')
+        stddev = {}
+        for key in UNCERTAINTY_KEYS:
+            a = self._per_cable(given.get(key, 0.0), n, 'uncertainty.' + key, names, src)
+            bad = np.flatnonzero(a < 0.0)
+            if bad.size:
+                i = int(bad[0])
+                raise ValueError(f'{_where(src, i, names[i], "uncertainty." + key)}: must be '
+                                 f'>= 0, got {float(a[i])!r}')
+            stddev[key] = _frozen(a)
+        set_(self, 'parameter_stddev', types.MappingProxyType(stddev))
+        # the platform points of the workspace must stay outside every pulley
+        if self.workspace is not None and np.any(radius > 0.0):
+            (x0, x1), (y0, y1) = self.workspace
+            ax, ay = self.anchors[:, 0], self.anchors[:, 1]
+            gap = np.hypot(np.clip(ax, x0, x1) - ax, np.clip(ay, y0, y1) - ay)
+            reach = np.hypot(self.attachments[:, 0], self.attachments[:, 1])
+            bad = np.flatnonzero((radius > 0.0) & ~(gap - reach > radius))
+            if bad.size:
+                i = int(bad[0])
+                raise ValueError(
+                    f'{_where(src, i, names[i], "pulley.radius")}: a platform point of the '
+                    f'workspace can reach into the pulley (radius {float(radius[i])!r} m, '
+                    f'nearest platform point {float(gap[i] - reach[i])!r} m from its centre); '
+                    f'the platform point must stay strictly outside the pulley')
+        table = np.empty((n, 5))
+        table[:, 0:2] = self.anchors
+        table[:, 2], table[:, 3], table[:, 4] = radius, side, entry
+        table.setflags(write=False)
+        set_(self, '_cable_table', table)
 
     # ----------------------------------------------------------------- validation
     @staticmethod
@@ -576,7 +667,9 @@ class Geometry:
                              f'3 cables, got {len(cables)}')
         cols = {k: [] for k in ('names', 'anchors', 'attachments', 'length_joints',
                                 'angle_joints', 'length_stddev', 'angle_stddev',
-                                'angle_offset', 'angle_sign')}
+                                'angle_offset', 'angle_sign', 'pulley_radius', 'pulley_side',
+                                'pulley_entry_angle', 'length_offset', 'length_scale')}
+        unc = {k: [] for k in UNCERTAINTY_KEYS}
         for i, c in enumerate(cables):
             if not isinstance(c, dict):
                 raise ValueError(f'{_where(src, i)}: expected a mapping with name, anchor, '
@@ -607,6 +700,7 @@ class Geometry:
                                                     'angle_offset'))
             cols['angle_sign'].append(cls._scalar(c.get('angle_sign', 1), src, i, name,
                                                   'angle_sign'))
+            cls._read_model_keys(c, src, i, name, cols, unc)
         workspace = data.get('workspace')
         if workspace is not None:
             if isinstance(workspace, dict):
@@ -615,7 +709,92 @@ class Geometry:
                 raise ValueError(f'{_where(src, key="workspace")}: expected '
                                  f'{{x: [xmin, xmax], y: [ymin, ymax]}}, got {_short(workspace)}')
             workspace = (workspace['x'], workspace['y'])
-        return cls(frame_id=data['frame_id'], workspace=workspace, source=source, **cols)
+        return cls(frame_id=data['frame_id'], workspace=workspace, source=source,
+                   parameter_stddev=unc, **cols)
+
+    @classmethod
+    def _read_model_keys(cls, c, src, i, name, cols, unc):
+        """Read one cable's ``pulley``, ``length_offset``, ``length_scale``, ``uncertainty``."""
+        pulley = c.get('pulley')
+        if pulley is None:
+            radius, side, entry = 0.0, 1.0, 0.0
+        else:
+            if not isinstance(pulley, dict):
+                raise ValueError(f'{_where(src, i, name, "pulley")}: expected a mapping with '
+                                 f'radius, side, entry_angle; got {_short(pulley)}')
+            _unknown_keys(pulley, PULLEY_KEYS, src, i, name, prefix='pulley.')
+            for key in PULLEY_KEYS:
+                if key not in pulley:
+                    raise ValueError(f'{_where(src, i, name, "pulley." + key)}: required key '
+                                     f'is missing')
+            radius = cls._scalar(pulley['radius'], src, i, name, 'pulley.radius', positive=True)
+            side = cls._scalar(pulley['side'], src, i, name, 'pulley.side')
+            if side not in (1.0, -1.0):
+                raise ValueError(f'{_where(src, i, name, "pulley.side")}: must be +1 or -1, '
+                                 f'got {_short(pulley["side"])}')
+            entry = cls._scalar(pulley['entry_angle'], src, i, name, 'pulley.entry_angle')
+        cols['pulley_radius'].append(radius)
+        cols['pulley_side'].append(side)
+        cols['pulley_entry_angle'].append(entry)
+        cols['length_offset'].append(cls._scalar(c.get('length_offset', 0.0), src, i, name,
+                                                 'length_offset'))
+        cols['length_scale'].append(cls._scalar(c.get('length_scale', 1.0), src, i, name,
+                                                'length_scale', positive=True))
+        given = c.get('uncertainty', {})
+        if not isinstance(given, dict):
+            raise ValueError(f'{_where(src, i, name, "uncertainty")}: expected a mapping of '
+                             f'{", ".join(UNCERTAINTY_KEYS)}; got {_short(given)}')
+        _unknown_keys(given, UNCERTAINTY_KEYS, src, i, name, prefix='uncertainty.')
+        for key in UNCERTAINTY_KEYS:
+            v = cls._scalar(given.get(key, 0.0), src, i, name, 'uncertainty.' + key)
+            if v < 0.0:
+                raise ValueError(f'{_where(src, i, name, "uncertainty." + key)}: must be '
+                                 f'>= 0, got {v!r}')
+            unc[key].append(v)
+
+    def to_dict(self):
+        """
+        Return the robot file as a plain mapping (:meth:`from_dict` round-trips it exactly).
+
+        Only plain ``str``, ``float``, ``int``, ``list`` and ``dict`` (for
+        ``yaml.safe_dump``); every per-cable value is written per cable, keys
+        at their default value are left out.
+        """
+        cables = []
+        for i in range(self.n):
+            c = {'name': self.names[i], 'anchor': [float(v) for v in self.anchors[i]],
+                 'attachment': [float(v) for v in self.attachments[i]]}
+            if self.length_joints[i] != self.names[i]:
+                c['length_joint'] = self.length_joints[i]
+            if self.angle_joints[i] != self.names[i]:
+                c['angle_joint'] = self.angle_joints[i]
+            c['length_stddev'] = float(self.length_stddev[i])
+            c['angle_stddev'] = float(self.angle_stddev[i])
+            if self.angle_offset[i] != 0.0:
+                c['angle_offset'] = float(self.angle_offset[i])
+            if self.angle_sign[i] != 1.0:
+                c['angle_sign'] = int(self.angle_sign[i])
+            if self.pulley_radius[i] > 0.0:
+                c['pulley'] = {'radius': float(self.pulley_radius[i]),
+                               'side': int(self.pulley_side[i]),
+                               'entry_angle': float(self.pulley_entry_angle[i])}
+            if self.length_offset[i] != 0.0:
+                c['length_offset'] = float(self.length_offset[i])
+            if self.length_scale[i] != 1.0:
+                c['length_scale'] = float(self.length_scale[i])
+            unc = {k: float(self.parameter_stddev[k][i]) for k in UNCERTAINTY_KEYS
+                   if self.parameter_stddev[k][i] != 0.0}
+            if unc:
+                c['uncertainty'] = unc
+            cables.append(c)
+        out = {'frame_id': self.frame_id,
+               'sensors': {'length_stddev': float(self.length_stddev[0]),
+                           'angle_stddev': float(self.angle_stddev[0])}}
+        if self.workspace is not None:
+            out['workspace'] = {'x': [float(v) for v in self.workspace[0]],
+                                'y': [float(v) for v in self.workspace[1]]}
+        out['cables'] = cables
+        return out
 
     @staticmethod
     def _finite(value):
@@ -671,9 +850,28 @@ class Geometry:
         y = pose[..., 1:2] + s * px + c * py
         return np.stack([x, y], axis=-1)
 
+    @property
+    def has_pulleys(self) -> bool:
+        """Whether any cable leaves the frame over a pulley (``pulley_radius > 0``)."""
+        return bool(np.any(self.pulley_radius > 0.0))
+
+    @property
+    def cable_table(self):
+        """
+        Frame side of every cable as the kernels read it, read-only.
+
+        Returns
+        -------
+        ndarray, shape (n, 5)
+            ``(anchor x, anchor y, pulley_radius, pulley_side, pulley_entry_angle)``
+            [m, m, m, -, rad], base frame.
+
+        """
+        return self._cable_table
+
     def inverse_kinematics(self, pose):
         """
-        Cable lengths and cable angles of a pose, Eq. (1) and (2).
+        Geometric cable lengths and cable angles of a pose, Eq. (1) and (2).
 
         Parameters
         ----------
@@ -682,13 +880,16 @@ class Geometry:
         Returns
         -------
         lengths : ndarray, shape (..., n) [m]
-            ``rho_i = |P_i - b_i|``.
+            ``rho_i = |P_i - b_i|`` for a point anchor; over a pulley the free
+            segment plus the wrapped arc (docs/pulleys.md).  What a reel reports
+            is :meth:`reported_lengths` of it.
         angles : ndarray, shape (..., n) [rad], in (-pi, pi]
-            ``theta_i``, direction of ``P_i - b_i`` from the base X axis.
+            ``theta_i``, direction of ``P_i - b_i`` (of the free segment) from the
+            base X axis.
 
         """
-        d = self.platform_points(pose) - self.anchors              # (..., n, 2)
-        return np.hypot(d[..., 0], d[..., 1]), np.arctan2(d[..., 1], d[..., 0])
+        out = self._predict(pose)
+        return out[..., 0], out[..., 1]
 
     def measurement_jacobians(self, pose):
         r"""
@@ -696,10 +897,11 @@ class Geometry:
 
         .. math::
             \partial\rho_i/\partial(t, \phi) = u_i^T [I, E Q p'_i], \quad
-            \partial\theta_i/\partial(t, \phi) = u_{\perp i}^T [I, E Q p'_i] / \rho_i
+            \partial\theta_i/\partial(t, \phi) = u_{\perp i}^T [I, E Q p'_i] / \lambda_i
 
-        with ``u_i = (cos theta_i, sin theta_i)``, ``u_perp = (-sin, cos)`` and
-        ``E`` the rotation by +90 degrees.
+        with ``u_i = (cos theta_i, sin theta_i)`` the direction of the free
+        segment, ``u_perp = (-sin, cos)``, ``E`` the rotation by +90 degrees and
+        ``lambda_i`` the free length (``rho_i`` for a point anchor).
 
         Parameters
         ----------
@@ -715,7 +917,9 @@ class Geometry:
 
     def measurement_model(self, pose):
         """
-        Predicted lengths, angles and their Jacobians in one pass.
+        Predicted geometric lengths, angles and their Jacobians in one pass.
+
+        Computed by the cable-model kernel (:mod:`cdpm_fk.core.kernels.cable_model`).
 
         Parameters
         ----------
@@ -729,18 +933,27 @@ class Geometry:
             As in :meth:`measurement_jacobians`.
 
         """
+        out = self._predict(pose)
+        return out[..., 0], out[..., 1], out[..., 2:5], out[..., 5:8]
+
+    def _predict(self, pose):
+        """Kernel outputs (..., n, 14) of every cable at the poses (docs/pulleys.md)."""
+        from .kernels.cable_model import OUT_SIZE, predict_rows
         pose = np.asarray(pose, dtype=float)
-        c, s = np.cos(pose[..., 2:3]), np.sin(pose[..., 2:3])
-        px, py = self.attachments[:, 0], self.attachments[:, 1]
-        qx, qy = c * px - s * py, s * px + c * py                  # Q p'_i
-        dx = pose[..., 0:1] + qx - self.anchors[:, 0]
-        dy = pose[..., 1:2] + qy - self.anchors[:, 1]
-        rho = np.hypot(dx, dy)
-        ux, uy = dx / rho, dy / rho
-        # d P_i / d phi = E Q p'_i = (-qy, qx)
-        J_rho = np.stack([ux, uy, uy * qx - ux * qy], axis=-1)
-        J_theta = np.stack([-uy, ux, uy * qy + ux * qx], axis=-1) / rho[..., None]
-        return rho, np.arctan2(dy, dx), J_rho, J_theta
+        if pose.shape[-1:] != (3,):
+            raise ValueError(f'pose: expected shape (..., 3), got {pose.shape}')
+        rows = np.ascontiguousarray(pose.reshape(-1, 3))
+        out = np.empty((rows.shape[0], self.n, OUT_SIZE))
+        predict_rows(self._cable_table, self.attachments, rows, out)
+        return out.reshape(pose.shape[:-1] + (self.n, OUT_SIZE))
+
+    def reported_lengths(self, lengths):
+        """What the reels report for geometric lengths: ``length_scale * l + length_offset`` [m]."""
+        return self.length_scale * np.asarray(lengths, dtype=float) + self.length_offset
+
+    def geometric_lengths(self, reported):
+        """Geometric lengths from reported ones (inverse of :meth:`reported_lengths`) [m]."""
+        return (np.asarray(reported, dtype=float) - self.length_offset) / self.length_scale
 
     # ------------------------------------------------------------------ sensors
     def arm_to_theta(self, arm_angles):
@@ -757,27 +970,29 @@ class Geometry:
         """
         Return the same robot with its base frame moved rigidly (for invariance tests).
 
-        Anchors map as ``b -> R b + t``; mount offsets rotate with the frame.
+        Anchors map as ``b -> R b + t``; mount offsets and the pulleys' entry
+        directions rotate with the frame.
         """
         c, s = math.cos(rotation_rad), math.sin(rotation_rad)
         R = np.array([[c, -s], [s, c]])
         anchors = self.anchors @ R.T + np.asarray(translation, dtype=float)
-        return Geometry(anchors=anchors, attachments=self.attachments, names=self.names,
-                        frame_id=self.frame_id, length_stddev=self.length_stddev,
-                        angle_stddev=self.angle_stddev, length_joints=self.length_joints,
-                        angle_joints=self.angle_joints,
-                        angle_offset=wrap_angle(self.angle_offset + rotation_rad),
-                        angle_sign=self.angle_sign, source=self.source)
+        return replace(self, anchors=anchors, workspace=None,
+                       angle_offset=wrap_angle(self.angle_offset + rotation_rad),
+                       pulley_entry_angle=wrap_angle(self.pulley_entry_angle + rotation_rad))
 
     def subset(self, order):
         """Return the same robot with cables taken in ``order`` (permutation or subset)."""
         idx = np.asarray(order, dtype=int)
         pick = (lambda t: tuple(t[i] for i in idx))
-        return Geometry(anchors=self.anchors[idx], attachments=self.attachments[idx],
-                        names=pick(self.names), frame_id=self.frame_id,
-                        length_stddev=self.length_stddev[idx],
-                        angle_stddev=self.angle_stddev[idx],
-                        length_joints=pick(self.length_joints),
-                        angle_joints=pick(self.angle_joints),
-                        angle_offset=self.angle_offset[idx], angle_sign=self.angle_sign[idx],
-                        workspace=self.workspace, source=self.source)
+        return replace(self, anchors=self.anchors[idx], attachments=self.attachments[idx],
+                       names=pick(self.names), length_stddev=self.length_stddev[idx],
+                       angle_stddev=self.angle_stddev[idx],
+                       length_joints=pick(self.length_joints),
+                       angle_joints=pick(self.angle_joints),
+                       angle_offset=self.angle_offset[idx], angle_sign=self.angle_sign[idx],
+                       pulley_radius=self.pulley_radius[idx],
+                       pulley_side=self.pulley_side[idx],
+                       pulley_entry_angle=self.pulley_entry_angle[idx],
+                       length_offset=self.length_offset[idx],
+                       length_scale=self.length_scale[idx],
+                       parameter_stddev={k: v[idx] for k, v in self.parameter_stddev.items()})

@@ -36,6 +36,50 @@ OUT_SIZE = 14
 
 
 @njit(cache=True, error_model='numpy')
+def free_segment(r, side, entry, dx, dy):
+    """
+    The free segment of a cable whose platform point is ``d = (dx, dy)`` from the centre.
+
+    Returns ``(ux, uy, lam, l, psi)``: the unit vector of the free segment
+    (from the exit point to the platform point), its length ``lambda`` [m],
+    the geometric length ``l = r psi + lambda`` [m] and the wrap angle
+    ``psi`` [rad].  ``r = 0``: the point anchor, ``u = d / |d|``, ``l = |d|``.
+    NaN inside the pulley (``|d| <= r``) and on a point anchor.
+    """
+    d2 = dx * dx + dy * dy
+    if r == 0.0:
+        rho = math.sqrt(d2)
+        ux, uy = dx / rho, dy / rho
+        theta = math.atan2(dy, dx)
+        return ux, uy, rho, rho, (side * (theta - entry) - math.pi) % TWO_PI
+    lam2 = d2 - r * r
+    if not lam2 > 0.0:
+        nan = math.nan
+        return nan, nan, nan, nan, nan
+    lam = math.sqrt(lam2)
+    theta = math.atan2(dy, dx) - side * (math.acos(r / math.sqrt(d2)) - 0.5 * math.pi)
+    psi = (side * (theta - entry) - math.pi) % TWO_PI     # s (a - a0), a0 = entry + s pi/2
+    return math.cos(theta), math.sin(theta), lam, r * psi + lam, psi
+
+
+@njit(cache=True, error_model='numpy')
+def exit_point(ax, ay, r, side, entry, cos_t, sin_t):
+    """
+    Exit point fixed by a measured free-segment direction, and the wrapped arc.
+
+    The tangent point of direction ``u = (cos_t, sin_t)`` is ``T = C - s r
+    u_perp``; the cable wraps ``psi(theta)`` up to it.  Returns ``(Tx, Ty,
+    arc)`` [m]: ``T`` in the base frame and the arc length ``r psi``, so that the
+    free length is ``l - arc`` (the loop-closure start, docs/pulleys.md).
+    """
+    if r == 0.0:
+        return ax, ay, 0.0
+    theta = math.atan2(sin_t, cos_t)
+    psi = (side * (theta - entry) - math.pi) % TWO_PI
+    return ax + side * r * sin_t, ay - side * r * cos_t, r * psi
+
+
+@njit(cache=True, error_model='numpy')
 def cable_predict(ax, ay, px, py, r, side, entry, x, y, phi, out):
     """
     Predict one cable's geometric length and free-segment angle, with derivatives.
@@ -75,22 +119,12 @@ def cable_predict(ax, ay, px, py, r, side, entry, x, y, phi, out):
     qy = s * px + c * py
     dx = x + qx - ax
     dy = y + qy - ay
-    d2 = dx * dx + dy * dy
-    lam2 = d2 - r * r
-    if not (lam2 > 0.0 and d2 > 0.0):
+    ux, uy, lam, length, psi = free_segment(r, side, entry, dx, dy)
+    if not lam > 0.0:
         for k in range(OUT_SIZE):
             out[k] = math.nan
         return math.nan
-    lam = math.sqrt(lam2)
-    if r == 0.0:                                   # point anchor: exactly today's model
-        ux, uy = dx / lam, dy / lam
-        theta = math.atan2(dy, dx)
-    else:
-        a = math.atan2(dy, dx) - side * math.acos(r / math.sqrt(d2))
-        theta = wrap(a + side * 0.5 * math.pi)
-        ux, uy = math.cos(theta), math.sin(theta)
-    psi = (side * (theta - entry) - math.pi) % TWO_PI     # s (a - a0), a0 = entry + s pi/2
-    length = r * psi + lam
+    theta = math.atan2(dy, dx) if r == 0.0 else math.atan2(uy, ux)
     il = 1.0 / lam
     jl = uy * qx - ux * qy                         # u . E q
     jt = (ux * qx + uy * qy) * il                  # u_perp . E q / lambda = u . q / lambda
@@ -109,3 +143,24 @@ def cable_predict(ax, ay, px, py, r, side, entry, x, y, phi, out):
     out[O_LR] = psi
     out[O_TR] = side * il
     return lam
+
+
+@njit(cache=True, error_model='numpy')
+def predict_rows(cables, attachments, poses, out):
+    """
+    :func:`cable_predict` of every cable at every pose.
+
+    Parameters
+    ----------
+    cables : ndarray, shape (n, 5)
+        ``(anchor x, anchor y, radius, side, entry)`` per cable [m, m, m, -, rad].
+    attachments : ndarray, shape (n, 2) [m], platform frame
+    poses : ndarray, shape (N, 3) [m, m, rad]
+    out : ndarray, shape (N, n, 14)
+
+    """
+    for k in range(poses.shape[0]):
+        for i in range(cables.shape[0]):
+            cable_predict(cables[i, 0], cables[i, 1], attachments[i, 0], attachments[i, 1],
+                          cables[i, 2], cables[i, 3], cables[i, 4], poses[k, 0], poses[k, 1],
+                          poses[k, 2], out[k, i])
