@@ -30,7 +30,8 @@ def _robot(**cable_extra):
 
 PULLEY = {'radius': 0.03, 'side': -1, 'entry_angle': 1.5708}
 BAD = [
-    ({'pulley': {'radius': 0.03, 'side': 1}}, r"key 'pulley.entry_angle': required key is missing"),
+    ({'pulley': {'radius': 0.03, 'side': 1}},
+     r"key 'pulley.entry_angle': required key is missing"),
     ({'pulley': dict(PULLEY, radius=0.0)}, r"key 'pulley.radius': must be a finite positive"),
     ({'pulley': dict(PULLEY, radius=-0.01)}, r"key 'pulley.radius': must be a finite positive"),
     ({'pulley': dict(PULLEY, side=0)}, r"key 'pulley.side': must be \+1 or -1"),
@@ -156,10 +157,10 @@ def test_pulley_robot_kinematics_through_the_kernel():
 def test_reported_lengths_and_back():
     g = dataclasses.replace(G4, length_offset=[0.5, -0.2, 0.0, 1.0],
                             length_scale=[1.01, 0.99, 1.0, 1.002])
-    l = np.array([1.0, 2.0, 3.0, 4.0])
-    r = g.reported_lengths(l)
+    length = np.array([1.0, 2.0, 3.0, 4.0])
+    r = g.reported_lengths(length)
     np.testing.assert_allclose(r, [1.01 + 0.5, 1.98 - 0.2, 3.0, 4.008 + 1.0])
-    np.testing.assert_allclose(g.geometric_lengths(r), l, rtol=1e-15)
+    np.testing.assert_allclose(g.geometric_lengths(r), length, rtol=1e-15)
 
 
 def test_subset_and_transformed_carry_the_model():

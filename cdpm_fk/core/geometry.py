@@ -948,7 +948,7 @@ class Geometry:
         return out.reshape(pose.shape[:-1] + (self.n, OUT_SIZE))
 
     def reported_lengths(self, lengths):
-        """What the reels report for geometric lengths: ``length_scale * l + length_offset`` [m]."""
+        """Reported lengths of geometric lengths: ``length_scale * l + length_offset`` [m]."""
         return self.length_scale * np.asarray(lengths, dtype=float) + self.length_offset
 
     def geometric_lengths(self, reported):

@@ -28,7 +28,7 @@ import math
 
 from numba import njit
 
-from .linalg import TWO_PI, wrap
+from .linalg import TWO_PI
 
 OUT_SIZE = 14
 (O_L, O_TH, O_LX, O_LY, O_LPHI, O_TX, O_TY, O_TPHI, O_LAX, O_LAY, O_TAX, O_TAY, O_LR,
