@@ -948,11 +948,11 @@ class Geometry:
         return out.reshape(pose.shape[:-1] + (self.n, OUT_SIZE))
 
     def reported_lengths(self, lengths):
-        """Reported lengths of geometric lengths: ``length_scale * l + length_offset`` [m]."""
+        """Return what the reels report: ``length_scale * l + length_offset`` [m]."""
         return self.length_scale * np.asarray(lengths, dtype=float) + self.length_offset
 
     def geometric_lengths(self, reported):
-        """Geometric lengths from reported ones (inverse of :meth:`reported_lengths`) [m]."""
+        """Return geometric lengths of reported ones (inverse of :meth:`reported_lengths`) [m]."""
         return (np.asarray(reported, dtype=float) - self.length_offset) / self.length_scale
 
     # ------------------------------------------------------------------ sensors

@@ -38,7 +38,7 @@ OUT_SIZE = 14
 @njit(cache=True, error_model='numpy')
 def free_segment(r, side, entry, dx, dy):
     """
-    The free segment of a cable whose platform point is ``d = (dx, dy)`` from the centre.
+    Return the free segment of a cable whose platform point is ``d = (dx, dy)`` from C.
 
     Returns ``(ux, uy, lam, l, psi)``: the unit vector of the free segment
     (from the exit point to the platform point), its length ``lambda`` [m],
@@ -65,7 +65,7 @@ def free_segment(r, side, entry, dx, dy):
 @njit(cache=True, error_model='numpy')
 def exit_point(ax, ay, r, side, entry, cos_t, sin_t):
     """
-    Exit point fixed by a measured free-segment direction, and the wrapped arc.
+    Return the exit point a measured free-segment direction fixes, and the wrapped arc.
 
     The tangent point of direction ``u = (cos_t, sin_t)`` is ``T = C - s r
     u_perp``; the cable wraps ``psi(theta)`` up to it.  Returns ``(Tx, Ty,
