@@ -134,13 +134,19 @@ def estimate(geometry, lengths=None, angles=None, *, length_stddev=None, angle_s
     ----------
     geometry : Geometry
     lengths : array_like, shape (n,) or (N, n) [m], optional
-        Cable lengths ``rho_i``; NaN (or non-finite, or <= 0) = missing.
+        Cable lengths as the reels report them, ``length_scale * l_i +
+        length_offset`` of the geometric lengths ``l_i`` (docs/pulleys.md;
+        ``rho_i`` itself by default); NaN (or non-finite, or a geometric
+        length <= 0) = missing.
     angles : array_like, shape (n,) or (N, n) [rad], optional
         Cable angles ``theta_i`` (base frame, already mapped from the sensor arm
         angles with :meth:`Geometry.arm_to_theta`); NaN = missing.
     length_stddev, angle_stddev : float or array_like, shape (n,) [m], [rad], optional
-        Per-cable standard deviations; default the geometry's (robot YAML).
+        Per-cable standard deviations (lengths: of the reported ones); default
+        the geometry's (robot YAML).
     method : {'fusion', 'lengths', 'angles', 'three_components', 'paper'}
+        Every method takes the lengths' offset and scale into account; a
+        robot with pulleys has ``'fusion'`` only (the others refuse it).
     initial_guess : array_like, shape (3,) or (N, 3), optional
         Picks the assembly mode where several solutions fit the data equally
         (three lengths only, three angles only); e.g. the previous estimate.
@@ -164,7 +170,8 @@ def estimate(geometry, lengths=None, angles=None, *, length_stddev=None, angle_s
     Raises
     ------
     ValueError
-        On wrong shapes, non-positive standard deviations or an unknown method.
+        On wrong shapes, non-positive standard deviations, an unknown method or
+        a method other than ``'fusion'`` on a robot with pulleys.
         Missing or non-finite measurement values never raise: unobservable
         rows come back with ``valid = False`` and NaN.
 
@@ -195,6 +202,12 @@ def _estimate(geometry, lengths, angles, length_stddev, angle_stddev, method, in
                                 sl, st, guess, bool(fault_exclusion), float(false_alarm_rate),
                                 guess_margin, single)
     N, n = L.shape
+    if geometry.has_pulleys:
+        raise ValueError(f'method {method!r}: the paper\'s closed forms have point anchors; '
+                         f'this robot has pulleys ({geometry.source or "geometry"}): use '
+                         f'method=\'fusion\'')
+    L = np.where(ml, geometry.geometric_lengths(L), 0.0)      # reported -> geometric
+    sl = sl / geometry.length_scale
     x, cov, valid, chi2, dof, used_l, used_a = km.solve(      # the paper's methods, compiled
         method, geometry.anchors, geometry.attachments, L, T, ml, ma, sl, st, guess=guess,
         workspace=_workspace(geometry))
@@ -285,15 +298,18 @@ def _fusion_estimate(geometry, L, T, sl, st, guess, fault_exclusion, false_alarm
 
 
 def _geometry_table(geometry, sl, st):
-    """Per-cable constants (n, 6) the kernel reads; cached on the geometry for its stddevs."""
+    """Per-cable constants (n, 11) the kernel reads; cached on the geometry for its stddevs."""
     if sl is None and st is None:
         G = geometry.__dict__.get('_kernel_table')
         if G is not None:
             return G
-    G = np.empty((geometry.n, 6))
+    G = np.empty((geometry.n, 11))
     G[:, 0:2], G[:, 2:4] = geometry.anchors, geometry.attachments
     G[:, 4] = geometry.length_stddev if sl is None else sl
     G[:, 5] = geometry.angle_stddev if st is None else st
+    G[:, 6], G[:, 7], G[:, 8] = (geometry.pulley_radius, geometry.pulley_side,
+                                 geometry.pulley_entry_angle)
+    G[:, 9], G[:, 10] = geometry.length_offset, geometry.length_scale
     G.setflags(write=False)
     if sl is None and st is None:
         object.__setattr__(geometry, '_kernel_table', G)
@@ -379,3 +395,7 @@ def warmup():
     rho, theta = g.inverse_kinematics(np.array([[1.0, 1.0, 0.1], [0.9, 1.1, -0.2]]))
     estimate(g, lengths=rho[0], angles=theta[0])
     estimate(g, lengths=rho, angles=theta)
+    p = Geometry(anchors=g.anchors, attachments=g.attachments, pulley_radius=0.03,
+                 pulley_side=[-1, 1, -1, 1], pulley_entry_angle=[-1.6, -1.6, 1.6, 1.6])
+    rho, theta = p.inverse_kinematics(np.array([[1.0, 1.0, 0.1], [0.9, 1.1, -0.2]]))
+    estimate(p, lengths=rho, angles=theta)

@@ -225,7 +225,8 @@ def prepare_inputs(geometry, *, lengths=None, angles=None, length_stddev=None,
     ----------
     geometry : Geometry
     lengths : array_like, shape (n,) or (N, n) [m], optional
-        Cable lengths; NaN, non-finite, <= 0 or masked = missing.
+        Cable lengths as the reels report them; NaN, non-finite, a geometric
+        length (:meth:`Geometry.geometric_lengths`) <= 0 or masked = missing.
     angles : array_like, shape (n,) or (N, n) [rad], optional
         Cable angles; NaN, non-finite or masked = missing.
     length_stddev, angle_stddev : float or array_like, shape (n,), optional
@@ -266,7 +267,8 @@ def prepare_inputs(geometry, *, lengths=None, angles=None, length_stddev=None,
     N = 1 if single else shape[0]
     L = np.full((N, n), np.nan) if L is None else L.reshape(N, n)
     T = np.full((N, n), np.nan) if T is None else T.reshape(N, n)
-    ml = np.isfinite(L) & (L > 0.0)                      # zero/negative lengths are missing
+    with np.errstate(invalid='ignore'):                  # zero/negative lengths are missing
+        ml = np.isfinite(L) & (geometry.geometric_lengths(L) > 0.0)   # (geometric ones)
     ma = np.isfinite(T)
     sl = _stddev(length_stddev, geometry.length_stddev, n, 'length_stddev')
     st = _stddev(angle_stddev, geometry.angle_stddev, n, 'angle_stddev')

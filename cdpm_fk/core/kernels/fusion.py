@@ -38,6 +38,16 @@ For each measurement set (docs/math.md):
 
 Every row is independent: the batch driver runs blocks of rows in parallel
 (``prange``), and a single solve is the same code on one row.
+
+The robot model (docs/pulleys.md): ``anchors`` is the geometry's cable table
+``(n, 5)``, ``(x, y, radius, side, entry)``; the likelihood (:mod:`.newton`),
+the loop-closure start (:mod:`.loop_closure`: the exit points the measured
+angles fix), the exclusion's Jacobian rows and the lengths-only profile use
+the pulley model, the global searches' starts (three-length assembly modes,
+the orientation scan's length circles) the pulley centres (a start, refined
+on the model).  The drivers map the reported lengths to geometric ones,
+``(length - length_offset) / length_scale``, and their standard deviations to
+``length_stddev / length_scale``.
 """
 
 import math
@@ -45,6 +55,7 @@ import math
 from numba import njit, prange
 import numpy as np
 
+from .cable_model import exit_point, free_segment
 from .linalg import inverse3, mahalanobis2, quad3, TWO_PI, wrap
 from .lengths import solve_lengths_row
 from .profile import profile_growth_row
@@ -82,8 +93,10 @@ def _behind(anchors, attachments, fit, cos_t, sin_t, ma):
     k = 0
     for i in range(anchors.shape[0]):
         if ma[i]:
-            dx = fit[F_X] + c * attachments[i, 0] - s * attachments[i, 1] - anchors[i, 0]
-            dy = fit[F_X + 1] + s * attachments[i, 0] + c * attachments[i, 1] - anchors[i, 1]
+            bx, by, _ = exit_point(anchors[i, 0], anchors[i, 1], anchors[i, 2], anchors[i, 3],
+                                   anchors[i, 4], cos_t[i], sin_t[i])
+            dx = fit[F_X] + c * attachments[i, 0] - s * attachments[i, 1] - bx
+            dy = fit[F_X + 1] + s * attachments[i, 0] + c * attachments[i, 1] - by
             if cos_t[i] * dx + sin_t[i] * dy <= 0.0:
                 k += 1
     return k
@@ -163,7 +176,8 @@ def phi_scan(anchors, attachments, L, cos_t, sin_t, ml, ma, wl, wa, rho_w, cands
     weighted least-squares ``t`` of those rows gives a point of the profile
     ``chi2(t(phi), phi)`` (the true chi-square); its local minima around the
     circle, best first, are the starts (at most ``cands.shape[0]``).  Returns
-    how many.
+    how many.  Over a pulley an angle's rows use the exit point and free length
+    it fixes; a length's circle the pulley centre (a start only).
     """
     n = anchors.shape[0]
     K = cands.shape[0]
@@ -190,10 +204,13 @@ def phi_scan(anchors, attachments, L, cos_t, sin_t, ml, ma, wl, wa, rho_w, cands
             cx = anchors[i, 0] - (c * attachments[i, 0] - s * attachments[i, 1])
             cy = anchors[i, 1] - (s * attachments[i, 0] + c * attachments[i, 1])
             if ma[i]:                               # u_perp^T (t - c_i) = 0
+                bx, by, arc = exit_point(anchors[i, 0], anchors[i, 1], anchors[i, 2],
+                                         anchors[i, 3], anchors[i, 4], cos_t[i], sin_t[i])
+                ex, ey = cx + (bx - anchors[i, 0]), cy + (by - anchors[i, 1])
                 w = wa[i] / max(rho_w[i], 1e-3)
                 w *= w
                 ax, ay = -sin_t[i], cos_t[i]
-                rhs = ax * cx + ay * cy
+                rhs = ax * ex + ay * ey
                 a00 += w * ax * ax
                 a01 += w * ax * ay
                 a11 += w * ay * ay
@@ -202,7 +219,7 @@ def phi_scan(anchors, attachments, L, cos_t, sin_t, ml, ma, wl, wa, rho_w, cands
                 if ml[i]:                           # u^T (t - c_i) = rho_i
                     w = wl[i] * wl[i]
                     ax, ay = cos_t[i], sin_t[i]
-                    rhs = ax * cx + ay * cy + L[i]
+                    rhs = ax * ex + ay * ey + L[i] - arc
                     a00 += w * ax * ax
                     a01 += w * ax * ay
                     a11 += w * ay * ay
@@ -388,8 +405,7 @@ def _jacobian_row(anchors, attachments, fit, k, n, sl, st):
     qx = c * attachments[i, 0] - s * attachments[i, 1]
     qy = s * attachments[i, 0] + c * attachments[i, 1]
     dx, dy = fit[F_X] + qx - anchors[i, 0], fit[F_X + 1] + qy - anchors[i, 1]
-    rho = math.sqrt(dx * dx + dy * dy)
-    ux, uy = dx / rho, dy / rho
+    ux, uy, rho, _, _ = free_segment(anchors[i, 2], anchors[i, 3], anchors[i, 4], dx, dy)
     if k < n:
         w = 1.0 / sl[i]
         return w * ux, w * uy, w * (uy * qx - ux * qy)
@@ -579,9 +595,13 @@ def _block(lo, hi, G, W, Z, C, out):
     n = G.shape[0]
     P = C[:N_PARAMS]
     thr = C[N_PARAMS:N_PARAMS + 2 * n + 1]
-    anchors = np.ascontiguousarray(G[:, 0:2])
+    anchors = np.empty((n, 5))
+    anchors[:, 0:2] = G[:, 0:2]
+    anchors[:, 2:5] = G[:, 6:9]
     attachments = np.ascontiguousarray(G[:, 2:4])
-    sl = np.ascontiguousarray(G[:, 4])
+    sl = np.empty(n)
+    for i in range(n):
+        sl[i] = G[i, 4] / G[i, 10]
     st = np.ascontiguousarray(G[:, 5])
     fit = np.zeros(FIT_SIZE)
     alt = np.zeros(FIT_SIZE)
@@ -602,7 +622,7 @@ def _block(lo, hi, G, W, Z, C, out):
     grow = np.zeros((3, 3))
     for r in range(lo, hi):
         for i in range(n):
-            rho, th = Z[r, i], Z[r, n + i]
+            rho, th = (Z[r, i] - G[i, 9]) / G[i, 10], Z[r, n + i]     # geometric length
             ml[i] = math.isfinite(rho) and rho > 0.0       # zero/negative lengths: missing
             ma[i] = math.isfinite(th)
             L[i] = rho if ml[i] else 0.0
@@ -642,11 +662,15 @@ def fuse_batch(G, W, Z, C, out):
 
     Parameters
     ----------
-    G : ndarray, shape (n, 6)
-        Per cable: anchor ``b_i`` [m] (base frame), attachment ``p'_i`` [m]
-        (platform frame), length and angle standard deviations [m], [rad].
+    G : ndarray, shape (n, 11)
+        Per cable: anchor ``b_i`` [m] (base frame; the pulley centre),
+        attachment ``p'_i`` [m] (platform frame), length and angle standard
+        deviations [m], [rad] (the length's as reported), pulley radius [m],
+        side (+-1) and entry angle [rad], length offset [m] and scale
+        (docs/pulleys.md).
     Z : ndarray, shape (N, 2 n + 3)
-        Per row: lengths [m] (NaN or <= 0: missing), cable angles [rad] (NaN:
+        Per row: reported lengths [m] (NaN, or a geometric length <= 0:
+        missing), cable angles [rad] (NaN:
         missing), the initial guess ``(x, y, phi)`` (NaN: none).
     C : ndarray, shape (N_PARAMS + 2 n + 1,)
         :func:`constants`: the parameters (``P_*``), then the chi-square

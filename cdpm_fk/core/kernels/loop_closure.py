@@ -15,11 +15,17 @@ eliminated,
 whose global minimum on the unit circle solves the trust-region secular
 equation (:func:`minimise_on_circle`).  No half-angle: no singularity at
 phi = +-pi and no pull toward phi = 0.
+
+Over a pulley (docs/pulleys.md) the measured angle fixes the exit point
+``T_i(theta_i)`` and the wrapped arc: the loop closure holds exactly with
+``b_i -> T_i(theta_i)`` and ``rho_i -> l_i - r_i psi_i(theta_i)`` (the free length).
 """
 
 import math
 
 from numba import njit
+
+from .cable_model import exit_point
 
 TINY = 1e-300
 SECULAR_ITERATIONS = 60
@@ -32,8 +38,9 @@ def reduce_weighted(anchors, attachments, L, cos_t, sin_t, a_along, a_perp):
 
     Parameters
     ----------
-    anchors, attachments : ndarray, shape (n, 2) [m]
-        ``b_i`` (base frame) and ``p'_i`` (platform frame).
+    anchors, attachments : ndarray, shape (n, 2) or (n, 5), (n, 2) [m]
+        ``b_i`` (base frame; or the cable table ``(x, y, radius, side,
+        entry)``, docs/pulleys.md) and ``p'_i`` (platform frame).
     L : ndarray, shape (n,) [m]
         Measured ``rho_i`` (read only where ``a_along > 0``).
     cos_t, sin_t : ndarray, shape (n,)
@@ -54,6 +61,7 @@ def reduce_weighted(anchors, attachments, L, cos_t, sin_t, a_along, a_perp):
     n00 = n01 = n11 = n02 = n03 = n12 = n13 = n22 = n23 = n33 = 0.0
     h0 = h1 = h2 = h3 = dd = 0.0
     rows = 0
+    pulleys = anchors.shape[1] > 2
     for i in range(anchors.shape[0]):
         wa2, wb2 = a_along[i], a_perp[i]
         if wa2 == 0.0 and wb2 == 0.0:
@@ -62,13 +70,16 @@ def reduce_weighted(anchors, attachments, L, cos_t, sin_t, a_along, a_perp):
         c, s = cos_t[i], sin_t[i]
         px, py = attachments[i, 0], attachments[i, 1]
         bx, by = anchors[i, 0], anchors[i, 1]
+        arc = 0.0
+        if pulleys and anchors[i, 2] != 0.0:        # the exit point the angle fixes
+            bx, by, arc = exit_point(bx, by, anchors[i, 2], anchors[i, 3], anchors[i, 4], c, s)
         cc, ss, cs = c * c, s * s, c * s
         W00 = wa2 * cc + wb2 * ss                  # W = a u u^T + c u_perp u_perp^T
         W01 = (wa2 - wb2) * cs
         W11 = wa2 * ss + wb2 * cc
         WP00, WP01 = W00 * px + W01 * py, W01 * px - W00 * py      # W P_i
         WP10, WP11 = W01 * px + W11 * py, W11 * px - W01 * py
-        du = c * bx + s * by + (L[i] if wa2 > 0.0 else 0.0)        # u^T b + rho
+        du = c * bx + s * by + (L[i] - arc if wa2 > 0.0 else 0.0)  # u^T b + rho
         dp = c * by - s * bx                                       # u_perp^T b
         au, bp = wa2 * du, wb2 * dp
         ht0, ht1 = c * au - s * bp, s * au + c * bp                # W-weighted rhs

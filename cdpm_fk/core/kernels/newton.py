@@ -20,6 +20,13 @@ the Fisher information is ``A_i = a w w^T + b v v^T`` (``a = w_l^2``,
 (``f_l``, ``f_a``: the length and angle residuals over their variances, the
 angle one over rho too).  The xy blocks of ``w w^T`` and ``v v^T`` add up to
 the identity, so the 11 entries follow from the 00 entries and the traces.
+
+``anchors`` is ``(n, 2)`` (point anchors) or the geometry's ``(n, 5)`` cable
+table ``(x, y, radius, side, entry)``: a cable over a pulley
+(docs/pulleys.md) has the same terms with ``rho`` the free length ``lambda``,
+``u`` the free segment's direction and ``l`` (free segment plus arc) the
+predicted length, and one more: the angle's Hessian adds
+``(s r / lambda^3) v v^T``, i.e. ``- f_a s r / lambda^2`` in the ``v v^T`` weight.
 """
 
 import math
@@ -27,6 +34,7 @@ import math
 from numba import njit, prange
 import numpy as np
 
+from .cable_model import free_segment
 from .linalg import chol3, mahalanobis2, quad3, solve3, wrap
 
 # fit record: one float64 array per fit, so that a fit is copied in one slice
@@ -41,9 +49,11 @@ def evaluate(anchors, attachments, x, y, phi, L, cos_t, sin_t, wl, wa):
     Chi-square, gradient ``b = J^T e``, information ``A`` and Hessian ``A - S`` at a pose.
 
     Returns ``(chi2, b0, b1, b2, A00, A01, A02, A11, A12, A22, H00, H01, H02,
-    H11, H12, H22)``; a platform point on an anchor (rho = 0) gives NaN.
+    H11, H12, H22)``; a platform point on an anchor (rho = 0) or inside its
+    pulley gives NaN.
     """
     c, s = math.cos(phi), math.sin(phi)
+    pulleys = anchors.shape[1] > 2
     A00 = A01 = A02 = A12 = A22 = Btr = 0.0
     H00 = H01 = H02 = H12 = H22 = Ctr = 0.0
     b0 = b1 = b2 = chi2 = sal = 0.0
@@ -56,9 +66,14 @@ def evaluate(anchors, attachments, x, y, phi, L, cos_t, sin_t, wl, wa):
         qy = s * pxi + c * pyi
         dx = x + qx - anchors[i, 0]
         dy = y + qy - anchors[i, 1]
-        rho = math.sqrt(dx * dx + dy * dy)
-        ir = 1.0 / rho if rho > 0.0 else math.nan
-        ux, uy = dx * ir, dy * ir
+        r = anchors[i, 2] if pulleys else 0.0
+        if r == 0.0:
+            rho = math.sqrt(dx * dx + dy * dy)
+            ir = 1.0 / rho if rho > 0.0 else math.nan
+            ux, uy = dx * ir, dy * ir
+        else:                                       # rho: the geometric length l
+            ux, uy, lam, rho, _ = free_segment(r, anchors[i, 3], anchors[i, 4], dx, dy)
+            ir = 1.0 / lam
         jr = uy * qx - ux * qy                      # d rho / d phi
         jt = ux * qx + uy * qy                      # rho d theta / d phi = u . q
         ali, aai = wli * wli, wai * wai
@@ -76,6 +91,8 @@ def evaluate(anchors, attachments, x, y, phi, L, cos_t, sin_t, wl, wa):
         be = aai * ir * ir                          # angle information weight
         ka = fa * ir
         c1 = be - fl * ir                           # v v^T weight of A - S
+        if r != 0.0:
+            c1 -= fa * anchors[i, 3] * r * ir * ir      # the sliding tangent point
         uxx, uxy = ux * ux, ux * uy
         d = ali - be
         A00 += be + d * uxx                         # A = a w w^T + b v v^T
@@ -104,14 +121,21 @@ def chi2_at(anchors, attachments, x, y, phi, L, cos_t, sin_t, wl, wa):
     """Chi-square of the whitened residuals at a pose (no derivatives)."""
     c, s = math.cos(phi), math.sin(phi)
     chi2 = 0.0
+    pulleys = anchors.shape[1] > 2
     for i in range(anchors.shape[0]):
         wli, wai = wl[i], wa[i]
         if wli == 0.0 and wai == 0.0:
             continue
         dx = x + c * attachments[i, 0] - s * attachments[i, 1] - anchors[i, 0]
         dy = y + s * attachments[i, 0] + c * attachments[i, 1] - anchors[i, 1]
+        r = anchors[i, 2] if pulleys else 0.0
+        length = 0.0
+        if r != 0.0:                                # the free segment's direction and l
+            dx, dy, _, length, _ = free_segment(r, anchors[i, 3], anchors[i, 4], dx, dy)
+        elif wli != 0.0:
+            length = math.sqrt(dx * dx + dy * dy)
         if wli != 0.0:
-            el = (L[i] - math.sqrt(dx * dx + dy * dy)) * wli
+            el = (L[i] - length) * wli
             chi2 += el * el
         if wai != 0.0:
             ea = math.atan2(sin_t[i] * dx - cos_t[i] * dy, cos_t[i] * dx + sin_t[i] * dy) * wai

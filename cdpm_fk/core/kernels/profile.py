@@ -29,6 +29,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from .cable_model import free_segment
 from .linalg import inverse3, quad3, wrap
 from .newton import F_A, F_CHI2, F_L, F_PD, F_X, FIT_SIZE, refine
 
@@ -93,11 +94,14 @@ def _refit_t(anchors, attachments, L, wl, phi, tx, ty):
     """
     ``PROFILE_ITER`` Gauss-Newton steps in ``t`` (phi fixed); ``(tx, ty, chi2)``.
 
-    The length rows of the Jacobian in ``t`` are the unit vectors ``u_i``; a
-    step is skipped where the information ``sum w^2 u u^T`` is singular.
+    The length rows of the Jacobian in ``t`` are the unit vectors ``u_i`` (of
+    the free segment over a pulley, ``anchors`` the (n, 5) cable table: the
+    lengths are then the geometric ones, docs/pulleys.md); a step is skipped
+    where the information ``sum w^2 u u^T`` is singular.
     """
     n = anchors.shape[0]
     c, s = math.cos(phi), math.sin(phi)
+    pulleys = anchors.shape[1] > 2
     for _ in range(PROFILE_ITER):
         a00 = a01 = a11 = b0 = b1 = 0.0
         for i in range(n):
@@ -106,8 +110,12 @@ def _refit_t(anchors, attachments, L, wl, phi, tx, ty):
                 continue
             dx = tx - anchors[i, 0] + c * attachments[i, 0] - s * attachments[i, 1]
             dy = ty - anchors[i, 1] + s * attachments[i, 0] + c * attachments[i, 1]
-            rho = math.sqrt(dx * dx + dy * dy)
-            ux, uy = dx / rho, dy / rho
+            if pulleys:
+                ux, uy, _, rho, _ = free_segment(anchors[i, 2], anchors[i, 3], anchors[i, 4],
+                                                 dx, dy)
+            else:
+                rho = math.sqrt(dx * dx + dy * dy)
+                ux, uy = dx / rho, dy / rho
             a00 += w2 * ux * ux
             a01 += w2 * ux * uy
             a11 += w2 * uy * uy
@@ -125,7 +133,10 @@ def _refit_t(anchors, attachments, L, wl, phi, tx, ty):
         if wl[i] != 0.0:
             dx = tx - anchors[i, 0] + c * attachments[i, 0] - s * attachments[i, 1]
             dy = ty - anchors[i, 1] + s * attachments[i, 0] + c * attachments[i, 1]
-            e = (L[i] - math.sqrt(dx * dx + dy * dy)) * wl[i]
+            length = math.sqrt(dx * dx + dy * dy)
+            if pulleys:
+                length = free_segment(anchors[i, 2], anchors[i, 3], anchors[i, 4], dx, dy)[3]
+            e = (L[i] - length) * wl[i]
             chi2 += e * e
     return tx, ty, chi2
 
