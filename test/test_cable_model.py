@@ -100,9 +100,9 @@ def test_zero_radius_is_the_point_anchor_model():
         c, s = math.cos(phi), math.sin(phi)
         q = np.array([c * px - s * py, s * px + c * py])
         d = np.array([x, y]) + q - [ax, ay]
-        rho = math.sqrt(d[0] * d[0] + d[1] * d[1])
+        rho = math.hypot(d[0], d[1])
         u = d / rho
-        # bit-for-bit the formulas of today's point-anchor kernels
+        # bit-for-bit the formulas of today's point-anchor model (Geometry)
         assert out[cm.O_L] == rho
         assert out[cm.O_TH] == math.atan2(d[1], d[0])
         want = [u[0], u[1], u[1] * q[0] - u[0] * q[1],
@@ -182,8 +182,8 @@ def test_worked_example():
 def test_inside_the_pulley_is_nan():
     out = _predict(0.0, 0.0, 0.0, 0.0, 0.1, 1.0, 0.0, 0.05, 0.0, 0.0)
     assert np.all(np.isnan(out))
-    out = _predict(0.75, 0.5, 0.25, 0.0, 0.0, 1.0, 0.0, 0.5, 0.5, 0.0)
-    assert np.all(np.isnan(out))
+    out = _predict(0.75, 0.5, 0.25, 0.0, 0.0, 1.0, 0.0, 0.5, 0.5, 0.0)   # on a point anchor
+    assert out[cm.O_L] == 0.0 and out[cm.O_TH] == 0.0 and np.all(np.isnan(out[2:]))
 
 
 def test_second_derivatives_of_docs_pulleys_md():

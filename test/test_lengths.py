@@ -361,7 +361,9 @@ def test_missing_patterns_in_one_batch():
             rho_hat, _ = g.inverse_kinematics(pose[i])   # exact: reproduces the lengths
             np.testing.assert_allclose(rho_hat[cols], rho[i, cols], rtol=0, atol=1e-9)
         else:
-            assert pose_distance(pose[i], weighted_lsq(g, rho[i], sigma, X[i])) < 1e-8
+            # the Newton stopping rule leaves ~1e-6 sigma (docs/math.md sect. 9): ~1e-8 in
+            # a weak phi direction, where an ulp of the data moves the optimum as much
+            assert pose_distance(pose[i], weighted_lsq(g, rho[i], sigma, X[i])) < 3e-8
 
 
 def test_permuting_cables_gives_same_pose():

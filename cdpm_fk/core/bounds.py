@@ -8,7 +8,9 @@ cable angles (``sigma_theta,i``),
     I(x) = J^T \Sigma_z^{-1} J, \qquad
     J = \partial [\rho; \theta] / \partial (x, y, \phi),
 
-and every unbiased estimator has ``Cov >= I^-1`` (docs/math.md, section 10).  No rclpy here.
+and every unbiased estimator has ``Cov >= I^-1`` (docs/math.md, section 10).  The
+measurement model is the geometry's (docs/pulleys.md: pulleys, and the reported
+lengths' scale, which divides their standard deviations).  No rclpy here.
 """
 
 import numpy as np
@@ -26,7 +28,8 @@ def fisher_information(geometry, pose, *, length_stddev=None, angle_stddev=None,
     geometry : Geometry
     pose : array_like, shape (3,) or (N, 3) [m, m, rad]
     length_stddev, angle_stddev : float or array_like, shape (n,), optional
-        Default the geometry's.  ``np.inf`` drops that measurement.
+        Default the geometry's (lengths: of the reported lengths, divided by
+        ``length_scale`` here).  ``np.inf`` drops that measurement.
     use_lengths, use_angles : array_like of bool, shape (n,) or (N, n), optional
         Which measurements are present (default all).
 
@@ -42,6 +45,7 @@ def fisher_information(geometry, pose, *, length_stddev=None, angle_stddev=None,
                          else np.asarray(angle_stddev, dtype=float), (geometry.n,))
     if np.any(~(sl > 0)) or np.any(~(st > 0)):
         raise ValueError('length_stddev and angle_stddev must be > 0')
+    sl = sl / geometry.length_scale                 # of the geometric lengths
     with np.errstate(invalid='ignore', divide='ignore'):
         # a platform point on its anchor (rho = 0) has no cable direction: NaN
         J_rho, J_theta = geometry.measurement_jacobians(pose)

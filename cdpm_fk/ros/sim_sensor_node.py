@@ -32,7 +32,8 @@ from visualization_msgs.msg import Marker, MarkerArray
 from ..core.geometry import default_geometry_file, Geometry
 from .fusion_params import warn_unknown_parameters
 from .qos import SENSOR_OUT_QOS
-from ..sim.simulation import _number, parse_faults, parse_trajectory, SensorModel, SensorSimulator
+from ..sim.simulation import (_number, parse_faults, parse_trajectory, perturbed_geometry,
+                              ROBOT_ERROR_KINDS, SensorModel, SensorSimulator)
 from .spinning import run_node, usage_text
 
 __all__ = ['SimSensorNode', 'main', 'PARAMETERS']
@@ -56,6 +57,20 @@ PARAMETERS = {
     'angle_stamp_skew_s': (0.0, 'Offset added to the cable_angles stamps [s] (clock skew).'),
     'faults': ('', 'Faults: a string list, or one string separated by ";". Each '
                    '"<kind> <topic> [<cables>] key=value ..."; see docs/simulation.md.'),
+    'true_geometry_file': ('', 'Robot YAML of the simulated robot when it differs from '
+                               'geometry_file (the estimator\'s); empty = geometry_file.'),
+    'robot_error_seed': (-1, 'Seed of the simulated robot\'s parameter errors (added to the '
+                             'true robot); < 0 = no errors.'),
+    'robot_error_anchor_m': (0.0, 'Stddev of the anchor (pulley centre) errors, per '
+                                  'coordinate [m].'),
+    'robot_error_attachment_m': (0.0, 'Stddev of the attachment errors, per coordinate [m].'),
+    'robot_error_length_offset_m': (0.0, 'Stddev of the reel length offset errors [m].'),
+    'robot_error_length_scale': (0.0, 'Stddev of the reel length scale errors [-] '
+                                      '(1e-3: 0.1 % drum radius).'),
+    'robot_error_angle_offset_rad': (0.0, 'Stddev of the angle-sensor mount offset errors '
+                                          '[rad].'),
+    'robot_error_pulley_radius_m': (0.0, 'Stddev of the pulley radius errors [m] (pulleys '
+                                         'only).'),
     'publish_markers': (False, 'Publish a MarkerArray of anchors, cables and platform.'),
     'marker_rate_hz': (10.0, 'MarkerArray rate [Hz].'),
 }
@@ -97,6 +112,7 @@ class SimSensorNode(Node):
         path = p['geometry_file'] or str(default_geometry_file())
         self.geometry = Geometry.from_yaml(path)
         g = self.geometry
+        self.true_geometry = self._true_robot(p, g)
         self.rate_hz = _number(p['rate_hz'], 'parameter rate_hz', positive=True)
         if self.rate_hz > 10000.0:
             raise ValueError(f'parameter rate_hz: must be <= 10000, got {self.rate_hz}')
@@ -111,7 +127,7 @@ class SimSensorNode(Node):
         if isinstance(seed, bool) or not isinstance(seed, int):
             raise ValueError(f'parameter seed: expected an integer, got {seed!r}')
         self.sim = SensorSimulator(g, trajectory=trajectory, sensor_model=self.model,
-                                   faults=faults, seed=seed)
+                                   faults=faults, seed=seed, true_geometry=self.true_geometry)
         self._pub = {
             'lengths': self.create_publisher(JointState, lengths_topic, SENSOR_OUT_QOS),
             'angles': self.create_publisher(JointState, angles_topic, SENSOR_OUT_QOS),
@@ -139,6 +155,26 @@ class SimSensorNode(Node):
             f'publishing {topics}')
 
     # ------------------------------------------------------------- parameters
+    @staticmethod
+    def _true_robot(p, g):
+        """The simulated robot: ``true_geometry_file`` (else ``g``) plus seeded errors."""
+        true = Geometry.from_yaml(p['true_geometry_file']) if p['true_geometry_file'] else g
+        if true.n != g.n or true.names != g.names:
+            raise ValueError(f'parameter true_geometry_file: {true.source} has cables '
+                             f'{list(true.names)}, geometry_file {g.source} has '
+                             f'{list(g.names)}; the same cables are needed')
+        seed = p['robot_error_seed']
+        if isinstance(seed, bool) or not isinstance(seed, int):
+            raise ValueError(f'parameter robot_error_seed: expected an integer, got {seed!r}')
+        sizes = {k: _number(p['robot_error_' + k], 'parameter robot_error_' + k,
+                            nonnegative=True) for k in ROBOT_ERROR_KINDS}
+        if seed < 0:
+            if any(v > 0.0 for v in sizes.values()):
+                raise ValueError('parameter robot_error_seed: robot_error_* sizes are set but '
+                                 'the seed is < 0 (no errors); give a seed >= 0')
+            return true
+        return perturbed_geometry(true, seed=seed, **sizes)
+
     def _declare_and_read(self):
         out = {}
         # every parameter is read once at start-up, so every one is read-only
@@ -150,7 +186,7 @@ class SimSensorNode(Node):
                 # dynamic so that '-p rate_hz:=100' (an integer) is accepted too
                 descriptor = ParameterDescriptor(description=text, dynamic_typing=True,
                                                  read_only=True)
-            elif name == 'geometry_file':
+            elif name in ('geometry_file', 'true_geometry_file'):
                 descriptor = ParameterDescriptor(description=text, read_only=True,
                                                  type=ParameterType.PARAMETER_STRING)
             else:

@@ -25,6 +25,15 @@ with ``q`` the quantisers (identity when off), ``beta`` the backlash operator
 (identity when off) and ``arm`` the sensor mount mapping
 (:meth:`Geometry.theta_to_arm`); faults are applied after that.
 
+The simulated robot can differ from the file the estimator reads
+(``true_geometry``): lengths and angles come from the true robot's model
+(pulleys, docs/pulleys.md), the reels report ``length_scale * l +
+length_offset`` of the true robot and the arms read through the true mount
+(``theta_to_arm`` of the true robot); the readings' cable angles ``angles``
+are what the estimator's file makes of the arm readings.  The ground truth
+stays the true pose.  :func:`perturbed_geometry` draws such a robot: the
+nominal one plus seeded errors of given sizes on every parameter.
+
 Random numbers come from ``np.random.default_rng(seed)``; noise and faults use
 separate child streams, so adding a fault leaves the noise of every other
 reading unchanged (the tests compare faulty and clean runs sample by sample).
@@ -40,7 +49,7 @@ see docs/simulation.md):
 
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import math
 from typing import Tuple
 
@@ -52,8 +61,63 @@ __all__ = [
     'StaticTrajectory', 'CircleTrajectory', 'LissajousTrajectory', 'WaypointTrajectory',
     'parse_trajectory', 'default_trajectory', 'SensorModel', 'Fault', 'parse_fault',
     'parse_faults', 'Sample', 'SensorSimulator', 'TRAJECTORY_KINDS', 'FAULT_KINDS',
-    'TOPICS',
+    'TOPICS', 'perturbed_geometry', 'ROBOT_ERROR_KINDS',
 ]
+
+#: Parameter kinds :func:`perturbed_geometry` perturbs, with their units.
+ROBOT_ERROR_KINDS = {'anchor_m': 'm', 'attachment_m': 'm', 'length_offset_m': 'm',
+                     'length_scale': '-', 'angle_offset_rad': 'rad', 'pulley_radius_m': 'm'}
+
+
+def perturbed_geometry(geometry, *, seed, anchor_m=0.0, attachment_m=0.0, length_offset_m=0.0,
+                       length_scale=0.0, angle_offset_rad=0.0, pulley_radius_m=0.0):
+    """
+    Return a robot that differs from ``geometry`` by seeded Gaussian parameter errors.
+
+    Every parameter of every cable gets an independent error of the given
+    standard deviation (0: exact): anchors (pulley centres) and attachments per
+    coordinate [m], length offsets [m], length scales (absolute, e.g. 1e-3 is
+    a 0.1 % drum radius error), angle offsets [rad], and the radii [m] of the
+    pulleys there are (a point anchor stays a point; a radius stays > 0).
+    Pure: the same seed gives the same robot.
+
+    Parameters
+    ----------
+    geometry : Geometry
+        The nominal robot (the estimator's file).
+    seed : int
+        Seed of ``np.random.default_rng``.
+    anchor_m, attachment_m, length_offset_m, length_scale, angle_offset_rad, pulley_radius_m
+        : float, >= 0
+        Standard deviations of the errors.
+
+    Returns
+    -------
+    Geometry
+        Validated like any robot (a ValueError where the errors break it, e.g.
+        a pulley reaching into the workspace).
+
+    """
+    sizes = dict(anchor_m=anchor_m, attachment_m=attachment_m,
+                 length_offset_m=length_offset_m, length_scale=length_scale,
+                 angle_offset_rad=angle_offset_rad, pulley_radius_m=pulley_radius_m)
+    for key, v in sizes.items():
+        sizes[key] = _number(v, f'robot error {key}', nonnegative=True)
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise ValueError(f'robot error seed: expected an integer, got {seed!r}')
+    rng = np.random.default_rng(int(seed))
+    n = geometry.n
+    e = {key: rng.standard_normal(shape) * sizes[key] for key, shape in (
+        ('anchor_m', (n, 2)), ('attachment_m', (n, 2)), ('length_offset_m', n),
+        ('length_scale', n), ('angle_offset_rad', n), ('pulley_radius_m', n))}
+    r = geometry.pulley_radius
+    radius = np.where(r > 0.0, np.maximum(r + e['pulley_radius_m'], 0.05 * r), 0.0)
+    return replace(geometry, anchors=geometry.anchors + e['anchor_m'],
+                   attachments=geometry.attachments + e['attachment_m'],
+                   length_offset=geometry.length_offset + e['length_offset_m'],
+                   length_scale=geometry.length_scale + e['length_scale'],
+                   angle_offset=wrap_angle(geometry.angle_offset + e['angle_offset_rad']),
+                   pulley_radius=radius)
 
 TRAJECTORY_KINDS = ('static', 'circle', 'lissajous', 'waypoints')
 FAULT_KINDS = ('dropout', 'stuck', 'bias', 'spikes', 'slack', 'silent')
@@ -626,12 +690,14 @@ class Sample:
     pose : ndarray, shape (3,) [m, m, rad], base frame
         Ground truth.
     true_lengths : ndarray, shape (n,) [m]
+        Geometric lengths of the ground truth on the true robot.
     true_angles : ndarray, shape (n,) [rad]
-        Cable angles theta of the ground truth (Eq. 1, 2).
+        Cable angles theta of the ground truth (Eq. 1, 2) on the true robot.
     lengths : ndarray, shape (n,) [m]
-        Length readings (NaN for a NaN dropout).
+        Length readings as the reels report them (NaN for a NaN dropout).
     angles : ndarray, shape (n,) [rad]
-        Cable-angle readings theta (NaN for a NaN dropout).
+        Cable-angle readings theta through the estimator's file (NaN for a NaN
+        dropout).
     arm_angles : ndarray, shape (n,) [rad]
         The same readings as sensor-arm angles (what the topic carries).
     length_present, angle_present : ndarray, shape (n,) bool
@@ -665,6 +731,8 @@ class SensorSimulator:
     Parameters
     ----------
     geometry : Geometry
+        The robot file the estimator reads (arm angles -> cable angles, fault
+        cable names, the default trajectory's workspace).
     trajectory : callable, optional
         ``traj(t_s) -> pose (3,)``; default :func:`default_trajectory`.
     sensor_model : SensorModel, optional
@@ -672,6 +740,9 @@ class SensorSimulator:
     faults : sequence of Fault or str
         Strings are parsed with :func:`parse_fault`.
     seed : int
+    true_geometry : Geometry, optional
+        The simulated robot (default ``geometry``): its model makes the
+        readings; same cables, in the same order.
 
     Examples
     --------
@@ -684,8 +755,14 @@ class SensorSimulator:
 
     """
 
-    def __init__(self, geometry, *, trajectory=None, sensor_model=None, faults=(), seed=0):
+    def __init__(self, geometry, *, trajectory=None, sensor_model=None, faults=(), seed=0,
+                 true_geometry=None):
         self.geometry = geometry
+        self.true_geometry = geometry if true_geometry is None else true_geometry
+        if self.true_geometry.n != geometry.n:
+            raise ValueError(f'true_geometry: {self.true_geometry.n} cables '
+                             f'({self.true_geometry.source or "geometry"}), the estimator\'s '
+                             f'file has {geometry.n} ({geometry.source or "geometry"})')
         self.trajectory = trajectory if trajectory is not None else default_trajectory(geometry)
         self.sensor_model = (sensor_model if sensor_model is not None
                              else SensorModel.from_geometry(geometry))
@@ -724,16 +801,17 @@ class SensorSimulator:
         Sample
 
         """
-        g, m = self.geometry, self.sensor_model
+        g, m, true = self.geometry, self.sensor_model, self.true_geometry
         n = g.n
         pose = np.asarray(self.trajectory(float(t_s)), dtype=float).reshape(3)
-        rho, theta = g.inverse_kinematics(pose)                   # Eq. (1), (2)
+        rho, theta = true.inverse_kinematics(pose)                # Eq. (1), (2)
         # noise is drawn on every call so the streams do not depend on faults
         e_rho = self._noise_rng.standard_normal(n) * m.length_stddev_m
         e_theta = self._noise_rng.standard_normal(n) * m.angle_stddev_rad
-        lengths = _quantise(rho + e_rho, m.length_quantum_m)
-        arm = _quantise(g.theta_to_arm(self._backlash(theta) + e_theta), m.angle_quantum_rad)
-        angles = g.arm_to_theta(arm)
+        lengths = _quantise(true.reported_lengths(rho) + e_rho, m.length_quantum_m)
+        arm = _quantise(true.theta_to_arm(self._backlash(theta) + e_theta),
+                        m.angle_quantum_rad)
+        angles = g.arm_to_theta(arm)                               # the estimator's file
         values = {'lengths': lengths, 'angles': angles}
         present = {'lengths': np.ones(n, bool), 'angles': np.ones(n, bool)}
         published = {'lengths': True, 'angles': True}

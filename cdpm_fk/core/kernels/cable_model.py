@@ -48,7 +48,7 @@ def free_segment(r, side, entry, dx, dy):
     """
     d2 = dx * dx + dy * dy
     if r == 0.0:
-        rho = math.sqrt(d2)
+        rho = math.hypot(dx, dy)
         ux, uy = dx / rho, dy / rho
         theta = math.atan2(dy, dx)
         return ux, uy, rho, rho, (side * (theta - entry) - math.pi) % TWO_PI
@@ -106,7 +106,8 @@ def cable_predict(ax, ay, px, py, r, side, entry, x, y, phi, out):
         [m] the length from the reel-side contact point (free segment plus
         wrapped arc), ``theta`` [rad] the direction of the free segment, from
         the exit point to the platform point, CCW from base X, in (-pi, pi].
-        All NaN when the platform point is inside the pulley (or on the anchor).
+        All NaN when the platform point is inside the pulley; on a point
+        anchor ``l = 0``, ``theta = atan2(0, 0) = 0`` and the derivatives NaN.
 
     Returns
     -------
@@ -123,25 +124,26 @@ def cable_predict(ax, ay, px, py, r, side, entry, x, y, phi, out):
     if not lam > 0.0:
         for k in range(OUT_SIZE):
             out[k] = math.nan
+        if r == 0.0 and dx == 0.0 and dy == 0.0:   # on a point anchor: length 0, and
+            out[O_L], out[O_TH] = 0.0, math.atan2(dy, dx)   # atan2(0, 0), as Eq. (1), (2)
         return math.nan
     theta = math.atan2(dy, dx) if r == 0.0 else math.atan2(uy, ux)
-    il = 1.0 / lam
     jl = uy * qx - ux * qy                         # u . E q
-    jt = (ux * qx + uy * qy) * il                  # u_perp . E q / lambda = u . q / lambda
+    jt = (ux * qx + uy * qy) / lam                 # u_perp . E q / lambda = u . q / lambda
     out[O_L] = length
     out[O_TH] = theta
     out[O_LX] = ux
     out[O_LY] = uy
     out[O_LPHI] = jl
-    out[O_TX] = -uy * il
-    out[O_TY] = ux * il
+    out[O_TX] = -uy / lam
+    out[O_TY] = ux / lam
     out[O_TPHI] = jt
     out[O_LAX] = -ux
     out[O_LAY] = -uy
-    out[O_TAX] = uy * il
-    out[O_TAY] = -ux * il
+    out[O_TAX] = uy / lam
+    out[O_TAY] = -ux / lam
     out[O_LR] = psi
-    out[O_TR] = side * il
+    out[O_TR] = side / lam
     return lam
 
 
