@@ -1,4 +1,4 @@
-"""Fusion on the robot model: pulleys, reel offset and scale; scipy as the independent optimiser."""
+"""Fusion on the robot model: pulleys, reel offset and scale; scipy as the other optimiser."""
 
 import dataclasses
 from pathlib import Path

@@ -1,4 +1,4 @@
-"""A simulated robot that differs from the estimator's file: seeded parameter errors, bias, NEES."""
+"""A simulated robot unlike the estimator's file: seeded parameter errors, bias, NEES."""
 
 import dataclasses
 from pathlib import Path

@@ -119,6 +119,7 @@ def perturbed_geometry(geometry, *, seed, anchor_m=0.0, attachment_m=0.0, length
                    angle_offset=wrap_angle(geometry.angle_offset + e['angle_offset_rad']),
                    pulley_radius=radius)
 
+
 TRAJECTORY_KINDS = ('static', 'circle', 'lissajous', 'waypoints')
 FAULT_KINDS = ('dropout', 'stuck', 'bias', 'spikes', 'slack', 'silent')
 TOPICS = ('lengths', 'angles')
