@@ -100,7 +100,7 @@ def test_zero_radius_is_the_point_anchor_model():
         c, s = math.cos(phi), math.sin(phi)
         q = np.array([c * px - s * py, s * px + c * py])
         d = np.array([x, y]) + q - [ax, ay]
-        rho = math.hypot(d[0], d[1])
+        rho = np.hypot(d[0], d[1])                      # C hypot, as numba's
         u = d / rho
         # bit-for-bit the formulas of today's point-anchor model (Geometry)
         assert out[cm.O_L] == rho

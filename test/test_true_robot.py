@@ -16,6 +16,10 @@ G4 = Geometry.from_yaml(CONFIG / 'four_cable_robot.yaml')
 GP = Geometry.from_yaml(CONFIG / 'four_cable_pulleys.yaml')
 SIZES = dict(anchor_m=0.005, attachment_m=0.003, length_offset_m=0.01, length_scale=1e-3,
              angle_offset_rad=np.deg2rad(1.0), pulley_radius_m=0.003)
+#: an uncalibrated robot: anchors to millimetres, relative encoders (offsets of centimetres),
+#: drums 0.5 % off, arms mounted a few degrees off
+UNCALIBRATED = dict(anchor_m=0.005, attachment_m=0.003, length_offset_m=0.05,
+                    length_scale=5e-3, angle_offset_rad=np.deg2rad(3.0), pulley_radius_m=0.005)
 
 
 def test_perturbed_geometry_is_pure_and_sized():
@@ -71,7 +75,7 @@ def test_sim_of_the_nominal_robot_is_consistent():
 
 
 def test_an_uncalibrated_robot_shows_bias_and_nees_far_above_3():
-    true = perturbed_geometry(GP, seed=11, **SIZES)
+    true = perturbed_geometry(GP, seed=11, **UNCALIBRATED)
     stats, err, out = _run(GP, true, 1)
     # the ground truth is the true pose; the readings are the true robot's
     np.testing.assert_array_equal(out['true_lengths'], true.inverse_kinematics(out['pose'])[0])
