@@ -138,7 +138,40 @@ def test_faults_latency_and_skew_reach_the_topics(start_process, collector, ros_
     assert delay_lengths < 0.03
 
 
+def test_true_robot_differs_from_the_estimators_file(start_process, collector, ros_namespace):
+    """true_geometry_file and seeded robot errors make the readings; the truth stays the pose."""
+    from cdpm_fk.sim.simulation import perturbed_geometry
+    path, true_path = CONFIG / 'four_cable_robot.yaml', CONFIG / 'four_cable_pulleys.yaml'
+    g = Geometry.from_yaml(path)
+    sizes = dict(anchor_m=0.004, length_offset_m=0.02, length_scale=0.002,
+                 angle_offset_rad=0.03, pulley_radius_m=0.002)
+    true = perturbed_geometry(Geometry.from_yaml(true_path), seed=7, **sizes)
+    params = {f'robot_error_{k}': v for k, v in sizes.items()}
+    proc = _start(start_process, ros_namespace, geometry_file=path, rate_hz=100,
+                  true_geometry_file=true_path, robot_error_seed=7, length_stddev_m=0,
+                  angle_stddev_rad=0, **params)
+    assert wait_for(lambda: min(len(v) for v in collector.msgs.values()) >= 20, 20.0,
+                    spin=collector.spin), proc.output()
+    lengths, angles, truth = (collector.by_stamp(k) for k in ('lengths', 'angles', 'truth'))
+    common = sorted(set(lengths) & set(angles) & set(truth))
+    assert len(common) >= 10
+    for t in common:
+        L, A, P = lengths[t], angles[t], truth[t]
+        assert list(L.name) == list(g.length_joints)           # the estimator's file's names
+        q = P.pose.orientation
+        pose = [P.pose.position.x, P.pose.position.y, 2.0 * math.atan2(q.z, q.w)]
+        rho, theta = true.inverse_kinematics(pose)
+        np.testing.assert_allclose(L.position, true.reported_lengths(rho), atol=1e-9)
+        np.testing.assert_allclose(wrap_angle(np.array(A.position) - true.theta_to_arm(theta)),
+                                   0.0, atol=1e-9)
+        assert np.max(np.abs(np.array(L.position) - g.inverse_kinematics(pose)[0])) > 1e-3
+    proc.stop_cleanly()
+
+
 @pytest.mark.parametrize('params, match', [
+    ({'robot_error_anchor_m': -1.0, 'robot_error_seed': 1},
+     'parameter robot_error_anchor_m: must be >= 0'),
+    ({'robot_error_anchor_m': 0.01}, 'parameter robot_error_seed: robot_error_* sizes are set'),
     ({'rate_hz': 'fast'}, 'parameter rate_hz: expected a number'),
     ({'trajectory': 'spiral'}, "unknown kind 'spiral'"),
     ({'faults': "'stuck angles cable_7'"}, "unknown cable 'cable_7'"),
