@@ -129,9 +129,13 @@ def main(argv=None):
     ap.add_argument('--poses', type=int, default=100)
     ap.add_argument('--draws', type=int, default=400)
     ap.add_argument('--seed', type=int, default=0)
+    ap.add_argument('--robot', default='config/four_cable_pulleys.yaml',
+                    help='robot YAML (relative to the repository); --write needs the default')
     ap.add_argument('--write', action='store_true', help='write the table into docs/pulleys.md')
     a = ap.parse_args(argv)
-    g = Geometry.from_yaml(ROOT / 'config' / 'four_cable_pulleys.yaml')
+    if a.write and a.robot != 'config/four_cable_pulleys.yaml':
+        ap.error('--write is for the default robot (docs/pulleys.md)')
+    g = Geometry.from_yaml(ROOT / a.robot)
     res = monte_carlo(g, poses=a.poses, draws=a.draws, seed=a.seed)
     text = table(res, poses=a.poses, draws=a.draws, seed=a.seed)
     print(text)
