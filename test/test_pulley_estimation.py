@@ -164,3 +164,45 @@ def test_the_point_anchor_model_is_biased_on_pulley_data():
     assert 2.4 < nees_good.mean() < 3.6           # 200 samples: sd of the mean ~0.17
     assert nees_bad.mean() > 30.0
     assert np.median(bad.chi2) > 10 * np.median(good.chi2)
+
+
+def test_newton_terms_of_the_pulley_model_match_finite_differences():
+    """chi2, gradient, information and full Hessian of the Newton kernel over pulleys."""
+    from cdpm_fk.core.kernels.newton import chi2_at, evaluate
+    g = _big_pulleys()
+    rng = np.random.default_rng(26)
+    N = 10
+    x = _poses(rng, N)
+    L, T = g.inverse_kinematics(x + rng.normal(0, [0.05, 0.05, 0.2], (N, 3)))  # big residuals
+    wl = np.where(rng.random((N, g.n)) < 0.8, 1.0 / g.length_stddev, 0.0)
+    wa = np.where(rng.random((N, g.n)) < 0.8, 1.0 / g.angle_stddev, 0.0)
+    table = np.ascontiguousarray(g.cable_table)
+
+    def chi2(xk, k):
+        rho, th = g.inverse_kinematics(xk)
+        r = np.concatenate([(L[k] - rho) * wl[k], wrap_angle(T[k] - th) * wa[k]])
+        return r @ r
+
+    up = [0, 1, 2, 1, 3, 4, 2, 4, 5]
+    rho, th, J_rho, J_theta = g.measurement_model(x)
+    h, eye = 1e-4, np.eye(3)
+    curvature = []
+    for k in range(N):
+        ev = np.array(evaluate(table, g.attachments, *x[k], L[k], np.cos(T[k]), np.sin(T[k]),
+                               wl[k], wa[k]))
+        A, H = ev[4:10][up].reshape(3, 3), ev[10:16][up].reshape(3, 3)
+        J = np.concatenate([J_rho[k] * wl[k][:, None], J_theta[k] * wa[k][:, None]])
+        np.testing.assert_allclose(A, J.T @ J, rtol=1e-10, atol=1e-6)
+        assert ev[0] == pytest.approx(chi2(x[k], k), rel=1e-12)
+        assert chi2_at(table, g.attachments, *x[k], L[k], np.cos(T[k]), np.sin(T[k]), wl[k],
+                       wa[k]) == pytest.approx(ev[0], rel=1e-12)
+        grad = np.array([(chi2(x[k] + h * e, k) - chi2(x[k] - h * e, k)) / (2 * h)
+                         for e in eye])
+        hess = np.array([[(chi2(x[k] + h * (ei + ej), k) - chi2(x[k] + h * (ei - ej), k)
+                           - chi2(x[k] - h * (ei - ej), k) + chi2(x[k] - h * (ei + ej), k))
+                          / (4 * h * h) for ej in eye] for ei in eye])
+        scale = np.abs(hess).max()
+        np.testing.assert_allclose(ev[1:4], -0.5 * grad, rtol=0, atol=1e-6 * scale)
+        np.testing.assert_allclose(H, 0.5 * hess, rtol=0, atol=1e-6 * scale)
+        curvature.append(np.abs(H - A).max() / scale)
+    assert max(curvature) > 1e-2                          # the curvature terms matter here
