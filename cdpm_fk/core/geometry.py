@@ -758,7 +758,9 @@ class Geometry:
 
         Only plain ``str``, ``float``, ``int``, ``list`` and ``dict`` (for
         ``yaml.safe_dump``); every per-cable value is written per cable, keys
-        at their default value are left out.
+        at their default value are left out (and the pulley side and entry
+        angle of a cable without a pulley, which the model does not use: they
+        read back as +1 and 0).
         """
         cables = []
         for i in range(self.n):
