@@ -19,7 +19,7 @@ def _poses(rng, n):
 
 
 def _big_pulleys():
-    """The same frame with 10 cm pulleys: the model's effects well above the noise."""
+    """Return the same frame with 10 cm pulleys: the model's effects well above the noise."""
     return dataclasses.replace(GP, pulley_radius=0.1)
 
 

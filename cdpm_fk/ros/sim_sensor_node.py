@@ -128,6 +128,8 @@ class SimSensorNode(Node):
             raise ValueError(f'parameter seed: expected an integer, got {seed!r}')
         self.sim = SensorSimulator(g, trajectory=trajectory, sensor_model=self.model,
                                    faults=faults, seed=seed, true_geometry=self.true_geometry)
+        # load the cable-model kernel now, not in the first timer tick (~1 s when cold)
+        self.true_geometry.inverse_kinematics(trajectory(0.0))
         self._pub = {
             'lengths': self.create_publisher(JointState, lengths_topic, SENSOR_OUT_QOS),
             'angles': self.create_publisher(JointState, angles_topic, SENSOR_OUT_QOS),
@@ -157,7 +159,7 @@ class SimSensorNode(Node):
     # ------------------------------------------------------------- parameters
     @staticmethod
     def _true_robot(p, g):
-        """The simulated robot: ``true_geometry_file`` (else ``g``) plus seeded errors."""
+        """Return the simulated robot: ``true_geometry_file`` (else ``g``) plus seeded errors."""
         true = Geometry.from_yaml(p['true_geometry_file']) if p['true_geometry_file'] else g
         if true.n != g.n or true.names != g.names:
             raise ValueError(f'parameter true_geometry_file: {true.source} has cables '
