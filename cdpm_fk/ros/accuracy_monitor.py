@@ -408,6 +408,14 @@ class AccuracyMonitor(Node):
                                  f'(known: {", ".join(known)})')
         if self._estimate is None:
             methods = []
+        if self.geometry.has_pulleys:
+            # the paper's closed forms have point anchors: with pulleys the one-sensor
+            # baselines are the maximum likelihood of that sensor alone ('fusion')
+            dropped = [m for m in methods if m in ('three_components', 'paper')]
+            if dropped:
+                self.get_logger().warn(f'baselines {dropped}: point anchors only, the robot '
+                                       f'file has pulleys; left out')
+            methods = [m for m in methods if m not in dropped]
         self.stats = {'fused': AccuracyStats()}
         self.stats.update({m: AccuracyStats() for m in methods})
         self.methods = methods
@@ -547,10 +555,17 @@ class AccuracyMonitor(Node):
             for m in self.methods:
                 # the true pose only picks the assembly mode (several exact
                 # solutions with three cables); the estimate is from L, T alone
-                est = self._estimate(self.geometry, lengths=L, angles=T,
-                                     length_stddev=self.length_stddev,
-                                     angle_stddev=self.angle_stddev, method=m,
-                                     initial_guess=truth)
+                if self.geometry.has_pulleys and m in ('lengths', 'angles'):
+                    est = self._estimate(self.geometry, lengths=L if m == 'lengths' else None,
+                                         angles=T if m == 'angles' else None,
+                                         length_stddev=self.length_stddev,
+                                         angle_stddev=self.angle_stddev, method='fusion',
+                                         initial_guess=truth)
+                else:
+                    est = self._estimate(self.geometry, lengths=L, angles=T,
+                                         length_stddev=self.length_stddev,
+                                         angle_stddev=self.angle_stddev, method=m,
+                                         initial_guess=truth)
                 self.stats[m].add(est.pose, truth, est.covariance, bound=self._bound(truth, m))
 
     def _bound(self, truth, method):

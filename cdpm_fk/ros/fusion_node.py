@@ -179,6 +179,9 @@ class FusionLogic:
             g = Geometry.from_yaml(path)
         except ValueError as e:
             raise ParameterError(f'parameter geometry_file: {e}') from None
+        if g.has_pulleys and p.method != 'fusion':
+            raise ParameterError(f'parameter method: {p.method!r} has point anchors only; the '
+                                 f'robot file {path} has pulleys: use method fusion')
         self.params = p
         self.geometry = g
         self.frame_id = p.frame_id or g.frame_id
@@ -190,8 +193,12 @@ class FusionLogic:
         self._length_stddev = p.length_stddev if p.length_stddev > 0 else None
         self._angle_stddev = p.angle_stddev if p.angle_stddev > 0 else None
         span = max(float(np.hypot(*(a - b))) for a in g.anchors for b in g.anchors)
-        self.max_length_m = p.max_length_m if p.max_length_m > 0 else 10.0 * span
+        # plausible lengths as the reels report them (length_scale * l + length_offset)
+        self.max_length_m = p.max_length_m if p.max_length_m > 0 else float(
+            np.max(g.reported_lengths(np.full(g.n, 10.0 * span))))
+        min_length_m = min(1e-6, float(np.min(g.reported_lengths(np.full(g.n, 1e-6)))))
         self._parser = JointStateParser(g.length_joints, g.angle_joints,
+                                        min_length_m=min_length_m,
                                         max_length_m=self.max_length_m)
         self._pairer = ApproximatePairer(round(p.slop_s * _NS),
                                          queue_size=p.pairing_queue_size)
