@@ -375,6 +375,8 @@ def test_diagnostics_content(harness):
     (dict(slop_s=-1.0), "'slop_s': must be in"),
     (dict(qos_depth='ten'), "'qos_depth': expected an integer"),
     (dict(geometry_file='/nonexistent/robot.yaml'), 'cannot read robot geometry file'),
+    (dict(geometry_file=str(REPO / 'config' / 'four_cable_pulleys.yaml'), method='lengths'),
+     "parameter method: 'lengths' has point anchors only.*has pulleys"),
 ])
 def test_bad_parameters_raise_one_clear_error(ros_context, ros_namespace, params, match):
     overrides = [Parameter(k, value=v) for k, v in params.items()]
