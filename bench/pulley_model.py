@@ -15,6 +15,13 @@ standard deviations), the RMS errors over the Cramer-Rao bound at the true
 pose, the mean NEES (3 when the covariance is honest), the 95 % coverage and
 the chi-square test's rejection rate at 1e-3 (the integrity test).
 ``--write`` puts the table into docs/pulleys.md (between the results markers).
+
+Second table: an uncalibrated robot.  The simulator (``SensorSimulator``) runs
+the robot file plus seeded parameter errors (``perturbed_geometry``: anchors 5 mm,
+attachments 3 mm, reel offsets 5 cm, scales 0.5 %, angle offsets 3 deg, pulley
+radii 5 mm) along the default trajectory; the readings are estimated with the
+nominal file (what the accuracy monitor shows of an uncalibrated robot) and with
+the true robot's file.
 """
 
 import argparse
@@ -32,6 +39,9 @@ from cdpm_fk import cramer_rao_bound, estimate, Geometry, wrap_angle  # noqa: E4
 from cdpm_fk.core.integrity import chi2_threshold  # noqa: E402
 
 START, END = '<!-- pulley-results:start -->', '<!-- pulley-results:end -->'
+START_U, END_U = '<!-- uncalibrated-results:start -->', '<!-- uncalibrated-results:end -->'
+UNCALIBRATED = dict(anchor_m=0.005, attachment_m=0.003, length_offset_m=0.05,
+                    length_scale=5e-3, angle_offset_rad=np.deg2rad(3.0), pulley_radius_m=0.005)
 CHI2_95_3 = 7.814727903251178
 
 
@@ -123,6 +133,45 @@ def table(res, *, poses, draws, seed):
     return '\n'.join(lines)
 
 
+def uncalibrated(g, *, seed, samples=2000):
+    """
+    Readings of ``g`` plus seeded parameter errors, estimated with ``g`` and with the truth.
+
+    Returns a markdown table (RMS error, bound, mean error, NEES) of both files.
+    """
+    from cdpm_fk.sim.simulation import perturbed_geometry, SensorSimulator
+    true = perturbed_geometry(g, seed=seed, **UNCALIBRATED)
+    sim = SensorSimulator(g, seed=seed, true_geometry=true)
+    out = sim.run(np.arange(samples) * 0.01)
+    truth = out['pose']
+    lines = [f'Command: `python bench/pulley_model.py --write` (uncalibrated part: robot '
+             f'errors seed {seed}, {samples} samples of the default trajectory at 100 Hz).', '',
+             '| estimator\'s file | RMS pos [mm] | bound pos [mm] | mean error x, y [mm] | '
+             'RMS phi [mrad] | bound phi [mrad] | mean error phi [mrad] | NEES |',
+             '|---|---|---|---|---|---|---|---|']
+    for label, model in (('nominal (uncalibrated)', g), ('the true robot', true)):
+        angles = out['angles'] if model is g else model.arm_to_theta(out['arm_angles'])
+        est = estimate(model, out['lengths'], angles, fault_exclusion=False)
+        e = est.pose - truth
+        e[:, 2] = wrap_angle(e[:, 2])
+        nees = np.einsum('ki,kij,kj->k', e, np.linalg.inv(est.covariance), e)
+        B = cramer_rao_bound(true, truth)
+        lines.append(
+            f'| {label} | {1e3 * np.sqrt(np.mean(e[:, 0] ** 2 + e[:, 1] ** 2)):.2f} | '
+            f'{1e3 * np.sqrt(np.mean(B[:, 0, 0] + B[:, 1, 1])):.2f} | '
+            f'{1e3 * e[:, 0].mean():.2f}, {1e3 * e[:, 1].mean():.2f} | '
+            f'{1e3 * np.sqrt(np.mean(e[:, 2] ** 2)):.1f} | '
+            f'{1e3 * np.sqrt(np.mean(B[:, 2, 2])):.1f} | {1e3 * e[:, 2].mean():.1f} | '
+            f'{nees.mean():.2f} |')
+    return '\n'.join(lines)
+
+
+def _put(doc, start, end, text):
+    head, rest = doc.split(start, 1)
+    _, tail = rest.split(end, 1)
+    return head + start + '\n' + text + '\n' + end + tail
+
+
 def main(argv=None):
     """Run the Monte Carlo, print the table and optionally write it into docs/pulleys.md."""
     ap = argparse.ArgumentParser(description=__doc__.strip().split('\n')[0])
@@ -139,12 +188,13 @@ def main(argv=None):
     res = monte_carlo(g, poses=a.poses, draws=a.draws, seed=a.seed)
     text = table(res, poses=a.poses, draws=a.draws, seed=a.seed)
     print(text)
+    text_u = uncalibrated(g, seed=11)
+    print()
+    print(text_u)
     if a.write:
         page = ROOT / 'docs' / 'pulleys.md'
-        doc = page.read_text()
-        head, rest = doc.split(START, 1)
-        _, tail = rest.split(END, 1)
-        page.write_text(head + START + '\n' + text + '\n' + END + tail)
+        doc = _put(page.read_text(), START, END, text)
+        page.write_text(_put(doc, START_U, END_U, text_u))
     return res
 
 
