@@ -135,7 +135,7 @@ def table(res, *, poses, draws, seed):
 
 def uncalibrated(g, *, seed, samples=2000):
     """
-    Readings of ``g`` plus seeded parameter errors, estimated with ``g`` and with the truth.
+    Simulate ``g`` plus seeded parameter errors; estimate with ``g`` and with the truth.
 
     Returns a markdown table (RMS error, bound, mean error, NEES) of both files.
     """
