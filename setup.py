@@ -14,7 +14,7 @@ setup(
         ('share/' + package_name + '/config', glob('config/*.yaml')),
         ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
     ],
-    install_requires=['setuptools', 'numpy', 'numba', 'pyyaml', 'filterpy'],
+    install_requires=['setuptools', 'numpy', 'numba', 'pyyaml', 'filterpy', 'mcap'],
     zip_safe=True,
     maintainer='cdpm_fk developers',
     maintainer_email='cdpm_fk@example.com',
