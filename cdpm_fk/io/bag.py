@@ -40,6 +40,7 @@ __all__ = ['Recording', 'read_recording', 'write_recording', 'BagTopic', 'Bag', 
            'DEFAULT_SLOP_NS']
 
 METADATA_VERSION = 9
+_LOADER = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)     # libyaml's when present
 #: Pairing tolerance of lengths and angles (the fusion node's default slop_s).
 DEFAULT_SLOP_NS = 500_000
 _TOPIC_KEYS = ('name', 'type', 'serialization_format', 'offered_qos_profiles',
@@ -337,7 +338,7 @@ def _read_metadata(path):
         raise ValueError(f'{path}: no metadata.yaml: not a rosbag2 directory (a recording '
                          'that was killed can be repaired with `ros2 bag reindex`)')
     try:
-        doc = yaml.safe_load(meta_path.read_text())
+        doc = yaml.load(meta_path.read_text(), Loader=_LOADER)
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise ValueError(f'{meta_path}: not valid YAML ({first})') from None
@@ -586,9 +587,11 @@ def _sensor_topic(bag, name, joints, kind, warns):
     never = [j for j, seen in zip(joints, np.isfinite(values[~bad]).any(axis=0)) if not seen]
     if never:
         warns.append(f'{where}: joint(s) {", ".join(never)} never have a value')
-    stamps, values = stamps[~bad], values[~bad]
-    order = np.argsort(stamps, kind='stable')
-    stamps, values = stamps[order], values[order]
+    if bad.any():
+        stamps, values = stamps[~bad], values[~bad]
+    if len(stamps) > 1 and not np.all(stamps[1:] >= stamps[:-1]):
+        order = np.argsort(stamps, kind='stable')
+        stamps, values = stamps[order], values[order]
     dup = np.zeros(len(stamps), dtype=bool)
     dup[1:] = stamps[1:] == stamps[:-1]
     if dup.any():
@@ -619,22 +622,39 @@ def pair_stamps(t_lengths, t_angles, slop_ns):
 
     """
     nl, na = len(t_lengths), len(t_angles)
+    paired_l = np.zeros(nl, dtype=bool)
+    paired_a = np.zeros(na, dtype=bool)
     if nl and na:
         ja = _nearest(t_angles, t_lengths)
         back = _nearest(t_lengths, t_angles[ja])
         ok = (back == np.arange(nl)) & (np.abs(t_angles[ja] - t_lengths) <= slop_ns)
         li = np.flatnonzero(ok)
         ai = ja[ok]
+        paired_l[li] = True
+        paired_a[ai] = True
     else:
         li = ai = np.zeros(0, dtype=np.int64)
-    lone_l = np.setdiff1d(np.arange(nl), li)
-    lone_a = np.setdiff1d(np.arange(na), ai)
+    if paired_l.all() and paired_a.all():
+        stamps = np.maximum(t_lengths[li], t_angles[ai])
+        if len(stamps) < 2 or np.all(stamps[1:] > stamps[:-1]):
+            return li, ai, stamps          # the common case: every message paired, in order
+    lone_l = np.flatnonzero(~paired_l)
+    lone_a = np.flatnonzero(~paired_a)
     il = np.concatenate([li, lone_l, np.full(len(lone_a), -1)]).astype(np.int64)
     ia = np.concatenate([ai, np.full(len(lone_l), -1), lone_a]).astype(np.int64)
     stamps = np.concatenate([np.maximum(t_lengths[li], t_angles[ai]), t_lengths[lone_l],
                              t_angles[lone_a]]).astype(np.int64)
     order = np.argsort(stamps, kind='stable')
     return il[order], ia[order], stamps[order]
+
+
+def _rows(values, index, has, N, n):
+    """Rows ``values[index]``, NaN where ``index`` is -1 (no copy when it is 0..N-1)."""
+    if len(values) == N and has.all() and np.array_equal(index, np.arange(N)):
+        return values
+    out = np.full((N, n), np.nan)
+    out[has] = values[index[has]]
+    return out
 
 
 def read_recording(path, *, geometry, lengths_topic='cable_lengths',
@@ -679,11 +699,9 @@ def read_recording(path, *, geometry, lengths_topic='cable_lengths',
     ta, A = _sensor_topic(bag, angles_topic, list(geometry.angle_joints), 'angle', warns)
     il, ia, stamps = pair_stamps(tl, ta, int(slop_ns))
     N = len(stamps)
-    lengths = np.full((N, n), np.nan)
-    arms = np.full((N, n), np.nan)
     hl, ha = il >= 0, ia >= 0
-    lengths[hl] = L[il[hl]]
-    arms[ha] = A[ia[ha]]
+    lengths = _rows(L, il, hl, N, n)
+    arms = _rows(A, ia, ha, N, n)
     unpaired = int(np.count_nonzero(~(hl & ha)))
     if unpaired and len(tl) and len(ta):
         warns.append(f'{bag.path}: {unpaired} of {N} measurement rows have only lengths or '
@@ -704,9 +722,11 @@ def read_recording(path, *, geometry, lengths_topic='cable_lengths',
             order = np.argsort(t_truth, kind='stable')
             t_truth, poses = t_truth[order], poses[order]
             truth = np.full((N, 3), np.nan)
-            if len(t_truth) and N:
+            t_meas = np.where(hl, tl[np.maximum(il, 0)] if len(tl) else stamps, stamps)
+            if np.array_equal(t_truth, t_meas):
+                truth = poses                  # the simulator's case: one truth per row
+            elif len(t_truth) and N:
                 # the measurement time: the lengths' stamp where there is one
-                t_meas = np.where(hl, tl[np.maximum(il, 0)] if len(tl) else stamps, stamps)
                 j = _nearest(t_truth, t_meas)
                 ok = np.abs(t_truth[j] - t_meas) <= slop_ns
                 truth[ok] = poses[j[ok]]

@@ -26,7 +26,7 @@ import numpy as np
 
 from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.opcode import Opcode
-from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Metadata,
+from mcap.records import (Channel, ChunkIndex, DataEnd, Footer, Header, Metadata,
                           MetadataIndex, Schema, Statistics, SummaryOffset)
 
 from . import _kernels as K
@@ -168,15 +168,18 @@ def write_mcap(path, *, channels, channel, log_time, data, data_offsets, data_le
             rec_off = np.empty(len(sel), dtype=np.int64)
             K.write_message_records(buf, len(prefix), sel, ids, log_time, publish_time, data,
                                     data_offsets, data_lengths, rec_off)
-            raw = buf.tobytes()
-            stored = _compress(raw, compression)
+            stored = buf if compression == '' else _compress(buf.tobytes(), compression)
             t = log_time[sel]
-            chunk = Chunk(compression=compression, data=stored,
-                          message_start_time=int(t.min()), message_end_time=int(t.max()),
-                          uncompressed_crc=0, uncompressed_size=len(raw))
+            t_lo, t_hi = int(t.min()), int(t.max())
             chunk_start = fh.tell()
-            chunk_bytes = _record_bytes(chunk)
-            fh.write(chunk_bytes)
+            # the Chunk record (mcap.records.Chunk's layout) written without copying the data
+            comp = compression.encode()
+            head_fields = struct.pack('<QQQII', t_lo, t_hi, len(buf), 0, len(comp)) + comp
+            body_length = len(head_fields) + 8 + len(stored)
+            fh.write(struct.pack('<BQ', Opcode.CHUNK, body_length) + head_fields
+                     + struct.pack('<Q', len(stored)))
+            fh.write(stored)
+            chunk_length = 9 + body_length
             index_start = fh.tell()
             offsets = {}
             parts = []
@@ -190,11 +193,10 @@ def write_mcap(path, *, channels, channel, log_time, data, data_offsets, data_le
                 parts.append(rec)
             fh.write(b''.join(parts))
             chunk_indexes.append(ChunkIndex(
-                message_start_time=chunk.message_start_time,
-                message_end_time=chunk.message_end_time, chunk_start_offset=chunk_start,
-                chunk_length=len(chunk_bytes), message_index_offsets=offsets,
+                message_start_time=t_lo, message_end_time=t_hi, chunk_start_offset=chunk_start,
+                chunk_length=chunk_length, message_index_offsets=offsets,
                 message_index_length=pos - index_start, compression=compression,
-                compressed_size=len(stored), uncompressed_size=len(raw)))
+                compressed_size=len(stored), uncompressed_size=len(buf)))
             i = i1
         meta_start = fh.tell()
         meta = _record_bytes(Metadata(name='rosbag2', metadata={'ROS_DISTRO': ros_distro}))

@@ -213,20 +213,22 @@ def covariance_6x6(cov3, fixed_variance):
 
     Parameters
     ----------
-    cov3 : array_like, shape (3, 3) [m^2, m^2 rad, rad^2]
-        Covariance of ``(x, y, phi)``.
+    cov3 : array_like, shape (3, 3) or (N, 3, 3) [m^2, m^2 rad, rad^2]
+        Covariance of ``(x, y, phi)`` (one, or a batch).
     fixed_variance : float [m^2 for z, rad^2 for roll/pitch]
         Diagonal entry of the axes fixed by construction (z, roll, pitch).
 
     Returns
     -------
-    ndarray, shape (36,)
+    ndarray, shape (36,) or (N, 36)
         Row-major ``(x, y, z, rot x, rot y, rot z)`` covariance.
 
     """
-    c = np.zeros(36)
-    c[_FLAT_POSE] = np.asarray(cov3, dtype=float).reshape(9)
-    c[_FLAT_FIXED] = fixed_variance
+    cov3 = np.asarray(cov3, dtype=float)
+    lead = cov3.shape[:-2]
+    c = np.zeros(lead + (36,))
+    c[..., _FLAT_POSE] = cov3.reshape(lead + (9,))
+    c[..., _FLAT_FIXED] = fixed_variance
     return c
 
 

@@ -1,0 +1,127 @@
+#!/usr/bin/env python3
+"""
+Replay throughput: read + solve ('fusion') + write of a rosbag2 MCAP bag.
+
+Run ``python bench/bench_replay.py [--samples N] [--rounds R] [--out FILE]`` from
+the repository root.  Records ``--samples`` (default 100000) samples of the
+4-cable robot (``config/four_cable_robot.yaml``, 1 kHz, the default trajectory,
+the YAML's noise) with ``python -m cdpm_fk.record sim``'s code (not timed),
+then times, best and median of ``--rounds``:
+
+- ``read``: :func:`cdpm_fk.io.read_recording` (metadata.yaml, MCAP scan, CDR
+  decode of 2N JointState + N PoseStamped messages, pairing);
+- ``solve``: one batch ``estimate(method='fusion')`` call (the compiled kernel);
+- ``write``: the valid poses as a PoseWithCovarianceStamped bag;
+- ``replay`` = read + solve + write (what ``python -m cdpm_fk.replay`` does
+  before its CSV and plots), in samples/s (a sample = one lengths + one angles
+  message);
+- for comparison, reading the same file with ``mcap``'s Python reader alone
+  (no decoding) and decoding 5000 JointState messages with ``mcap_ros2``.
+
+Prints a markdown report (written to ``--out`` when given).
+"""
+
+import argparse
+import os
+from pathlib import Path
+import platform
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    p.add_argument('--samples', type=int, default=100_000)
+    p.add_argument('--rounds', type=int, default=5)
+    p.add_argument('--out', default=None)
+    args = p.parse_args(argv)
+    from cdpm_fk import Geometry
+    from cdpm_fk.core.estimators import estimate
+    from cdpm_fk.io import read_recording
+    from cdpm_fk.tools.record import record_sim
+    from cdpm_fk.tools.replay import FIXED_AXIS_VARIANCE, solve_and_write
+    g = Geometry.from_yaml(ROOT / 'config' / 'four_cable_robot.yaml')
+    rate = 1000.0
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        t0 = time.perf_counter()
+        bag, _ = record_sim(tmp / 'in', geometry=g, duration_s=args.samples / rate,
+                            rate_hz=rate, seed=1)
+        t_record = time.perf_counter() - t0
+        size = sum(f.stat().st_size for f in bag.iterdir())
+        # warm-up: compile or load every kernel once
+        rec = read_recording(bag, geometry=g)
+        solve_and_write(rec, geometry=g, method='fusion', out_bag=tmp / 'warm',
+                        fixed_axis_variance=FIXED_AXIS_VARIANCE)
+        N = len(rec.stamps_ns)
+        times = {'read': [], 'solve': [], 'write': [], 'replay': []}
+        for r in range(args.rounds):
+            t0 = time.perf_counter()
+            rec = read_recording(bag, geometry=g)
+            t1 = time.perf_counter()
+            est = estimate(g, rec.lengths, g.arm_to_theta(rec.arm_angles), method='fusion')
+            t2 = time.perf_counter()
+            solve_and_write(rec, geometry=g, method='fusion', out_bag=tmp / f'out{r}',
+                            fixed_axis_variance=FIXED_AXIS_VARIANCE)
+            t3 = time.perf_counter()
+            times['read'].append(t1 - t0)
+            times['solve'].append(t2 - t1)
+            times['write'].append(max((t3 - t2) - (t2 - t1), 0.0))
+            times['replay'].append((t1 - t0) + (t3 - t2))
+        assert est.valid.sum() > 0.99 * N
+        # the libraries' Python paths on the same data, for scale
+        from mcap.reader import make_reader
+        mcap_file = next(bag.glob('*.mcap'))
+        t0 = time.perf_counter()
+        with open(mcap_file, 'rb') as fh:
+            count = sum(1 for _ in make_reader(fh).iter_messages())
+        t_mcap = time.perf_counter() - t0
+        from mcap_ros2.decoder import DecoderFactory
+        t0 = time.perf_counter()
+        decoded = 0
+        with open(mcap_file, 'rb') as fh:
+            for _, _, _, msg in make_reader(fh, decoder_factories=[DecoderFactory()]) \
+                    .iter_decoded_messages(topics=['/cable_lengths']):
+                decoded += 1
+                if decoded == 5000:
+                    break
+        t_ros2 = time.perf_counter() - t0
+
+    def row(name, values, per):
+        v = np.array(values)
+        return (f'| {name} | {1e3 * v.min():.1f} | {1e3 * np.median(v):.1f} | '
+                f'{per / v.min():,.0f} | {per / np.median(v):,.0f} |')
+
+    cpu = os.cpu_count()
+    lines = [
+        '# Replay throughput', '',
+        f'Command: `python bench/bench_replay.py --samples {args.samples} '
+        f'--rounds {args.rounds}`', '',
+        f'Machine: {platform.machine()}, {cpu} cores, Python {platform.python_version()}; '
+        f'bag of {N} samples ({3 * N} messages: lengths, angles, ground truth; '
+        f'{size / 1e6:.1f} MB, recorded in {t_record:.1f} s, not timed).', '',
+        '| step | best [ms] | median [ms] | best [samples/s] | median [samples/s] |',
+        '|---|---|---|---|---|',
+        row('read (scan + decode + pair)', times['read'], N),
+        row("solve (estimate, 'fusion', batch)", times['solve'], N),
+        row('write (pose bag)', times['write'], N),
+        row('**replay = read + solve + write**', times['replay'], N), '',
+        f'For scale, on the same file: the `mcap` Python reader alone iterates '
+        f'{count} records in {t_mcap:.2f} s ({count / t_mcap:,.0f} messages/s, no '
+        f'decoding); `mcap_ros2` decodes JointState at {decoded / t_ros2:,.0f} messages/s.',
+    ]
+    text = '\n'.join(lines) + '\n'
+    print(text)
+    if args.out:
+        Path(args.out).write_text(text)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
