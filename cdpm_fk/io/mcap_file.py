@@ -286,7 +286,7 @@ def _content(buf, offset, length):
 
 
 def _chunk_header(buf, c, available):
-    """Chunk fields up to its records: (compression, records_start, records_length)."""
+    """Chunk fields: (compression, records_start, records_length, uncompressed_size)."""
     if available < 8 * 3 + 4 + 4:
         return None
     raw = buf[c:c + min(available, 4096)].tobytes()
@@ -295,7 +295,8 @@ def _chunk_header(buf, c, available):
         return None
     compression = raw[32:32 + n].decode(errors='replace')
     records_length = struct.unpack_from('<Q', raw, 32 + n)[0]
-    return compression, c + 32 + n + 8, records_length
+    size = struct.unpack_from('<Q', raw, 16)[0]
+    return compression, c + 32 + n + 8, records_length, size
 
 
 def _decompress(data, compression, size, partial):
@@ -372,7 +373,7 @@ def scan_mcap(path):
             head = _chunk_header(buf, c, length)
             if head is None:
                 continue
-            compression, r0, rlen = head
+            compression, r0, rlen, usize = head
             avail = min(rlen, c + length - r0)
             if avail < rlen:
                 partial = True
@@ -382,7 +383,7 @@ def scan_mcap(path):
             else:
                 raw = buf[r0:r0 + avail].tobytes()
                 try:
-                    plain = _decompress(raw, compression, None, partial)
+                    plain = _decompress(raw, compression, usize, partial)
                 except Exception as exc:     # corrupt compressed data
                     if not partial:
                         raise ValueError(f'{path}: chunk at byte {c - 9}: cannot decompress '
