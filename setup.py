@@ -28,6 +28,8 @@ setup(
             'fusion_lifecycle_node = cdpm_fk.ros.fusion_lifecycle_node:main',
             'sim_sensor_node = cdpm_fk.ros.sim_sensor_node:main',
             'accuracy_monitor = cdpm_fk.ros.accuracy_monitor:main',
+            'record = cdpm_fk.tools.record:main',
+            'replay = cdpm_fk.tools.replay:main',
         ],
     },
 )

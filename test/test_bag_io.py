@@ -246,15 +246,15 @@ def test_joint_state_decoder_agrees_with_mcap_ros2(tmp_path):
                 want[G4.length_joints.index(nm)] = v
         np.testing.assert_array_equal(values[k], want)
         assert flags[k] & K.F_MALFORMED == 0
-        assert bool(flags[k] & K.F_UNKNOWN_NAME) == any(n not in G4.length_joints
-                                                       for n in ref.name)
+        unknown = any(n not in G4.length_joints for n in ref.name)
+        assert bool(flags[k] & K.F_UNKNOWN_NAME) == unknown
 
 
 def test_encoder_agrees_with_rosbags_bytes_and_rclpy_deserialisation():
     """
-    Our CDR is byte for byte rosbags' (which zeroes padding) and reads back through
-    the rmw (rclpy.deserialize_message) as the message it encodes.
+    Our CDR is rosbags' byte for byte and the rmw reads it back as encoded.
 
+    rosbags zeroes the padding; rclpy.deserialize_message reads our bytes.
     (rclpy's own serialize_message leaves its padding bytes uninitialised and appends
     8 bytes, so its bytes are compared through decoding instead.)
     """

@@ -1,4 +1,4 @@
-"""The core and the simulator import without rclpy or any ROS message package."""
+"""The core, the simulator and the bag I/O import without rclpy or any ROS message package."""
 
 from pathlib import Path
 import subprocess
@@ -7,7 +7,7 @@ import sys
 REPO = Path(__file__).resolve().parent.parent
 
 # every module under these packages (found, not listed: a new one is checked too)
-LAYERS = ('core', 'sim')
+LAYERS = ('core', 'sim', 'io')
 # rclpy and the message packages the ROS layer uses (and their IDL runtime)
 ROS = ('rclpy', 'rosidl_runtime_py', 'sensor_msgs', 'geometry_msgs', 'diagnostic_msgs',
        'nav_msgs', 'visualization_msgs', 'std_msgs', 'builtin_interfaces', 'lifecycle_msgs',
@@ -26,7 +26,7 @@ def _modules():
 
 def test_core_imports_without_rclpy():
     modules = _modules()
-    assert 'cdpm_fk.core.estimators' in modules and 'cdpm_fk.sim.simulation' in modules
+    assert {'cdpm_fk.core.estimators', 'cdpm_fk.sim.simulation', 'cdpm_fk.io.bag'} <= set(modules)
     code = ('import sys; import ' + ', '.join(modules)
             + f"; bad = sorted(m for m in sys.modules if m.split('.')[0] in {ROS!r});"
             " assert not bad, bad")

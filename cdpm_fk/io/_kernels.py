@@ -432,9 +432,9 @@ def encode_joint_states(out, offsets, stamps, values, present, table, table_offs
 @njit(cache=True)
 def encode_poses(out, offsets, stamps, poses, covariances, frame):
     """
-    Write geometry_msgs/PoseStamped (``covariances`` of shape (M, 0)) or
-    PoseWithCovarianceStamped (``covariances`` (M, 36)) CDR.
+    Write geometry_msgs/PoseStamped or PoseWithCovarianceStamped CDR.
 
+    PoseStamped when ``covariances`` has shape (M, 0), else (M, 36) row-major.
     ``poses`` (M, 3) ``(x, y, phi)``: position ``(x, y, 0)``, orientation the
     rotation by phi about +Z.  Every message has the same size,
     :func:`pose_size`.

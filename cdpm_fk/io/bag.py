@@ -447,7 +447,7 @@ def read_bag(path):
 
 def find_topic(bag, name):
     """
-    The bag's topic called ``name``, with or without namespace or leading slash.
+    Find the bag's topic called ``name``, with or without namespace or leading slash.
 
     An exact (fully qualified) match wins; else the one topic whose last
     components are ``name``.
@@ -546,7 +546,7 @@ class Recording:
 
 
 def _sensor_topic(bag, name, joints, kind, warns):
-    """Decoded, cleaned messages of one sensor topic: stamps (M,), values (M, n)."""
+    """Decode and clean one sensor topic: stamps (M,), values (M, n)."""
     n = len(joints)
     if not name:
         return np.zeros(0, np.int64), np.zeros((0, n))
@@ -775,4 +775,3 @@ def write_recording(path, recording, *, geometry, lengths_topic='cable_lengths',
                                     log_time_ns=stamps[rows], data=data, offsets=offs,
                                     lengths=lens))
     return write_bag(path, topics, overwrite=overwrite, compression=compression)
-

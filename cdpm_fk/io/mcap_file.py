@@ -148,8 +148,8 @@ def write_mcap(path, *, channels, channel, log_time, data, data_offsets, data_le
     sizes = K.MESSAGE_HEADER + data_lengths[order]
     cum = np.cumsum(sizes)
     chunk_indexes = []
-    counts = np.bincount(channel, minlength=len(channels)) if M else np.zeros(len(channels),
-                                                                               int)
+    counts = np.bincount(channel, minlength=len(channels)) if M else np.zeros(
+        len(channels), int)
     with open(path, 'wb') as fh:
         fh.write(MAGIC)
         fh.write(_record_bytes(Header(profile='ros2', library=library)))

@@ -78,7 +78,7 @@ def dependencies(text, package):
 
 def full_text(type_name, definitions=None):
     """
-    Schema text of ``type_name`` as rosbag2's MCAP plugin composes it.
+    Compose the schema text of ``type_name`` as rosbag2's MCAP plugin does.
 
     Parameters
     ----------
@@ -137,6 +137,6 @@ def qos_profiles(*, reliability='reliable', durability='volatile'):
 
 
 def qos_yaml(profiles):
-    """The same profiles as the YAML text stored in the MCAP channel's metadata."""
+    """Return the profiles as the YAML text stored in the MCAP channel's metadata."""
     import yaml
     return yaml.safe_dump(list(profiles), default_flow_style=False, sort_keys=False).strip()
