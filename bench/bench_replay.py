@@ -42,10 +42,9 @@ def main(argv=None):
     p.add_argument('--out', default=None)
     args = p.parse_args(argv)
     from cdpm_fk import Geometry
-    from cdpm_fk.core.estimators import estimate
     from cdpm_fk.io import read_recording
     from cdpm_fk.tools.record import record_sim
-    from cdpm_fk.tools.replay import FIXED_AXIS_VARIANCE, solve_and_write
+    from cdpm_fk.tools.replay import FIXED_AXIS_VARIANCE, solve, solve_and_write, write_poses
     g = Geometry.from_yaml(ROOT / 'config' / 'four_cable_robot.yaml')
     rate = 1000.0
     with tempfile.TemporaryDirectory() as tmp:
@@ -65,15 +64,15 @@ def main(argv=None):
             t0 = time.perf_counter()
             rec = read_recording(bag, geometry=g)
             t1 = time.perf_counter()
-            est = estimate(g, rec.lengths, g.arm_to_theta(rec.arm_angles), method='fusion')
+            est = solve(rec, geometry=g, method='fusion')
             t2 = time.perf_counter()
-            solve_and_write(rec, geometry=g, method='fusion', out_bag=tmp / f'out{r}',
-                            fixed_axis_variance=FIXED_AXIS_VARIANCE)
+            write_poses(tmp / f'out{r}', rec, est, geometry=g,
+                        fixed_axis_variance=FIXED_AXIS_VARIANCE)
             t3 = time.perf_counter()
             times['read'].append(t1 - t0)
             times['solve'].append(t2 - t1)
-            times['write'].append(max((t3 - t2) - (t2 - t1), 0.0))
-            times['replay'].append((t1 - t0) + (t3 - t2))
+            times['write'].append(t3 - t2)
+            times['replay'].append(t3 - t0)
         assert est.valid.sum() > 0.99 * N
         # the libraries' Python paths on the same data, for scale
         from mcap.reader import make_reader
@@ -99,11 +98,13 @@ def main(argv=None):
                 f'{per / v.min():,.0f} | {per / np.median(v):,.0f} |')
 
     cpu = os.cpu_count()
+    load = os.getloadavg()[0]
     lines = [
         '# Replay throughput', '',
         f'Command: `python bench/bench_replay.py --samples {args.samples} '
         f'--rounds {args.rounds}`', '',
-        f'Machine: {platform.machine()}, {cpu} cores, Python {platform.python_version()}; '
+        f'Machine: {platform.machine()}, {cpu} cores (load average {load:.1f} at the end), '
+        f'Python {platform.python_version()}; '
         f'bag of {N} samples ({3 * N} messages: lengths, angles, ground truth; '
         f'{size / 1e6:.1f} MB, recorded in {t_record:.1f} s, not timed).', '',
         '| step | best [ms] | median [ms] | best [samples/s] | median [samples/s] |',

@@ -28,7 +28,8 @@ import time
 
 import numpy as np
 
-__all__ = ['replay', 'main', 'POSE_TOPIC', 'FIXED_AXIS_VARIANCE']
+__all__ = ['replay', 'main', 'solve', 'write_poses', 'solve_and_write', 'nees', 'POSE_TOPIC',
+           'FIXED_AXIS_VARIANCE']
 
 EXIT_USAGE = 2
 POSE_TOPIC = 'pose'
@@ -67,6 +68,40 @@ def nees(pose, covariance, truth):
     return out
 
 
+def write_poses(out_bag, recording, est, *, geometry, fixed_axis_variance,
+                overwrite=False, pose_topic=POSE_TOPIC):
+    """
+    Write the valid estimates as a bag of PoseWithCovarianceStamped on ``pose_topic``.
+
+    Stamped (and logged) at the row's stamp, frame the robot's ``frame_id``,
+    covariance embedded as the fusion node does
+    (:func:`cdpm_fk.ros.conversions.covariance_6x6`).
+
+    Returns
+    -------
+    Path
+
+    """
+    from ..io import bag as B
+    from ..io import msgdefs
+    from ..ros.conversions import covariance_6x6
+    valid = np.asarray(est.valid)
+    stamps = recording.stamps_ns[valid]
+    cov6 = covariance_6x6(est.covariance[valid], fixed_axis_variance)
+    data, offs, lens = B.pose_messages(stamps, est.pose[valid], frame_id=geometry.frame_id,
+                                       covariances=cov6)
+    return B.write_bag(out_bag, [B.TopicMessages(
+        topic=pose_topic, type_name=msgdefs.POSE_WITH_COVARIANCE_STAMPED, log_time_ns=stamps,
+        data=data, offsets=offs, lengths=lens)], overwrite=overwrite)
+
+
+def solve(recording, *, geometry, method):
+    """Run ``estimate`` once over every row (arm angles mapped to cable angles)."""
+    from ..core.estimators import estimate
+    theta = geometry.arm_to_theta(recording.arm_angles)
+    return estimate(geometry, recording.lengths, theta, method=method)
+
+
 def solve_and_write(recording, *, geometry, method, out_bag, fixed_axis_variance,
                     overwrite=False, pose_topic=POSE_TOPIC):
     """
@@ -78,20 +113,10 @@ def solve_and_write(recording, *, geometry, method, out_bag, fixed_axis_variance
         The batch estimate (arrays of N rows).
 
     """
-    from ..core.estimators import estimate
-    from ..io import bag as B
-    from ..io import msgdefs
-    from ..ros.conversions import covariance_6x6
-    theta = geometry.arm_to_theta(recording.arm_angles)
-    est = estimate(geometry, recording.lengths, theta, method=method)
-    valid = np.asarray(est.valid)
-    stamps = recording.stamps_ns[valid]
-    cov6 = covariance_6x6(est.covariance[valid], fixed_axis_variance)
-    data, offs, lens = B.pose_messages(stamps, est.pose[valid], frame_id=geometry.frame_id,
-                                       covariances=cov6)
-    B.write_bag(out_bag, [B.TopicMessages(
-        topic=pose_topic, type_name=msgdefs.POSE_WITH_COVARIANCE_STAMPED, log_time_ns=stamps,
-        data=data, offsets=offs, lengths=lens)], overwrite=overwrite)
+    est = solve(recording, geometry=geometry, method=method)
+    write_poses(out_bag, recording, est, geometry=geometry,
+                fixed_axis_variance=fixed_axis_variance, overwrite=overwrite,
+                pose_topic=pose_topic)
     return est
 
 
