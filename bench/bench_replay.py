@@ -60,19 +60,21 @@ def main(argv=None):
                         fixed_axis_variance=FIXED_AXIS_VARIANCE)
         N = len(rec.stamps_ns)
         times = {'read': [], 'solve': [], 'write': [], 'replay': []}
+        cpu = {'read': [], 'solve': [], 'write': [], 'replay': []}
         for r in range(args.rounds):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             rec = read_recording(bag, geometry=g)
-            t1 = time.perf_counter()
+            t1, c1 = time.perf_counter(), time.process_time()
             est = solve(rec, geometry=g, method='fusion')
-            t2 = time.perf_counter()
+            t2, c2 = time.perf_counter(), time.process_time()
             write_poses(tmp / f'out{r}', rec, est, geometry=g,
                         fixed_axis_variance=FIXED_AXIS_VARIANCE)
-            t3 = time.perf_counter()
-            times['read'].append(t1 - t0)
-            times['solve'].append(t2 - t1)
-            times['write'].append(t3 - t2)
-            times['replay'].append(t3 - t0)
+            t3, c3 = time.perf_counter(), time.process_time()
+            for key, (a, b, ca, cb) in (('read', (t0, t1, c0, c1)), ('solve', (t1, t2, c1, c2)),
+                                        ('write', (t2, t3, c2, c3)),
+                                        ('replay', (t0, t3, c0, c3))):
+                times[key].append(b - a)
+                cpu[key].append(cb - ca)
         assert est.valid.sum() > 0.99 * N
         # the libraries' Python paths on the same data, for scale
         from mcap.reader import make_reader
@@ -92,27 +94,34 @@ def main(argv=None):
                     break
         t_ros2 = time.perf_counter() - t0
 
-    def row(name, values, per):
-        v = np.array(values)
+    def row(name, key, per):
+        v = np.array(times[key])
+        c = np.median(cpu[key])
         return (f'| {name} | {1e3 * v.min():.1f} | {1e3 * np.median(v):.1f} | '
-                f'{per / v.min():,.0f} | {per / np.median(v):,.0f} |')
+                f'{per / v.min():,.0f} | {per / np.median(v):,.0f} | {1e3 * c:.1f} |')
 
-    cpu = os.cpu_count()
+    cores = os.cpu_count()
     load = os.getloadavg()[0]
+    idle = (np.median(cpu['read']) + np.median(cpu['solve']) / cores
+            + np.median(cpu['write']))
     lines = [
         '# Replay throughput', '',
         f'Command: `python bench/bench_replay.py --samples {args.samples} '
         f'--rounds {args.rounds}`', '',
-        f'Machine: {platform.machine()}, {cpu} cores (load average {load:.1f} at the end), '
+        f'Machine: {platform.machine()}, {cores} cores (load average {load:.1f} at the end), '
         f'Python {platform.python_version()}; '
         f'bag of {N} samples ({3 * N} messages: lengths, angles, ground truth; '
         f'{size / 1e6:.1f} MB, recorded in {t_record:.1f} s, not timed).', '',
-        '| step | best [ms] | median [ms] | best [samples/s] | median [samples/s] |',
-        '|---|---|---|---|---|',
-        row('read (scan + decode + pair)', times['read'], N),
-        row("solve (estimate, 'fusion', batch)", times['solve'], N),
-        row('write (pose bag)', times['write'], N),
-        row('**replay = read + solve + write**', times['replay'], N), '',
+        '| step | best [ms] | median [ms] | best [samples/s] | median [samples/s] '
+        '| median CPU [ms] |',
+        '|---|---|---|---|---|---|',
+        row('read (scan + decode + pair)', 'read', N),
+        row("solve (estimate, 'fusion', batch)", 'solve', N),
+        row('write (pose bag)', 'write', N),
+        row('**replay = read + solve + write**', 'replay', N), '',
+        'CPU = process time over all threads (the solve runs on every core, the read and '
+        'the write on one); on an idle machine the replay takes about read + solve / '
+        f'{cores} + write of it: {N / idle:,.0f} samples/s here.', '',
         f'For scale, on the same file: the `mcap` Python reader alone iterates '
         f'{count} records in {t_mcap:.2f} s ({count / t_mcap:,.0f} messages/s, no '
         f'decoding); `mcap_ros2` decodes JointState at {decoded / t_ros2:,.0f} messages/s.',

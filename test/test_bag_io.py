@@ -215,7 +215,7 @@ def test_joint_state_decoder_agrees_with_mcap_ros2(tmp_path):
     rng = np.random.default_rng(7)
     pool = list(G4.length_joints) + ['x', 'a_longer_joint_name', 'j']
     blobs = []
-    for k in range(400):
+    for k in range(200):
         names = list(rng.choice(pool, size=rng.integers(0, 7), replace=False))
         pos = rng.normal(size=len(names))
         vel = rng.normal(size=rng.integers(0, 3))

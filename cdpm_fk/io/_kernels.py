@@ -430,59 +430,6 @@ def encode_joint_states(out, offsets, stamps, values, present, table, table_offs
 
 
 @njit(cache=True)
-def encode_poses(out, offsets, stamps, poses, covariances, frame):
-    """
-    Write geometry_msgs/PoseStamped or PoseWithCovarianceStamped CDR.
-
-    PoseStamped when ``covariances`` has shape (M, 0), else (M, 36) row-major.
-    ``poses`` (M, 3) ``(x, y, phi)``: position ``(x, y, 0)``, orientation the
-    rotation by phi about +Z.  Every message has the same size,
-    :func:`pose_size`.
-    """
-    M = poses.shape[0]
-    C = covariances.shape[1]
-    scratch = np.zeros(8, dtype=np.uint8)
-    as_f64 = scratch.view(np.float64)
-    vals = np.empty(7 + C)
-    for m in range(M):
-        s = offsets[m]
-        out[s] = 0
-        out[s + 1] = 1
-        out[s + 2] = 0
-        out[s + 3] = 0
-        b = s + 4
-        sec = stamps[m] // 1_000_000_000
-        _put_u32(out, b, sec & 0xFFFFFFFF)
-        _put_u32(out, b + 4, stamps[m] - sec * 1_000_000_000)
-        o = 8
-        _put_u32(out, b + o, frame.shape[0] + 1)
-        o += 4
-        for j in range(frame.shape[0]):
-            out[b + o + j] = frame[j]
-        o += frame.shape[0]
-        out[b + o] = 0
-        o += 1
-        while o & 7:
-            out[b + o] = 0
-            o += 1
-        half = 0.5 * poses[m, 2]
-        vals[0] = poses[m, 0]
-        vals[1] = poses[m, 1]
-        vals[2] = 0.0
-        vals[3] = 0.0
-        vals[4] = 0.0
-        vals[5] = np.sin(half)
-        vals[6] = np.cos(half)
-        for j in range(C):
-            vals[7 + j] = covariances[m, j]
-        for j in range(7 + C):
-            as_f64[0] = vals[j]
-            for t in range(8):
-                out[b + o + t] = scratch[t]
-            o += 8
-
-
-@njit(cache=True)
 def write_message_records(out, start, order, channel, log_time, publish_time, data,
                           data_offsets, data_lengths, record_offsets):
     """
@@ -503,7 +450,6 @@ def write_message_records(out, start, order, channel, log_time, publish_time, da
         _put_u64(out, p + 15, log_time[m])
         _put_u64(out, p + 23, publish_time[m])
         a = data_offsets[m]
-        for j in range(n):
-            out[p + MESSAGE_HEADER + j] = data[a + j]
+        out[p + MESSAGE_HEADER:p + MESSAGE_HEADER + n] = data[a:a + n]
         p += MESSAGE_HEADER + n
     return p

@@ -122,16 +122,37 @@ def pose_messages(stamps_ns, poses, *, frame_id, covariances=None):
 
     """
     stamps = np.ascontiguousarray(stamps_ns, dtype=np.int64)
-    poses = np.ascontiguousarray(poses, dtype=np.float64).reshape(len(stamps), 3)
-    cov = (np.zeros((len(stamps), 0)) if covariances is None
-           else np.ascontiguousarray(covariances, dtype=np.float64).reshape(len(stamps), 36))
-    frame = _frame(frame_id)
-    head = 8 + 4 + len(frame) + 1
-    size = 4 + ((head + 7) & ~7) + 8 * (7 + cov.shape[1])
-    starts = np.arange(len(stamps), dtype=np.int64) * size
-    data = np.empty(size * len(stamps), dtype=np.uint8)
-    K.encode_poses(data, starts, stamps, poses, cov, frame)
-    return data, starts, np.full(len(stamps), size, dtype=np.int64)
+    M = len(stamps)
+    poses = np.asarray(poses, dtype=np.float64).reshape(M, 3)
+    frame = str(frame_id).encode()
+    # every message has the same layout: a packed record type with the CDR offsets
+    head = 8 + 4 + len(frame) + 1                   # stamp, frame_id length, bytes, NUL
+    body = 4 + ((head + 7) & ~7)                    # doubles 8-aligned after the 4-byte header
+    fields = {'encapsulation': ('<u4', 0), 'sec': ('<u4', 4), 'nanosec': ('<u4', 8),
+              'frame_len': ('<u4', 12), 'frame': (('u1', (len(frame),)), 16),
+              'position': (('<f8', (3,)), body), 'orientation': (('<f8', (4,)), body + 24)}
+    size = body + 56
+    if covariances is not None:
+        fields['covariance'] = (('<f8', (36,)), size)
+        size += 8 * 36
+    dtype = np.dtype({'names': list(fields), 'formats': [f for f, _ in fields.values()],
+                      'offsets': [o for _, o in fields.values()], 'itemsize': size})
+    rec = np.zeros(M, dtype=dtype)                  # zero padding, zero NUL, z = 0
+    rec['encapsulation'] = 0x100                    # 00 01 00 00: CDR little endian
+    sec = stamps // 1_000_000_000
+    rec['sec'] = sec & 0xFFFFFFFF
+    rec['nanosec'] = stamps - sec * 1_000_000_000
+    rec['frame_len'] = len(frame) + 1
+    if frame:
+        rec['frame'] = np.frombuffer(frame, dtype=np.uint8)
+    rec['position'][:, :2] = poses[:, :2]
+    half = 0.5 * poses[:, 2]
+    rec['orientation'][:, 2] = np.sin(half)
+    rec['orientation'][:, 3] = np.cos(half)
+    if covariances is not None:
+        rec['covariance'] = np.asarray(covariances, dtype=np.float64).reshape(M, 36)
+    data = rec.view(np.uint8).reshape(-1)
+    return data, np.arange(M, dtype=np.int64) * size, np.full(M, size, dtype=np.int64)
 
 
 # ------------------------------------------------------------------ bag writing
@@ -228,7 +249,11 @@ def write_bag(path, topics, *, overwrite=False, compression='', library='cdpm_fk
         offs.append(np.asarray(t.offsets, dtype=np.int64) + base)
         lens.append(np.asarray(t.lengths, dtype=np.int64))
         base += len(parts[-1])
-    cat = (lambda xs, dt: np.concatenate(xs) if xs else np.zeros(0, dt))
+    def cat(xs, dt):
+        if len(xs) == 1:
+            return xs[0]
+        return np.concatenate(xs) if xs else np.zeros(0, dt)
+
     info = write_mcap(path / mcap_name, channels=specs, channel=cat(chan, np.int64),
                       log_time=cat(logt, np.int64), publish_time=cat(pubt, np.int64),
                       data=cat(parts, np.uint8), data_offsets=cat(offs, np.int64),
