@@ -195,6 +195,20 @@ def test_mcap_and_mcap_ros2_read_our_file(tmp_path):
         # the message index of every chunk points at its messages (time order)
         times = [m.log_time for _, _, m in reader.iter_messages(log_time_order=True)]
         assert times == sorted(times) and len(times) == 300
+    # record order as mcap's C++ writer (rosbag2) has it: Schema once, then each Channel
+    # right before its first Message, all inside the chunks; the summary repeats them
+    from mcap.records import Channel, DataEnd, Message, Schema
+    from mcap.stream_reader import StreamReader
+    seq = []
+    for r in StreamReader(str(_mcap(path))).records:
+        if isinstance(r, DataEnd):
+            break
+        if isinstance(r, (Schema, Channel)):
+            seq.append((type(r).__name__, r.id))
+        elif isinstance(r, Message) and ('first', r.channel_id) not in seq:
+            seq.append(('first', r.channel_id))
+    assert seq == [('Schema', 1), ('Channel', 1), ('first', 1), ('Channel', 2), ('first', 2),
+                   ('Schema', 2), ('Channel', 3), ('first', 3)]
     with open(_mcap(path), 'rb') as fh:
         reader = make_reader(fh, decoder_factories=[DecoderFactory()])
         decoded = list(reader.iter_decoded_messages(topics=['/cable_lengths']))

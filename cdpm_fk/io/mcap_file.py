@@ -2,9 +2,10 @@
 MCAP files as rosbag2's storage plugin writes them, and a reader that survives truncation.
 
 Writing (:func:`write_mcap`) follows rosbag2's defaults (Jazzy): profile
-``ros2``, chunks of 768 KiB without compression and without chunk CRC, the
-Schema and Channel records at the head of the first chunk, a MessageIndex per
-channel after each chunk, a ``rosbag2`` Metadata record holding ``ROS_DISTRO``,
+``ros2``, chunks of 768 KiB without compression and without chunk CRC, a
+channel's Schema (once per type) and Channel records in the chunk just before
+its first message (as mcap's C++ writer does), a MessageIndex per channel after
+each chunk, a ``rosbag2`` Metadata record holding ``ROS_DISTRO``,
 and a summary that repeats schemas and channels and holds the Statistics, the
 chunk and metadata indexes, summary offsets and the summary CRC.  Each channel
 carries ``offered_qos_profiles`` and ``topic_type_hash`` in its metadata;
@@ -142,7 +143,6 @@ def write_mcap(path, *, channels, channel, log_time, data, data_offsets, data_le
             schema_id=schema_ids[spec.type_name],
             metadata={'offered_qos_profiles': spec.qos_yaml,
                       'topic_type_hash': spec.type_hash}))
-    head = b''.join(_record_bytes(r) for r in schemas + chan_records)
     order = np.argsort(log_time, kind='stable')
     ids = channel + 1                               # MCAP channel ids
     sizes = K.MESSAGE_HEADER + data_lengths[order]
@@ -150,24 +150,46 @@ def write_mcap(path, *, channels, channel, log_time, data, data_offsets, data_le
     chunk_indexes = []
     counts = np.bincount(channel, minlength=len(channels)) if M else np.zeros(
         len(channels), int)
+    # as mcap's C++ writer in rosbag2: a channel's Schema (once) and Channel records go
+    # into the data just before the channel's first message
+    inserts = {}
+    if M:
+        first = np.full(len(channels), M, dtype=np.int64)
+        np.minimum.at(first, channel[order], np.arange(M))
+        written = set()
+        for ci in np.argsort(first, kind='stable'):
+            if first[ci] == M:
+                continue
+            rec = chan_records[ci]
+            extra = b''
+            if rec.schema_id not in written:
+                written.add(rec.schema_id)
+                extra = _record_bytes(schemas[rec.schema_id - 1])
+            inserts[int(first[ci])] = extra + _record_bytes(rec)
     with open(path, 'wb') as fh:
         fh.write(MAGIC)
         fh.write(_record_bytes(Header(profile='ros2', library=library)))
-        if M == 0:
-            fh.write(head)
         i = 0
         while i < M:
-            prefix = head if i == 0 else b''
             base = cum[i - 1] if i else 0
             # messages are added until the chunk holds at least chunk_size bytes
-            j = int(np.searchsorted(cum, base + max(chunk_size - len(prefix), 1), side='left'))
+            j = int(np.searchsorted(cum, base + max(chunk_size, 1), side='left'))
             i1 = min(j, M - 1) + 1
             sel = order[i:i1]
-            buf = np.empty(len(prefix) + int(cum[i1 - 1] - base), dtype=np.uint8)
-            buf[:len(prefix)] = np.frombuffer(prefix, dtype=np.uint8)
+            here = sorted(p for p in inserts if i <= p < i1)
+            buf = np.empty(sum(len(inserts[p]) for p in here) + int(cum[i1 - 1] - base),
+                           dtype=np.uint8)
             rec_off = np.empty(len(sel), dtype=np.int64)
-            K.write_message_records(buf, len(prefix), sel, ids, log_time, publish_time, data,
-                                    data_offsets, data_lengths, rec_off)
+            pos, start = 0, i
+            for p in here + [i1]:
+                seg = slice(start - i, p - i)
+                pos = K.write_message_records(buf, pos, sel[seg], ids, log_time, publish_time,
+                                              data, data_offsets, data_lengths, rec_off[seg])
+                if p < i1:
+                    extra = np.frombuffer(inserts[p], dtype=np.uint8)
+                    buf[pos:pos + len(extra)] = extra
+                    pos += len(extra)
+                start = p
             stored = buf if compression == '' else _compress(buf.tobytes(), compression)
             t = log_time[sel]
             t_lo, t_hi = int(t.min()), int(t.max())
