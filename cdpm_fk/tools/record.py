@@ -15,7 +15,8 @@ Two modes (``python -m cdpm_fk.record MODE OUT ...``; docs/recording.md):
     ``ground_truth`` (relative names, remappable with ``--ros-args -r``; the
     sensor-data QoS of the fusion node, deep history) and writes every message
     as received (its CDR bytes untouched, log time = reception on the node
-    clock) until Ctrl-C or ``--duration``.
+    clock, publish time the same: rclpy's EventsExecutor passes no message info)
+    until Ctrl-C or ``--duration``.
 
 Exit codes: 0 on success, 2 on a bad argument, robot file or output path.
 """
