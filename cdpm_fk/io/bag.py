@@ -249,6 +249,7 @@ def write_bag(path, topics, *, overwrite=False, compression='', library='cdpm_fk
         offs.append(np.asarray(t.offsets, dtype=np.int64) + base)
         lens.append(np.asarray(t.lengths, dtype=np.int64))
         base += len(parts[-1])
+
     def cat(xs, dt):
         if len(xs) == 1:
             return xs[0]
