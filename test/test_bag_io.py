@@ -471,6 +471,7 @@ def test_bad_messages_are_dropped_or_missing_with_warnings(tmp_path):
     A = rng.uniform(-1, 1, (N, 4))
     L[3, 1] = np.inf
     L[4, 2] = np.nan
+    stamps[8] = 0            # an unstamped message on both topics: dropped
     Ld, Lo, Ll = B.joint_state_messages(stamps, L, list(G4.length_joints))
     Ad, Ao, Al = B.joint_state_messages(stamps, A, list(G4.angle_joints))
     blobs_l = [Ld[Lo[k]:Lo[k] + Ll[k]].tobytes() for k in range(N)]
@@ -507,7 +508,8 @@ def test_bad_messages_are_dropped_or_missing_with_warnings(tmp_path):
     assert np.isnan(rec.lengths[k5]).all() and np.isfinite(rec.arm_angles[k5]).all()
     k6 = np.flatnonzero(rec.stamps_ns == stamps[6])[0]
     assert np.isnan(rec.arm_angles[k6]).all() and np.isfinite(rec.lengths[k6]).all()
-    assert len(rec.stamps_ns) == N
+    assert len(rec.stamps_ns) == N - 1 and 0 not in rec.stamps_ns
+    assert '1 messages with stamp 0' in text
 
 
 def test_pairing_with_skew_and_lost_messages():

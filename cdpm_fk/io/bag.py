@@ -590,7 +590,10 @@ def _sensor_topic(bag, name, joints, kind, warns):
         c = int(np.count_nonzero(flags & bit))
         if c:
             dropped[reason] = c
-    bad = (flags & (K.F_MALFORMED | K.F_SIZE_MISMATCH | K.F_DUPLICATE)) != 0
+    zero = (stamps == 0) & ((flags & K.F_MALFORMED) == 0)
+    if zero.any():
+        dropped['stamp 0 (unstamped; the fusion node rejects them too)'] = int(zero.sum())
+    bad = ((flags & (K.F_MALFORMED | K.F_SIZE_MISMATCH | K.F_DUPLICATE)) != 0) | zero
     if bad.all():
         raise ValueError(f'{where}: every one of the {M} messages is unusable ('
                          + ', '.join(f'{c} {r}' for r, c in dropped.items()) + ')')
