@@ -32,10 +32,10 @@ import yaml
 
 from . import _kernels as K
 from . import msgdefs
-from .mcap_file import ChannelSpec, scan_mcap, write_mcap
+from .mcap_file import ChannelSpec, McapWriter, scan_mcap
 
 __all__ = ['Recording', 'read_recording', 'write_recording', 'BagTopic', 'Bag', 'read_bag',
-           'write_bag', 'TopicMessages', 'joint_state_messages', 'pose_messages',
+           'write_bag', 'BagWriter', 'TopicMessages', 'joint_state_messages', 'pose_messages',
            'decode_joint_states', 'decode_poses', 'find_topic', 'METADATA_VERSION',
            'DEFAULT_SLOP_NS']
 
@@ -209,10 +209,97 @@ def _check_new_dir(path, overwrite):
     return path
 
 
+def _spec(topic, type_name, qos):
+    if type_name not in msgdefs.TYPE_HASHES:
+        raise ValueError(f'topic {topic!r}: no definition of type {type_name!r}')
+    return ChannelSpec(topic=_qualified(topic), type_name=type_name,
+                       schema_text=msgdefs.full_text(type_name), qos_yaml=msgdefs.qos_yaml(qos),
+                       type_hash=msgdefs.TYPE_HASHES[type_name])
+
+
+class BagWriter:
+    """
+    Write a rosbag2 directory (MCAP storage, metadata version 9) incrementally.
+
+    The directory and its ``NAME_0.mcap`` are created at once, as
+    ``ros2 bag record`` does; :meth:`write` adds messages (full chunks go to
+    disk as they fill); :meth:`close` finishes the .mcap and writes
+    ``metadata.yaml``.
+
+    Parameters
+    ----------
+    path : path-like
+        The bag directory (created; must not hold files unless ``overwrite``).
+    topics : sequence of (topic, type_name, qos_profiles or None)
+        ``qos_profiles`` default :func:`cdpm_fk.io.msgdefs.qos_profiles`.
+    compression : {'', 'zstd', 'lz4'}
+        MCAP chunk compression (rosbag2's storage preset ``zstd_fast`` uses zstd).
+
+    """
+
+    def __init__(self, path, topics, *, overwrite=False, compression='', library='cdpm_fk',
+                 ros_distro='jazzy'):
+        self.path = _check_new_dir(path, overwrite)
+        self.mcap_name = f'{self.path.name}_0.mcap'
+        self.ros_distro = ros_distro
+        self.topics = []
+        specs = []
+        for topic, type_name, qos in topics:
+            qos = list(qos) if qos is not None else msgdefs.qos_profiles()
+            specs.append(_spec(topic, type_name, qos))
+            self.topics.append([specs[-1].topic, type_name, qos])
+        self._mcap = McapWriter(self.path / self.mcap_name, specs, library=library,
+                                ros_distro=ros_distro, compression=compression)
+
+    def set_qos(self, index, profiles):
+        """Set the ``offered_qos_profiles`` of topic ``index`` before its first message."""
+        name, type_name, _ = self.topics[index]
+        self._mcap.set_channel(index, _spec(name, type_name, list(profiles)))
+        self.topics[index][2] = list(profiles)
+
+    def write(self, topic_index, log_time_ns, data, offsets, lengths, publish_time_ns=None):
+        """Add messages of topics ``topic_index`` (M,), in log-time order across calls."""
+        self._mcap.write(topic_index, log_time_ns, data, offsets, lengths,
+                         publish_time=publish_time_ns)
+
+    def close(self):
+        """Finish the .mcap, write metadata.yaml; return the bag directory."""
+        info = self._mcap.close()
+        start = info['message_start_time']
+        duration = info['message_end_time'] - start
+        topics_meta = []
+        for ci, (name, type_name, qos) in enumerate(self.topics):
+            topics_meta.append({
+                'topic_metadata': {'name': name, 'type': type_name,
+                                   'serialization_format': 'cdr', 'offered_qos_profiles': qos,
+                                   'type_description_hash': msgdefs.TYPE_HASHES[type_name]},
+                'message_count': info['channel_message_counts'][ci]})
+        meta = {'rosbag2_bagfile_information': {
+            'version': METADATA_VERSION,
+            'storage_identifier': 'mcap',
+            'duration': {'nanoseconds': int(duration)},
+            'starting_time': {'nanoseconds_since_epoch': int(start)},
+            'message_count': info['message_count'],
+            'topics_with_message_count': topics_meta,
+            'compression_format': '',
+            'compression_mode': '',
+            'relative_file_paths': [self.mcap_name],
+            'files': [{'path': self.mcap_name,
+                       'starting_time': {'nanoseconds_since_epoch': int(start)},
+                       'duration': {'nanoseconds': int(duration)},
+                       'message_count': info['message_count']}],
+            'custom_data': None,
+            'ros_distro': self.ros_distro,
+        }}
+        (self.path / 'metadata.yaml').write_text(
+            yaml.safe_dump(meta, default_flow_style=False, sort_keys=False))
+        return self.path
+
+
 def write_bag(path, topics, *, overwrite=False, compression='', library='cdpm_fk',
               ros_distro='jazzy'):
     """
-    Write a rosbag2 directory (MCAP storage, metadata version 9).
+    Write a rosbag2 directory (MCAP storage, metadata version 9) from whole topics.
 
     Parameters
     ----------
@@ -228,18 +315,14 @@ def write_bag(path, topics, *, overwrite=False, compression='', library='cdpm_fk
         The bag directory.
 
     """
-    path = _check_new_dir(path, overwrite)
-    mcap_name = f'{path.name}_0.mcap'
-    specs, parts, chan, logt, pubt, offs, lens = [], [], [], [], [], [], []
+    for t in topics:
+        _spec(t.topic, t.type_name, [])           # an unknown type fails before any file
+    writer = BagWriter(path, [(t.topic, t.type_name, t.qos_profiles) for t in topics],
+                       overwrite=overwrite, compression=compression, library=library,
+                       ros_distro=ros_distro)
+    parts, chan, logt, pubt, offs, lens = [], [], [], [], [], []
     base = 0
     for ci, t in enumerate(topics):
-        if t.type_name not in msgdefs.TYPE_HASHES:
-            raise ValueError(f'topic {t.topic!r}: no definition of type {t.type_name!r}')
-        qos = list(t.qos_profiles) if t.qos_profiles is not None else msgdefs.qos_profiles()
-        specs.append(ChannelSpec(topic=_qualified(t.topic), type_name=t.type_name,
-                                 schema_text=msgdefs.full_text(t.type_name),
-                                 qos_yaml=msgdefs.qos_yaml(qos),
-                                 type_hash=msgdefs.TYPE_HASHES[t.type_name]))
         log = np.asarray(t.log_time_ns, dtype=np.int64)
         parts.append(np.asarray(t.data, dtype=np.uint8))
         chan.append(np.full(len(log), ci, dtype=np.int64))
@@ -255,40 +338,14 @@ def write_bag(path, topics, *, overwrite=False, compression='', library='cdpm_fk
             return xs[0]
         return np.concatenate(xs) if xs else np.zeros(0, dt)
 
-    info = write_mcap(path / mcap_name, channels=specs, channel=cat(chan, np.int64),
-                      log_time=cat(logt, np.int64), publish_time=cat(pubt, np.int64),
-                      data=cat(parts, np.uint8), data_offsets=cat(offs, np.int64),
-                      data_lengths=cat(lens, np.int64), compression=compression,
-                      library=library, ros_distro=ros_distro)
-    start = info['message_start_time']
-    duration = info['message_end_time'] - start
-    topics_meta = []
-    for ci, (t, spec) in enumerate(zip(topics, specs)):
-        qos = list(t.qos_profiles) if t.qos_profiles is not None else msgdefs.qos_profiles()
-        topics_meta.append({
-            'topic_metadata': {'name': spec.topic, 'type': spec.type_name,
-                               'serialization_format': 'cdr', 'offered_qos_profiles': qos,
-                               'type_description_hash': spec.type_hash},
-            'message_count': info['channel_message_counts'][ci]})
-    meta = {'rosbag2_bagfile_information': {
-        'version': METADATA_VERSION,
-        'storage_identifier': 'mcap',
-        'duration': {'nanoseconds': int(duration)},
-        'starting_time': {'nanoseconds_since_epoch': int(start)},
-        'message_count': info['message_count'],
-        'topics_with_message_count': topics_meta,
-        'compression_format': '',
-        'compression_mode': '',
-        'relative_file_paths': [mcap_name],
-        'files': [{'path': mcap_name, 'starting_time': {'nanoseconds_since_epoch': int(start)},
-                   'duration': {'nanoseconds': int(duration)},
-                   'message_count': info['message_count']}],
-        'custom_data': None,
-        'ros_distro': ros_distro,
-    }}
-    (path / 'metadata.yaml').write_text(
-        yaml.safe_dump(meta, default_flow_style=False, sort_keys=False))
-    return path
+    log = cat(logt, np.int64)
+    order = np.argsort(log, kind='stable')
+    if len(order) and np.all(order[1:] > order[:-1]):
+        order = slice(None)                         # already in time order
+    writer.write(cat(chan, np.int64)[order], log[order], cat(parts, np.uint8),
+                 cat(offs, np.int64)[order], cat(lens, np.int64)[order],
+                 publish_time_ns=cat(pubt, np.int64)[order])
+    return writer.close()
 
 
 # ------------------------------------------------------------------ bag reading

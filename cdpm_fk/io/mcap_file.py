@@ -32,7 +32,7 @@ from mcap.records import (Channel, ChunkIndex, DataEnd, Footer, Header, Metadata
 
 from . import _kernels as K
 
-__all__ = ['MAGIC', 'ChannelSpec', 'write_mcap', 'McapContents', 'scan_mcap',
+__all__ = ['MAGIC', 'ChannelSpec', 'McapWriter', 'write_mcap', 'McapContents', 'scan_mcap',
            'ROSBAG2_CHUNK_SIZE']
 
 MAGIC = b'\x89MCAP0\r\n'
@@ -92,92 +92,135 @@ def _compress(data, compression):
     return data
 
 
-def write_mcap(path, *, channels, channel, log_time, data, data_offsets, data_lengths,
-               publish_time=None, library='cdpm_fk', ros_distro='jazzy',
-               chunk_size=ROSBAG2_CHUNK_SIZE, compression=''):
+class McapWriter:
     """
-    Write an MCAP file of ``ros2`` profile.
+    Write an MCAP file of ``ros2`` profile incrementally, chunk by chunk.
+
+    Messages given to :meth:`write` (in log-time order across calls) are kept
+    until they fill a chunk, which is then written; :meth:`close` writes the
+    last chunk, the Metadata record and the summary.  A process that dies
+    before :meth:`close` leaves every full chunk readable (:func:`scan_mcap`).
 
     Parameters
     ----------
     path : path-like
     channels : sequence of ChannelSpec
-        Channel ids are 1, 2, ... in this order; schema ids likewise per distinct type.
-    channel : ndarray of int, shape (M,)
-        Index into ``channels`` of each message.
-    log_time : ndarray of int64, shape (M,) [ns]
-        Receive time of each message (the bag's time axis).
-    data : ndarray of uint8
-        Serialised messages, message m at ``data[data_offsets[m]:][:data_lengths[m]]``.
-    publish_time : ndarray of int64, shape (M,) [ns], optional
-        Default ``log_time`` (as rosbag2 Jazzy writes it).
+        Channel ids are 1, 2, ... in this order; schema ids likewise per distinct
+        type.  A channel's spec may be replaced (:meth:`set_channel`) until its
+        first message is written.
+    library, ros_distro : str
+    chunk_size : int [bytes]
     compression : {'', 'zstd', 'lz4'}
-        Chunk compression; rosbag2's default is none.
-
-    Returns
-    -------
-    dict
-        ``channel_message_counts`` (list per channel), ``message_start_time``,
-        ``message_end_time`` [ns], ``message_count``.
 
     """
-    if compression not in _COMPRESSIONS:
-        raise ValueError(f'compression must be one of {_COMPRESSIONS}, got {compression!r}')
-    channel = np.asarray(channel, dtype=np.int64)
-    log_time = np.asarray(log_time, dtype=np.int64)
-    publish_time = log_time if publish_time is None else np.asarray(publish_time, np.int64)
-    data_offsets = np.asarray(data_offsets, dtype=np.int64)
-    data_lengths = np.asarray(data_lengths, dtype=np.int64)
-    data = np.ascontiguousarray(data, dtype=np.uint8)
-    M = len(channel)
-    if M and (log_time.min() < 0 or publish_time.min() < 0):
-        raise ValueError('message times must be >= 0 ns')
-    schema_ids, schemas, chan_records = {}, [], []
-    for ci, spec in enumerate(channels):
-        if spec.type_name not in schema_ids:
-            schema_ids[spec.type_name] = len(schemas) + 1
-            schemas.append(Schema(id=len(schemas) + 1, name=spec.type_name, encoding='ros2msg',
-                                  data=spec.schema_text.encode()))
-        chan_records.append(Channel(
-            id=ci + 1, topic=spec.topic, message_encoding='cdr',
-            schema_id=schema_ids[spec.type_name],
-            metadata={'offered_qos_profiles': spec.qos_yaml,
-                      'topic_type_hash': spec.type_hash}))
-    order = np.argsort(log_time, kind='stable')
-    ids = channel + 1                               # MCAP channel ids
-    sizes = K.MESSAGE_HEADER + data_lengths[order]
-    cum = np.cumsum(sizes)
-    chunk_indexes = []
-    counts = np.bincount(channel, minlength=len(channels)) if M else np.zeros(
-        len(channels), int)
-    # as mcap's C++ writer in rosbag2: a channel's Schema (once) and Channel records go
-    # into the data just before the channel's first message
-    inserts = {}
-    if M:
-        first = np.full(len(channels), M, dtype=np.int64)
-        np.minimum.at(first, channel[order], np.arange(M))
-        written = set()
-        for ci in np.argsort(first, kind='stable'):
-            if first[ci] == M:
+
+    def __init__(self, path, channels, *, library='cdpm_fk', ros_distro='jazzy',
+                 chunk_size=ROSBAG2_CHUNK_SIZE, compression=''):
+        if compression not in _COMPRESSIONS:
+            raise ValueError(f'compression must be one of {_COMPRESSIONS}, '
+                             f'got {compression!r}')
+        self.chunk_size = int(chunk_size)
+        self.compression = compression
+        self.ros_distro = ros_distro
+        self._specs = list(channels)
+        self._schema_ids, self._schemas = {}, []
+        for spec in self._specs:
+            if spec.type_name not in self._schema_ids:
+                self._schema_ids[spec.type_name] = len(self._schemas) + 1
+                self._schemas.append(Schema(id=len(self._schemas) + 1, name=spec.type_name,
+                                            encoding='ros2msg',
+                                            data=spec.schema_text.encode()))
+        self._written_channels = set()
+        self._written_schemas = set()
+        self.counts = np.zeros(len(self._specs), dtype=np.int64)
+        self.t_start = self.t_end = None
+        self._chunk_indexes = []
+        self._pending = None
+        self._fh = open(path, 'wb')
+        self._fh.write(MAGIC)
+        self._fh.write(_record_bytes(Header(profile='ros2', library=library)))
+
+    def set_channel(self, index, spec):
+        """Replace the spec of channel ``index`` (0-based) before its first message."""
+        if index in self._written_channels:
+            raise ValueError(f'channel {spec.topic!r} is already written')
+        if spec.type_name != self._specs[index].type_name:
+            raise ValueError(f'channel {spec.topic!r}: the type cannot change')
+        self._specs[index] = spec
+
+    def _channel_record(self, ci):
+        spec = self._specs[ci]
+        return Channel(id=ci + 1, topic=spec.topic, message_encoding='cdr',
+                       schema_id=self._schema_ids[spec.type_name],
+                       metadata={'offered_qos_profiles': spec.qos_yaml,
+                                 'topic_type_hash': spec.type_hash})
+
+    def write(self, channel, log_time, data, data_offsets, data_lengths, publish_time=None):
+        """
+        Add messages (0-based ``channel`` indices, log times [ns], serialised data).
+
+        Arrays of shape (M,); message m is ``data[data_offsets[m]:][:data_lengths[m]]``.
+        Full chunks are written at once; the rest waits for more or :meth:`close`.
+        """
+        channel = np.asarray(channel, dtype=np.int64)
+        log_time = np.asarray(log_time, dtype=np.int64)
+        publish_time = (log_time if publish_time is None
+                        else np.asarray(publish_time, dtype=np.int64))
+        if len(channel) == 0:
+            return
+        if log_time.min() < 0 or publish_time.min() < 0:
+            raise ValueError('message times must be >= 0 ns')
+        batch = (channel, log_time, publish_time, np.ascontiguousarray(data, dtype=np.uint8),
+                 np.asarray(data_offsets, dtype=np.int64),
+                 np.asarray(data_lengths, dtype=np.int64))
+        if self._pending is not None:
+            old = self._pending
+            shift = len(old[3])
+            batch = (np.concatenate([old[0], batch[0]]), np.concatenate([old[1], batch[1]]),
+                     np.concatenate([old[2], batch[2]]), np.concatenate([old[3], batch[3]]),
+                     np.concatenate([old[4], batch[4] + shift]),
+                     np.concatenate([old[5], batch[5]]))
+        self._pending = batch
+        self._emit(final=False)
+
+    def _emit(self, final):
+        if self._pending is None:
+            return
+        channel, log_time, publish_time, data, data_offsets, data_lengths = self._pending
+        M = len(channel)
+        ids = channel + 1                               # MCAP channel ids
+        cum = np.cumsum(K.MESSAGE_HEADER + data_lengths)
+        # as mcap's C++ writer in rosbag2: a channel's Schema (once) and Channel records
+        # go into the data just before the channel's first message
+        inserts = {}
+        for ci in range(len(self._specs)):
+            if ci in self._written_channels:
                 continue
-            rec = chan_records[ci]
-            extra = b''
-            if rec.schema_id not in written:
-                written.add(rec.schema_id)
-                extra = _record_bytes(schemas[rec.schema_id - 1])
-            inserts[int(first[ci])] = extra + _record_bytes(rec)
-    with open(path, 'wb') as fh:
-        fh.write(MAGIC)
-        fh.write(_record_bytes(Header(profile='ros2', library=library)))
+            hit = np.flatnonzero(channel == ci)
+            if len(hit):
+                inserts[int(hit[0])] = ci
+        fh = self._fh
         i = 0
         while i < M:
             base = cum[i - 1] if i else 0
             # messages are added until the chunk holds at least chunk_size bytes
-            j = int(np.searchsorted(cum, base + max(chunk_size, 1), side='left'))
+            j = int(np.searchsorted(cum, base + max(self.chunk_size, 1), side='left'))
+            if j >= M and not final:
+                break                                   # not full: wait for more
             i1 = min(j, M - 1) + 1
-            sel = order[i:i1]
+            sel = np.arange(i, i1)
             here = sorted(p for p in inserts if i <= p < i1)
-            buf = np.empty(sum(len(inserts[p]) for p in here) + int(cum[i1 - 1] - base),
+            extras = {}
+            for p in here:
+                ci = inserts[p]
+                rec = self._channel_record(ci)
+                extra = b''
+                if rec.schema_id not in self._written_schemas:
+                    self._written_schemas.add(rec.schema_id)
+                    extra = _record_bytes(self._schemas[rec.schema_id - 1])
+                extras[p] = extra + _record_bytes(rec)
+                self._written_channels.add(ci)
+            buf = np.empty(sum(len(e) for e in extras.values()) + int(cum[i1 - 1] - base),
                            dtype=np.uint8)
             rec_off = np.empty(len(sel), dtype=np.int64)
             pos, start = 0, i
@@ -186,54 +229,86 @@ def write_mcap(path, *, channels, channel, log_time, data, data_offsets, data_le
                 pos = K.write_message_records(buf, pos, sel[seg], ids, log_time, publish_time,
                                               data, data_offsets, data_lengths, rec_off[seg])
                 if p < i1:
-                    extra = np.frombuffer(inserts[p], dtype=np.uint8)
+                    extra = np.frombuffer(extras[p], dtype=np.uint8)
                     buf[pos:pos + len(extra)] = extra
                     pos += len(extra)
                 start = p
-            stored = buf if compression == '' else _compress(buf.tobytes(), compression)
-            t = log_time[sel]
-            t_lo, t_hi = int(t.min()), int(t.max())
-            chunk_start = fh.tell()
-            # the Chunk record (mcap.records.Chunk's layout) written without copying the data
-            comp = compression.encode()
-            head_fields = struct.pack('<QQQII', t_lo, t_hi, len(buf), 0, len(comp)) + comp
-            body_length = len(head_fields) + 8 + len(stored)
-            fh.write(struct.pack('<BQ', Opcode.CHUNK, body_length) + head_fields
-                     + struct.pack('<Q', len(stored)))
-            fh.write(stored)
-            chunk_length = 9 + body_length
-            index_start = fh.tell()
-            offsets = {}
-            parts = []
-            pos = index_start
-            chan_sel = ids[sel]
-            for cid in sorted(set(chan_sel.tolist())):
-                hit = chan_sel == cid
-                rec = _message_index(cid, t[hit], rec_off[hit])
-                offsets[cid] = pos
-                pos += len(rec)
-                parts.append(rec)
-            fh.write(b''.join(parts))
-            chunk_indexes.append(ChunkIndex(
-                message_start_time=t_lo, message_end_time=t_hi, chunk_start_offset=chunk_start,
-                chunk_length=chunk_length, message_index_offsets=offsets,
-                message_index_length=pos - index_start, compression=compression,
-                compressed_size=len(stored), uncompressed_size=len(buf)))
+            self._write_chunk(buf, ids[sel], log_time[sel], rec_off)
+            self.counts += np.bincount(channel[sel], minlength=len(self._specs))
             i = i1
+        if i >= M:
+            self._pending = None
+        else:                                            # keep the rest, rebased
+            keep = slice(i, M)
+            a = int(data_offsets[i:].min())
+            self._pending = (channel[keep], log_time[keep], publish_time[keep], data[a:],
+                             data_offsets[keep] - a, data_lengths[keep])
+
+    def _write_chunk(self, buf, chan_ids, t, rec_off):
+        fh = self._fh
+        compression = self.compression
+        stored = buf if compression == '' else _compress(buf.tobytes(), compression)
+        t_lo, t_hi = int(t.min()), int(t.max())
+        self.t_start = t_lo if self.t_start is None else min(self.t_start, t_lo)
+        self.t_end = t_hi if self.t_end is None else max(self.t_end, t_hi)
+        chunk_start = fh.tell()
+        # the Chunk record (mcap.records.Chunk's layout) written without copying the data
+        comp = compression.encode()
+        head_fields = struct.pack('<QQQII', t_lo, t_hi, len(buf), 0, len(comp)) + comp
+        body_length = len(head_fields) + 8 + len(stored)
+        fh.write(struct.pack('<BQ', Opcode.CHUNK, body_length) + head_fields
+                 + struct.pack('<Q', len(stored)))
+        fh.write(stored)
+        index_start = fh.tell()
+        offsets = {}
+        parts = []
+        pos = index_start
+        for cid in sorted(set(chan_ids.tolist())):
+            hit = chan_ids == cid
+            rec = _message_index(cid, t[hit], rec_off[hit])
+            offsets[cid] = pos
+            pos += len(rec)
+            parts.append(rec)
+        fh.write(b''.join(parts))
+        self._chunk_indexes.append(ChunkIndex(
+            message_start_time=t_lo, message_end_time=t_hi, chunk_start_offset=chunk_start,
+            chunk_length=9 + body_length, message_index_offsets=offsets,
+            message_index_length=pos - index_start, compression=compression,
+            compressed_size=len(stored), uncompressed_size=len(buf)))
+
+    def flush(self):
+        """Write the file's buffered bytes to the OS (full chunks only)."""
+        self._fh.flush()
+
+    def close(self):
+        """
+        Write the last chunk, the metadata record and the summary; close the file.
+
+        Returns
+        -------
+        dict
+            ``channel_message_counts`` (list per channel), ``message_count``,
+            ``message_start_time``, ``message_end_time`` [ns] (0 without messages).
+
+        """
+        self._emit(final=True)
+        fh = self._fh
         meta_start = fh.tell()
-        meta = _record_bytes(Metadata(name='rosbag2', metadata={'ROS_DISTRO': ros_distro}))
+        meta = _record_bytes(Metadata(name='rosbag2', metadata={'ROS_DISTRO': self.ros_distro}))
         fh.write(meta)
         fh.write(_record_bytes(DataEnd(data_section_crc=0)))
-        t_start = int(log_time.min()) if M else 0
-        t_end = int(log_time.max()) if M else 0
+        M = int(self.counts.sum())
+        t_start = self.t_start or 0
+        t_end = self.t_end or 0
+        chan_records = [self._channel_record(ci) for ci in range(len(self._specs))]
         stats = Statistics(
-            message_count=M, schema_count=len(schemas), channel_count=len(channels),
-            attachment_count=0, metadata_count=1, chunk_count=len(chunk_indexes),
+            message_count=M, schema_count=len(self._schemas), channel_count=len(chan_records),
+            attachment_count=0, metadata_count=1, chunk_count=len(self._chunk_indexes),
             message_start_time=t_start, message_end_time=t_end,
-            channel_message_counts={ci + 1: int(c) for ci, c in enumerate(counts) if c})
+            channel_message_counts={ci + 1: int(c) for ci, c in enumerate(self.counts) if c})
         summary_start = fh.tell()
-        groups = [(Opcode.SCHEMA, schemas), (Opcode.CHANNEL, chan_records),
-                  (Opcode.STATISTICS, [stats]), (Opcode.CHUNK_INDEX, chunk_indexes),
+        groups = [(Opcode.SCHEMA, self._schemas), (Opcode.CHANNEL, chan_records),
+                  (Opcode.STATISTICS, [stats]), (Opcode.CHUNK_INDEX, self._chunk_indexes),
                   (Opcode.METADATA_INDEX, [MetadataIndex(offset=meta_start, length=len(meta),
                                                          name='rosbag2')])]
         summary = b''
@@ -255,8 +330,54 @@ def write_mcap(path, *, channels, channel, log_time, data, data_offsets, data_le
         fh.write(_record_bytes(Footer(summary_start=summary_start,
                                       summary_offset_start=offsets_start, summary_crc=crc)))
         fh.write(MAGIC)
-    return {'channel_message_counts': [int(c) for c in counts], 'message_count': M,
-            'message_start_time': t_start, 'message_end_time': t_end}
+        fh.close()
+        return {'channel_message_counts': [int(c) for c in self.counts], 'message_count': M,
+                'message_start_time': t_start, 'message_end_time': t_end}
+
+
+def write_mcap(path, *, channels, channel, log_time, data, data_offsets, data_lengths,
+               publish_time=None, library='cdpm_fk', ros_distro='jazzy',
+               chunk_size=ROSBAG2_CHUNK_SIZE, compression=''):
+    """
+    Write an MCAP file of ``ros2`` profile from all its messages at once.
+
+    Parameters
+    ----------
+    path : path-like
+    channels : sequence of ChannelSpec
+    channel : ndarray of int, shape (M,)
+        Index into ``channels`` of each message.
+    log_time : ndarray of int64, shape (M,) [ns]
+        Receive time of each message (the bag's time axis); the messages are
+        written in log-time order (stable).
+    data : ndarray of uint8
+        Serialised messages, message m at ``data[data_offsets[m]:][:data_lengths[m]]``.
+    publish_time : ndarray of int64, shape (M,) [ns], optional
+        Default ``log_time`` (as rosbag2 Jazzy writes it).
+    compression : {'', 'zstd', 'lz4'}
+        Chunk compression; rosbag2's default is none.
+
+    Returns
+    -------
+    dict
+        See :meth:`McapWriter.close`.
+
+    """
+    log_time = np.asarray(log_time, dtype=np.int64)
+    publish_time = log_time if publish_time is None else np.asarray(publish_time, np.int64)
+    order = np.argsort(log_time, kind='stable')
+    if len(order) and np.all(order[1:] > order[:-1]):
+        order = None                                    # already in time order
+    pick = (lambda a: a) if order is None else (lambda a: np.asarray(a)[order])
+    writer = McapWriter(path, channels, library=library, ros_distro=ros_distro,
+                        chunk_size=chunk_size, compression=compression)
+    try:
+        writer.write(pick(channel), pick(log_time), data, pick(data_offsets),
+                     pick(data_lengths), publish_time=pick(publish_time))
+    except BaseException:
+        writer._fh.close()
+        raise
+    return writer.close()
 
 
 # ----------------------------------------------------------------------- reading

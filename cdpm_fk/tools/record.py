@@ -16,7 +16,10 @@ Two modes (``python -m cdpm_fk.record MODE OUT ...``; docs/recording.md):
     sensor-data QoS of the fusion node, deep history) and writes every message
     as received (its CDR bytes untouched, log time = reception on the node
     clock, publish time the same: rclpy's EventsExecutor passes no message info)
-    until Ctrl-C or ``--duration``.
+    until Ctrl-C or ``--duration``.  Full chunks are written as they fill (every
+    0.5 s), so the stop only writes the last chunk, the summary and
+    ``metadata.yaml`` (a recorder killed hard leaves its full chunks in the
+    .mcap, without summary and without metadata.yaml, as rosbag2 does).
 
 Exit codes: 0 on success, 2 on a bad argument, robot file or output path.
 """
@@ -135,7 +138,8 @@ def _qos_dicts(infos):
     return out
 
 
-def _make_recorder(out, *, duration_s, qos_depth, overwrite, compression):
+def _make_recorder(out, *, duration_s, qos_depth, overwrite, compression,
+                   flush_period_s=0.5):
     from geometry_msgs.msg import PoseStamped
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
@@ -145,41 +149,68 @@ def _make_recorder(out, *, duration_s, qos_depth, overwrite, compression):
     from ..ros.qos import sensor_in_qos
 
     class BagRecorder(Node):
-        """Subscribes (raw) to the three topics and keeps every message's bytes."""
+        """Subscribes (raw) to the three topics; streams their bytes into the bag."""
 
         def __init__(self):
             super().__init__('cdpm_fk_record')
-            self.out = out
-            self.streams = {}
+            self.streams = []
             qos = sensor_in_qos(qos_depth)
             for key, msg_type, type_name in (('cable_lengths', JointState, msgdefs.JOINT_STATE),
                                              ('cable_angles', JointState, msgdefs.JOINT_STATE),
                                              ('ground_truth', PoseStamped,
                                               msgdefs.POSE_STAMPED)):
-                sub = self.create_subscription(msg_type, key, self._callback(key), qos,
+                index = len(self.streams)
+                sub = self.create_subscription(msg_type, key, self._callback(index), qos,
                                                raw=True)
-                self.streams[key] = {'topic': sub.topic_name, 'type': type_name, 'log': [],
-                                     'data': [], 'qos': None}
+                self.streams.append({'topic': sub.topic_name, 'type': type_name, 'log': [],
+                                     'data': [], 'qos': False, 'count': 0})
+            # the bag exists from the start (as ros2 bag record's): full chunks reach the
+            # disk every flush_period_s; the stop has little left to write
+            self.writer = B.BagWriter(out, [(s['topic'], s['type'], None) for s in self.streams],
+                                      overwrite=overwrite, compression=compression)
             self.t_start = self.get_clock().now().nanoseconds
+            self.create_timer(flush_period_s, self._flush)
             if duration_s is not None:
                 self.create_timer(0.05, self._check_duration)
             self.get_logger().info(
-                'recording ' + ', '.join(s['topic'] for s in self.streams.values())
+                'recording ' + ', '.join(s['topic'] for s in self.streams)
                 + f' to {out}' + (f' for {duration_s:g} s' if duration_s else ' until Ctrl-C'))
 
-        def _callback(self, key):
+        def _callback(self, index):
             stream = None
 
             def cb(data):
                 nonlocal stream
                 if stream is None:
-                    stream = self.streams[key]
+                    stream = self.streams[index]
                 stream['log'].append(self.get_clock().now().nanoseconds)
                 stream['data'].append(data)
-                if stream['qos'] is None:
-                    stream['qos'] = _qos_dicts(
-                        self.get_publishers_info_by_topic(stream['topic'])) or None
+                if not stream['qos']:
+                    stream['qos'] = True
+                    profiles = _qos_dicts(self.get_publishers_info_by_topic(stream['topic']))
+                    if profiles:
+                        self.writer.set_qos(index, profiles)
             return cb
+
+        def _flush(self):
+            logs, blobs, chans = [], [], []
+            for index, s in enumerate(self.streams):
+                if s['log']:
+                    logs += s['log']
+                    blobs += s['data']
+                    chans += [index] * len(s['log'])
+                    s['count'] += len(s['log'])
+                    s['log'], s['data'] = [], []
+            if not logs:
+                return
+            log = np.array(logs, dtype=np.int64)
+            sizes = np.array([len(d) for d in blobs], dtype=np.int64)
+            offs = np.zeros(len(sizes), dtype=np.int64)
+            offs[1:] = np.cumsum(sizes)[:-1]
+            order = np.argsort(log, kind='stable')
+            self.writer.write(np.array(chans, dtype=np.int64)[order], log[order],
+                              np.frombuffer(b''.join(blobs), dtype=np.uint8), offs[order],
+                              sizes[order])
 
         def _check_duration(self):
             if (self.get_clock().now().nanoseconds - self.t_start) * 1e-9 >= duration_s:
@@ -187,20 +218,9 @@ def _make_recorder(out, *, duration_s, qos_depth, overwrite, compression):
                 self.context.try_shutdown()
 
         def write(self):
-            topics = []
-            for s in self.streams.values():
-                sizes = np.array([len(d) for d in s['data']], dtype=np.int64)
-                offs = np.zeros(len(sizes), dtype=np.int64)
-                if len(sizes):
-                    offs[1:] = np.cumsum(sizes)[:-1]
-                data = np.frombuffer(b''.join(s['data']), dtype=np.uint8)
-                topics.append(B.TopicMessages(
-                    topic=s['topic'], type_name=s['type'],
-                    log_time_ns=np.array(s['log'], dtype=np.int64), data=data, offsets=offs,
-                    lengths=sizes, qos_profiles=s['qos']))
-            path = B.write_bag(self.out, topics, overwrite=overwrite, compression=compression)
-            counts = ', '.join(f'{len(s["log"])} on {s["topic"]}'
-                               for s in self.streams.values())
+            self._flush()
+            path = self.writer.close()
+            counts = ', '.join(f'{s["count"]} on {s["topic"]}' for s in self.streams)
             print(f'record: wrote {path} ({counts})', flush=True)
             return path
 
