@@ -199,7 +199,6 @@ class McapWriter:
             hit = np.flatnonzero(channel == ci)
             if len(hit):
                 inserts[int(hit[0])] = ci
-        fh = self._fh
         i = 0
         while i < M:
             base = cum[i - 1] if i else 0
