@@ -525,3 +525,48 @@ def test_pairing_with_skew_and_lost_messages():
     # a tolerance below the skew pairs nothing
     il, ia, _ = B.pair_stamps(tl, ta, 100_000)
     assert not ((il >= 0) & (ia >= 0)).any()
+
+
+def test_incremental_writer_gives_the_bytes_of_one_write(tmp_path):
+    """Messages given in many small batches make the same file as one call."""
+    rec = _recording(N=5000, missing=0.0)
+    whole = B.write_recording(tmp_path / 'whole', rec, geometry=G4)
+    L = B.joint_state_messages(rec.stamps_ns, rec.lengths, list(G4.length_joints))
+    A = B.joint_state_messages(rec.stamps_ns, rec.arm_angles, list(G4.angle_joints))
+    T = B.pose_messages(rec.stamps_ns, rec.truth, frame_id=G4.frame_id)
+    w = B.BagWriter(tmp_path / 'parts', [('cable_lengths', msgdefs.JOINT_STATE, None),
+                                        ('cable_angles', msgdefs.JOINT_STATE, None),
+                                        ('ground_truth', msgdefs.POSE_STAMPED, None)])
+    rng = np.random.default_rng(3)
+    k = 0
+    while k < len(rec.stamps_ns):
+        j = min(k + int(rng.integers(1, 400)), len(rec.stamps_ns))
+        chans = np.repeat(np.arange(3)[None], j - k, axis=0).reshape(-1)
+        rows = np.repeat(np.arange(k, j), 3)
+        blobs = [(L, A, T)[c][0][(L, A, T)[c][1][r]:][:(L, A, T)[c][2][r]].tobytes()
+                 for c, r in zip(chans, rows)]
+        sizes = np.array([len(b) for b in blobs])
+        w.write(chans, rec.stamps_ns[rows], np.frombuffer(b''.join(blobs), np.uint8),
+                np.r_[0, np.cumsum(sizes)[:-1]], sizes)
+        k = j
+    path = w.close()
+    assert (path / 'parts_0.mcap').read_bytes() == (whole / 'whole_0.mcap').read_bytes()
+    meta = [yaml.safe_load((p / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+            for p in (path, whole)]
+    meta[0]['relative_file_paths'] = meta[1]['relative_file_paths']
+    meta[0]['files'][0]['path'] = meta[1]['files'][0]['path']
+    assert meta[0] == meta[1]
+
+
+def test_an_unclosed_writer_leaves_its_full_chunks_readable(tmp_path):
+    rec = _recording(N=6000, missing=0.0)
+    L = B.joint_state_messages(rec.stamps_ns, rec.lengths, list(G4.length_joints))
+    w = B.BagWriter(tmp_path / 'open', [('cable_lengths', msgdefs.JOINT_STATE, None)])
+    w.write(np.zeros(6000, np.int64), rec.stamps_ns, *L)
+    w._mcap.flush()                         # the process dies here: no close()
+    contents = scan_mcap(tmp_path / 'open' / 'open_0.mcap')
+    assert 'no footer' in contents.truncated
+    k = len(contents.log_time)
+    assert 0 < k < 6000
+    np.testing.assert_array_equal(contents.log_time, rec.stamps_ns[:k])
+    w.close()
