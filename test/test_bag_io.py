@@ -534,9 +534,9 @@ def test_incremental_writer_gives_the_bytes_of_one_write(tmp_path):
     L = B.joint_state_messages(rec.stamps_ns, rec.lengths, list(G4.length_joints))
     A = B.joint_state_messages(rec.stamps_ns, rec.arm_angles, list(G4.angle_joints))
     T = B.pose_messages(rec.stamps_ns, rec.truth, frame_id=G4.frame_id)
-    w = B.BagWriter(tmp_path / 'parts', [('cable_lengths', msgdefs.JOINT_STATE, None),
-                                        ('cable_angles', msgdefs.JOINT_STATE, None),
-                                        ('ground_truth', msgdefs.POSE_STAMPED, None)])
+    w = B.BagWriter(tmp_path / 'parts', [
+        ('cable_lengths', msgdefs.JOINT_STATE, None), ('cable_angles', msgdefs.JOINT_STATE, None),
+        ('ground_truth', msgdefs.POSE_STAMPED, None)])
     rng = np.random.default_rng(3)
     k = 0
     while k < len(rec.stamps_ns):
