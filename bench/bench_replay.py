@@ -104,6 +104,7 @@ def main(argv=None):
     load = os.getloadavg()[0]
     idle = (np.median(cpu['read']) + np.median(cpu['solve']) / cores
             + np.median(cpu['write']))
+    serial = np.median(cpu['read']) + np.median(cpu['solve']) + np.median(cpu['write'])
     lines = [
         '# Replay throughput', '',
         f'Command: `python bench/bench_replay.py --samples {args.samples} '
@@ -120,8 +121,11 @@ def main(argv=None):
         row('write (pose bag)', 'write', N),
         row('**replay = read + solve + write**', 'replay', N), '',
         'CPU = process time over all threads (the solve runs on every core, the read and '
-        'the write on one); on an idle machine the replay takes about read + solve / '
-        f'{cores} + write of it: {N / idle:,.0f} samples/s here.', '',
+        'the write on one).  On an idle machine the wall time of the replay lies between '
+        f'the CPU time of the three steps (no gain from the cores: {N / serial:,.0f} '
+        f'samples/s) and read + solve / {cores} + write (the solve on all {cores} cores: '
+        f'{N / idle:,.0f} samples/s); under load the wall time above is longer than both.',
+        '',
         f'For scale, on the same file: the `mcap` Python reader alone iterates '
         f'{count} records in {t_mcap:.2f} s ({count / t_mcap:,.0f} messages/s, no '
         f'decoding); `mcap_ros2` decodes JointState at {decoded / t_ros2:,.0f} messages/s.',
