@@ -14,7 +14,7 @@ setup(
         ('share/' + package_name + '/config', glob('config/*.yaml')),
         ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
     ],
-    install_requires=['setuptools', 'numpy', 'numba', 'pyyaml', 'filterpy'],
+    install_requires=['setuptools', 'numpy', 'numba', 'pyyaml', 'filterpy', 'mcap'],
     zip_safe=True,
     maintainer='cdpm_fk developers',
     maintainer_email='cdpm_fk@example.com',
@@ -28,6 +28,8 @@ setup(
             'fusion_lifecycle_node = cdpm_fk.ros.fusion_lifecycle_node:main',
             'sim_sensor_node = cdpm_fk.ros.sim_sensor_node:main',
             'accuracy_monitor = cdpm_fk.ros.accuracy_monitor:main',
+            'record = cdpm_fk.tools.record:main',
+            'replay = cdpm_fk.tools.replay:main',
         ],
     },
 )
