@@ -1,6 +1,7 @@
 """Geometry: validation (arrays and robot YAML), inverse kinematics, Jacobians, sensor mount."""
 
 import dataclasses
+import functools
 from pathlib import Path
 import re
 import time
@@ -429,9 +430,28 @@ STRICT_CASES = [
 ]
 
 
+#: A refused file may cost at most this many loads of config/four_cable_robot.yaml
+#: measured in the same run (the 1900-cable cases cost ~700-1700 on this 2-core VM;
+#: an alias bomb or a quadratic check on them would cost far more).
+MAX_COST_IN_REFERENCE_LOADS = 2500
+
+
+@functools.lru_cache(maxsize=None)
+def _reference_load_s():
+    """Seconds to load a 4-cable robot file on this machine now (min of 5, warmed up)."""
+    path = CONFIG / 'four_cable_robot.yaml'
+    Geometry.from_yaml(path)
+    times = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        Geometry.from_yaml(path)
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
 @pytest.mark.parametrize('text, pattern', [c[1:] for c in STRICT_CASES],
                          ids=[c[0] for c in STRICT_CASES])
-def test_strict_yaml_one_short_line_in_under_a_second(tmp_path, text, pattern):
+def test_strict_yaml_one_short_line_without_a_blow_up(tmp_path, text, pattern):
     path = tmp_path / 'robot.yaml'
     path.write_text(text)
     t0 = time.perf_counter()
@@ -441,7 +461,8 @@ def test_strict_yaml_one_short_line_in_under_a_second(tmp_path, text, pattern):
     message = str(info.value)
     assert message.startswith(f'{path}: ') and re.search(pattern, message), message
     assert '\n' not in message and len(message) <= 300, message
-    assert elapsed < 1.0, f'{elapsed:.2f} s'
+    limit = MAX_COST_IN_REFERENCE_LOADS * _reference_load_s()
+    assert elapsed < limit, f'{elapsed:.3f} s > {limit:.3f} s'
 
 
 @pytest.mark.parametrize('case', ['alias_bomb_under_cables', 'flow_nesting_5000',
@@ -454,9 +475,10 @@ def test_strict_yaml_without_libyaml(case):
     t0 = time.perf_counter()
     with pytest.raises(ValueError) as info:
         _load_yaml(text, 'robot.yaml', fast=False)
+    elapsed = time.perf_counter() - t0
     message = str(info.value)
     assert message.startswith('robot.yaml: ') and '\n' not in message and len(message) <= 300
-    assert time.perf_counter() - t0 < 1.0
+    assert elapsed < MAX_COST_IN_REFERENCE_LOADS * _reference_load_s(), f'{elapsed:.3f} s'
 
 
 @pytest.mark.parametrize('fast', [True, False], ids=['libyaml', 'python'])
@@ -515,19 +537,34 @@ def test_from_dict_refuses_unknown_keys_and_oversized_numbers():
         Geometry(anchors=[[10 ** 400, 0], [1, 0], [0, 1]], attachments=P3)
 
 
-def test_duplicate_anchor_check_is_vectorised():
-    n = 2000
-    anchors = np.column_stack([np.cos(np.arange(n)), np.sin(np.arange(n))]) * 3.0
-    line = np.column_stack([np.zeros(n), np.arange(n) * 1e-3])      # all on one vertical
-    for a in (anchors, line):
+def _build_s(anchors, *, expect=None):
+    """Seconds to build a Geometry on ``anchors`` (min of 3); ``expect``: the error."""
+    times = []
+    for _ in range(3):
         t0 = time.perf_counter()
-        Geometry(anchors=a, attachments=np.zeros((n, 2)))
-        assert time.perf_counter() - t0 < 0.1
-    a = line.copy()
-    a[1500] = a[700] + [3e-7, -4e-7]
-    t0 = time.perf_counter()
-    with pytest.raises(ValueError, match=re.escape(
-            "geometry: cables[1500] ('cable_1501'): key 'anchor': coincides with the anchor "
-            "of cables[700] ('cable_701')")):
-        Geometry(anchors=a, attachments=np.zeros((n, 2)))
-    assert time.perf_counter() - t0 < 0.1
+        if expect is None:
+            Geometry(anchors=anchors, attachments=np.zeros_like(anchors))
+        else:
+            with pytest.raises(ValueError, match=expect):
+                Geometry(anchors=anchors, attachments=np.zeros_like(anchors))
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def test_duplicate_anchor_check_scales_like_n_log_n():
+    # 10x the cables: ~10-15x the time for the sort-based check, 100x for all pairs;
+    # a ratio measured in one run, so a loaded machine changes nothing
+    def layouts(n):
+        circle = np.column_stack([np.cos(np.arange(n)), np.sin(np.arange(n))]) * 3.0
+        line = np.column_stack([np.zeros(n), np.arange(n) * 1e-3])  # all on one vertical
+        near = line.copy()
+        near[n * 3 // 4] = near[n // 3] + [3e-7, -4e-7]
+        return circle, line, near
+    small, big = layouts(300), layouts(3000)
+    for k in range(2):
+        ratio = _build_s(big[k]) / _build_s(small[k])
+        assert ratio < 40.0, (k, ratio)
+    expect = re.escape("geometry: cables[2250] ('cable_2251'): key 'anchor': coincides with "
+                       "the anchor of cables[1000] ('cable_1001')")
+    ratio = _build_s(big[2], expect=expect) / _build_s(small[2], expect='coincides')
+    assert ratio < 40.0, ratio
