@@ -134,8 +134,10 @@ def test_faults_latency_and_skew_reach_the_topics(start_process, collector, ros_
                               for rx, m in collector.msgs['angles']]) * 1e-9
     delay_lengths = np.median([rx - _ns(m.header.stamp)
                                for rx, m in collector.msgs['lengths']]) * 1e-9
-    assert 0.05 <= delay_angles < 0.09
-    assert delay_lengths < 0.03
+    # the hold is a lower bound whatever the load; both kinds leave in the same timer
+    # tick, so the load's delivery delay cancels in the difference (10 ms ticks)
+    assert delay_angles >= 0.05
+    assert 0.04 <= delay_angles - delay_lengths <= 0.07, (delay_angles, delay_lengths)
 
 
 def test_true_robot_differs_from_the_estimators_file(start_process, collector, ros_namespace):
