@@ -101,7 +101,7 @@ def test_publishes_ik_of_ground_truth_with_one_stamp(start_process, collector, r
 
 def test_faults_latency_and_skew_reach_the_topics(start_process, collector, ros_namespace):
     faults = ("['dropout angles cable_2', 'dropout lengths cable_3 mode=nan', "
-              "'silent lengths start_s=1.5']")
+              "'silent lengths start_s=4.0']")
     proc = _start(start_process, ros_namespace, rate_hz=100, faults=faults,
                   angle_stamp_skew_s=0.003, angle_latency_s=0.05)
 
@@ -116,8 +116,9 @@ def test_faults_latency_and_skew_reach_the_topics(start_process, collector, ros_
     assert wait_for(silent_long_enough, 60.0, spin=collector.spin), proc.output()
     lengths, angles, truth = (collector.by_stamp(k) for k in ('lengths', 'angles', 'truth'))
     first_truth = min(truth)
-    # silent from 1.5 s after the node's first sample (received truth starts later)
-    assert max(lengths) - first_truth < 1.5e9 + 0.02e9
+    # silent from 4 s after the node's first sample (received truth starts later; 4 s
+    # leaves a loaded machine's discovery time to see lengths before they stop)
+    assert max(lengths) - first_truth < 4.0e9 + 0.02e9
     assert max(angles) > max(lengths) + 0.4e9                   # angles keep coming
     for m in lengths.values():                                  # NaN dropout of cable_3
         assert list(m.name) == ['cable_1', 'cable_2', 'cable_3']
