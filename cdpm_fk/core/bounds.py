@@ -62,10 +62,16 @@ def cramer_rao_bound(geometry, pose, *, length_stddev=None, angle_stddev=None,
     Cramer-Rao lower bound on the covariance of any unbiased pose estimator.
 
     Same parameters as :func:`fisher_information`; returns its inverse, shape
-    (3, 3) or (N, 3, 3) [m^2, m rad, rad^2]; NaN where the pose is unobservable
+    (3, 3) or (N, 3, 3) [m^2, m rad, rad^2] (for a spatial robot: pose (7,),
+    bound (6, 6), docs/spatial.md); NaN where the pose is unobservable
     from the measurements in use, and where the information is not finite (a
     platform point on the anchor of a cable in use: no cable direction).
     """
+    if geometry.anchors.shape[1] == 3:              # spatial: docs/spatial.md, sect. 6
+        from .spatial_estimators import cramer_rao_bound_spatial
+        return cramer_rao_bound_spatial(geometry, pose, length_stddev=length_stddev,
+                                        angle_stddev=angle_stddev, use_lengths=use_lengths,
+                                        use_angles=use_angles)
     info = fisher_information(geometry, pose, length_stddev=length_stddev,
                               angle_stddev=angle_stddev, use_lengths=use_lengths,
                               use_angles=use_angles)

@@ -45,6 +45,7 @@ from . import integrity
 from .inputs import guess_margin_value, prepare_inputs
 from .kernels import fusion as kf
 from .kernels import methods as km
+from .spatial_geometry import SpatialGeometry
 
 __all__ = ['Estimate', 'estimate', 'METHODS', 'STATUSES']
 
@@ -155,7 +156,12 @@ def estimate(geometry, lengths=None, angles=None, *, length_stddev=None, angle_s
         in chi-square (the nodes pass 9: a twin pose of one sensor kind must
         not capture the track on noise).  0 (default): the better fit wins.
         Either way a second minimum within 9 of the estimate's chi-square is
-        covered by its covariance.
+        covered by its covariance.  No effect for a spatial robot.
+
+    A :class:`~cdpm_fk.core.spatial_geometry.SpatialGeometry` is estimated by
+    :func:`cdpm_fk.core.spatial_estimators.estimate_spatial` (angles (2n,),
+    pose (7,), covariance (6, 6); methods ``'fusion'``, ``'lengths'``,
+    ``'angles'``).
 
     Returns
     -------
@@ -169,6 +175,12 @@ def estimate(geometry, lengths=None, angles=None, *, length_stddev=None, angle_s
         rows come back with ``valid = False`` and NaN.
 
     """
+    if type(geometry) is SpatialGeometry:          # 6-DOF: docs/spatial.md
+        from .spatial_estimators import estimate_spatial
+        return estimate_spatial(geometry, lengths, angles, length_stddev=length_stddev,
+                                angle_stddev=angle_stddev, method=method,
+                                initial_guess=initial_guess, fault_exclusion=fault_exclusion,
+                                false_alarm_rate=false_alarm_rate)
     if (method == 'fusion' and length_stddev is None and angle_stddev is None
             and type(fault_exclusion) is bool and type(false_alarm_rate) is float
             and type(guess_margin) is float):

@@ -537,6 +537,9 @@ class Geometry:
 
         Unknown keys at any level are errors, with the closest valid key suggested.
         """
+        from .spatial_geometry import is_spatial, SpatialGeometry
+        if cls is Geometry and is_spatial(data):      # three coordinates: docs/spatial.md
+            return SpatialGeometry.from_dict(data, source=source)
         try:
             return cls._from_dict(data, source)
         except (OverflowError, RecursionError, TypeError) as e:   # pragma: no cover - guard

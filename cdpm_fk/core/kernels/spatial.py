@@ -1,0 +1,851 @@
+r"""
+The spatial (6-DOF) ``'fusion'`` estimator, compiled: one row, and batches.
+
+For each measurement set (docs/spatial.md):
+
+1. **Global start** (:func:`loop_closure_start`): the weighted linear least
+   squares of the loop closure in ``(t, vec R)``, then the nearest rotation
+   (orthogonal Procrustes, by the polar iteration; SVD where the relaxed
+   matrix has a non-positive determinant) and the position refitted with it.
+   Where that system is singular (too few angles, a flat platform): the guess
+   and a fixed set of :data:`N_STARTS` starts, the least chi-square wins.
+2. **Newton on SO(3)** (:func:`newton`): Gauss-Newton with Levenberg-Marquardt
+   damping over ``(dt, dtheta)``, ``q <- q(dtheta) * q`` (fixed axes).
+3. **Covariance**: the inverse of the information ``J^T J`` at the estimate.
+4. **Integrity**: chi-square test; on failure each measurement group (a
+   cable's length, a cable's two angles) is excluded in turn and the problem
+   solved from scratch; the best passing exclusion is kept unless a rival
+   explains the data too; else ``inconsistent`` with the covariance scaled by
+   ``chi2 / dof``.
+
+Rows are independent: :func:`fuse_batch` runs blocks of rows in parallel
+(``prange``); :func:`fuse_serial` is the same code on one thread.
+"""
+
+import math
+
+from numba import njit, prange
+import numpy as np
+
+from .linalg import wrap
+
+# geometry table columns (one row per cable)
+G_ANCHOR, G_ATTACH, G_MOUNT, G_SL, G_SAZ, G_SEL = 0, 3, 6, 15, 16, 17
+G_COLUMNS = 18
+
+# parameter vector
+(P_MAX_ITER, P_TOL, P_FAULT_EXCLUSION, P_EXPLAIN_MARGIN, P_SAME_POSE, P_PIVOT) = range(6)
+N_PARAMS = 6
+
+# status codes (cdpm_fk.core.estimators.STATUSES in this order)
+OK, EXCLUDED, INCONSISTENT, UNOBSERVABLE, UNCONVERGED = 0, 1, 2, 3, 4
+
+# fit record: pose (7), chi2, converged, information factor ok, measurements used,
+# information (36, row-major)
+F_T, F_Q, F_CHI2, F_CONV, F_OK, F_M, F_H = 0, 3, 7, 8, 9, 10, 11
+FIT_SIZE = 47
+
+# output columns
+O_POSE, O_COV, O_STATUS, O_CHI2, O_DOF, O_EXCLUDED, O_CONV, O_USED = 0, 7, 43, 44, 45, 46, 47, 48
+
+BLOCK = 64
+N_STARTS = 40                  # 8 yaws x (untilted, 30 deg about +-X, +-Y)
+START_TILT = math.radians(30.0)
+MIN_COS_ELEVATION = 0.05       # azimuth weight of the start: cos(beta) clamped here
+
+
+def out_columns(n):
+    """Return the output columns of an n-cable robot (``O_USED`` + 3n used flags)."""
+    return O_USED + 3 * n
+
+
+def constants(P, thr):
+    """Pack the parameters and the chi-square threshold table (by dof) into one array."""
+    return np.concatenate([P, thr])
+
+
+# ------------------------------------------------------------------ rotations
+@njit(cache=True, error_model='numpy')
+def quat_to_matrix(q, R):
+    """Fill ``R`` (3, 3) with the rotation of the unit quaternion ``q`` (x, y, z, w)."""
+    x, y, z, w = q[0], q[1], q[2], q[3]
+    R[0, 0] = 1.0 - 2.0 * (y * y + z * z)
+    R[0, 1] = 2.0 * (x * y - z * w)
+    R[0, 2] = 2.0 * (x * z + y * w)
+    R[1, 0] = 2.0 * (x * y + z * w)
+    R[1, 1] = 1.0 - 2.0 * (x * x + z * z)
+    R[1, 2] = 2.0 * (y * z - x * w)
+    R[2, 0] = 2.0 * (x * z - y * w)
+    R[2, 1] = 2.0 * (y * z + x * w)
+    R[2, 2] = 1.0 - 2.0 * (x * x + y * y)
+
+
+@njit(cache=True, error_model='numpy')
+def matrix_to_quat(R, q):
+    """Fill ``q`` (x, y, z, w), ``w >= 0``, with the quaternion of the rotation ``R``."""
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    if tr >= R[0, 0] and tr >= R[1, 1] and tr >= R[2, 2]:
+        s = 2.0 * math.sqrt(max(1.0 + tr, 0.0))
+        q[0] = (R[2, 1] - R[1, 2]) / s
+        q[1] = (R[0, 2] - R[2, 0]) / s
+        q[2] = (R[1, 0] - R[0, 1]) / s
+        q[3] = 0.25 * s
+    else:
+        i = 0
+        if R[1, 1] > R[i, i]:
+            i = 1
+        if R[2, 2] > R[i, i]:
+            i = 2
+        a, b = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * math.sqrt(max(1.0 + R[i, i] - R[a, a] - R[b, b], 0.0))
+        q[i] = 0.25 * s
+        q[a] = (R[a, i] + R[i, a]) / s
+        q[b] = (R[b, i] + R[i, b]) / s
+        q[3] = (R[b, a] - R[a, b]) / s
+    _normalise(q)
+
+
+@njit(cache=True, error_model='numpy')
+def _normalise(q):
+    s = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    if q[3] < 0.0:
+        s = -s
+    for k in range(4):
+        q[k] /= s
+
+
+@njit(cache=True, error_model='numpy')
+def rotate_left(q, d0, d1, d2, out):
+    """``out = q(dtheta) * q``: ``q`` rotated by the rotation vector ``dtheta`` (fixed axes)."""
+    a = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    k = 0.5 if a < 1e-12 else math.sin(0.5 * a) / a
+    bx, by, bz, bw = k * d0, k * d1, k * d2, math.cos(0.5 * a)
+    x, y, z, w = q[0], q[1], q[2], q[3]
+    out[0] = bw * x + bx * w + by * z - bz * y
+    out[1] = bw * y - bx * z + by * w + bz * x
+    out[2] = bw * z + bx * y - by * x + bz * w
+    out[3] = bw * w - bx * x - by * y - bz * z
+    _normalise(out)
+
+
+@njit(cache=True, error_model='numpy')
+def rotation_difference(qa, qb, out):
+    """``out = log(R_a R_b^T)`` [rad] (3,): the fixed-axis rotation from ``qb`` to ``qa``."""
+    # d = qa * conj(qb)
+    x, y, z, w = qa[0], qa[1], qa[2], qa[3]
+    bx, by, bz, bw = -qb[0], -qb[1], -qb[2], qb[3]
+    dx = w * bx + x * bw + y * bz - z * by
+    dy = w * by - x * bz + y * bw + z * bx
+    dz = w * bz + x * by - y * bx + z * bw
+    dw = w * bw - x * bx - y * by - z * bz
+    if dw < 0.0:
+        dx, dy, dz, dw = -dx, -dy, -dz, -dw
+    s = math.sqrt(dx * dx + dy * dy + dz * dz)
+    k = 2.0 if s < 1e-12 else 2.0 * math.atan2(s, dw) / s
+    out[0], out[1], out[2] = k * dx, k * dy, k * dz
+
+
+# ------------------------------------------------------------- linear algebra
+@njit(cache=True, error_model='numpy')
+def cholesky(A, Lf, k, pivot):
+    """
+    Cholesky factor ``Lf`` of the leading k x k block of symmetric ``A``; success.
+
+    Fails unless every pivot keeps more than ``pivot`` of its diagonal entry.
+    """
+    for j in range(k):
+        s = A[j, j]
+        for m in range(j):
+            s -= Lf[j, m] * Lf[j, m]
+        if not s > pivot * A[j, j] or not A[j, j] > 0.0:
+            return False
+        d = math.sqrt(s)
+        Lf[j, j] = d
+        for i in range(j + 1, k):
+            s = A[i, j]
+            for m in range(j):
+                s -= Lf[i, m] * Lf[j, m]
+            Lf[i, j] = s / d
+    return True
+
+
+@njit(cache=True, error_model='numpy')
+def cholesky_solve(Lf, b, x, k):
+    """Solve ``Lf Lf^T x = b`` (leading k entries)."""
+    for i in range(k):
+        s = b[i]
+        for m in range(i):
+            s -= Lf[i, m] * x[m]
+        x[i] = s / Lf[i, i]
+    for i in range(k - 1, -1, -1):
+        s = x[i]
+        for m in range(i + 1, k):
+            s -= Lf[m, i] * x[m]
+        x[i] = s / Lf[i, i]
+
+
+@njit(cache=True, error_model='numpy')
+def cholesky_inverse(Lf, C, e, x, k):
+    """``C = (Lf Lf^T)^-1`` (k x k), column by column; ``e``, ``x``: scratch (k,)."""
+    for j in range(k):
+        for i in range(k):
+            e[i] = 0.0
+        e[j] = 1.0
+        cholesky_solve(Lf, e, x, k)
+        for i in range(k):
+            C[i, j] = x[i]
+    for i in range(k):                       # exactly symmetric
+        for j in range(i + 1, k):
+            s = 0.5 * (C[i, j] + C[j, i])
+            C[i, j] = s
+            C[j, i] = s
+
+
+@njit(cache=True, error_model='numpy')
+def _det3(M):
+    return (M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
+            - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
+            + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0]))
+
+
+@njit(cache=True, error_model='numpy')
+def nearest_rotation(M, R, X):
+    """
+    ``R = argmin |R - M|_F`` over SO(3) (orthogonal Procrustes); success.
+
+    The polar iteration ``X <- (X + X^-T) / 2`` (scaled, quadratic) where
+    ``det M > 0``; the SVD with the smallest singular direction flipped
+    otherwise.  ``X`` is scratch (3, 3).
+    """
+    det = _det3(M)
+    if not math.isfinite(det) or det == 0.0:
+        return False
+    if det < 0.0:
+        U, _, Vt = np.linalg.svd(M)
+        D = np.eye(3)
+        D[2, 2] = 1.0 if _det3(U) * _det3(Vt) > 0.0 else -1.0
+        R[:, :] = U @ D @ Vt
+        return True
+    for i in range(3):
+        for j in range(3):
+            X[i, j] = M[i, j]
+    for _ in range(30):
+        d = _det3(X)
+        if not d > 0.0:
+            return False
+        # X^-T = cof(X) / det
+        c00 = X[1, 1] * X[2, 2] - X[1, 2] * X[2, 1]
+        c01 = X[1, 2] * X[2, 0] - X[1, 0] * X[2, 2]
+        c02 = X[1, 0] * X[2, 1] - X[1, 1] * X[2, 0]
+        c10 = X[0, 2] * X[2, 1] - X[0, 1] * X[2, 2]
+        c11 = X[0, 0] * X[2, 2] - X[0, 2] * X[2, 0]
+        c12 = X[0, 1] * X[2, 0] - X[0, 0] * X[2, 1]
+        c20 = X[0, 1] * X[1, 2] - X[0, 2] * X[1, 1]
+        c21 = X[0, 2] * X[1, 0] - X[0, 0] * X[1, 2]
+        c22 = X[0, 0] * X[1, 1] - X[0, 1] * X[1, 0]
+        R[0, 0], R[0, 1], R[0, 2] = c00, c01, c02
+        R[1, 0], R[1, 1], R[1, 2] = c10, c11, c12
+        R[2, 0], R[2, 1], R[2, 2] = c20, c21, c22
+        g = abs(d) ** (-1.0 / 3.0)           # determinant scaling: fewer iterations
+        a, b = 0.5 * g, 0.5 / (g * d)
+        change = 0.0
+        for i in range(3):
+            for j in range(3):
+                v = a * X[i, j] + b * R[i, j]
+                change = max(change, abs(v - X[i, j]))
+                X[i, j] = v
+        for i in range(3):
+            for j in range(3):
+                R[i, j] = X[i, j]
+        if change < 1e-13:
+            return True
+    return True
+
+
+# ------------------------------------------------------------ measurement model
+@njit(cache=True, error_model='numpy')
+def evaluate(G, t, q, R, L, A, ml, ma, H, g, row):
+    """
+    Whitened chi-square, information ``H = J^T J`` (6, 6) and ``g = J^T e`` at a pose.
+
+    Parameters
+    ----------
+    G : ndarray, shape (n, G_COLUMNS)
+        Per cable: anchor [m], attachment [m], mount rotation (row-major),
+        stddevs (length [m], azimuth, elevation [rad]).
+    t : ndarray, shape (3,) [m]; q : ndarray, shape (4,); R : scratch (3, 3)
+    L : ndarray, shape (n,) [m]; A : ndarray, shape (2n,) [rad]
+    ml, ma : ndarray of bool, shape (n,), (2n,)
+        Measurements in use.
+    H, g, row : scratch (6, 6), (6,), (6,); ``H`` and ``g`` filled.
+
+    Returns
+    -------
+    float
+        chi2; NaN where a used cable has no direction (zero length).
+
+    """
+    n = G.shape[0]
+    quat_to_matrix(q, R)
+    for a in range(6):
+        g[a] = 0.0
+        for b in range(6):
+            H[a, b] = 0.0
+    chi2 = 0.0
+    for i in range(n):
+        use_l, use_az, use_el = ml[i], ma[2 * i], ma[2 * i + 1]
+        if not (use_l or use_az or use_el):
+            continue
+        px, py, pz = G[i, G_ATTACH], G[i, G_ATTACH + 1], G[i, G_ATTACH + 2]
+        qx = R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz          # R p_i
+        qy = R[1, 0] * px + R[1, 1] * py + R[1, 2] * pz
+        qz = R[2, 0] * px + R[2, 1] * py + R[2, 2] * pz
+        dx = t[0] + qx - G[i, G_ANCHOR]
+        dy = t[1] + qy - G[i, G_ANCHOR + 1]
+        dz = t[2] + qz - G[i, G_ANCHOR + 2]
+        rho = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if not rho > 0.0:
+            return math.nan
+        for k in range(3):
+            if k == 0:
+                if not use_l:
+                    continue
+                s = G[i, G_SL]
+                wx, wy, wz = dx / rho, dy / rho, dz / rho
+                e = (L[i] - rho) / s
+            else:
+                if not ma[2 * i + k - 1]:
+                    continue
+                M = G[i, G_MOUNT:G_MOUNT + 9]
+                vx = M[0] * dx + M[3] * dy + M[6] * dz               # M^T d
+                vy = M[1] * dx + M[4] * dy + M[7] * dz
+                vz = M[2] * dx + M[5] * dy + M[8] * dz
+                h2 = vx * vx + vy * vy
+                h = math.sqrt(h2)
+                if not h > 0.0:
+                    return math.nan
+                if k == 1:
+                    s = G[i, G_SAZ]
+                    gx, gy, gz = -vy / h2, vx / h2, 0.0
+                    e = wrap(A[2 * i] - math.atan2(vy, vx)) / s
+                else:
+                    s = G[i, G_SEL]
+                    r2 = rho * rho
+                    gx, gy, gz = -vx * vz / (h * r2), -vy * vz / (h * r2), h / r2
+                    e = wrap(A[2 * i + 1] - math.atan2(vz, h)) / s
+                wx = M[0] * gx + M[1] * gy + M[2] * gz               # w = M g
+                wy = M[3] * gx + M[4] * gy + M[5] * gz
+                wz = M[6] * gx + M[7] * gy + M[8] * gz
+            row[0], row[1], row[2] = wx / s, wy / s, wz / s
+            row[3] = (qy * wz - qz * wy) / s                         # (R p) x w
+            row[4] = (qz * wx - qx * wz) / s
+            row[5] = (qx * wy - qy * wx) / s
+            chi2 += e * e
+            for a in range(6):
+                g[a] += row[a] * e
+                for b in range(a, 6):
+                    H[a, b] += row[a] * row[b]
+    for a in range(6):
+        for b in range(a):
+            H[a, b] = H[b, a]
+    return chi2
+
+
+# ------------------------------------------------------------------- Newton
+@njit(cache=True, error_model='numpy')
+def newton(G, L, A, ml, ma, pose, fit, ws, P):
+    """
+    Levenberg-Marquardt Gauss-Newton on SO(3) from ``pose`` (7,); the fit in ``fit``.
+
+    ``fit``: pose, chi2, converged flag, factor ok, measurements used and the
+    information ``J^T J`` at the returned pose (``F_*``).
+    """
+    R, H, g, Ht, gt, Lf, delta, trial, row = ws[0], ws[1], ws[2], ws[3], ws[4], ws[5], \
+        ws[6], ws[7], ws[15]
+    for k in range(7):
+        trial[k] = pose[k]
+    chi2 = evaluate(G, trial[0:3], trial[3:7], R, L, A, ml, ma, H, g, row)
+    fit[F_CONV] = 0.0
+    fit[F_OK] = 0.0
+    if not math.isfinite(chi2):
+        fit[F_CHI2] = math.nan
+        return
+    for k in range(7):
+        fit[k] = pose[k]
+    tol = P[P_TOL]
+    pivot = P[P_PIVOT]
+    mu = 0.0
+    conv = False
+    for _ in range(int(P[P_MAX_ITER])):
+        for a in range(6):
+            for b in range(6):
+                Ht[a, b] = H[a, b]
+            Ht[a, a] = H[a, a] * (1.0 + mu)
+        if not cholesky(Ht, Lf, 6, pivot):
+            mu = 1e-3 if mu == 0.0 else 10.0 * mu
+            if mu > 1e10:
+                break
+            continue
+        cholesky_solve(Lf, g, delta, 6)
+        dHd = 0.0
+        for a in range(6):
+            for b in range(6):
+                dHd += delta[a] * H[a, b] * delta[b]
+        small = dHd <= tol * (1.0 + chi2)
+        for k in range(3):
+            trial[k] = fit[F_T + k] + delta[k]
+        rotate_left(fit[F_Q:F_Q + 4], delta[3], delta[4], delta[5], trial[3:7])
+        chi2_t = evaluate(G, trial[0:3], trial[3:7], R, L, A, ml, ma, Ht, gt, row)
+        if chi2_t <= chi2:
+            chi2 = chi2_t
+            for k in range(7):
+                fit[k] = trial[k]
+            for a in range(6):
+                g[a] = gt[a]
+                for b in range(6):
+                    H[a, b] = Ht[a, b]
+            mu = 0.0 if mu <= 1e-3 else 0.1 * mu
+            if small:
+                conv = True
+                break
+        else:
+            if small and mu == 0.0:        # rounding at the minimum
+                conv = True
+                break
+            mu = 1e-3 if mu == 0.0 else 10.0 * mu
+            if mu > 1e10:
+                break
+    fit[F_CHI2] = chi2
+    fit[F_CONV] = 1.0 if conv else 0.0
+    fit[F_OK] = 1.0 if cholesky(H, Lf, 6, pivot) else 0.0
+    for a in range(6):
+        for b in range(6):
+            fit[F_H + 6 * a + b] = H[a, b]
+
+
+# --------------------------------------------------------------- global start
+@njit(cache=True, error_model='numpy')
+def _add_row(N12, r12, a, c0, c1, c2, p, b, rhs, w):
+    """Add ``w (a^T z - rhs')^2`` of ``c^T (t + R p - b) = rhs`` to the normal system."""
+    a[0], a[1], a[2] = c0, c1, c2
+    for i in range(3):
+        for j in range(3):
+            a[3 + 3 * i + j] = a[i] * p[j]
+    rhs_ = rhs + c0 * b[0] + c1 * b[1] + c2 * b[2]
+    for i in range(12):
+        r12[i] += w * a[i] * rhs_
+        for j in range(i, 12):
+            N12[i, j] += w * a[i] * a[j]
+
+
+@njit(cache=True, error_model='numpy')
+def _loop_closure_pass(G, L, A, ml, ma, rho, pose, ws, pivot):
+    """One weighted linear loop closure with ``rho`` in the angle weights; success."""
+    N12, r12, L12, z12, a12, M3, X3, Rr = ws[8], ws[9], ws[10], ws[11], ws[12], ws[13], \
+        ws[14], ws[16]
+    n = G.shape[0]
+    for i in range(12):
+        r12[i] = 0.0
+        for j in range(12):
+            N12[i, j] = 0.0
+    for i in range(n):
+        if not (ma[2 * i] and ma[2 * i + 1]):
+            continue
+        M = G[i, G_MOUNT:G_MOUNT + 9]
+        p = G[i, G_ATTACH:G_ATTACH + 3]
+        b = G[i, G_ANCHOR:G_ANCHOR + 3]
+        ca, sa = math.cos(A[2 * i]), math.sin(A[2 * i])
+        cb, sb = math.cos(A[2 * i + 1]), math.sin(A[2 * i + 1])
+        for k in range(3):
+            if k == 0:
+                if not ml[i]:
+                    continue
+                vx, vy, vz = cb * ca, cb * sa, sb
+                w = 1.0 / G[i, G_SL] ** 2
+                rhs = L[i]
+            elif k == 1:
+                vx, vy, vz = -sa, ca, 0.0
+                w = 1.0 / (rho[i] * max(abs(cb), MIN_COS_ELEVATION) * G[i, G_SAZ]) ** 2
+                rhs = 0.0
+            else:
+                vx, vy, vz = -sb * ca, -sb * sa, cb
+                w = 1.0 / (rho[i] * G[i, G_SEL]) ** 2
+                rhs = 0.0
+            _add_row(N12, r12, a12, M[0] * vx + M[1] * vy + M[2] * vz,
+                     M[3] * vx + M[4] * vy + M[5] * vz, M[6] * vx + M[7] * vy + M[8] * vz,
+                     p, b, rhs, w)
+    for i in range(12):
+        for j in range(i):
+            N12[i, j] = N12[j, i]
+    if not cholesky(N12, L12, 12, pivot):
+        return False
+    cholesky_solve(L12, r12, z12, 12)
+    for i in range(3):
+        for j in range(3):
+            M3[i, j] = z12[3 + 3 * i + j]
+    if not nearest_rotation(M3, Rr, X3):
+        return False
+    # position with R fixed: N_tt t = r_t - N_tR vec(R)
+    for i in range(3):
+        s = r12[i]
+        for j in range(9):
+            s -= N12[i, 3 + j] * Rr[j // 3, j % 3]
+        z12[i] = s
+    if not cholesky(N12, L12, 3, pivot):
+        return False
+    cholesky_solve(L12, z12, a12, 3)
+    for k in range(3):
+        pose[k] = a12[k]
+    matrix_to_quat(Rr, pose[3:7])
+    return True
+
+
+@njit(cache=True, error_model='numpy')
+def loop_closure_start(G, W, L, A, ml, ma, guess, has_guess, pose, ws, pivot):
+    """
+    Global start (docs/spatial.md, sect. 4) into ``pose`` (7,); success.
+
+    An angle-only cable's ``rho`` in its weights comes from the guess, else
+    from the distance of its anchor to the workspace (or anchors') centre,
+    then from a first pass's pose.
+    """
+    n = G.shape[0]
+    rho = np.empty(n)
+    need = False
+    for i in range(n):
+        if ml[i]:
+            rho[i] = L[i]
+        else:
+            need = need or (ma[2 * i] and ma[2 * i + 1])
+    if need:
+        R = np.empty((3, 3))
+        c = np.zeros(3)
+        if has_guess:
+            for k in range(3):
+                c[k] = guess[k]
+            g = guess[3:7].copy()
+            _normalise(g)
+            quat_to_matrix(g, R)
+        else:
+            _centre(G, W, c)
+            R[:, :] = np.eye(3)
+        _distances(G, c, R, ml, L, rho)
+    if not _loop_closure_pass(G, L, A, ml, ma, rho, pose, ws, pivot):
+        return False
+    if need and not has_guess:
+        R = np.empty((3, 3))
+        quat_to_matrix(pose[3:7], R)
+        _distances(G, pose[0:3], R, ml, L, rho)
+        return _loop_closure_pass(G, L, A, ml, ma, rho, pose, ws, pivot)
+    return True
+
+
+@njit(cache=True, error_model='numpy')
+def _centre(G, W, c):
+    """Centre of the workspace, else of the anchors [m]."""
+    n = G.shape[0]
+    if math.isfinite(W[0]):
+        for k in range(3):
+            c[k] = 0.5 * (W[2 * k] + W[2 * k + 1])
+    else:
+        for k in range(3):
+            c[k] = 0.0
+            for i in range(n):
+                c[k] += G[i, G_ANCHOR + k] / n
+
+
+@njit(cache=True, error_model='numpy')
+def _distances(G, t, R, ml, L, rho):
+    """``rho_i`` of the cables without a length at the pose ``(t, R)`` (floored at 1 cm)."""
+    for i in range(G.shape[0]):
+        if ml[i]:
+            continue
+        s = 0.0
+        for k in range(3):
+            v = t[k] - G[i, G_ANCHOR + k]
+            for j in range(3):
+                v += R[k, j] * G[i, G_ATTACH + j]
+            s += v * v
+        rho[i] = max(math.sqrt(s), 0.01)
+
+
+# -------------------------------------------------------------------- solving
+@njit(cache=True, error_model='numpy')
+def _keep_better(fit, cand):
+    """Copy ``cand`` into ``fit`` where it is the better fit (converged first, then chi2)."""
+    if not math.isfinite(cand[F_CHI2]):
+        return
+    if not math.isfinite(fit[F_CHI2]):
+        fit[:] = cand
+        return
+    if cand[F_CONV] > fit[F_CONV] or (cand[F_CONV] == fit[F_CONV]
+                                      and cand[F_CHI2] < fit[F_CHI2]):
+        fit[:] = cand
+
+
+@njit(cache=True, error_model='numpy')
+def start_pose(k, c, pose):
+    """Write the k-th of the :data:`N_STARTS` fixed starts (position ``c``) into ``pose``."""
+    yaw = (k // 5) * (math.pi / 4.0)
+    axis = k % 5                          # 0: none, 1: +X, 2: -X, 3: +Y, 4: -Y
+    qy = np.array([0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)])
+    d = np.zeros(3)
+    if axis > 0:
+        d[(axis - 1) // 2] = START_TILT if axis % 2 == 1 else -START_TILT
+    for j in range(3):
+        pose[j] = c[j]
+    rotate_left(qy, d[0], d[1], d[2], pose[3:7])
+
+
+@njit(cache=True, error_model='numpy')
+def solve(G, W, L, A, ml, ma, guess, has_guess, fit, cand, ws, P):
+    """
+    Maximum-likelihood fit of the measurements in use (steps 1-2) into ``fit``.
+
+    The loop-closure start; where it does not exist, the guess and the fixed
+    starts (the least chi-square wins).
+    """
+    n = G.shape[0]
+    m = 0
+    for i in range(n):
+        m += ml[i] + ma[2 * i] + ma[2 * i + 1]
+    pose = np.empty(7)
+    fit[:] = math.nan
+    fit[F_CONV] = 0.0
+    fit[F_M] = m
+    if loop_closure_start(G, W, L, A, ml, ma, guess, has_guess, pose, ws, P[P_PIVOT]):
+        newton(G, L, A, ml, ma, pose, fit, ws, P)
+        if fit[F_CONV] > 0.0:
+            fit[F_M] = m
+            return
+    if has_guess:
+        for k in range(7):
+            pose[k] = guess[k]
+        _normalise(pose[3:7])
+        newton(G, L, A, ml, ma, pose, cand, ws, P)
+        _keep_better(fit, cand)
+    c = np.empty(3)
+    _centre(G, W, c)
+    for k in range(N_STARTS):
+        start_pose(k, c, pose)
+        newton(G, L, A, ml, ma, pose, cand, ws, P)
+        _keep_better(fit, cand)
+    fit[F_M] = m
+
+
+@njit(cache=True, error_model='numpy')
+def _pose_distance2(a, b, d):
+    """``d^T H_a d`` of the pose difference ``d = (t_b - t_a, log(R_b R_a^T))``."""
+    e = np.empty(3)
+    rotation_difference(b[F_Q:F_Q + 4], a[F_Q:F_Q + 4], e)
+    for k in range(3):
+        d[k] = b[F_T + k] - a[F_T + k]
+        d[3 + k] = e[k]
+    s = 0.0
+    for i in range(6):
+        for j in range(6):
+            s += d[i] * a[F_H + 6 * i + j] * d[j]
+    return s
+
+
+@njit(cache=True, error_model='numpy')
+def fuse_row(G, W, L, A, ml, ma, guess, has_guess, P, thr, fit, cand, best, trial_fit, ml2,
+             ma2, ws):
+    """
+    One row: fit, chi-square test and single-fault exclusion; ``(status, excluded)``.
+
+    ``excluded``: -1 none, ``i`` the length of cable i, ``n + i`` its angle pair.
+    On return ``fit`` holds the reported fit and ``ml``, ``ma`` the measurements
+    it uses.
+    """
+    n = G.shape[0]
+    m = 0
+    for i in range(n):
+        m += ml[i] + ma[2 * i] + ma[2 * i + 1]
+    if m < 6:
+        fit[:] = math.nan
+        fit[F_M] = m
+        return UNOBSERVABLE, -1
+    solve(G, W, L, A, ml, ma, guess, has_guess, fit, cand, ws, P)
+    if not math.isfinite(fit[F_CHI2]):
+        return UNCONVERGED, -1
+    if not fit[F_OK] > 0.0:
+        return UNOBSERVABLE, -1
+    if not fit[F_CONV] > 0.0:
+        return UNCONVERGED, -1
+    dof = m - 6
+    if not fit[F_CHI2] > thr[dof]:
+        return OK, -1
+    if not P[P_FAULT_EXCLUSION] > 0.0:
+        return INCONSISTENT, -1
+    best[:] = math.nan
+    best_g = -1
+    rival = False
+    d6 = np.empty(6)
+    for grp in range(2 * n):
+        for i in range(n):
+            ml2[i] = ml[i]
+            ma2[2 * i] = ma[2 * i]
+            ma2[2 * i + 1] = ma[2 * i + 1]
+        if grp < n:
+            if not ml[grp]:
+                continue
+            ml2[grp] = False
+            size = 1
+        else:
+            i = grp - n
+            size = ma[2 * i] + ma[2 * i + 1]
+            if size == 0:
+                continue
+            ma2[2 * i] = False
+            ma2[2 * i + 1] = False
+        if dof - size < 1:
+            continue
+        solve(G, W, L, A, ml2, ma2, guess, has_guess, trial_fit, cand, ws, P)
+        if not (trial_fit[F_CONV] > 0.0 and trial_fit[F_OK] > 0.0):
+            continue
+        if trial_fit[F_CHI2] > thr[dof - size]:
+            continue
+        if best_g < 0:
+            best[:] = trial_fit
+            best_g = grp
+        elif trial_fit[F_CHI2] < best[F_CHI2]:
+            # the old best becomes a rival where it fits nearly as well elsewhere
+            rival = (best[F_CHI2] <= trial_fit[F_CHI2] + P[P_EXPLAIN_MARGIN]
+                     and _pose_distance2(trial_fit, best, d6) > P[P_SAME_POSE])
+            best[:] = trial_fit
+            best_g = grp
+        elif (trial_fit[F_CHI2] <= best[F_CHI2] + P[P_EXPLAIN_MARGIN]
+              and _pose_distance2(best, trial_fit, d6) > P[P_SAME_POSE]):
+            rival = True
+    if best_g < 0 or rival:
+        return INCONSISTENT, -1
+    fit[:] = best
+    if best_g < n:
+        ml[best_g] = False
+    else:
+        ma[2 * (best_g - n)] = False
+        ma[2 * (best_g - n) + 1] = False
+    return EXCLUDED, best_g
+
+
+# ------------------------------------------------------------------- drivers
+@njit(cache=True, error_model='numpy')
+def _scratch():
+    return (np.empty((3, 3)), np.empty((6, 6)), np.empty(6), np.empty((6, 6)), np.empty(6),
+            np.zeros((12, 12)), np.empty(6), np.empty(7), np.empty((12, 12)), np.empty(12),
+            np.zeros((12, 12)), np.empty(12), np.empty(12), np.empty((3, 3)),
+            np.empty((3, 3)), np.empty(6), np.empty((3, 3)))
+
+
+@njit(cache=True, error_model='numpy')
+def _block(lo, hi, G, W, Z, C, out):
+    """Rows ``lo`` to ``hi`` (exclusive) of :func:`fuse_batch`, with one scratch set."""
+    n = G.shape[0]
+    P = C[:N_PARAMS]
+    thr = C[N_PARAMS:N_PARAMS + 3 * n + 1]
+    ws = _scratch()
+    fit = np.empty(FIT_SIZE)
+    cand = np.empty(FIT_SIZE)
+    best = np.empty(FIT_SIZE)
+    trial_fit = np.empty(FIT_SIZE)
+    ml = np.zeros(n, dtype=np.bool_)
+    ma = np.zeros(2 * n, dtype=np.bool_)
+    ml2 = np.zeros(n, dtype=np.bool_)
+    ma2 = np.zeros(2 * n, dtype=np.bool_)
+    L = np.zeros(n)
+    A = np.zeros(2 * n)
+    guess = np.zeros(7)
+    cov = np.empty((6, 6))
+    Lf = np.zeros((6, 6))
+    Hm = np.empty((6, 6))
+    e6 = np.empty(6)
+    x6 = np.empty(6)
+    for r in range(lo, hi):
+        for i in range(n):
+            rho = Z[r, i]
+            ml[i] = math.isfinite(rho) and rho > 0.0
+            L[i] = rho if ml[i] else 0.0
+        for k in range(2 * n):
+            a = Z[r, n + k]
+            ma[k] = math.isfinite(a)
+            A[k] = a if ma[k] else 0.0
+        has_guess = True
+        for k in range(7):
+            guess[k] = Z[r, 3 * n + k]
+            has_guess = has_guess and math.isfinite(guess[k])
+        if has_guess:
+            s = math.sqrt(guess[3] ** 2 + guess[4] ** 2 + guess[5] ** 2 + guess[6] ** 2)
+            has_guess = s > 0.0
+        st, ex = fuse_row(G, W, L, A, ml, ma, guess, has_guess, P, thr, fit, cand, best,
+                          trial_fit, ml2, ma2, ws)
+        o = out[r]
+        valid = st < UNOBSERVABLE
+        if valid:
+            for a in range(6):
+                for b in range(6):
+                    Hm[a, b] = fit[F_H + 6 * a + b]
+            valid = cholesky(Hm, Lf, 6, P[P_PIVOT])
+            if not valid:
+                st = UNOBSERVABLE
+        dof = fit[F_M] - 6.0
+        if valid:
+            cholesky_inverse(Lf, cov, e6, x6, 6)
+            scale = fit[F_CHI2] / dof if (st == INCONSISTENT and dof > 0) else 1.0
+            for k in range(7):
+                o[O_POSE + k] = fit[k]
+            for a in range(6):
+                for b in range(6):
+                    o[O_COV + 6 * a + b] = scale * cov[a, b]
+            o[O_CHI2] = fit[F_CHI2]
+            o[O_DOF] = dof
+        else:
+            for k in range(O_STATUS):
+                o[k] = math.nan
+            o[O_CHI2] = math.nan
+            o[O_DOF] = 0.0
+        o[O_STATUS] = st
+        o[O_EXCLUDED] = ex
+        o[O_CONV] = fit[F_CONV] if math.isfinite(fit[F_CONV]) else 0.0
+        for i in range(n):
+            o[O_USED + i] = 1.0 if (valid and ml[i]) else 0.0
+        for k in range(2 * n):
+            o[O_USED + n + k] = 1.0 if (valid and ma[k]) else 0.0
+
+
+@njit(parallel=True, cache=True, error_model='numpy')
+def fuse_batch(G, W, Z, C, out):
+    """
+    Fuse every row of ``Z``; blocks of rows on every core.
+
+    Parameters
+    ----------
+    G : ndarray, shape (n, G_COLUMNS)
+        Per cable: anchor ``b_i`` [m] (base frame), attachment ``p_i`` [m]
+        (platform frame), gimbal mount rotation ``M_i`` (row-major), the
+        length [m], azimuth and elevation [rad] standard deviations.
+    W : ndarray, shape (6,)
+        Workspace ``(xmin, xmax, ymin, ymax, zmin, zmax)`` [m]; NaN: none.
+    Z : ndarray, shape (N, 3 n + 7)
+        Per row: lengths [m] (NaN or <= 0: missing), angles (azimuth,
+        elevation per cable) [rad] (NaN: missing), the guess
+        ``(x, y, z, qx, qy, qz, qw)`` (NaN: none).
+    C : ndarray, shape (N_PARAMS + 3 n + 1,)
+        :func:`constants`: the parameters (``P_*``), then the chi-square
+        thresholds by dof (0 to 3 n).
+    out : ndarray, shape (N, out_columns(n))
+        Pose (7), covariance (36, row-major, over x, y, z and rotations about
+        the fixed X, Y, Z), status, chi2, dof, excluded group (-1: none;
+        ``i``: length i; ``n + i``: angle pair i), converged flag, used
+        lengths (n), used angles (2n) (``O_*``).
+
+    """
+    N = Z.shape[0]
+    for b in prange((N + BLOCK - 1) // BLOCK):
+        _block(b * BLOCK, min(N, (b + 1) * BLOCK), G, W, Z, C, out)
+
+
+@njit(cache=True, error_model='numpy')
+def fuse_serial(G, W, Z, C, out):
+    """:func:`fuse_batch` on one thread (a single solve: no thread pool to wake)."""
+    _block(0, Z.shape[0], G, W, Z, C, out)
