@@ -264,9 +264,12 @@ def nearest_rotation(M, R, X):
 
 # ------------------------------------------------------------ measurement model
 @njit(cache=True, error_model='numpy')
-def evaluate(G, t, q, R, L, A, ml, ma, H, g, row):
+def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T):
     """
-    Whitened chi-square, information ``H = J^T J`` (6, 6) and ``g = J^T e`` at a pose.
+    Whitened chi-square, information ``H = J^T J``, ``g = J^T e`` and the curvature term.
+
+    ``S = sum_k (e_k / s_k) Hess h_k`` (6, 6): the Hessian of ``chi2 / 2`` over
+    ``(dt, dtheta)`` (fixed axes, second order in ``exp([dtheta]x)``) is ``H - S``.
 
     Parameters
     ----------
@@ -277,7 +280,8 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row):
     L : ndarray, shape (n,) [m]; A : ndarray, shape (2n,) [rad]
     ml, ma : ndarray of bool, shape (n,), (2n,)
         Measurements in use.
-    H, g, row : scratch (6, 6), (6,), (6,); ``H`` and ``g`` filled.
+    H, g, row, S, K, T : scratch (6, 6), (6,), (6,), (6, 6), (3, 3), (3, 3)
+        ``H``, ``g`` and ``S`` filled.
 
     Returns
     -------
@@ -291,6 +295,7 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row):
         g[a] = 0.0
         for b in range(6):
             H[a, b] = 0.0
+            S[a, b] = 0.0
     chi2 = 0.0
     for i in range(n):
         use_l, use_az, use_el = ml[i], ma[2 * i], ma[2 * i + 1]
@@ -313,6 +318,10 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row):
                 s = G[i, G_SL]
                 wx, wy, wz = dx / rho, dy / rho, dz / rho
                 e = (L[i] - rho) / s
+                uu = (wx, wy, wz)
+                for a in range(3):
+                    for b in range(3):
+                        K[a, b] = ((1.0 if a == b else 0.0) - uu[a] * uu[b]) / rho
             else:
                 if not ma[2 * i + k - 1]:
                     continue
@@ -324,15 +333,37 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row):
                 h = math.sqrt(h2)
                 if not h > 0.0:
                     return math.nan
+                for a in range(3):
+                    T[a, 2] = 0.0
+                    T[2, a] = 0.0
                 if k == 1:
                     s = G[i, G_SAZ]
                     gx, gy, gz = -vy / h2, vx / h2, 0.0
                     e = wrap(A[2 * i] - math.atan2(vy, vx)) / s
+                    h4 = h2 * h2                                     # Hess_v atan2(vy, vx)
+                    T[0, 0] = 2.0 * vx * vy / h4
+                    T[1, 1] = -T[0, 0]
+                    T[0, 1] = T[1, 0] = (vy * vy - vx * vx) / h4
                 else:
                     s = G[i, G_SEL]
                     r2 = rho * rho
                     gx, gy, gz = -vx * vz / (h * r2), -vy * vz / (h * r2), h / r2
                     e = wrap(A[2 * i + 1] - math.atan2(vz, h)) / s
+                    c3 = h2 * h * r2 * r2                            # Hess_v atan2(vz, h)
+                    f = r2 + 2.0 * h2
+                    T[0, 0] = -vz * (h2 * r2 - vx * vx * f) / c3
+                    T[1, 1] = -vz * (h2 * r2 - vy * vy * f) / c3
+                    T[0, 1] = T[1, 0] = vx * vy * vz * f / c3
+                    T[2, 2] = -2.0 * h * vz / (r2 * r2)
+                    T[0, 2] = T[2, 0] = -vx * (r2 - 2.0 * vz * vz) / (h * r2 * r2)
+                    T[1, 2] = T[2, 1] = -vy * (r2 - 2.0 * vz * vz) / (h * r2 * r2)
+                for a in range(3):                                   # K = M T M^T
+                    for b in range(3):
+                        acc = 0.0
+                        for c in range(3):
+                            for d in range(3):
+                                acc += M[3 * a + c] * T[c, d] * M[3 * b + d]
+                        K[a, b] = acc
                 wx = M[0] * gx + M[1] * gy + M[2] * gz               # w = M g
                 wy = M[3] * gx + M[4] * gy + M[5] * gz
                 wz = M[6] * gx + M[7] * gy + M[8] * gz
@@ -345,26 +376,64 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row):
                 g[a] += row[a] * e
                 for b in range(a, 6):
                     H[a, b] += row[a] * row[b]
+            _add_curvature(S, K, wx, wy, wz, qx, qy, qz, e / s)
     for a in range(6):
         for b in range(a):
             H[a, b] = H[b, a]
+            S[a, b] = S[b, a]
     return chi2
+
+
+@njit(cache=True, error_model='numpy')
+def _add_curvature(S, K, wx, wy, wz, qx, qy, qz, c):
+    """
+    Add ``c`` times the Hessian over ``(dt, dtheta)`` of a measurement to ``S`` (upper part).
+
+    ``K``: its Hessian over the cable vector d, ``w``: its gradient over d,
+    ``q = R p``; ``d = t + exp([dtheta]x) q - b``, so with ``D = [I, -[q]x]``
+    the Hessian is ``D^T K D`` plus ``(w q^T + q w^T) / 2 - (w . q) I`` in the
+    rotation block (the second-order term of the exponential).
+    """
+    Q = ((0.0, -qz, qy), (qz, 0.0, -qx), (-qy, qx, 0.0))          # [q]x
+    wq = wx * qx + wy * qy + wz * qz
+    w = (wx, wy, wz)
+    qq = (qx, qy, qz)
+    for a in range(3):
+        for b in range(a, 3):
+            S[a, b] += c * K[a, b]
+    for a in range(3):
+        for b in range(3):
+            kq = 0.0                                               # (-K [q]x)_ab
+            for m in range(3):
+                kq -= K[a, m] * Q[m][b]
+            S[a, 3 + b] += c * kq
+    for a in range(3):
+        for b in range(a, 3):
+            acc = 0.0                                              # (-[q]x K [q]x)_ab
+            for m in range(3):
+                for k in range(3):
+                    acc -= Q[a][m] * K[m, k] * Q[k][b]
+            acc += 0.5 * (w[a] * qq[b] + qq[a] * w[b]) - (wq if a == b else 0.0)
+            S[3 + a, 3 + b] += c * acc
 
 
 # ------------------------------------------------------------------- Newton
 @njit(cache=True, error_model='numpy')
 def newton(G, L, A, ml, ma, pose, fit, ws, P):
     """
-    Levenberg-Marquardt Gauss-Newton on SO(3) from ``pose`` (7,); the fit in ``fit``.
+    Newton on SO(3) from ``pose`` (7,), Gauss-Newton/Levenberg-Marquardt as the fallback.
 
-    ``fit``: pose, chi2, converged flag, factor ok, measurements used and the
-    information ``J^T J`` at the returned pose (``F_*``).
+    The full Hessian ``J^T J - S`` where it is positive definite and its step
+    lowers the cost, else ``J^T J + mu diag(J^T J)`` with ``mu`` raised tenfold
+    per refused step.  ``fit``: pose, chi2, converged flag, factor ok,
+    measurements used and the information ``J^T J`` at the returned pose (``F_*``).
     """
     R, H, g, Ht, gt, Lf, delta, trial, row = ws[0], ws[1], ws[2], ws[3], ws[4], ws[5], \
         ws[6], ws[7], ws[15]
+    S, St, K, T = ws[17], ws[18], ws[19], ws[20]
     for k in range(7):
         trial[k] = pose[k]
-    chi2 = evaluate(G, trial[0:3], trial[3:7], R, L, A, ml, ma, H, g, row)
+    chi2 = evaluate(G, trial[0:3], trial[3:7], R, L, A, ml, ma, H, g, row, S, K, T)
     fit[F_CONV] = 0.0
     fit[F_OK] = 0.0
     if not math.isfinite(chi2):
@@ -377,15 +446,22 @@ def newton(G, L, A, ml, ma, pose, fit, ws, P):
     mu = 0.0
     conv = False
     for _ in range(int(P[P_MAX_ITER])):
-        for a in range(6):
-            for b in range(6):
-                Ht[a, b] = H[a, b]
-            Ht[a, a] = H[a, a] * (1.0 + mu)
-        if not cholesky(Ht, Lf, 6, pivot):
-            mu = 1e-3 if mu == 0.0 else 10.0 * mu
-            if mu > 1e10:
-                break
-            continue
+        full = False
+        if mu == 0.0:
+            for a in range(6):
+                for b in range(6):
+                    Ht[a, b] = H[a, b] - S[a, b]
+            full = cholesky(Ht, Lf, 6, pivot)
+        if not full:
+            for a in range(6):
+                for b in range(6):
+                    Ht[a, b] = H[a, b]
+                Ht[a, a] = H[a, a] * (1.0 + mu)
+            if not cholesky(Ht, Lf, 6, pivot):
+                mu = 1e-3 if mu == 0.0 else 10.0 * mu
+                if mu > 1e10:
+                    break
+                continue
         cholesky_solve(Lf, g, delta, 6)
         dHd = 0.0
         for a in range(6):
@@ -395,7 +471,7 @@ def newton(G, L, A, ml, ma, pose, fit, ws, P):
         for k in range(3):
             trial[k] = fit[F_T + k] + delta[k]
         rotate_left(fit[F_Q:F_Q + 4], delta[3], delta[4], delta[5], trial[3:7])
-        chi2_t = evaluate(G, trial[0:3], trial[3:7], R, L, A, ml, ma, Ht, gt, row)
+        chi2_t = evaluate(G, trial[0:3], trial[3:7], R, L, A, ml, ma, Ht, gt, row, St, K, T)
         if chi2_t <= chi2:
             chi2 = chi2_t
             for k in range(7):
@@ -404,12 +480,13 @@ def newton(G, L, A, ml, ma, pose, fit, ws, P):
                 g[a] = gt[a]
                 for b in range(6):
                     H[a, b] = Ht[a, b]
+                    S[a, b] = St[a, b]
             mu = 0.0 if mu <= 1e-3 else 0.1 * mu
             if small:
                 conv = True
                 break
         else:
-            if small and mu == 0.0:        # rounding at the minimum
+            if small and (full or mu == 0.0):     # rounding at the minimum
                 conv = True
                 break
             mu = 1e-3 if mu == 0.0 else 10.0 * mu
@@ -421,6 +498,16 @@ def newton(G, L, A, ml, ma, pose, fit, ws, P):
     for a in range(6):
         for b in range(6):
             fit[F_H + 6 * a + b] = H[a, b]
+
+
+@njit(cache=True, error_model='numpy')
+def model_matrices(G, pose, L, A, ml, ma):
+    """``(chi2, J^T J, J^T e, S)`` at ``pose`` (7,): :func:`evaluate` for tests and tools."""
+    H, S = np.empty((6, 6)), np.empty((6, 6))
+    g = np.empty(6)
+    chi2 = evaluate(G, pose[0:3].copy(), pose[3:7].copy(), np.empty((3, 3)), L, A, ml, ma,
+                    H, g, np.empty(6), S, np.empty((3, 3)), np.empty((3, 3)))
+    return chi2, H, g, S
 
 
 # --------------------------------------------------------------- global start
@@ -735,7 +822,8 @@ def _scratch():
     return (np.empty((3, 3)), np.empty((6, 6)), np.empty(6), np.empty((6, 6)), np.empty(6),
             np.zeros((12, 12)), np.empty(6), np.empty(7), np.empty((12, 12)), np.empty(12),
             np.zeros((12, 12)), np.empty(12), np.empty(12), np.empty((3, 3)),
-            np.empty((3, 3)), np.empty(6), np.empty((3, 3)))
+            np.empty((3, 3)), np.empty(6), np.empty((3, 3)), np.empty((6, 6)),
+            np.empty((6, 6)), np.empty((3, 3)), np.zeros((3, 3)))
 
 
 @njit(cache=True, error_model='numpy')
