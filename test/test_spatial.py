@@ -198,8 +198,8 @@ def test_the_kernels_gradient_and_hessian_match_finite_differences(robot):
     chi2, H, g, S = ks.model_matrices(G, pose, rho, ang, ml, ma)
 
     def half_chi2(delta):
-        return 0.5 * ks.model_matrices(G, left(pose + np.r_[delta[:3], 0, 0, 0, 0],
-                                                delta[3:]), rho, ang, ml, ma)[0]
+        moved = left(pose + np.r_[delta[:3], 0, 0, 0, 0], delta[3:])
+        return 0.5 * ks.model_matrices(G, moved, rho, ang, ml, ma)[0]
     h = 1e-5
     E = np.eye(6) * h
     grad = np.array([(half_chi2(E[k]) - half_chi2(-E[k])) / (2 * h) for k in range(6)])
