@@ -52,6 +52,7 @@ BLOCK = 64
 N_STARTS = 40                  # 8 yaws x (untilted, 30 deg about +-X, +-Y)
 START_TILT = math.radians(30.0)
 MIN_COS_ELEVATION = 0.05       # azimuth weight of the start: cos(beta) clamped here
+QUADRATIC_TOL = 1e-6           # Newton stops at steps this small (delta^T H delta / chi2)
 
 
 def out_columns(n):
@@ -270,6 +271,8 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T):
 
     ``S = sum_k (e_k / s_k) Hess h_k`` (6, 6): the Hessian of ``chi2 / 2`` over
     ``(dt, dtheta)`` (fixed axes, second order in ``exp([dtheta]x)``) is ``H - S``.
+    The curvature is gathered per cable over the cable vector ``d`` (its
+    measurements share ``d``) and mapped to the pose once per cable.
 
     Parameters
     ----------
@@ -286,7 +289,8 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T):
     Returns
     -------
     float
-        chi2; NaN where a used cable has no direction (zero length).
+        chi2; NaN where a used cable has no direction (zero length, or along
+        its gimbal's mount z axis while an angle is used).
 
     """
     n = G.shape[0]
@@ -311,6 +315,20 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T):
         rho = math.sqrt(dx * dx + dy * dy + dz * dz)
         if not rho > 0.0:
             return math.nan
+        cx = cy = cz = 0.0                       # sum of (e/s) * gradient over d
+        for a in range(3):
+            for b in range(3):
+                K[a, b] = 0.0                    # sum of (e/s) * Hessian over d (base)
+                T[a, b] = 0.0                    # ... of the angles, mount frame
+        if use_az or use_el:
+            M = G[i, G_MOUNT:G_MOUNT + 9]
+            vx = M[0] * dx + M[3] * dy + M[6] * dz                   # M^T d
+            vy = M[1] * dx + M[4] * dy + M[7] * dz
+            vz = M[2] * dx + M[5] * dy + M[8] * dz
+            h2 = vx * vx + vy * vy
+            h = math.sqrt(h2)
+            if not h > 0.0:
+                return math.nan
         for k in range(3):
             if k == 0:
                 if not use_l:
@@ -318,52 +336,38 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T):
                 s = G[i, G_SL]
                 wx, wy, wz = dx / rho, dy / rho, dz / rho
                 e = (L[i] - rho) / s
-                uu = (wx, wy, wz)
+                c = e / s
+                u = (wx, wy, wz)
                 for a in range(3):
                     for b in range(3):
-                        K[a, b] = ((1.0 if a == b else 0.0) - uu[a] * uu[b]) / rho
+                        K[a, b] += c * ((1.0 if a == b else 0.0) - u[a] * u[b]) / rho
             else:
                 if not ma[2 * i + k - 1]:
                     continue
-                M = G[i, G_MOUNT:G_MOUNT + 9]
-                vx = M[0] * dx + M[3] * dy + M[6] * dz               # M^T d
-                vy = M[1] * dx + M[4] * dy + M[7] * dz
-                vz = M[2] * dx + M[5] * dy + M[8] * dz
-                h2 = vx * vx + vy * vy
-                h = math.sqrt(h2)
-                if not h > 0.0:
-                    return math.nan
-                for a in range(3):
-                    T[a, 2] = 0.0
-                    T[2, a] = 0.0
                 if k == 1:
                     s = G[i, G_SAZ]
                     gx, gy, gz = -vy / h2, vx / h2, 0.0
                     e = wrap(A[2 * i] - math.atan2(vy, vx)) / s
+                    c = e / s
                     h4 = h2 * h2                                     # Hess_v atan2(vy, vx)
-                    T[0, 0] = 2.0 * vx * vy / h4
-                    T[1, 1] = -T[0, 0]
-                    T[0, 1] = T[1, 0] = (vy * vy - vx * vx) / h4
+                    T[0, 0] += c * 2.0 * vx * vy / h4
+                    T[1, 1] -= c * 2.0 * vx * vy / h4
+                    T[0, 1] += c * (vy * vy - vx * vx) / h4
                 else:
                     s = G[i, G_SEL]
                     r2 = rho * rho
                     gx, gy, gz = -vx * vz / (h * r2), -vy * vz / (h * r2), h / r2
                     e = wrap(A[2 * i + 1] - math.atan2(vz, h)) / s
+                    c = e / s
                     c3 = h2 * h * r2 * r2                            # Hess_v atan2(vz, h)
                     f = r2 + 2.0 * h2
-                    T[0, 0] = -vz * (h2 * r2 - vx * vx * f) / c3
-                    T[1, 1] = -vz * (h2 * r2 - vy * vy * f) / c3
-                    T[0, 1] = T[1, 0] = vx * vy * vz * f / c3
-                    T[2, 2] = -2.0 * h * vz / (r2 * r2)
-                    T[0, 2] = T[2, 0] = -vx * (r2 - 2.0 * vz * vz) / (h * r2 * r2)
-                    T[1, 2] = T[2, 1] = -vy * (r2 - 2.0 * vz * vz) / (h * r2 * r2)
-                for a in range(3):                                   # K = M T M^T
-                    for b in range(3):
-                        acc = 0.0
-                        for c in range(3):
-                            for d in range(3):
-                                acc += M[3 * a + c] * T[c, d] * M[3 * b + d]
-                        K[a, b] = acc
+                    m = r2 - 2.0 * vz * vz
+                    T[0, 0] -= c * vz * (h2 * r2 - vx * vx * f) / c3
+                    T[1, 1] -= c * vz * (h2 * r2 - vy * vy * f) / c3
+                    T[0, 1] += c * vx * vy * vz * f / c3
+                    T[2, 2] -= c * 2.0 * h * vz / (r2 * r2)
+                    T[0, 2] -= c * vx * m / (h * r2 * r2)
+                    T[1, 2] -= c * vy * m / (h * r2 * r2)
                 wx = M[0] * gx + M[1] * gy + M[2] * gz               # w = M g
                 wy = M[3] * gx + M[4] * gy + M[5] * gz
                 wz = M[6] * gx + M[7] * gy + M[8] * gz
@@ -376,7 +380,13 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T):
                 g[a] += row[a] * e
                 for b in range(a, 6):
                     H[a, b] += row[a] * row[b]
-            _add_curvature(S, K, wx, wy, wz, qx, qy, qz, e / s)
+            cx += c * wx
+            cy += c * wy
+            cz += c * wz
+        if use_az or use_el:
+            T[1, 0], T[2, 0], T[2, 1] = T[0, 1], T[0, 2], T[1, 2]
+            _add_mount_curvature(K, T, M)
+        _add_curvature(S, K, cx, cy, cz, qx, qy, qz)
     for a in range(6):
         for b in range(a):
             H[a, b] = H[b, a]
@@ -385,36 +395,68 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T):
 
 
 @njit(cache=True, error_model='numpy')
-def _add_curvature(S, K, wx, wy, wz, qx, qy, qz, c):
-    """
-    Add ``c`` times the Hessian over ``(dt, dtheta)`` of a measurement to ``S`` (upper part).
-
-    ``K``: its Hessian over the cable vector d, ``w``: its gradient over d,
-    ``q = R p``; ``d = t + exp([dtheta]x) q - b``, so with ``D = [I, -[q]x]``
-    the Hessian is ``D^T K D`` plus ``(w q^T + q w^T) / 2 - (w . q) I`` in the
-    rotation block (the second-order term of the exponential).
-    """
-    Q = ((0.0, -qz, qy), (qz, 0.0, -qx), (-qy, qx, 0.0))          # [q]x
-    wq = wx * qx + wy * qy + wz * qz
-    w = (wx, wy, wz)
-    qq = (qx, qy, qz)
+def _add_mount_curvature(K, T, M):
+    """``K += M T M^T`` (``M`` row-major (9,), ``T`` symmetric (3, 3))."""
     for a in range(3):
-        for b in range(a, 3):
-            S[a, b] += c * K[a, b]
-    for a in range(3):
+        t0 = T[0, 0] * M[3 * a] + T[0, 1] * M[3 * a + 1] + T[0, 2] * M[3 * a + 2]   # (T M^T)_:a
+        t1 = T[1, 0] * M[3 * a] + T[1, 1] * M[3 * a + 1] + T[1, 2] * M[3 * a + 2]
+        t2 = T[2, 0] * M[3 * a] + T[2, 1] * M[3 * a + 1] + T[2, 2] * M[3 * a + 2]
         for b in range(3):
-            kq = 0.0                                               # (-K [q]x)_ab
-            for m in range(3):
-                kq -= K[a, m] * Q[m][b]
-            S[a, 3 + b] += c * kq
+            K[b, a] += M[3 * b] * t0 + M[3 * b + 1] * t1 + M[3 * b + 2] * t2
+
+
+@njit(cache=True, error_model='numpy')
+def _add_curvature(S, K, wx, wy, wz, qx, qy, qz):
+    """
+    Add the Hessian over ``(dt, dtheta)`` of a cable's weighted measurements to ``S``.
+
+    ``K``: their weighted Hessian over the cable vector d, ``w``: their weighted
+    gradient over d, ``q = R p``; ``d = t + exp([dtheta]x) q - b``, so with
+    ``D = [I, -[q]x]`` the Hessian is ``D^T K D`` plus ``(w q^T + q w^T) / 2 -
+    (w . q) I`` in the rotation block (the second-order term of the
+    exponential).  Upper triangle only.
+    """
+    # B = K [q]x: row a is K_a x q
+    b00 = K[0, 1] * qz - K[0, 2] * qy
+    b01 = K[0, 2] * qx - K[0, 0] * qz
+    b02 = K[0, 0] * qy - K[0, 1] * qx
+    b10 = K[1, 1] * qz - K[1, 2] * qy
+    b11 = K[1, 2] * qx - K[1, 0] * qz
+    b12 = K[1, 0] * qy - K[1, 1] * qx
+    b20 = K[2, 1] * qz - K[2, 2] * qy
+    b21 = K[2, 2] * qx - K[2, 0] * qz
+    b22 = K[2, 0] * qy - K[2, 1] * qx
     for a in range(3):
         for b in range(a, 3):
-            acc = 0.0                                              # (-[q]x K [q]x)_ab
-            for m in range(3):
-                for k in range(3):
-                    acc -= Q[a][m] * K[m, k] * Q[k][b]
-            acc += 0.5 * (w[a] * qq[b] + qq[a] * w[b]) - (wq if a == b else 0.0)
-            S[3 + a, 3 + b] += c * acc
+            S[a, b] += K[a, b]
+    # translation-rotation block: -K [q]x = -B
+    S[0, 3] -= b00
+    S[0, 4] -= b01
+    S[0, 5] -= b02
+    S[1, 3] -= b10
+    S[1, 4] -= b11
+    S[1, 5] -= b12
+    S[2, 3] -= b20
+    S[2, 4] -= b21
+    S[2, 5] -= b22
+    # rotation block: -[q]x B, column j is -q x B_:j
+    for j, (c0, c1, c2) in enumerate(((b00, b10, b20), (b01, b11, b21), (b02, b12, b22))):
+        r0 = -(qy * c2 - qz * c1)
+        r1 = -(qz * c0 - qx * c2)
+        r2 = -(qx * c1 - qy * c0)
+        if j >= 0:
+            S[3, 3 + j] += r0
+        if j >= 1:
+            S[4, 3 + j] += r1
+        if j >= 2:
+            S[5, 3 + j] += r2
+    wq = wx * qx + wy * qy + wz * qz
+    S[3, 3] += wx * qx - wq
+    S[4, 4] += wy * qy - wq
+    S[5, 5] += wz * qz - wq
+    S[3, 4] += 0.5 * (wx * qy + qx * wy)
+    S[3, 5] += 0.5 * (wx * qz + qx * wz)
+    S[4, 5] += 0.5 * (wy * qz + qy * wz)
 
 
 # ------------------------------------------------------------------- Newton
@@ -445,6 +487,7 @@ def newton(G, L, A, ml, ma, pose, fit, ws, P):
     pivot = P[P_PIVOT]
     mu = 0.0
     conv = False
+    last = math.inf                       # the previous accepted step's delta^T H delta
     for _ in range(int(P[P_MAX_ITER])):
         full = False
         if mu == 0.0:
@@ -468,6 +511,9 @@ def newton(G, L, A, ml, ma, pose, fit, ws, P):
             for b in range(6):
                 dHd += delta[a] * H[a, b] * delta[b]
         small = dHd <= tol * (1.0 + chi2)
+        # a full Newton step in the quadratic regime (at most 1e-2 of the last one)
+        # leaves ~ K |delta|^2: 1e-3 sqrt(chi2) sigma steps suffice there
+        quadratic = full and dHd <= QUADRATIC_TOL * (1.0 + chi2) and dHd <= 1e-4 * last
         for k in range(3):
             trial[k] = fit[F_T + k] + delta[k]
         rotate_left(fit[F_Q:F_Q + 4], delta[3], delta[4], delta[5], trial[3:7])
@@ -482,7 +528,8 @@ def newton(G, L, A, ml, ma, pose, fit, ws, P):
                     H[a, b] = Ht[a, b]
                     S[a, b] = St[a, b]
             mu = 0.0 if mu <= 1e-3 else 0.1 * mu
-            if small:
+            last = dHd
+            if small or quadratic:
                 conv = True
                 break
         else:
@@ -685,12 +732,14 @@ def start_pose(k, c, pose):
 
 
 @njit(cache=True, error_model='numpy')
-def solve(G, W, L, A, ml, ma, guess, has_guess, fit, cand, ws, P):
+def solve(G, W, L, A, ml, ma, guess, has_guess, fit, cand, ws, P, thr, rescue):
     """
     Maximum-likelihood fit of the measurements in use (steps 1-2) into ``fit``.
 
-    The loop-closure start; where it does not exist, the guess and the fixed
-    starts (the least chi-square wins).
+    The loop-closure start; where it does not exist, and (``rescue``) where
+    its fit fails the chi-square test (a wrong basin is no fault), also the
+    guess and the fixed starts, at the fit's position where there is one
+    (the least chi-square wins).
     """
     n = G.shape[0]
     m = 0
@@ -702,7 +751,7 @@ def solve(G, W, L, A, ml, ma, guess, has_guess, fit, cand, ws, P):
     fit[F_M] = m
     if loop_closure_start(G, W, L, A, ml, ma, guess, has_guess, pose, ws, P[P_PIVOT]):
         newton(G, L, A, ml, ma, pose, fit, ws, P)
-        if fit[F_CONV] > 0.0:
+        if fit[F_CONV] > 0.0 and (not rescue or m <= 6 or fit[F_CHI2] <= thr[m - 6]):
             fit[F_M] = m
             return
     if has_guess:
@@ -713,6 +762,9 @@ def solve(G, W, L, A, ml, ma, guess, has_guess, fit, cand, ws, P):
         _keep_better(fit, cand)
     c = np.empty(3)
     _centre(G, W, c)
+    if fit[F_CONV] > 0.0:
+        for k in range(3):
+            c[k] = fit[F_T + k]
     for k in range(N_STARTS):
         start_pose(k, c, pose)
         newton(G, L, A, ml, ma, pose, cand, ws, P)
@@ -753,7 +805,7 @@ def fuse_row(G, W, L, A, ml, ma, guess, has_guess, P, thr, fit, cand, best, tria
         fit[:] = math.nan
         fit[F_M] = m
         return UNOBSERVABLE, -1
-    solve(G, W, L, A, ml, ma, guess, has_guess, fit, cand, ws, P)
+    solve(G, W, L, A, ml, ma, guess, has_guess, fit, cand, ws, P, thr, True)
     if not math.isfinite(fit[F_CHI2]):
         return UNCONVERGED, -1
     if not fit[F_OK] > 0.0:
@@ -788,7 +840,7 @@ def fuse_row(G, W, L, A, ml, ma, guess, has_guess, P, thr, fit, cand, best, tria
             ma2[2 * i + 1] = False
         if dof - size < 1:
             continue
-        solve(G, W, L, A, ml2, ma2, guess, has_guess, trial_fit, cand, ws, P)
+        solve(G, W, L, A, ml2, ma2, guess, has_guess, trial_fit, cand, ws, P, thr, False)
         if not (trial_fit[F_CONV] > 0.0 and trial_fit[F_OK] > 0.0):
             continue
         if trial_fit[F_CHI2] > thr[dof - size]:
