@@ -12,10 +12,12 @@ noisy measurement set per pose (the robot file's noise), fused by
 - RMS position / orientation error over RMS of the bound,
   ``sqrt(mean |e|^2) / sqrt(mean trace CRB)`` (position block, rotation block);
 - NEES mean (6 dof) and the coverage of the 95 % ellipsoid;
-- the same for angles only (lengths only is multi-started: slower, see
-  docs/spatial.md), on ``--poses / 4`` poses;
+- the same for angles only on ``--poses / 4`` poses and lengths only (the
+  multi-start, slower) on ``--poses / 40``;
 - a single solve through ``estimate()`` (median of 2000 calls) and the kernel
-  alone, and the batch per-solve time at ``--rows`` (default 100000).
+  alone, and the batch per-solve time at ``--rows`` (default 100000), wall
+  clock and CPU (all threads), with the thread count and the load average
+  (the machine may be shared).
 
 Prints a markdown report (written to ``--out`` only when given) and the numbers
 as JSON (``--json``).
@@ -23,10 +25,12 @@ as JSON (``--json``).
 
 import argparse
 import json
+import os
 from pathlib import Path
 import sys
 import time
 
+import numba
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -55,13 +59,14 @@ def random_poses(g, rng, N, tilt_deg=45.0):
     return np.concatenate([t, q], 1)
 
 
-def accuracy(g, poses, rho, ang, use_lengths=True):
-    """RMS/bound ratios, NEES, coverage of one subset."""
-    e = estimate(g, lengths=rho if use_lengths else None, angles=ang, fault_exclusion=False)
+def accuracy(g, poses, rho, ang):
+    """RMS/bound ratios, NEES, coverage of one subset (None: not used)."""
+    e = estimate(g, lengths=rho, angles=ang, fault_exclusion=False)
     ok = e.valid
     err = np.concatenate([e.pose[ok, :3] - poses[ok, :3],
                           rotation_error(e.pose[ok, 3:], poses[ok, 3:])], 1)
-    crb = cramer_rao_bound(g, poses[ok], use_lengths=None if use_lengths else np.zeros(g.n))
+    crb = cramer_rao_bound(g, poses[ok], use_lengths=None if rho is not None else np.zeros(g.n),
+                           use_angles=None if ang is not None else np.zeros(2 * g.n))
     nees = np.einsum('ni,nij,nj->n', err, np.linalg.inv(e.covariance[ok]), err)
     return dict(
         valid=float(ok.mean()),
@@ -102,12 +107,15 @@ def timing(g, rng, rows):
     R = R + g.length_stddev * rng.standard_normal(R.shape)
     A = A + g.angle_stddev * rng.standard_normal(A.shape)
     estimate(g, lengths=R[:1000], angles=A[:1000])
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     estimate(g, lengths=R, angles=A)
     batch = (time.perf_counter() - t0) / rows
+    cpu = (time.process_time() - c0) / rows
     return dict(single_estimate_us=1e6 * float(np.median(calls)),
                 single_kernel_us=1e6 * float(np.median(kern)),
-                batch_per_solve_us=1e6 * batch, batch_rows=rows)
+                batch_per_solve_us=1e6 * batch, batch_cpu_per_solve_us=1e6 * cpu,
+                batch_rows=rows, threads=numba.get_num_threads(),
+                load_average=os.getloadavg()[0])
 
 
 def main(argv=None):
@@ -128,9 +136,10 @@ def main(argv=None):
         rho = rho + g.length_stddev * rng.standard_normal(rho.shape)
         ang = ang + g.angle_stddev * rng.standard_normal(ang.shape)
         k = max(args.poses // 4, 1)
+        m = max(args.poses // 40, 1)
         results[path] = dict(fusion=accuracy(g, poses, rho, ang),
-                             angles_only=accuracy(g, poses[:k], rho[:k], ang[:k],
-                                                  use_lengths=False),
+                             angles_only=accuracy(g, poses[:k], None, ang[:k]),
+                             lengths_only=accuracy(g, poses[:m], rho[:m], None),
                              timing=timing(g, rng, args.rows))
     lines = [f'`python bench/bench_spatial.py --poses {args.poses} --rows {args.rows} '
              f'--seed {args.seed}`', '',
@@ -138,7 +147,8 @@ def main(argv=None):
              'RMS rot / bound [deg] | ratio | NEES (6) | 95 % coverage |',
              '|---|---|---|---|---|---|---|---|---|']
     for path, r in results.items():
-        for key, label in (('fusion', 'lengths + angles'), ('angles_only', 'angles only')):
+        for key, label in (('fusion', 'lengths + angles'), ('angles_only', 'angles only'),
+                           ('lengths_only', 'lengths only')):
             a = r[key]
             lines.append(
                 f'| {Path(path).stem} | {label} | {a["valid"]:.4f} | '
@@ -148,12 +158,14 @@ def main(argv=None):
                 f'{a["rms_rotation_deg"] / a["bound_rotation_deg"]:.3f} | {a["nees"]:.3f} | '
                 f'{100 * a["coverage95"]:.2f} % |')
     lines += ['', '| robot | single estimate() [us] | kernel alone [us] | '
-              'batch per solve [us] (N) |', '|---|---|---|---|']
+              'batch per solve, wall [us] | batch per solve, CPU [us] | N, threads, load |',
+              '|---|---|---|---|---|---|']
     for path, r in results.items():
         t = r['timing']
         lines.append(f'| {Path(path).stem} | {t["single_estimate_us"]:.1f} | '
-                     f'{t["single_kernel_us"]:.1f} | {t["batch_per_solve_us"]:.2f} '
-                     f'({t["batch_rows"]}) |')
+                     f'{t["single_kernel_us"]:.1f} | {t["batch_per_solve_us"]:.2f} | '
+                     f'{t["batch_cpu_per_solve_us"]:.2f} | {t["batch_rows"]}, {t["threads"]}, '
+                     f'{t["load_average"]:.1f} |')
     text = '\n'.join(lines) + '\n'
     print(text)
     if args.out:

@@ -138,6 +138,12 @@ def estimate_spatial(geometry, lengths=None, angles=None, *, length_stddev=None,
 
     """
     g = geometry
+    if (method == 'fusion' and length_stddev is None and angle_stddev is None
+            and initial_guess is None and type(fault_exclusion) is bool
+            and type(false_alarm_rate) is float):
+        est = _single_fusion(g, lengths, angles, fault_exclusion, false_alarm_rate)
+        if est is not None:
+            return est
     if not isinstance(g, SpatialGeometry):
         raise ValueError('estimate_spatial: geometry must be a SpatialGeometry')
     if method not in SPATIAL_METHODS:
@@ -170,6 +176,48 @@ def estimate_spatial(geometry, lengths=None, angles=None, *, length_stddev=None,
     run = ks.fuse_batch if N > 1 else ks.fuse_serial
     run(_table(g, sl, sa), _workspace(g), Z, C, out)
     return _unpack(out, n, method, single)
+
+
+def _single_fusion(g, lengths, angles, fault_exclusion, false_alarm_rate):
+    """
+    One ``'fusion'`` estimate of plain float vectors (the node's call), or None.
+
+    The same kernel as the general path; only the input checks and the
+    output packing are leaner (views of one output row).
+    """
+    n = g.n
+    if not (type(lengths) is np.ndarray and lengths.shape == (n,) and lengths.dtype == float
+            and type(angles) is np.ndarray and angles.shape == (2 * n,)
+            and angles.dtype == float):
+        return None
+    C = _CONSTANTS.get((n, fault_exclusion, false_alarm_rate))
+    T = g.__dict__.get('_kernel_table')
+    if C is None or T is None:
+        return None
+    Z = np.empty((1, 3 * n + 7))
+    z = Z[0]
+    z[:n] = lengths
+    z[n:3 * n] = angles
+    z[3 * n:] = np.nan
+    out = np.empty((1, ks.out_columns(n)))
+    ks.fuse_serial(T, _workspace(g), Z, C, out)
+    o = out[0]
+    code = int(o[ks.O_STATUS])
+    ex = int(o[ks.O_EXCLUDED])
+    flags = np.zeros(6 * n, dtype=bool)             # used l, used a, excluded l, excluded a
+    flags[:3 * n] = o[ks.O_USED:ks.O_USED + 3 * n] > 0.0
+    if 0 <= ex < n:
+        flags[3 * n + ex] = True
+    elif ex >= n:
+        flags[4 * n + 2 * (ex - n):4 * n + 2 * (ex - n) + 2] = True
+    est = object.__new__(Estimate)                  # the dataclass __init__ skipped: views
+    est.__dict__.update(
+        pose=o[ks.O_POSE:ks.O_POSE + 7], covariance=o[ks.O_COV:ks.O_COV + 36].reshape(6, 6),
+        valid=code < ks.UNOBSERVABLE, status=_STATUS_NAMES[code], chi2=float(o[ks.O_CHI2]),
+        dof=int(o[ks.O_DOF]), excluded_lengths=flags[3 * n:4 * n],
+        excluded_angles=flags[4 * n:], used_lengths=flags[:n], used_angles=flags[n:3 * n],
+        method='fusion')
+    return est
 
 
 def _unpack(out, n, method, single):

@@ -737,21 +737,25 @@ def solve(G, W, L, A, ml, ma, guess, has_guess, fit, cand, ws, P, thr, rescue):
     Maximum-likelihood fit of the measurements in use (steps 1-2) into ``fit``.
 
     The loop-closure start; where it does not exist, and (``rescue``) where
-    its fit fails the chi-square test (a wrong basin is no fault), also the
-    guess and the fixed starts, at the fit's position where there is one
+    its fit fails the chi-square test (a wrong basin is no fault) or no length
+    is used (the start's weights then guess the distances), also the guess
+    and the fixed starts, at the fit's position where there is one
     (the least chi-square wins).
     """
     n = G.shape[0]
     m = 0
+    n_lengths = 0
     for i in range(n):
         m += ml[i] + ma[2 * i] + ma[2 * i + 1]
+        n_lengths += ml[i]
     pose = np.empty(7)
     fit[:] = math.nan
     fit[F_CONV] = 0.0
     fit[F_M] = m
     if loop_closure_start(G, W, L, A, ml, ma, guess, has_guess, pose, ws, P[P_PIVOT]):
         newton(G, L, A, ml, ma, pose, fit, ws, P)
-        if fit[F_CONV] > 0.0 and (not rescue or m <= 6 or fit[F_CHI2] <= thr[m - 6]):
+        if fit[F_CONV] > 0.0 and (not rescue or m <= 6 or (fit[F_CHI2] <= thr[m - 6]
+                                                          and n_lengths > 0)):
             fit[F_M] = m
             return
     if has_guess:
