@@ -145,16 +145,19 @@ def rpy_to_matrix(rpy):
 
 
 def is_spatial(data):
-    """Whether a parsed robot mapping describes a spatial robot (3-coordinate anchors)."""
-    if not isinstance(data, dict) or not isinstance(data.get('cables'), list):
+    """
+    Whether a parsed robot mapping describes a spatial robot.
+
+    The first cable decides: its anchor (or, without one, its attachment) has
+    three coordinates.  Every other point must then have three too (an error
+    names the cable); a planar file is read exactly as before.
+    """
+    if not isinstance(data, dict) or not isinstance(data.get('cables'), list) \
+            or not data['cables'] or not isinstance(data['cables'][0], dict):
         return False
-    for c in data['cables']:
-        if isinstance(c, dict):
-            for key in ('anchor', 'attachment'):
-                v = c.get(key)
-                if isinstance(v, (list, tuple)) and len(v) == 3:
-                    return True
-    return False
+    first = data['cables'][0]
+    v = first.get('anchor', first.get('attachment'))
+    return isinstance(v, (list, tuple)) and len(v) == 3
 
 
 def _pose_parts(pose):

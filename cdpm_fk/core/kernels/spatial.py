@@ -754,8 +754,8 @@ def solve(G, W, L, A, ml, ma, guess, has_guess, fit, cand, ws, P, thr, rescue):
     fit[F_M] = m
     if loop_closure_start(G, W, L, A, ml, ma, guess, has_guess, pose, ws, P[P_PIVOT]):
         newton(G, L, A, ml, ma, pose, fit, ws, P)
-        if fit[F_CONV] > 0.0 and (not rescue or m <= 6 or (fit[F_CHI2] <= thr[m - 6]
-                                                          and n_lengths > 0)):
+        passes = m <= 6 or (fit[F_CHI2] <= thr[m - 6] and n_lengths > 0)
+        if fit[F_CONV] > 0.0 and (not rescue or passes):
             fit[F_M] = m
             return
     if has_guess:
