@@ -322,6 +322,9 @@ def test_a_gross_fault_is_excluded_and_named(robot, which):
         hits += e.status == 'excluded' and (e.excluded_lengths[3] if which == 'length'
                                             else e.excluded_angles[10:12].all())
         if e.status == 'excluded':
+            assert e.excluded_names(robot) == (['cable_4/length'] if which == 'length'
+                                               else ['cable_6/angles'])
+        if e.status == 'excluded':
             assert e.excluded_lengths.sum() + e.excluded_angles.sum() == \
                 (1 if which == 'length' else 2)
             assert e.chi2 <= integrity.chi2_ppf(1 - 1e-3, e.dof)
@@ -343,3 +346,52 @@ def test_nees_and_coverage_over_the_workspace(robot):
     assert abs(nees.mean() - 6.0) < 0.25
     coverage = np.mean(nees <= integrity.chi2_ppf(0.95, 6))
     assert abs(coverage - 0.95) < 4 * np.sqrt(0.95 * 0.05 / N)
+
+
+def test_the_single_lane_batch_and_lists_agree_with_faults_and_missing(robot):
+    """The lean single call, the general path and the batch give the same rows."""
+    rng = np.random.default_rng(13)
+    poses = random_poses(robot, rng, 40)
+    rho, ang = noisy(robot, poses, rng)
+    rho[::5, 2] += 0.2                      # gross length faults
+    ang[1::5, 6:8] += 0.4                   # gross gimbal faults
+    rho[2::5, 0] = np.nan
+    ang[3::5, 3] = np.nan
+    batch = estimate(robot, lengths=rho, angles=ang)
+    assert set(batch.status) <= {'ok', 'excluded', 'inconsistent'}
+    assert np.sum(batch.status == 'excluded') >= 14
+    for k in range(40):
+        lean = estimate(robot, lengths=rho[k], angles=ang[k])
+        general = estimate(robot, lengths=list(rho[k]), angles=list(ang[k]))
+        for e in (lean, general):
+            assert e.status == batch.status[k] and e.dof == batch.dof[k]
+            assert np.allclose(e.pose, batch.pose[k], rtol=0, atol=1e-12)
+            assert np.allclose(e.covariance, batch.covariance[k], rtol=1e-10, atol=1e-18)
+            assert (e.excluded_angles == batch.excluded_angles[k]).all()
+            assert (e.used_lengths == batch.used_lengths[k]).all()
+
+
+def test_warmup_compiles_the_spatial_kernels():
+    from cdpm_fk.core import spatial_estimators
+    one, batch, poses = spatial_estimators.warmup()          # a 2 m cube, single and batch
+    poses[:, 3:] /= np.linalg.norm(poses[:, 3:], axis=1, keepdims=True)
+    assert one.status == 'ok' and list(batch.status) == ['ok', 'ok']
+    assert np.allclose(one.pose, poses[0], atol=1e-9)
+    assert np.allclose(batch.pose, poses, atol=1e-9)
+
+
+def test_bad_inputs_raise_value_errors(robot):
+    rho, ang = robot.inverse_kinematics(random_poses(robot, np.random.default_rng(14), 1)[0])
+    with pytest.raises(ValueError, match=r'angles: expected shape \(16,\) or \(N, 16\)'):
+        estimate(robot, lengths=rho, angles=ang[:8])
+    with pytest.raises(ValueError, match='not a spatial method'):
+        estimate(robot, lengths=rho, angles=ang, method='paper')
+    with pytest.raises(ValueError, match='angle_stddev: must be finite and > 0'):
+        estimate(robot, lengths=rho, angles=ang, angle_stddev=0.0)
+    with pytest.raises(ValueError, match=r'lengths: 2 rows, the other inputs have 3'):
+        estimate(robot, lengths=np.tile(rho, (2, 1)), angles=np.tile(ang, (3, 1)))
+    e = estimate(robot, lengths=rho, angles=ang, angle_stddev=2 * robot.angle_stddev,
+                 length_stddev=0.01)
+    ref = cramer_rao_bound(robot, e.pose, angle_stddev=2 * robot.angle_stddev,
+                           length_stddev=0.01)
+    assert np.allclose(e.covariance, ref, rtol=1e-6)

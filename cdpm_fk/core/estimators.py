@@ -114,9 +114,17 @@ class Estimate:
     method: str
 
     def excluded_names(self, geometry):
-        """Names of the excluded measurements (single estimate), e.g. ``'cable_2/angle'``."""
+        """
+        Names of the excluded measurements (single estimate), e.g. ``'cable_2/angle'``.
+
+        For a spatial robot a gimbal's two angles are one item, ``'cable_2/angles'``.
+        """
         if np.ndim(self.valid) != 0:
             raise ValueError('excluded_names is for a single estimate; index the batch first')
+        if len(self.excluded_angles) == 2 * len(geometry.names):     # spatial: gimbal pairs
+            pairs = np.asarray(self.excluded_angles).reshape(-1, 2).any(axis=1)
+            return ([f'{nm}/length' for nm, e in zip(geometry.names, self.excluded_lengths)
+                     if e] + [f'{nm}/angles' for nm, e in zip(geometry.names, pairs) if e])
         return ([f'{nm}/length' for nm, e in zip(geometry.names, self.excluded_lengths) if e]
                 + [f'{nm}/angle' for nm, e in zip(geometry.names, self.excluded_angles) if e])
 

@@ -17,7 +17,7 @@ from .kernels import spatial as ks
 from .spatial_geometry import SpatialGeometry
 
 __all__ = ['estimate_spatial', 'fisher_information_spatial', 'cramer_rao_bound_spatial',
-           'SPATIAL_METHODS']
+           'SPATIAL_METHODS', 'warmup']
 
 SPATIAL_METHODS = ('fusion', 'lengths', 'angles')
 STATUSES = np.array(('ok', 'excluded', 'inconsistent', 'unobservable', 'unconverged'))
@@ -290,3 +290,21 @@ def cramer_rao_bound_spatial(geometry, pose, **kwargs):
     if np.any(ok):
         out[ok] = np.linalg.inv(info[ok])
     return out
+
+
+def warmup():
+    """
+    Compile or load the spatial kernels: one single and one batch solve of a small robot.
+
+    Returns
+    -------
+    (Estimate, Estimate, ndarray)
+        The single and the batch estimate and the true poses (2, 7).
+    """
+    corners = np.array([[x, y, z] for z in (0.0, 2.0) for x in (-1.0, 1.0) for y in (-1.0, 1.0)])
+    g = SpatialGeometry(anchors=corners, attachments=0.1 * (corners - [0.0, 0.0, 1.0]),
+                        length_stddev=0.005, angle_stddev=0.02)
+    pose = np.array([[0.1, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0], [0.0, 0.1, 1.1, 0.1, 0.0, 0.0, 1.0]])
+    rho, ang = g.inverse_kinematics(pose)
+    return (estimate_spatial(g, lengths=rho[0], angles=ang[0]),
+            estimate_spatial(g, lengths=rho, angles=ang), pose.copy())
