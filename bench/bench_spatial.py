@@ -44,6 +44,7 @@ from cdpm_fk.core.spatial_geometry import (quat_multiply, rotation_error,  # noq
                                            rotvec_to_quat)
 
 ROBOTS = ('config/spatial_frame_8.yaml', 'config/spatial_crane_8.yaml')
+TILT_BINS = ((0, 15), (15, 30), (30, 45.01))
 
 
 def random_poses(g, rng, N, tilt_deg=45.0):
@@ -59,8 +60,14 @@ def random_poses(g, rng, N, tilt_deg=45.0):
     return np.concatenate([t, q], 1)
 
 
-def accuracy(g, poses, rho, ang):
-    """RMS/bound ratios, NEES, coverage of one subset (None: not used)."""
+def tilt_deg(poses):
+    """Tilt of the platform z axis from the base z axis [deg], (N,)."""
+    x, y = poses[:, 3], poses[:, 4]
+    return np.degrees(np.arccos(np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0)))
+
+
+def accuracy(g, poses, rho, ang, bins=None):
+    """RMS/bound ratios, NEES, coverage of one subset (None: not used); per tilt bin."""
     e = estimate(g, lengths=rho, angles=ang, fault_exclusion=False)
     ok = e.valid
     err = np.concatenate([e.pose[ok, :3] - poses[ok, :3],
@@ -68,8 +75,18 @@ def accuracy(g, poses, rho, ang):
     crb = cramer_rao_bound(g, poses[ok], use_lengths=None if rho is not None else np.zeros(g.n),
                            use_angles=None if ang is not None else np.zeros(2 * g.n))
     nees = np.einsum('ni,nij,nj->n', err, np.linalg.inv(e.covariance[ok]), err)
+    out = _summary(ok, err, crb, nees)
+    if bins is not None:
+        tilt = tilt_deg(poses[ok])
+        out['by_tilt'] = {f'{lo:g}-{min(hi, 45):g}': _summary(ok, err[sel], crb[sel], nees[sel])
+                          for lo, hi in bins
+                          for sel in [(tilt >= lo) & (tilt < hi)]}
+    return out
+
+
+def _summary(ok, err, crb, nees):
     return dict(
-        valid=float(ok.mean()),
+        valid=float(ok.mean()), poses=int(len(nees)),
         rms_position_mm=1e3 * float(np.sqrt(np.mean(np.sum(err[:, :3] ** 2, 1)))),
         bound_position_mm=1e3 * float(np.sqrt(np.mean(np.trace(crb[:, :3, :3], axis1=1,
                                                                axis2=2)))),
@@ -137,7 +154,7 @@ def main(argv=None):
         ang = ang + g.angle_stddev * rng.standard_normal(ang.shape)
         k = max(args.poses // 4, 1)
         m = max(args.poses // 40, 1)
-        results[path] = dict(fusion=accuracy(g, poses, rho, ang),
+        results[path] = dict(fusion=accuracy(g, poses, rho, ang, bins=TILT_BINS),
                              angles_only=accuracy(g, poses[:k], None, ang[:k]),
                              lengths_only=accuracy(g, poses[:m], rho[:m], None),
                              timing=timing(g, rng, args.rows))
@@ -157,6 +174,15 @@ def main(argv=None):
                 f'{a["rms_rotation_deg"]:.4f} / {a["bound_rotation_deg"]:.4f} | '
                 f'{a["rms_rotation_deg"] / a["bound_rotation_deg"]:.3f} | {a["nees"]:.3f} | '
                 f'{100 * a["coverage95"]:.2f} % |')
+    lines += ['', 'Fusion by tilt:', '',
+              '| robot | tilt [deg] | poses | ratio pos | ratio rot | NEES | 95 % coverage |',
+              '|---|---|---|---|---|---|---|']
+    for path, r in results.items():
+        for label, a in r['fusion']['by_tilt'].items():
+            lines.append(f'| {Path(path).stem} | {label} | {a["poses"]} | '
+                         f'{a["rms_position_mm"] / a["bound_position_mm"]:.3f} | '
+                         f'{a["rms_rotation_deg"] / a["bound_rotation_deg"]:.3f} | '
+                         f'{a["nees"]:.3f} | {100 * a["coverage95"]:.2f} % |')
     lines += ['', '| robot | single estimate() [us] | kernel alone [us] | '
               'batch per solve, wall [us] | batch per solve, CPU [us] | N, threads, load |',
               '|---|---|---|---|---|---|']
