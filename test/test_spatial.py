@@ -395,3 +395,21 @@ def test_bad_inputs_raise_value_errors(robot):
     ref = cramer_rao_bound(robot, e.pose, angle_stddev=2 * robot.angle_stddev,
                            length_stddev=0.01)
     assert np.allclose(e.covariance, ref, rtol=1e-6)
+
+
+def test_hostile_measurements_give_statuses_not_errors(robot):
+    rng = np.random.default_rng(15)
+    n = robot.n
+    rows = np.concatenate([rng.uniform(0, 10, (6, n)), np.full((1, n), np.nan),
+                           np.zeros((1, n)), np.full((1, n), np.inf),
+                           np.full((1, n), 1e300)])
+    angles = np.concatenate([rng.uniform(-4, 4, (6, 2 * n)), np.full((1, 2 * n), np.nan),
+                             np.zeros((1, 2 * n)), np.full((1, 2 * n), -np.inf),
+                             np.full((1, 2 * n), 1e300)])
+    e = estimate(robot, lengths=rows, angles=angles)
+    assert set(e.status) <= {'ok', 'excluded', 'inconsistent', 'unobservable', 'unconverged'}
+    assert e.status[6] == 'unobservable' and e.status[8] == 'unobservable'
+    assert np.all(np.isnan(e.pose[~e.valid])) and np.all(np.isfinite(e.pose[e.valid]))
+    assert np.all(np.isfinite(e.covariance[e.valid]))
+    # garbage never passes as consistent
+    assert not np.any(e.status[:6] == 'ok')

@@ -736,11 +736,14 @@ def solve(G, W, L, A, ml, ma, guess, has_guess, fit, cand, ws, P, thr, rescue):
     """
     Maximum-likelihood fit of the measurements in use (steps 1-2) into ``fit``.
 
-    The loop-closure start; where it does not exist, and (``rescue``) where
-    its fit fails the chi-square test (a wrong basin is no fault) or no length
-    is used (the start's weights then guess the distances), also the guess
-    and the fixed starts, at the fit's position where there is one
-    (the least chi-square wins).
+    The loop-closure start; where it does not exist, and (``rescue``, the
+    row's own fit) where its fit does not converge, fails the chi-square test
+    (a wrong basin is no fault) or no length is used (the start's weights
+    then guess the distances), also the guess and the fixed starts, at the
+    fit's position where there is one (the least chi-square wins).  An
+    exclusion trial (not ``rescue``) is
+    started from the loop closure and, where there is none, from ``guess``
+    (the row's fit) only: that bounds the work of a row.
     """
     n = G.shape[0]
     m = 0
@@ -755,8 +758,8 @@ def solve(G, W, L, A, ml, ma, guess, has_guess, fit, cand, ws, P, thr, rescue):
     if loop_closure_start(G, W, L, A, ml, ma, guess, has_guess, pose, ws, P[P_PIVOT]):
         newton(G, L, A, ml, ma, pose, fit, ws, P)
         passes = m <= 6 or (fit[F_CHI2] <= thr[m - 6] and n_lengths > 0)
-        if fit[F_CONV] > 0.0 and (not rescue or passes):
-            fit[F_M] = m
+        if not rescue or (fit[F_CONV] > 0.0 and passes):
+            fit[F_M] = m                  # an exclusion trial: the loop-closure fit only
             return
     if has_guess:
         for k in range(7):
@@ -764,6 +767,9 @@ def solve(G, W, L, A, ml, ma, guess, has_guess, fit, cand, ws, P, thr, rescue):
         _normalise(pose[3:7])
         newton(G, L, A, ml, ma, pose, cand, ws, P)
         _keep_better(fit, cand)
+    if not rescue:
+        fit[F_M] = m
+        return
     c = np.empty(3)
     _centre(G, W, c)
     if fit[F_CONV] > 0.0:
@@ -844,7 +850,8 @@ def fuse_row(G, W, L, A, ml, ma, guess, has_guess, P, thr, fit, cand, best, tria
             ma2[2 * i + 1] = False
         if dof - size < 1:
             continue
-        solve(G, W, L, A, ml2, ma2, guess, has_guess, trial_fit, cand, ws, P, thr, False)
+        solve(G, W, L, A, ml2, ma2, fit[F_T:F_T + 7], True, trial_fit, cand, ws, P, thr,
+              False)
         if not (trial_fit[F_CONV] > 0.0 and trial_fit[F_OK] > 0.0):
             continue
         if trial_fit[F_CHI2] > thr[dof - size]:
