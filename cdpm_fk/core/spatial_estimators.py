@@ -300,6 +300,7 @@ def warmup():
     -------
     (Estimate, Estimate, ndarray)
         The single and the batch estimate and the true poses (2, 7).
+
     """
     corners = np.array([[x, y, z] for z in (0.0, 2.0) for x in (-1.0, 1.0) for y in (-1.0, 1.0)])
     g = SpatialGeometry(anchors=corners, attachments=0.1 * (corners - [0.0, 0.0, 1.0]),

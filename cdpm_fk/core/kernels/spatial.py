@@ -334,47 +334,53 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T):
                 if not use_l:
                     continue
                 s = G[i, G_SL]
-                wx, wy, wz = dx / rho, dy / rho, dz / rho
+                inv_rho = 1.0 / rho
+                wx, wy, wz = dx * inv_rho, dy * inv_rho, dz * inv_rho
                 e = (L[i] - rho) / s
                 c = e / s
                 u = (wx, wy, wz)
+                cr = c * inv_rho
                 for a in range(3):
                     for b in range(3):
-                        K[a, b] += c * ((1.0 if a == b else 0.0) - u[a] * u[b]) / rho
+                        K[a, b] += cr * ((1.0 if a == b else 0.0) - u[a] * u[b])
             else:
                 if not ma[2 * i + k - 1]:
                     continue
                 if k == 1:
                     s = G[i, G_SAZ]
-                    gx, gy, gz = -vy / h2, vx / h2, 0.0
+                    inv_h2 = 1.0 / h2
+                    gx, gy, gz = -vy * inv_h2, vx * inv_h2, 0.0
                     e = wrap(A[2 * i] - math.atan2(vy, vx)) / s
                     c = e / s
-                    h4 = h2 * h2                                     # Hess_v atan2(vy, vx)
-                    T[0, 0] += c * 2.0 * vx * vy / h4
-                    T[1, 1] -= c * 2.0 * vx * vy / h4
-                    T[0, 1] += c * (vy * vy - vx * vx) / h4
+                    ch4 = c * inv_h2 * inv_h2                        # Hess_v atan2(vy, vx)
+                    T[0, 0] += ch4 * 2.0 * vx * vy
+                    T[1, 1] -= ch4 * 2.0 * vx * vy
+                    T[0, 1] += ch4 * (vy * vy - vx * vx)
                 else:
                     s = G[i, G_SEL]
                     r2 = rho * rho
-                    gx, gy, gz = -vx * vz / (h * r2), -vy * vz / (h * r2), h / r2
+                    inv_r2 = 1.0 / r2
+                    inv_hr2 = inv_r2 / h
+                    gx, gy, gz = -vx * vz * inv_hr2, -vy * vz * inv_hr2, h * inv_r2
                     e = wrap(A[2 * i + 1] - math.atan2(vz, h)) / s
                     c = e / s
-                    c3 = h2 * h * r2 * r2                            # Hess_v atan2(vz, h)
+                    cc3 = c * inv_hr2 * inv_r2 / h2                  # Hess_v atan2(vz, h)
                     f = r2 + 2.0 * h2
                     m = r2 - 2.0 * vz * vz
-                    T[0, 0] -= c * vz * (h2 * r2 - vx * vx * f) / c3
-                    T[1, 1] -= c * vz * (h2 * r2 - vy * vy * f) / c3
-                    T[0, 1] += c * vx * vy * vz * f / c3
-                    T[2, 2] -= c * 2.0 * h * vz / (r2 * r2)
-                    T[0, 2] -= c * vx * m / (h * r2 * r2)
-                    T[1, 2] -= c * vy * m / (h * r2 * r2)
+                    T[0, 0] -= cc3 * vz * (h2 * r2 - vx * vx * f)
+                    T[1, 1] -= cc3 * vz * (h2 * r2 - vy * vy * f)
+                    T[0, 1] += cc3 * vx * vy * vz * f
+                    T[2, 2] -= c * 2.0 * h * vz * inv_r2 * inv_r2
+                    T[0, 2] -= c * vx * m * inv_hr2 * inv_r2
+                    T[1, 2] -= c * vy * m * inv_hr2 * inv_r2
                 wx = M[0] * gx + M[1] * gy + M[2] * gz               # w = M g
                 wy = M[3] * gx + M[4] * gy + M[5] * gz
                 wz = M[6] * gx + M[7] * gy + M[8] * gz
-            row[0], row[1], row[2] = wx / s, wy / s, wz / s
-            row[3] = (qy * wz - qz * wy) / s                         # (R p) x w
-            row[4] = (qz * wx - qx * wz) / s
-            row[5] = (qx * wy - qy * wx) / s
+            inv_s = 1.0 / s
+            row[0], row[1], row[2] = wx * inv_s, wy * inv_s, wz * inv_s
+            row[3] = (qy * wz - qz * wy) * inv_s                     # (R p) x w
+            row[4] = (qz * wx - qx * wz) * inv_s
+            row[5] = (qx * wy - qy * wx) * inv_s
             chi2 += e * e
             for a in range(6):
                 g[a] += row[a] * e
