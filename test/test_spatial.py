@@ -413,3 +413,36 @@ def test_hostile_measurements_give_statuses_not_errors(robot):
     assert np.all(np.isfinite(e.covariance[e.valid]))
     # garbage never passes as consistent
     assert not np.any(e.status[:6] == 'ok')
+
+
+def test_nearest_rotation_is_the_procrustes_solution_numpy_finds():
+    from cdpm_fk.core.kernels import spatial as ks
+    rng = np.random.default_rng(16)
+    for k in range(40):
+        M = rng.normal(size=(3, 3)) + (3.0 * np.eye(3) if k % 2 else 0.0)
+        U, _, Vt = np.linalg.svd(M)
+        ref = U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+        R = np.empty((3, 3))
+        assert ks.nearest_rotation(M, R, np.empty((3, 3)))
+        assert np.allclose(R, ref, atol=1e-10), (k, np.linalg.det(M))
+
+
+def test_the_loop_closure_start_is_exact_on_noise_free_data(robot):
+    from cdpm_fk.core.kernels import spatial as ks
+    from cdpm_fk.core.spatial_estimators import _table, _workspace
+    rng = np.random.default_rng(17)
+    G, W = _table(robot, None, None), _workspace(robot)
+    for pose in random_poses(robot, rng, 5):
+        rho, ang = robot.inverse_kinematics(pose)
+        for ml in (np.ones(8, bool), np.zeros(8, bool)):      # with lengths, angles only
+            start = np.empty(7)
+            found = ks.loop_closure_start(G, W, rho, ang, ml, np.ones(16, bool), np.zeros(7),
+                                          False, start, ks._scratch(), 1e-10)
+            if not ml.any() and 'frame' in str(robot.source):
+                # the frame's symmetric layout leaves one direction of the angles-only
+                # relaxation free (docs/spatial.md, sect. 4): no start, the fixed starts
+                assert not found
+                continue
+            assert found
+            assert np.allclose(start[:3], pose[:3], atol=1e-8)
+            assert np.max(np.abs(rotation_error(start[3:], pose[3:]))) < 1e-8
