@@ -18,7 +18,7 @@ import os
 from pathlib import Path
 import tempfile
 
-__all__ = ['cache_dir', 'warmup']
+__all__ = ['cache_dir', 'warmup', 'KINDS']
 
 _HERE = Path(__file__).resolve().parent
 
@@ -77,24 +77,40 @@ def _configure():
 _configure()
 
 
-_WARM = []          # seconds the first warm-up of this process took
+_WARM = {}          # kind -> seconds the first warm-up of that kind took in this process
+#: What :func:`warmup` can compile: the planar estimators (every node and tool) and the
+#: spatial ones (a spatial robot).
+KINDS = ('planar', 'spatial')
 
 
-def warmup():
+def _warm_kind(kind):
+    if kind == 'planar':
+        from .. import estimators
+        from . import methods
+        estimators.warmup()
+        methods.warmup()
+    elif kind == 'spatial':
+        from .. import spatial_estimators
+        spatial_estimators.warmup()
+    else:
+        raise ValueError(f'unknown kernel kind {kind!r}; expected one of {KINDS}')
+
+
+def warmup(kinds=('planar',)):
     """
-    Compile (first run) or load (cached) every kernel; return the seconds it took.
+    Compile (first run) or load (cached) the kernels of ``kinds``; return the seconds it took.
 
     Runs each public entry point once on a small problem, with the argument
     types the estimators pass, so that the first real call costs no
-    compilation.  Once per process: later calls return the first one's time.
+    compilation.  Once per process and kind: a kind already warm costs nothing.
+    ``python -m cdpm_fk.core.kernels`` warms every kind in :data:`KINDS`.
     """
-    if _WARM:
-        return _WARM[0]
     import time
-    t0 = time.perf_counter()
-    from .. import estimators
-    from . import methods
-    estimators.warmup()
-    methods.warmup()
-    _WARM.append(time.perf_counter() - t0)
-    return _WARM[0]
+    total = 0.0
+    for kind in kinds:
+        if kind not in _WARM:
+            t0 = time.perf_counter()
+            _warm_kind(kind)
+            _WARM[kind] = time.perf_counter() - t0
+        total += _WARM[kind]
+    return total
