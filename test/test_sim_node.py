@@ -16,6 +16,7 @@ rclpy = pytest.importorskip('rclpy')
 
 from geometry_msgs.msg import PoseStamped  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.qos import QoSProfile  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
 from cdpm_fk.ros.conversions import stamp_to_ns as _ns  # noqa: E402
@@ -39,12 +40,16 @@ class Collector:
         for key, topic, mtype in (('lengths', 'cable_lengths', JointState),
                                   ('angles', 'cable_angles', JointState),
                                   ('truth', 'ground_truth', PoseStamped)):
+            # deep queue: a loaded machine must not drop what the checks look for
             self.node.create_subscription(
                 mtype, topic, lambda m, k=key: self.msgs[k].append((time.time_ns(), m)),
-                SENSOR_OUT_QOS)
+                QoSProfile(depth=1000, reliability=SENSOR_OUT_QOS.reliability))
 
     def spin(self):
-        self.executor.spin_once(timeout_sec=0.02)
+        """Wait up to 20 ms for a message, then take up to 100 more waiting ones."""
+        self.executor.spin_once(timeout_sec=0.02)     # one callback per spin_once
+        for _ in range(100):
+            self.executor.spin_once(timeout_sec=0.0)
 
     def by_stamp(self, key):
         return {_ns(m.header.stamp): m for _, m in self.msgs[key]}
