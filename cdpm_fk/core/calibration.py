@@ -62,6 +62,7 @@ _COLUMN = {kc.K_AX: kc.T_AX, kc.K_AY: kc.T_AY, kc.K_PX: kc.T_PX, kc.K_PY: kc.T_P
 _GAUGE_NULL = 1e-7        # |S g| <= this |S| |g| (tolerance-scaled): g is a gauge direction
 _RANK_TOL = 1e-10         # eigenvalues below this of the largest: not in the rank
 _Z95 = 1.959963984540054
+_STEP_TOL = 1e-4          # converged: the last step's length in the information metric
 
 
 @dataclass(frozen=True)
@@ -231,17 +232,6 @@ class CalibrationResult:
 
 
 # ------------------------------------------------------------------ parameters
-def _model_fields(geometry):
-    n = geometry.n
-    return dict(
-        pulley_radius=np.asarray(getattr(geometry, 'pulley_radius', np.zeros(n)), float),
-        pulley_side=np.asarray(getattr(geometry, 'pulley_side', np.ones(n)), float),
-        pulley_entry_angle=np.asarray(getattr(geometry, 'pulley_entry_angle', np.zeros(n)),
-                                      float),
-        length_offset=np.asarray(getattr(geometry, 'length_offset', np.zeros(n)), float),
-        length_scale=np.asarray(getattr(geometry, 'length_scale', np.ones(n)), float))
-
-
 def table(geometry):
     """
     Per-cable table the calibration kernels read, shape (n, N_TABLE).
@@ -256,15 +246,14 @@ def table(geometry):
         Columns ``T_*`` of :mod:`cdpm_fk.core.kernels.calibration`.
 
     """
-    f = _model_fields(geometry)
     G = np.empty((geometry.n, kc.N_TABLE))
     G[:, kc.T_AX:kc.T_AY + 1] = geometry.anchors
     G[:, kc.T_PX:kc.T_PY + 1] = geometry.attachments
-    G[:, kc.T_R] = f['pulley_radius']
-    G[:, kc.T_SIDE] = f['pulley_side']
-    G[:, kc.T_ENTRY] = f['pulley_entry_angle']
-    G[:, kc.T_OFFSET] = f['length_offset']
-    G[:, kc.T_SCALE] = f['length_scale']
+    G[:, kc.T_R] = geometry.pulley_radius
+    G[:, kc.T_SIDE] = geometry.pulley_side
+    G[:, kc.T_ENTRY] = geometry.pulley_entry_angle
+    G[:, kc.T_OFFSET] = geometry.length_offset
+    G[:, kc.T_SCALE] = geometry.length_scale
     G[:, kc.T_ANGLE_OFFSET] = geometry.angle_offset
     G[:, kc.T_SIGN] = geometry.angle_sign
     G[:, kc.T_SL] = geometry.length_stddev
@@ -274,8 +263,8 @@ def table(geometry):
 
 def _candidates(geometry, parameters, tolerance):
     """Candidate parameters: (cable, kind, local kind, label) rows and their tolerances."""
-    radius = _model_fields(geometry)['pulley_radius']
-    stddev = getattr(geometry, 'parameter_stddev', None) or {}
+    radius = geometry.pulley_radius
+    stddev = geometry.parameter_stddev
     rows, tol = [], []
     for kind in PARAMETERS:
         if kind not in parameters:
@@ -405,6 +394,16 @@ def _gauge(Ss, gs_all):
     return tuple(names), res, (np.column_stack(cols) if cols else np.zeros((M, 0)))
 
 
+def _active(names, C, fixed):
+    """
+    The gauge directions that move no fixed parameter (a fixed one pins the others).
+
+    Returns (names, C) of those kept.
+    """
+    keep = [k for k in range(C.shape[1]) if not np.any(np.abs(C[fixed, k]) > 1e-12)]
+    return tuple(names[k] for k in keep), C[:, keep]
+
+
 def _section(C, fixed):
     """
     Basis ``Q`` (M, m) of the gauge section: ``u = Q z`` is orthogonal to every gauge
@@ -431,23 +430,25 @@ def _section_covariance(Ss, Q):
     return cov, var, np.sort(lam[good])[::-1], F
 
 
-def _select(Ss, C, ratio, fixed):
+def _select(Ss, names, C, ratio, fixed):
     """
     Fix, one at a time, the parameter worst determined until all others are within ``ratio``.
 
-    Variances are those in the gauge section (tolerance units); a parameter
-    fixed is held at nominal relative to the gauge frame.  Returns (fixed, Q).
+    Variances are those in the gauge section (tolerance units).  A gauge
+    direction that moves a fixed parameter is no longer free: the fixed
+    parameter pins it (:func:`_active`).  Returns (fixed, gauge names, Q).
     """
     fixed = fixed.copy()
     while True:
-        Q = _section(C, fixed)
+        active, Ca = _active(names, C, fixed)
+        Q = _section(Ca, fixed)
         if Q.shape[1] == 0:
-            return fixed, Q
+            return fixed, active, Q
         _cov, var, _spec, _F = _section_covariance(Ss, Q)
         var = np.where(fixed, -1.0, var)
         worst = int(np.argmax(var))
         if not var[worst] > ratio * ratio:
-            return fixed, Q
+            return fixed, active, Q
         fixed[worst] = True
 
 
@@ -480,8 +481,8 @@ class _Problem:
         used = np.empty(self.N, dtype=np.bool_)
         kc.accumulate(G, P, self.L, self.A, self.X_or(X), self.K, self.kw, S_parts, b_parts,
                       chi2, used)
-        S = S_parts.sum(axis=0)
-        return 0.5 * (S + S.T), b_parts.sum(axis=0), chi2, used
+        T = S_parts.sum(axis=0)
+        return T + T.T - np.diag(np.diag(T)), b_parts.sum(axis=0), chi2, used
 
     @staticmethod
     def X_or(X):
@@ -522,7 +523,7 @@ def _solve(prob, theta0, X0, tol, Q, mask, max_iterations):
         if not accepted:
             converged = True          # no step lowers the cost: at the minimum
             break
-        if step < 1e-8 * max(1.0, len(z)):   # step well below 1e-4 sigma per direction
+        if step < _STEP_TOL:          # |z|_F^2: every direction moved < 0.01 sigma
             converged = True
             break
     return theta, X, cost, it, converged
@@ -682,7 +683,7 @@ def calibrate(geometry, *, lengths, arm_angles, known_poses=None, known_pose_std
     iterations, theta, X = 0, theta0, X_nom
     converged = True
     for _round in range(3):
-        fixed_new, Q = _select(Ss, C, identified_ratio, fixed)
+        fixed_new, active, Q = _select(Ss, names, C, identified_ratio, fixed)
         if _round > 0 and np.array_equal(fixed_new, fixed):
             break
         fixed = fixed_new
@@ -696,7 +697,8 @@ def calibrate(geometry, *, lengths, arm_angles, known_poses=None, known_pose_std
         X, chi2_after, pcov, status = prob.refine(theta, X)
         S, _b, _c, used = prob.normal(theta, X)
         Ss = tol[:, None] * S * tol[None, :]
-    Q = _section(C, fixed)
+    active, Ca = _active(names, C, fixed)
+    Q = _section(Ca, fixed)
     bias = np.zeros(M)
     if bias_correction and Q.shape[1]:
         theta_ml = theta
@@ -707,6 +709,7 @@ def calibrate(geometry, *, lengths, arm_angles, known_poses=None, known_pose_std
         X, chi2_after, pcov, status = prob.refine(theta, X)
         S, _b, _c, used = prob.normal(theta, X)
         Ss = tol[:, None] * S * tol[None, :]
+    theta = np.where(fixed, theta0, theta)       # exactly nominal (not to rounding)
     cov_s, var_s, spec, _F = _section_covariance(Ss, Q) if Q.shape[1] else \
         (np.zeros((M, M)), np.zeros(M), np.zeros(0), None)
     cov = tol[:, None] * cov_s * tol[None, :]
@@ -739,21 +742,18 @@ def calibrate(geometry, *, lengths, arm_angles, known_poses=None, known_pose_std
         spectrum_all=np.sort(np.linalg.eigvalsh(Ss))[::-1] if M else np.zeros(0),
         spectrum=spec, rank=rank,
         condition=float(math.sqrt(spec[0] / spec[-1])) if rank else math.nan,
-        gauge=names, gauge_residual=res, poses=poses, pose_covariance=pc,
+        gauge=active, gauge_residual=res, poses=poses, pose_covariance=pc,
         chi2_before=chi2_before, chi2_after=chi2_after, dof_samples=dof_samples,
         dof=int(dof_samples[used_final].sum() - rank), used=used_final,
         iterations=iterations, converged=converged,
-        _gauge_fix=dict(gauges=names, rows=rows, tol=tol, theta0=theta0,
+        _gauge_fix=dict(gauges=active, rows=rows, tol=tol, theta0=theta0,
                         generators=gs_all, G0=G0))
 
 
 def _start_poses(geometry, L, A):
     """Fusion estimate of every sample on the nominal robot (the solver's start)."""
     from .estimators import estimate
-    f = _model_fields(geometry)
-    with np.errstate(invalid='ignore'):
-        rho = (L - f['length_offset']) / f['length_scale']
-    est = estimate(geometry, lengths=rho, angles=geometry.arm_to_theta(A), method='fusion')
+    est = estimate(geometry, lengths=L, angles=geometry.arm_to_theta(A), method='fusion')
     return np.where(np.asarray(est.valid)[:, None], est.pose, np.nan)
 
 
@@ -761,14 +761,11 @@ def _calibrated_geometry(geometry, rows, theta, std, fixed):
     """The nominal Geometry with the estimates (and their stddev) written in."""
     anchors = np.array(geometry.anchors, dtype=float)
     attachments = np.array(geometry.attachments, dtype=float)
-    f = _model_fields(geometry)
-    radius, offset, scale = f['pulley_radius'].copy(), f['length_offset'].copy(), \
-        f['length_scale'].copy()
+    radius, offset, scale = (np.array(geometry.pulley_radius, dtype=float),
+                             np.array(geometry.length_offset, dtype=float),
+                             np.array(geometry.length_scale, dtype=float))
     angle_offset = np.array(geometry.angle_offset, dtype=float)
-    old = getattr(geometry, 'parameter_stddev', None) or {}
-    sd = {k: np.array(old[k], dtype=float) if k in old else np.zeros(geometry.n)
-          for k in ('anchor', 'attachment', 'pulley_radius', 'length_offset', 'length_scale',
-                    'angle_offset')}
+    sd = {k: np.array(v, dtype=float) for k, v in geometry.parameter_stddev.items()}
     for j, (i, kind, local, _axis) in enumerate(rows):
         if fixed[j]:
             continue
@@ -800,11 +797,9 @@ def _calibrated_geometry(geometry, rows, theta, std, fixed):
             sd[kind][i] = float(std[j])
     for (kind, i), v in point_sd.items():
         sd[kind][i] = v
-    kw = dict(anchors=anchors, attachments=attachments, angle_offset=angle_offset)
-    if hasattr(geometry, 'length_offset'):
-        kw.update(pulley_radius=radius, length_offset=offset, length_scale=scale,
-                  parameter_stddev=sd)
-    return replace(geometry, **kw)
+    return replace(geometry, anchors=anchors, attachments=attachments,
+                   angle_offset=angle_offset, pulley_radius=radius, length_offset=offset,
+                   length_scale=scale, parameter_stddev=sd)
 
 
 # -------------------------------------------------------------- gauge alignment
@@ -869,11 +864,8 @@ def _align(geometry, poses, fix):
     sol = least_squares(constraint, np.zeros(len(gauges)), xtol=1e-15, ftol=1e-15,
                         gtol=1e-15)
     Gt, X = _transform(G, poses, sol.x, gauges)
-    f = _model_fields(geometry)
-    kw = dict(anchors=Gt[:, kc.T_AX:kc.T_AY + 1], attachments=Gt[:, kc.T_PX:kc.T_PY + 1],
-              angle_offset=wrap_angle(Gt[:, kc.T_ANGLE_OFFSET]))
-    if hasattr(geometry, 'length_offset'):
-        kw.update(pulley_radius=Gt[:, kc.T_R], length_scale=Gt[:, kc.T_SCALE],
-                  pulley_entry_angle=wrap_angle(Gt[:, kc.T_ENTRY]),
-                  length_offset=f['length_offset'])
-    return replace(geometry, **kw), X
+    return replace(geometry, anchors=Gt[:, kc.T_AX:kc.T_AY + 1],
+                   attachments=Gt[:, kc.T_PX:kc.T_PY + 1],
+                   angle_offset=wrap_angle(Gt[:, kc.T_ANGLE_OFFSET]),
+                   pulley_radius=Gt[:, kc.T_R], length_scale=Gt[:, kc.T_SCALE],
+                   pulley_entry_angle=wrap_angle(Gt[:, kc.T_ENTRY])), X

@@ -176,7 +176,7 @@ def _accumulate_block(G, P, L, A, X, K, kw, k0, k1, S, b, chi2, used):
         for p in range(m):
             ip = cols[p]
             b[ip] += gp[p] - (B[0, p] * d0 + B[1, p] * d1 + B[2, p] * d2)
-            for q in range(m):
+            for q in range(p, m):              # one triangle; the caller adds the mirror
                 iq = cols[q]
                 v = -(B[0, p] * C[0, q] + B[1, p] * C[1, q] + B[2, p] * C[2, q])
                 if cable[p] == cable[q]:
@@ -208,7 +208,9 @@ def accumulate(G, P, L, A, X, K, kw, S_parts, b_parts, chi2, used):
     S_parts : ndarray, shape (ceil(N / BLOCK), M, M), zeroed here
     b_parts : ndarray, shape (ceil(N / BLOCK), M), zeroed here
         Per-block Schur complements ``S`` and reduced gradients ``b``; the
-        caller sums them over the first axis.
+        caller sums them over the first axis.  Each pair of parameters is
+        summed once, into ``[i, j]`` or ``[j, i]``: ``S = T + T^T - diag(T)``
+        of the sum ``T``.
     chi2 : ndarray, shape (N,)
         Whitened residual chi-square of each sample at (X, parameters).
     used : ndarray of bool, shape (N,)

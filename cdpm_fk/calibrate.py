@@ -1,0 +1,8 @@
+"""``python -m cdpm_fk.calibrate``: calibrate a robot from a bag (:mod:`cdpm_fk.tools.calibrate`)."""
+
+import sys
+
+from .tools.calibrate import main
+
+if __name__ == '__main__':
+    sys.exit(main())
