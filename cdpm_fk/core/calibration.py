@@ -394,16 +394,6 @@ def _gauge(Ss, gs_all):
     return tuple(names), res, (np.column_stack(cols) if cols else np.zeros((M, 0)))
 
 
-def _active(names, C, fixed):
-    """
-    The gauge directions that move no fixed parameter (a fixed one pins the others).
-
-    Returns (names, C) of those kept.
-    """
-    keep = [k for k in range(C.shape[1]) if not np.any(np.abs(C[fixed, k]) > 1e-12)]
-    return tuple(names[k] for k in keep), C[:, keep]
-
-
 def _section(C, fixed):
     """
     Basis ``Q`` (M, m) of the gauge section: ``u = Q z`` is orthogonal to every gauge
@@ -430,25 +420,24 @@ def _section_covariance(Ss, Q):
     return cov, var, np.sort(lam[good])[::-1], F
 
 
-def _select(Ss, names, C, ratio, fixed):
+def _select(Ss, C, ratio):
     """
     Fix, one at a time, the parameter worst determined until all others are within ``ratio``.
 
-    Variances are those in the gauge section (tolerance units).  A gauge
-    direction that moves a fixed parameter is no longer free: the fixed
-    parameter pins it (:func:`_active`).  Returns (fixed, gauge names, Q).
+    Variances are those in the gauge section (tolerance units); the gauge
+    constraints stay (a fixed parameter is held at nominal relative to the
+    gauge frame, so the frame keeps its meaning).  Returns (fixed, Q).
     """
-    fixed = fixed.copy()
+    fixed = np.zeros(Ss.shape[0], dtype=bool)
     while True:
-        active, Ca = _active(names, C, fixed)
-        Q = _section(Ca, fixed)
+        Q = _section(C, fixed)
         if Q.shape[1] == 0:
-            return fixed, active, Q
+            return fixed, Q
         _cov, var, _spec, _F = _section_covariance(Ss, Q)
         var = np.where(fixed, -1.0, var)
         worst = int(np.argmax(var))
         if not var[worst] > ratio * ratio:
-            return fixed, active, Q
+            return fixed, Q
         fixed[worst] = True
 
 
@@ -675,30 +664,31 @@ def calibrate(geometry, *, lengths, arm_angles, known_poses=None, known_pose_std
     mask = status != 2
     if not mask.any():
         raise ValueError('calibrate: no sample has a determined pose on the nominal robot')
-    fixed = np.zeros(M, dtype=bool)
     gs_all = _generators(G0, rows) / tol[None, :]       # tolerance-scaled directions
     S, _b, _c, used = prob.normal(theta0, X_nom)
     Ss = tol[:, None] * S * tol[None, :]
     names, res, C = _gauge(Ss, gs_all)
     iterations, theta, X = 0, theta0, X_nom
     converged = True
+    fixed = None
     for _round in range(3):
-        fixed_new, active, Q = _select(Ss, names, C, identified_ratio, fixed)
-        if _round > 0 and np.array_equal(fixed_new, fixed):
+        # which parameters the recording identifies: at the start, then at the estimate
+        fixed_new, Q = _select(Ss, C, identified_ratio)
+        if fixed is not None and np.array_equal(fixed_new, fixed):
             break
         fixed = fixed_new
         if Q.shape[1]:
-            theta, X, _cost, it, converged = _solve(prob, theta0, X_nom, tol, Q, mask,
+            start = theta0 + tol * (Q @ (Q.T @ ((theta - theta0) / tol)))   # on the section
+            X_start = X_nom if _round == 0 else X
+            theta, X, _cost, it, converged = _solve(prob, start, X_start, tol, Q, mask,
                                                     max_iterations)
             iterations += it
         else:
             theta, X = theta0, X_nom
-        # the information at the estimate: does it still identify what was kept?
         X, chi2_after, pcov, status = prob.refine(theta, X)
         S, _b, _c, used = prob.normal(theta, X)
         Ss = tol[:, None] * S * tol[None, :]
-    active, Ca = _active(names, C, fixed)
-    Q = _section(Ca, fixed)
+    Q = _section(C, fixed)
     bias = np.zeros(M)
     if bias_correction and Q.shape[1]:
         theta_ml = theta
@@ -742,11 +732,11 @@ def calibrate(geometry, *, lengths, arm_angles, known_poses=None, known_pose_std
         spectrum_all=np.sort(np.linalg.eigvalsh(Ss))[::-1] if M else np.zeros(0),
         spectrum=spec, rank=rank,
         condition=float(math.sqrt(spec[0] / spec[-1])) if rank else math.nan,
-        gauge=active, gauge_residual=res, poses=poses, pose_covariance=pc,
+        gauge=names, gauge_residual=res, poses=poses, pose_covariance=pc,
         chi2_before=chi2_before, chi2_after=chi2_after, dof_samples=dof_samples,
         dof=int(dof_samples[used_final].sum() - rank), used=used_final,
         iterations=iterations, converged=converged,
-        _gauge_fix=dict(gauges=active, rows=rows, tol=tol, theta0=theta0,
+        _gauge_fix=dict(gauges=names, rows=rows, tol=tol, theta0=theta0,
                         generators=gs_all, G0=G0))
 
 
