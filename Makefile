@@ -1,5 +1,7 @@
 # cdpm_fk: one obvious way to run everything.
 #   make demo    simulated robot + fusion + live accuracy against ground truth
+#   make demo-calibration  an imperfect simulated robot recorded, self-calibrated from
+#                the bag, and run again on the calibrated file (docs/calibration.md)
 #   make test    unit, node/topic, lint and colcon tests
 #   make bench   solver, node, harness and compile benchmarks (docs/benchmarks.md), and the
 #                core beside the commit before the kernels (docs/compare_91a032f.md)
@@ -30,7 +32,7 @@ export ROS_LOG_DIR := $(CURDIR)/.ros/log
 export PYTHONPATH := $(CURDIR)$(if $(PYTHONPATH),:$(PYTHONPATH))
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: venv kernels demo test bench eval colcon lint clean
+.PHONY: venv kernels demo demo-calibration test bench eval colcon lint clean
 
 venv: $(STAMP)
 
@@ -46,6 +48,9 @@ kernels: $(STAMP)
 
 demo: kernels
 	$(PY) -m cdpm_fk.tools.demo --duration $(DURATION) $(if $(ROBOT),--geometry-file $(ROBOT))
+
+demo-calibration: kernels
+	$(PY) -m cdpm_fk.tools.demo_calibration $(if $(ROBOT),--robot $(ROBOT))
 
 test: kernels
 	$(PY) -m pytest test $(PYTEST_ARGS)

@@ -84,3 +84,19 @@ def test_module_entry_point_help():
     r = subprocess.run([sys.executable, '-m', 'cdpm_fk.calibrate', '--help'], cwd=ROOT,
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and '--known-poses' in r.stdout
+
+
+def test_demo_calibration_runs_and_helps(tmp_path, capsys):
+    from cdpm_fk.tools.demo_calibration import imperfect_robot, run
+    out = run(robot=ROOT / 'config' / 'four_cable_pulleys.yaml', duration_s=20.0,
+              rate_hz=50.0, seed=3, out=tmp_path)
+    acc = out['accuracy']
+    assert acc['calibrated file']['position_rms'] < 1.15 * acc['true robot']['position_rms']
+    assert acc['nominal file']['position_rms'] > 2.0 * acc['true robot']['position_rms']
+    assert 2.5 < acc['calibrated file']['nees'] < 4.0
+    assert (tmp_path / 'calibrated.yaml').is_file() and (tmp_path / 'recording').is_dir()
+    assert 'run again' in capsys.readouterr().out
+    g = Geometry.from_yaml(ROOT / 'config' / 'four_cable_pulleys.yaml')
+    a, b = imperfect_robot(g, seed=3), imperfect_robot(g, seed=3)
+    np.testing.assert_array_equal(a.anchors, b.anchors)           # seeded
+    assert np.all(np.abs(a.length_offset[1:]) <= 0.05) and np.any(a.length_offset != 0)

@@ -115,7 +115,9 @@ class CalibrationResult:
         Every candidate parameter, in the order of the information's rows.
     covariance : ndarray, shape (M, M)
         Of the candidates (units of each); zero rows and columns where not
-        identified.  Relative to the gauge fixed (see ``gauge``).
+        identified.  Relative to the gauge fixed (see ``gauge``); it includes
+        the effect of the parameters kept at nominal, each uncertain by its
+        tolerance (as 1 sigma).
     information : ndarray, shape (M, M)
         The reduced (poses eliminated) Fisher information of the candidates at
         the estimate, before the gauge is removed.
@@ -702,6 +704,11 @@ def calibrate(geometry, *, lengths, arm_angles, known_poses=None, known_pose_std
     theta = np.where(fixed, theta0, theta)       # exactly nominal (not to rounding)
     cov_s, var_s, spec, _F = _section_covariance(Ss, Q) if Q.shape[1] else \
         (np.zeros((M, M)), np.zeros(M), np.zeros(0), None)
+    if fixed.any() and Q.shape[1]:
+        # a parameter kept at nominal is uncertain by its tolerance (taken as 1 sigma):
+        # its effect on the estimated ones, u = -P S e_f u_f, joins their covariance
+        K_f = -cov_s @ Ss[:, fixed]
+        cov_s = cov_s + K_f @ K_f.T
     cov = tol[:, None] * cov_s * tol[None, :]
     std = np.sqrt(np.maximum(np.diag(cov), 0.0))
     params = []
