@@ -1,4 +1,4 @@
-"""``python -m cdpm_fk.calibrate``: calibrate a robot from a bag (:mod:`cdpm_fk.tools.calibrate`)."""
+"""``python -m cdpm_fk.calibrate``: calibrate from a bag (:mod:`cdpm_fk.tools.calibrate`)."""
 
 import sys
 

@@ -29,7 +29,7 @@ as such.  Derivation and figures: docs/calibration.md.  No rclpy here.
 
 from dataclasses import dataclass, field, replace
 import math
-from typing import Optional, Tuple
+from typing import Tuple
 
 import numpy as np
 
@@ -149,6 +149,9 @@ class CalibrationResult:
         All measurements of the used samples minus 3 per sample minus ``rank``.
     used : ndarray of bool, shape (N,)
         Samples that entered the fit.
+    bias : ndarray, shape (M,)
+        The bias correction subtracted from the joint ML estimate (parameter
+        units; zero without ``bias_correction``).
     iterations : int
     converged : bool
 
@@ -171,6 +174,7 @@ class CalibrationResult:
     dof_samples: np.ndarray
     dof: int
     used: np.ndarray
+    bias: np.ndarray
     iterations: int
     converged: bool
     _gauge_fix: dict = field(default=None, repr=False)
@@ -742,7 +746,7 @@ def calibrate(geometry, *, lengths, arm_angles, known_poses=None, known_pose_std
         gauge=names, gauge_residual=res, poses=poses, pose_covariance=pc,
         chi2_before=chi2_before, chi2_after=chi2_after, dof_samples=dof_samples,
         dof=int(dof_samples[used_final].sum() - rank), used=used_final,
-        iterations=iterations, converged=converged,
+        bias=np.where(fixed, 0.0, bias), iterations=iterations, converged=converged,
         _gauge_fix=dict(gauges=names, rows=rows, tol=tol, theta0=theta0,
                         generators=gs_all, G0=G0))
 
