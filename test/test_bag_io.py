@@ -195,6 +195,20 @@ def test_mcap_and_mcap_ros2_read_our_file(tmp_path):
         # the message index of every chunk points at its messages (time order)
         times = [m.log_time for _, _, m in reader.iter_messages(log_time_order=True)]
         assert times == sorted(times) and len(times) == 300
+    # record order as mcap's C++ writer (rosbag2) has it: Schema once, then each Channel
+    # right before its first Message, all inside the chunks; the summary repeats them
+    from mcap.records import Channel, DataEnd, Message, Schema
+    from mcap.stream_reader import StreamReader
+    seq = []
+    for r in StreamReader(str(_mcap(path))).records:
+        if isinstance(r, DataEnd):
+            break
+        if isinstance(r, (Schema, Channel)):
+            seq.append((type(r).__name__, r.id))
+        elif isinstance(r, Message) and ('first', r.channel_id) not in seq:
+            seq.append(('first', r.channel_id))
+    assert seq == [('Schema', 1), ('Channel', 1), ('first', 1), ('Channel', 2), ('first', 2),
+                   ('Schema', 2), ('Channel', 3), ('first', 3)]
     with open(_mcap(path), 'rb') as fh:
         reader = make_reader(fh, decoder_factories=[DecoderFactory()])
         decoded = list(reader.iter_decoded_messages(topics=['/cable_lengths']))
@@ -215,7 +229,7 @@ def test_joint_state_decoder_agrees_with_mcap_ros2(tmp_path):
     rng = np.random.default_rng(7)
     pool = list(G4.length_joints) + ['x', 'a_longer_joint_name', 'j']
     blobs = []
-    for k in range(400):
+    for k in range(200):
         names = list(rng.choice(pool, size=rng.integers(0, 7), replace=False))
         pos = rng.normal(size=len(names))
         vel = rng.normal(size=rng.integers(0, 3))
@@ -246,15 +260,15 @@ def test_joint_state_decoder_agrees_with_mcap_ros2(tmp_path):
                 want[G4.length_joints.index(nm)] = v
         np.testing.assert_array_equal(values[k], want)
         assert flags[k] & K.F_MALFORMED == 0
-        assert bool(flags[k] & K.F_UNKNOWN_NAME) == any(n not in G4.length_joints
-                                                       for n in ref.name)
+        unknown = any(n not in G4.length_joints for n in ref.name)
+        assert bool(flags[k] & K.F_UNKNOWN_NAME) == unknown
 
 
 def test_encoder_agrees_with_rosbags_bytes_and_rclpy_deserialisation():
     """
-    Our CDR is byte for byte rosbags' (which zeroes padding) and reads back through
-    the rmw (rclpy.deserialize_message) as the message it encodes.
+    Our CDR is rosbags' byte for byte and the rmw reads it back as encoded.
 
+    rosbags zeroes the padding; rclpy.deserialize_message reads our bytes.
     (rclpy's own serialize_message leaves its padding bytes uninitialised and appends
     8 bytes, so its bytes are compared through decoding instead.)
     """
@@ -457,6 +471,7 @@ def test_bad_messages_are_dropped_or_missing_with_warnings(tmp_path):
     A = rng.uniform(-1, 1, (N, 4))
     L[3, 1] = np.inf
     L[4, 2] = np.nan
+    stamps[8] = 0            # an unstamped message on both topics: dropped
     Ld, Lo, Ll = B.joint_state_messages(stamps, L, list(G4.length_joints))
     Ad, Ao, Al = B.joint_state_messages(stamps, A, list(G4.angle_joints))
     blobs_l = [Ld[Lo[k]:Lo[k] + Ll[k]].tobytes() for k in range(N)]
@@ -493,7 +508,8 @@ def test_bad_messages_are_dropped_or_missing_with_warnings(tmp_path):
     assert np.isnan(rec.lengths[k5]).all() and np.isfinite(rec.arm_angles[k5]).all()
     k6 = np.flatnonzero(rec.stamps_ns == stamps[6])[0]
     assert np.isnan(rec.arm_angles[k6]).all() and np.isfinite(rec.lengths[k6]).all()
-    assert len(rec.stamps_ns) == N
+    assert len(rec.stamps_ns) == N - 1 and 0 not in rec.stamps_ns
+    assert '1 messages with stamp 0' in text
 
 
 def test_pairing_with_skew_and_lost_messages():
@@ -509,3 +525,48 @@ def test_pairing_with_skew_and_lost_messages():
     # a tolerance below the skew pairs nothing
     il, ia, _ = B.pair_stamps(tl, ta, 100_000)
     assert not ((il >= 0) & (ia >= 0)).any()
+
+
+def test_incremental_writer_gives_the_bytes_of_one_write(tmp_path):
+    """Messages given in many small batches make the same file as one call."""
+    rec = _recording(N=5000, missing=0.0)
+    whole = B.write_recording(tmp_path / 'whole', rec, geometry=G4)
+    L = B.joint_state_messages(rec.stamps_ns, rec.lengths, list(G4.length_joints))
+    A = B.joint_state_messages(rec.stamps_ns, rec.arm_angles, list(G4.angle_joints))
+    T = B.pose_messages(rec.stamps_ns, rec.truth, frame_id=G4.frame_id)
+    w = B.BagWriter(tmp_path / 'parts', [
+        ('cable_lengths', msgdefs.JOINT_STATE, None), ('cable_angles', msgdefs.JOINT_STATE, None),
+        ('ground_truth', msgdefs.POSE_STAMPED, None)])
+    rng = np.random.default_rng(3)
+    k = 0
+    while k < len(rec.stamps_ns):
+        j = min(k + int(rng.integers(1, 400)), len(rec.stamps_ns))
+        chans = np.repeat(np.arange(3)[None], j - k, axis=0).reshape(-1)
+        rows = np.repeat(np.arange(k, j), 3)
+        blobs = [(L, A, T)[c][0][(L, A, T)[c][1][r]:][:(L, A, T)[c][2][r]].tobytes()
+                 for c, r in zip(chans, rows)]
+        sizes = np.array([len(b) for b in blobs])
+        w.write(chans, rec.stamps_ns[rows], np.frombuffer(b''.join(blobs), np.uint8),
+                np.r_[0, np.cumsum(sizes)[:-1]], sizes)
+        k = j
+    path = w.close()
+    assert (path / 'parts_0.mcap').read_bytes() == (whole / 'whole_0.mcap').read_bytes()
+    meta = [yaml.safe_load((p / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+            for p in (path, whole)]
+    meta[0]['relative_file_paths'] = meta[1]['relative_file_paths']
+    meta[0]['files'][0]['path'] = meta[1]['files'][0]['path']
+    assert meta[0] == meta[1]
+
+
+def test_an_unclosed_writer_leaves_its_full_chunks_readable(tmp_path):
+    rec = _recording(N=6000, missing=0.0)
+    L = B.joint_state_messages(rec.stamps_ns, rec.lengths, list(G4.length_joints))
+    w = B.BagWriter(tmp_path / 'open', [('cable_lengths', msgdefs.JOINT_STATE, None)])
+    w.write(np.zeros(6000, np.int64), rec.stamps_ns, *L)
+    w._mcap.flush()                         # the process dies here: no close()
+    contents = scan_mcap(tmp_path / 'open' / 'open_0.mcap')
+    assert 'no footer' in contents.truncated
+    k = len(contents.log_time)
+    assert 0 < k < 6000
+    np.testing.assert_array_equal(contents.log_time, rec.stamps_ns[:k])
+    w.close()

@@ -32,10 +32,10 @@ import yaml
 
 from . import _kernels as K
 from . import msgdefs
-from .mcap_file import ChannelSpec, scan_mcap, write_mcap
+from .mcap_file import ChannelSpec, McapWriter, scan_mcap
 
 __all__ = ['Recording', 'read_recording', 'write_recording', 'BagTopic', 'Bag', 'read_bag',
-           'write_bag', 'TopicMessages', 'joint_state_messages', 'pose_messages',
+           'write_bag', 'BagWriter', 'TopicMessages', 'joint_state_messages', 'pose_messages',
            'decode_joint_states', 'decode_poses', 'find_topic', 'METADATA_VERSION',
            'DEFAULT_SLOP_NS']
 
@@ -122,16 +122,37 @@ def pose_messages(stamps_ns, poses, *, frame_id, covariances=None):
 
     """
     stamps = np.ascontiguousarray(stamps_ns, dtype=np.int64)
-    poses = np.ascontiguousarray(poses, dtype=np.float64).reshape(len(stamps), 3)
-    cov = (np.zeros((len(stamps), 0)) if covariances is None
-           else np.ascontiguousarray(covariances, dtype=np.float64).reshape(len(stamps), 36))
-    frame = _frame(frame_id)
-    head = 8 + 4 + len(frame) + 1
-    size = 4 + ((head + 7) & ~7) + 8 * (7 + cov.shape[1])
-    starts = np.arange(len(stamps), dtype=np.int64) * size
-    data = np.empty(size * len(stamps), dtype=np.uint8)
-    K.encode_poses(data, starts, stamps, poses, cov, frame)
-    return data, starts, np.full(len(stamps), size, dtype=np.int64)
+    M = len(stamps)
+    poses = np.asarray(poses, dtype=np.float64).reshape(M, 3)
+    frame = str(frame_id).encode()
+    # every message has the same layout: a packed record type with the CDR offsets
+    head = 8 + 4 + len(frame) + 1                   # stamp, frame_id length, bytes, NUL
+    body = 4 + ((head + 7) & ~7)                    # doubles 8-aligned after the 4-byte header
+    fields = {'encapsulation': ('<u4', 0), 'sec': ('<u4', 4), 'nanosec': ('<u4', 8),
+              'frame_len': ('<u4', 12), 'frame': (('u1', (len(frame),)), 16),
+              'position': (('<f8', (3,)), body), 'orientation': (('<f8', (4,)), body + 24)}
+    size = body + 56
+    if covariances is not None:
+        fields['covariance'] = (('<f8', (36,)), size)
+        size += 8 * 36
+    dtype = np.dtype({'names': list(fields), 'formats': [f for f, _ in fields.values()],
+                      'offsets': [o for _, o in fields.values()], 'itemsize': size})
+    rec = np.zeros(M, dtype=dtype)                  # zero padding, zero NUL, z = 0
+    rec['encapsulation'] = 0x100                    # 00 01 00 00: CDR little endian
+    sec = stamps // 1_000_000_000
+    rec['sec'] = sec & 0xFFFFFFFF
+    rec['nanosec'] = stamps - sec * 1_000_000_000
+    rec['frame_len'] = len(frame) + 1
+    if frame:
+        rec['frame'] = np.frombuffer(frame, dtype=np.uint8)
+    rec['position'][:, :2] = poses[:, :2]
+    half = 0.5 * poses[:, 2]
+    rec['orientation'][:, 2] = np.sin(half)
+    rec['orientation'][:, 3] = np.cos(half)
+    if covariances is not None:
+        rec['covariance'] = np.asarray(covariances, dtype=np.float64).reshape(M, 36)
+    data = rec.view(np.uint8).reshape(-1)
+    return data, np.arange(M, dtype=np.int64) * size, np.full(M, size, dtype=np.int64)
 
 
 # ------------------------------------------------------------------ bag writing
@@ -188,10 +209,97 @@ def _check_new_dir(path, overwrite):
     return path
 
 
+def _spec(topic, type_name, qos):
+    if type_name not in msgdefs.TYPE_HASHES:
+        raise ValueError(f'topic {topic!r}: no definition of type {type_name!r}')
+    return ChannelSpec(topic=_qualified(topic), type_name=type_name,
+                       schema_text=msgdefs.full_text(type_name), qos_yaml=msgdefs.qos_yaml(qos),
+                       type_hash=msgdefs.TYPE_HASHES[type_name])
+
+
+class BagWriter:
+    """
+    Write a rosbag2 directory (MCAP storage, metadata version 9) incrementally.
+
+    The directory and its ``NAME_0.mcap`` are created at once, as
+    ``ros2 bag record`` does; :meth:`write` adds messages (full chunks go to
+    disk as they fill); :meth:`close` finishes the .mcap and writes
+    ``metadata.yaml``.
+
+    Parameters
+    ----------
+    path : path-like
+        The bag directory (created; must not hold files unless ``overwrite``).
+    topics : sequence of (topic, type_name, qos_profiles or None)
+        ``qos_profiles`` default :func:`cdpm_fk.io.msgdefs.qos_profiles`.
+    compression : {'', 'zstd', 'lz4'}
+        MCAP chunk compression (rosbag2's storage preset ``zstd_fast`` uses zstd).
+
+    """
+
+    def __init__(self, path, topics, *, overwrite=False, compression='', library='cdpm_fk',
+                 ros_distro='jazzy'):
+        self.path = _check_new_dir(path, overwrite)
+        self.mcap_name = f'{self.path.name}_0.mcap'
+        self.ros_distro = ros_distro
+        self.topics = []
+        specs = []
+        for topic, type_name, qos in topics:
+            qos = list(qos) if qos is not None else msgdefs.qos_profiles()
+            specs.append(_spec(topic, type_name, qos))
+            self.topics.append([specs[-1].topic, type_name, qos])
+        self._mcap = McapWriter(self.path / self.mcap_name, specs, library=library,
+                                ros_distro=ros_distro, compression=compression)
+
+    def set_qos(self, index, profiles):
+        """Set the ``offered_qos_profiles`` of topic ``index`` before its first message."""
+        name, type_name, _ = self.topics[index]
+        self._mcap.set_channel(index, _spec(name, type_name, list(profiles)))
+        self.topics[index][2] = list(profiles)
+
+    def write(self, topic_index, log_time_ns, data, offsets, lengths, publish_time_ns=None):
+        """Add messages of topics ``topic_index`` (M,), in log-time order across calls."""
+        self._mcap.write(topic_index, log_time_ns, data, offsets, lengths,
+                         publish_time=publish_time_ns)
+
+    def close(self):
+        """Finish the .mcap, write metadata.yaml; return the bag directory."""
+        info = self._mcap.close()
+        start = info['message_start_time']
+        duration = info['message_end_time'] - start
+        topics_meta = []
+        for ci, (name, type_name, qos) in enumerate(self.topics):
+            topics_meta.append({
+                'topic_metadata': {'name': name, 'type': type_name,
+                                   'serialization_format': 'cdr', 'offered_qos_profiles': qos,
+                                   'type_description_hash': msgdefs.TYPE_HASHES[type_name]},
+                'message_count': info['channel_message_counts'][ci]})
+        meta = {'rosbag2_bagfile_information': {
+            'version': METADATA_VERSION,
+            'storage_identifier': 'mcap',
+            'duration': {'nanoseconds': int(duration)},
+            'starting_time': {'nanoseconds_since_epoch': int(start)},
+            'message_count': info['message_count'],
+            'topics_with_message_count': topics_meta,
+            'compression_format': '',
+            'compression_mode': '',
+            'relative_file_paths': [self.mcap_name],
+            'files': [{'path': self.mcap_name,
+                       'starting_time': {'nanoseconds_since_epoch': int(start)},
+                       'duration': {'nanoseconds': int(duration)},
+                       'message_count': info['message_count']}],
+            'custom_data': None,
+            'ros_distro': self.ros_distro,
+        }}
+        (self.path / 'metadata.yaml').write_text(
+            yaml.safe_dump(meta, default_flow_style=False, sort_keys=False))
+        return self.path
+
+
 def write_bag(path, topics, *, overwrite=False, compression='', library='cdpm_fk',
               ros_distro='jazzy'):
     """
-    Write a rosbag2 directory (MCAP storage, metadata version 9).
+    Write a rosbag2 directory (MCAP storage, metadata version 9) from whole topics.
 
     Parameters
     ----------
@@ -207,18 +315,14 @@ def write_bag(path, topics, *, overwrite=False, compression='', library='cdpm_fk
         The bag directory.
 
     """
-    path = _check_new_dir(path, overwrite)
-    mcap_name = f'{path.name}_0.mcap'
-    specs, parts, chan, logt, pubt, offs, lens = [], [], [], [], [], [], []
+    for t in topics:
+        _spec(t.topic, t.type_name, [])           # an unknown type fails before any file
+    writer = BagWriter(path, [(t.topic, t.type_name, t.qos_profiles) for t in topics],
+                       overwrite=overwrite, compression=compression, library=library,
+                       ros_distro=ros_distro)
+    parts, chan, logt, pubt, offs, lens = [], [], [], [], [], []
     base = 0
     for ci, t in enumerate(topics):
-        if t.type_name not in msgdefs.TYPE_HASHES:
-            raise ValueError(f'topic {t.topic!r}: no definition of type {t.type_name!r}')
-        qos = list(t.qos_profiles) if t.qos_profiles is not None else msgdefs.qos_profiles()
-        specs.append(ChannelSpec(topic=_qualified(t.topic), type_name=t.type_name,
-                                 schema_text=msgdefs.full_text(t.type_name),
-                                 qos_yaml=msgdefs.qos_yaml(qos),
-                                 type_hash=msgdefs.TYPE_HASHES[t.type_name]))
         log = np.asarray(t.log_time_ns, dtype=np.int64)
         parts.append(np.asarray(t.data, dtype=np.uint8))
         chan.append(np.full(len(log), ci, dtype=np.int64))
@@ -228,41 +332,20 @@ def write_bag(path, topics, *, overwrite=False, compression='', library='cdpm_fk
         offs.append(np.asarray(t.offsets, dtype=np.int64) + base)
         lens.append(np.asarray(t.lengths, dtype=np.int64))
         base += len(parts[-1])
-    cat = (lambda xs, dt: np.concatenate(xs) if xs else np.zeros(0, dt))
-    info = write_mcap(path / mcap_name, channels=specs, channel=cat(chan, np.int64),
-                      log_time=cat(logt, np.int64), publish_time=cat(pubt, np.int64),
-                      data=cat(parts, np.uint8), data_offsets=cat(offs, np.int64),
-                      data_lengths=cat(lens, np.int64), compression=compression,
-                      library=library, ros_distro=ros_distro)
-    start = info['message_start_time']
-    duration = info['message_end_time'] - start
-    topics_meta = []
-    for ci, (t, spec) in enumerate(zip(topics, specs)):
-        qos = list(t.qos_profiles) if t.qos_profiles is not None else msgdefs.qos_profiles()
-        topics_meta.append({
-            'topic_metadata': {'name': spec.topic, 'type': spec.type_name,
-                               'serialization_format': 'cdr', 'offered_qos_profiles': qos,
-                               'type_description_hash': spec.type_hash},
-            'message_count': info['channel_message_counts'][ci]})
-    meta = {'rosbag2_bagfile_information': {
-        'version': METADATA_VERSION,
-        'storage_identifier': 'mcap',
-        'duration': {'nanoseconds': int(duration)},
-        'starting_time': {'nanoseconds_since_epoch': int(start)},
-        'message_count': info['message_count'],
-        'topics_with_message_count': topics_meta,
-        'compression_format': '',
-        'compression_mode': '',
-        'relative_file_paths': [mcap_name],
-        'files': [{'path': mcap_name, 'starting_time': {'nanoseconds_since_epoch': int(start)},
-                   'duration': {'nanoseconds': int(duration)},
-                   'message_count': info['message_count']}],
-        'custom_data': None,
-        'ros_distro': ros_distro,
-    }}
-    (path / 'metadata.yaml').write_text(
-        yaml.safe_dump(meta, default_flow_style=False, sort_keys=False))
-    return path
+
+    def cat(xs, dt):
+        if len(xs) == 1:
+            return xs[0]
+        return np.concatenate(xs) if xs else np.zeros(0, dt)
+
+    log = cat(logt, np.int64)
+    order = np.argsort(log, kind='stable')
+    if len(order) and np.all(order[1:] > order[:-1]):
+        order = slice(None)                         # already in time order
+    writer.write(cat(chan, np.int64)[order], log[order], cat(parts, np.uint8),
+                 cat(offs, np.int64)[order], cat(lens, np.int64)[order],
+                 publish_time_ns=cat(pubt, np.int64)[order])
+    return writer.close()
 
 
 # ------------------------------------------------------------------ bag reading
@@ -447,7 +530,7 @@ def read_bag(path):
 
 def find_topic(bag, name):
     """
-    The bag's topic called ``name``, with or without namespace or leading slash.
+    Find the bag's topic called ``name``, with or without namespace or leading slash.
 
     An exact (fully qualified) match wins; else the one topic whose last
     components are ``name``.
@@ -546,7 +629,7 @@ class Recording:
 
 
 def _sensor_topic(bag, name, joints, kind, warns):
-    """Decoded, cleaned messages of one sensor topic: stamps (M,), values (M, n)."""
+    """Decode and clean one sensor topic: stamps (M,), values (M, n)."""
     n = len(joints)
     if not name:
         return np.zeros(0, np.int64), np.zeros((0, n))
@@ -564,7 +647,10 @@ def _sensor_topic(bag, name, joints, kind, warns):
         c = int(np.count_nonzero(flags & bit))
         if c:
             dropped[reason] = c
-    bad = (flags & (K.F_MALFORMED | K.F_SIZE_MISMATCH | K.F_DUPLICATE)) != 0
+    zero = (stamps == 0) & ((flags & K.F_MALFORMED) == 0)
+    if zero.any():
+        dropped['stamp 0 (unstamped; the fusion node rejects them too)'] = int(zero.sum())
+    bad = ((flags & (K.F_MALFORMED | K.F_SIZE_MISMATCH | K.F_DUPLICATE)) != 0) | zero
     if bad.all():
         raise ValueError(f'{where}: every one of the {M} messages is unusable ('
                          + ', '.join(f'{c} {r}' for r, c in dropped.items()) + ')')
@@ -775,4 +861,3 @@ def write_recording(path, recording, *, geometry, lengths_topic='cable_lengths',
                                     log_time_ns=stamps[rows], data=data, offsets=offs,
                                     lengths=lens))
     return write_bag(path, topics, overwrite=overwrite, compression=compression)
-
