@@ -47,7 +47,7 @@ TRAJECTORY = LissajousTrajectory(center=(1.5, 1.0), amplitude_m=(0.7, 0.4),
 
 
 def true_robot(nominal, rng):
-    """The nominal robot with uniform errors up to :data:`ERRORS`."""
+    """Return the nominal robot with uniform errors up to :data:`ERRORS`."""
     from dataclasses import replace
     n, e = nominal.n, ERRORS
     return replace(

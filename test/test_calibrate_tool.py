@@ -16,7 +16,7 @@ ROBOT = ROOT / 'config' / 'four_cable_robot.yaml'
 
 
 def _bag(path, *, truth=True, N=2000, seed=0):
-    """A recording of a robot with reel offsets and angle-sensor offsets; the true robot."""
+    """Write a recording of a robot with reel and angle-sensor offsets; return that robot."""
     g = Geometry.from_yaml(ROBOT)
     true = replace(g, length_offset=[0.03, -0.02, 0.04, -0.01],
                    length_scale=[1.004, 0.997, 1.0, 1.002],

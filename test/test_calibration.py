@@ -20,7 +20,7 @@ def _nominal():
 
 def _perturbed(g, rng, *, anchor=0.01, attachment=0.01, offset=0.05, scale=0.01,
                angle=np.radians(5.0)):
-    """A true robot: the nominal with uniform errors of the given half-widths."""
+    """Return a true robot: the nominal with uniform errors of the given half-widths."""
     n = g.n
     return replace(g, anchors=g.anchors + rng.uniform(-anchor, anchor, (n, 2)),
                    attachments=g.attachments + rng.uniform(-attachment, attachment, (n, 2)),
@@ -30,7 +30,7 @@ def _perturbed(g, rng, *, anchor=0.01, attachment=0.01, offset=0.05, scale=0.01,
 
 
 def _poses(N, rate=100.0, phase=0.0):
-    """A varied planar trajectory over the four-cable robot's workspace [m, m, rad]."""
+    """Return a varied planar trajectory over the four-cable workspace [m, m, rad]."""
     t = np.arange(N) / rate + phase
     return np.stack([1.5 + 0.7 * np.sin(2 * np.pi * 0.11 * t + np.pi / 2),
                      1.0 + 0.4 * np.sin(2 * np.pi * 0.17 * t),
@@ -38,7 +38,7 @@ def _poses(N, rate=100.0, phase=0.0):
 
 
 def _record(true, X, rng):
-    """Reported lengths and raw arm angles of the true robot at X, with its noise."""
+    """Return the reported lengths and raw arm angles of the true robot at X, noisy."""
     rho, theta = true.inverse_kinematics(X)
     L = true.reported_lengths(rho) + rng.standard_normal(rho.shape) * true.length_stddev
     A = true.theta_to_arm(theta + rng.standard_normal(theta.shape) * true.angle_stddev)

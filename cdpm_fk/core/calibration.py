@@ -180,7 +180,7 @@ class CalibrationResult:
     _gauge_fix: dict = field(default=None, repr=False)
 
     def report(self):
-        """Return the human-readable report (parameter table, spectrum, gauge, residuals)."""
+        """Return the human-readable report: residuals, gauge, rank and the parameter table."""
         lines = []
         used = self.used
         n_used = int(used.sum())
@@ -380,7 +380,7 @@ def _null_space(A, M):
 
 def _gauge(Ss, gs_all):
     """
-    The candidate directions the data leave unchanged: ``(names, residuals, C)``.
+    Return the candidate directions the data leave unchanged: ``(names, residuals, C)``.
 
     ``C`` (M, k) holds the unit gauge directions (tolerance-scaled); a candidate
     is a gauge when ``|S g| <= 1e-7 |S| |g|``.
@@ -402,8 +402,10 @@ def _gauge(Ss, gs_all):
 
 def _section(C, fixed):
     """
-    Basis ``Q`` (M, m) of the gauge section: ``u = Q z`` is orthogonal to every gauge
-    direction (columns of ``C``) and zero on the ``fixed`` parameters.
+    Return an orthonormal basis ``Q`` (M, m) of the gauge section.
+
+    ``u = Q z`` is orthogonal to every gauge direction (columns of ``C``) and
+    zero on the ``fixed`` parameters.
     """
     M = C.shape[0]
     A = np.column_stack([C] + [np.eye(M)[:, j:j + 1] for j in np.flatnonzero(fixed)])
@@ -759,7 +761,7 @@ def _start_poses(geometry, L, A):
 
 
 def _calibrated_geometry(geometry, rows, theta, std, fixed):
-    """The nominal Geometry with the estimates (and their stddev) written in."""
+    """Return the nominal Geometry with the estimates (and their stddev) written in."""
     anchors = np.array(geometry.anchors, dtype=float)
     attachments = np.array(geometry.attachments, dtype=float)
     radius, offset, scale = (np.array(geometry.pulley_radius, dtype=float),

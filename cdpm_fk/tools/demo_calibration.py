@@ -42,7 +42,7 @@ ERRORS = {'anchor': 0.01, 'attachment': 0.01, 'length_offset': 0.05, 'length_sca
 
 def imperfect_robot(nominal, *, seed):
     """
-    The true robot: the nominal with seeded errors (uniform, or the file's uncertainty).
+    Return the true robot: the nominal with seeded errors (uniform, or the file's).
 
     Parameters
     ----------
