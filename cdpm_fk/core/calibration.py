@@ -526,17 +526,60 @@ def _solve(prob, theta0, X0, tol, Q, mask, max_iterations):
     return theta, X, cost, it, converged
 
 
-def _bootstrap_bias(prob, theta, X, tol, Q, mask, max_iterations, seed, pairs, rounds):
+_WINDOWS = (3, 5, 9, 15, 25, 41)
+
+
+def _smoothed(X, cov6):
+    """
+    Return the poses smoothed along the recording as far as their own noise explains it.
+
+    A centred moving average of the finite poses (orientation unwrapped), of
+    the widest window in :data:`_WINDOWS` whose removed part ``x - x_w`` has a
+    mean Mahalanobis square (under the poses' covariance) within 10 % of what
+    white noise alone gives, ``3 (1 - 1/w)``: the motion itself is kept.
+    Returns ``(poses, window)``; window 1 = unchanged.
+    """
+    ok = np.all(np.isfinite(X), axis=1) & np.all(np.isfinite(cov6), axis=1)
+    idx = np.flatnonzero(ok)
+    if idx.size < 2 * _WINDOWS[0]:
+        return X, 1
+    Y = X[idx].copy()
+    Y[:, 2] = np.unwrap(Y[:, 2])
+    c = cov6[idx]
+    P = np.stack([c[:, [0, 1, 2]], c[:, [1, 3, 4]], c[:, [2, 4, 5]]], axis=1)
+    Pinv = np.linalg.inv(P)
+    best, window = Y, 1
+    for w in _WINDOWS:
+        if w > idx.size:
+            break
+        kernel = np.ones(w) / w
+        Z = np.stack([np.convolve(np.pad(Y[:, j], w // 2, mode='edge'), kernel, mode='valid')
+                      for j in range(3)], axis=-1)
+        d = Y - Z
+        if np.mean(np.einsum('ki,kij,kj->k', d, Pinv, d)) > 1.1 * 3.0 * (1.0 - 1.0 / w):
+            break
+        best, window = Z, w
+    out = X.copy()
+    out[idx] = best
+    out[idx, 2] = wrap_angle(best[:, 2])
+    return out, window
+
+
+def _bootstrap_bias(prob, theta, X, pose_cov, tol, Q, mask, max_iterations, seed, pairs,
+                    rounds):
     """
     Parametric-bootstrap bias correction of the ML estimate; (corrected, poses, iterations).
 
-    Recordings are simulated from a candidate ``theta_c`` (its ML poses, the
-    original pattern of missing values) with noise ``+e`` and ``-e``: the mean
-    of the two refits cancels the part of the error linear in the noise and
-    keeps its mean.  ``theta_c`` starts at the estimate and is moved by the
-    difference between the estimate and that mean (``rounds`` times): the
-    parameters whose ML estimate would, on average, be the one observed.
+    Recordings are simulated from a candidate ``theta_c`` (at the ML poses
+    smoothed along the recording, :func:`_smoothed`: a pose's own noise would
+    otherwise enter the bias; the original pattern of missing values) with
+    noise ``+e`` and ``-e``: the mean of the two refits cancels the part of
+    the error linear in the noise and keeps its mean.  ``theta_c`` starts at
+    the estimate and is moved by the difference between the estimate and that
+    mean (``rounds`` times): the parameters whose ML estimate would, on
+    average, be the one observed.
     """
+    X_sim, _window = _smoothed(X, pose_cov)
     rng = np.random.default_rng(seed)
     known = np.all(np.isfinite(prob.K), axis=1)
     ks = np.where(prob.kw > 0, 1.0 / np.sqrt(np.where(prob.kw > 0, prob.kw, 1.0)), 0.0)
@@ -547,7 +590,7 @@ def _bootstrap_bias(prob, theta, X, tol, Q, mask, max_iterations, seed, pairs, r
     iterations = 0
     for _r in range(max(int(rounds), 1)):
         G = _set_values(prob.G0, prob.rows, theta_c)
-        Xc = np.ascontiguousarray(np.where(np.isfinite(X_c), X_c, 0.0))
+        Xc = np.ascontiguousarray(np.where(np.isfinite(X_sim), X_sim, 0.0))
         Lp, Ap = np.empty_like(prob.L), np.empty_like(prob.A)
         kc.predict(G, Xc, Lp, Ap)
         gone = ~np.all(np.isfinite(X_c), axis=1)[:, None]
@@ -700,8 +743,8 @@ def calibrate(geometry, *, lengths, arm_angles, known_poses=None, known_pose_std
     bias = np.zeros(M)
     if bias_correction and Q.shape[1]:
         theta_ml = theta
-        theta, X, it = _bootstrap_bias(prob, theta, X, tol, Q, mask, max_iterations, seed,
-                                       bias_pairs, bias_rounds)
+        theta, X, it = _bootstrap_bias(prob, theta, X, pcov, tol, Q, mask, max_iterations,
+                                       seed, bias_pairs, bias_rounds)
         iterations += it
         bias = theta_ml - theta
         X, chi2_after, pcov, status = prob.refine(theta, X)
