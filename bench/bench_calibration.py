@@ -128,7 +128,7 @@ def timing(nominal, N):
         out['seconds_bias_corrected' if bc else 'seconds_plain'] = time.perf_counter() - t0
         out['iterations_bias_corrected' if bc else 'iterations_plain'] = int(r.iterations)
     t0 = time.perf_counter()
-    estimate(nominal, lengths=L, angles=nominal.arm_to_theta(A))
+    estimate(nominal, lengths=L, angles=nominal.arm_to_theta(A), fault_exclusion=False)
     out['seconds_start_poses'] = time.perf_counter() - t0
     out['samples'] = N
     return out

@@ -708,10 +708,12 @@ def calibrate(geometry, *, lengths, arm_angles, known_poses=None, known_pose_std
     M = len(rows)
     prob = _Problem(G0, rows, np.ascontiguousarray(L), np.ascontiguousarray(A), K, kw)
     theta0 = _values(G0, rows)
-    X0 = _start_poses(geometry, L, A) if initial_poses is None else \
-        np.array(initial_poses, dtype=float).reshape(N, 3)
     # residuals before: ML poses on the nominal robot
-    X_nom, chi2_before, _cov, status = prob.refine(theta0, X0)
+    if initial_poses is None:
+        X_nom, chi2_before, _cov, status = _start_poses(geometry, prob, theta0, L, A)
+    else:
+        X_nom, chi2_before, _cov, status = prob.refine(
+            theta0, np.array(initial_poses, dtype=float).reshape(N, 3))
     mask = status != 2
     if not mask.any():
         raise ValueError('calibrate: no sample has a determined pose on the nominal robot')
@@ -796,11 +798,19 @@ def calibrate(geometry, *, lengths, arm_angles, known_poses=None, known_pose_std
                         generators=gs_all, G0=G0))
 
 
-def _start_poses(geometry, L, A):
-    """Fusion estimate of every sample on the nominal robot (the solver's start)."""
+def _start_poses(geometry, prob, theta0, L, A):
+    """
+    ML poses of every sample on the nominal robot (the solver's start) and their fit.
+
+    The fusion estimate of every sample (:func:`cdpm_fk.estimate`, batch,
+    without fault exclusion: the calibration fits every measurement), refined
+    by :func:`kc.refine_poses`; returns ``(X, chi2, cov, status)`` of
+    :meth:`_Problem.refine`.
+    """
     from .estimators import estimate
-    est = estimate(geometry, lengths=L, angles=geometry.arm_to_theta(A), method='fusion')
-    return np.where(np.asarray(est.valid)[:, None], est.pose, np.nan)
+    est = estimate(geometry, lengths=L, angles=geometry.arm_to_theta(A), method='fusion',
+                   fault_exclusion=False)
+    return prob.refine(theta0, np.where(np.asarray(est.valid)[:, None], est.pose, np.nan))
 
 
 def _calibrated_geometry(geometry, rows, theta, std, fixed):
