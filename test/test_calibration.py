@@ -331,3 +331,24 @@ def test_bad_input_raises():
         cal.calibrate(g, lengths=L, arm_angles=L, parameters=('anchors',))
     with pytest.raises(ValueError, match='known_pose_stddev'):
         cal.calibrate(g, lengths=L, arm_angles=L, known_poses=np.zeros((5, 3)))
+
+
+def test_pulley_robot_gauge_includes_the_arc_taken_up_by_the_offsets():
+    """With pulleys the base rotation is a gauge only through the length offsets."""
+    g = Geometry.from_yaml(ROBOT.with_name('four_cable_pulleys.yaml'))
+    rng = np.random.default_rng(8)
+    X = _poses(60, rate=2.0)
+    L, A = _record(g, X, rng)
+    G = cal.table(g)
+    K = np.full((60, 3), np.nan)
+    for kinds, expected in ((cal.PARAMETERS, set(cal.GAUGES)),
+                            (('anchor', 'attachment', 'angle_offset', 'length_scale'),
+                             set(cal.GAUGES) - {'base rotation', 'scale'})):
+        rows, tol = cal._candidates(g, kinds, None)
+        S, _b, _c, used = cal._Problem(G, rows, L, A, K, np.zeros(3)).normal(
+            cal._values(G, rows), X)
+        Ss = tol[:, None] * S * tol[None, :]
+        names, res, _C = cal._gauge(Ss, cal._generators(G, rows) / tol[None, :])
+        assert set(names) == expected, res
+        for name in set(cal.GAUGES) - expected:
+            assert res[name] > 1e-6                  # clearly not a gauge (1e-13 are)
