@@ -191,8 +191,9 @@ class CalibrationResult:
         lines.append(f'residual chi2 per sample: before {np.mean(before):.4g}, after '
                      f'{np.mean(after):.4g} (expected about {dofs / max(n_used, 1):.4g}); '
                      f'total after {after.sum():.6g} on {self.dof} dof')
-        lines.append('gauge fixed: ' + (', '.join(self.gauge) if self.gauge else 'none')
-                     + ' (held at nominal in the tolerance-weighted mean)')
+        lines.append('gauge fixed: ' + (', '.join(self.gauge) + ' (held at nominal in the '
+                                        'tolerance-weighted mean)' if self.gauge else
+                                        'none (the data fix every frame)'))
         lines.append(f'identified directions (rank): {self.rank} of {len(self.parameters)}; '
                      f'condition {self.condition:.4g}')
         head = f'{"parameter":<28} {"nominal":>12} {"estimate":>12} {"95 % interval":>27}  ' \
