@@ -318,7 +318,7 @@ def test_coverage_of_the_95_percent_intervals():
         inside += int(np.sum(np.abs(z) < 1.959964))
         total += z.size
     # ~280 parameters (correlated within a trial): binomial sd ~1.3 %, x2 for correlation;
-    # the measured coverage of this robot is ~91 % (docs/calibration.md)
+    # the measured coverage of this robot is 93 % over 200 trials (docs/calibration.md)
     assert 0.84 < inside / total < 0.99, inside / total
 
 
