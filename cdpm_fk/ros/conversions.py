@@ -12,6 +12,14 @@ messages.  Covariance layout (docs/fusion_node.md): 6x6 row-major over
 ``(x, y, z, rot x, rot y, rot z)``; the ``(x, y, yaw)`` block comes from the
 estimator, ``z``, roll and pitch get a small fixed variance on the diagonal
 (robot_localization's two_d_mode uses 1e-6), all their cross terms are 0.
+
+A spatial robot (docs/ros_spatial.md) publishes its 7-vector pose
+``[x, y, z, qx, qy, qz, qw]`` and the estimator's full 6x6 covariance as it
+is: both are over ``(x, y, z, rotation about the fixed X, Y, Z axes)``, the
+convention of ``geometry_msgs/PoseWithCovariance`` (a perturbation
+``R <- exp([dtheta]x) R``), so nothing is padded or reordered.  The spatial
+JointState carries two angle joints per cable (azimuth, elevation), each
+matched by its own name.
 """
 
 from dataclasses import dataclass
@@ -82,9 +90,10 @@ class ParsedJoints:
     lengths : ndarray, shape (n,) [m] or None
         Cable lengths in the geometry's cable order, NaN where missing; None when
         the message carries no length joint.
-    arm_angles : ndarray, shape (n,) [rad] or None
-        Sensor-arm angles (not yet mapped to theta), NaN where missing; None when
-        the message carries no angle joint.
+    arm_angles : ndarray, shape (m,) [rad] or None
+        Angle-joint values (not yet mapped to theta / gimbal angles), NaN where
+        missing; ``m = n`` for a planar robot, ``2n`` (azimuth, elevation per
+        cable) for a spatial one; None when the message carries no angle joint.
     reject : str or None
         One of :data:`MESSAGE_REJECT_REASONS` when the message is unusable.
     value_rejects : dict str -> int
@@ -115,9 +124,12 @@ class JointStateParser:
 
     Parameters
     ----------
-    length_joints, angle_joints : sequence of str, length n
-        JointState names of each cable's length and arm angle
-        (``Geometry.length_joints`` / ``Geometry.angle_joints``).
+    length_joints : sequence of str, length n
+        JointState names of each cable's length (``Geometry.length_joints``).
+    angle_joints : sequence of str, length n or 2n
+        JointState names of the angle joints: one per cable (planar
+        ``Geometry.angle_joints``) or two, (azimuth, elevation) of each cable in
+        cable order (``SpatialGeometry.angle_joints``).
     min_length_m, max_length_m : float [m]
         Plausible range of a cable length; values outside it (and non-finite
         values) are discarded and counted.
@@ -129,8 +141,10 @@ class JointStateParser:
     def __init__(self, length_joints, angle_joints, *, min_length_m=1e-6,
                  max_length_m=math.inf, max_abs_angle_rad=_TWO_PI):
         self.n = len(length_joints)
-        if len(angle_joints) != self.n:
-            raise ValueError('length_joints and angle_joints must have the same length')
+        self.m = len(angle_joints)
+        if self.m not in (self.n, 2 * self.n):
+            raise ValueError(f'angle_joints: expected {self.n} (one per cable) or '
+                             f'{2 * self.n} (two per cable) names, got {self.m}')
         self.min_length_m = float(min_length_m)
         self.max_length_m = float(max_length_m)
         self.max_abs_angle_rad = float(max_abs_angle_rad)
@@ -168,8 +182,8 @@ class JointStateParser:
             return ParsedJoints(reject='size_mismatch')
         lookup = self._maps[topic]
         n = self.n
-        values = [math.nan] * (2 * n)
-        seen = [False] * (2 * n)
+        values = [math.nan] * (n + self.m)
+        seen = [False] * (n + self.m)
         any_known = False
         has = [False, False]
         value_rejects = None
@@ -241,13 +255,29 @@ def quaternion_to_yaw(q) -> float:
     return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
-def _fill_pose(pose_msg, pose3):
-    x, y, phi = (float(v) for v in pose3)
+def _fill_pose(pose_msg, pose):
+    """Write a planar ``(x, y, phi)`` or spatial ``[x, y, z, qx, qy, qz, qw]`` pose."""
+    o = pose_msg.orientation
+    if len(pose) == 7:
+        p = pose_msg.position
+        p.x, p.y, p.z, o.x, o.y, o.z, o.w = (float(v) for v in pose)
+        return
+    x, y, phi = (float(v) for v in pose)
     pose_msg.position.x = x
     pose_msg.position.y = y
     pose_msg.position.z = 0.0
-    o = pose_msg.orientation
     o.x, o.y, o.z, o.w = yaw_to_quaternion(phi)
+
+
+def _pose_covariance(pose, covariance, fixed_variance):
+    """Row-major 6x6 message covariance of a planar (padded) or spatial (as is) pose."""
+    if len(pose) == 7:
+        c = np.asarray(covariance, dtype=float)
+        if c.shape != (6, 6):
+            raise ValueError(f'covariance: a spatial pose needs a (6, 6) covariance over '
+                             f'(x, y, z, rot X, rot Y, rot Z), got shape {c.shape}')
+        return (0.5 * (c + c.T)).reshape(36)
+    return covariance_6x6(covariance, fixed_variance)
 
 
 def fill_pose_msg(msg, *, stamp_ns, frame_id, pose, covariance, fixed_variance):
@@ -262,19 +292,31 @@ def fill_pose_msg(msg, *, stamp_ns, frame_id, pose, covariance, fixed_variance):
         Measurement time.
     frame_id : str
         Frame of the pose (the robot base frame).
-    pose : array_like, shape (3,) [m, m, rad]
-        ``(x, y, phi)`` of the platform in ``frame_id``.
-    covariance : array_like, shape (3, 3)
-        Covariance of ``pose``.
+    pose : array_like, shape (3,) [m, m, rad] or (7,) [m, quaternion (x, y, z, w)]
+        ``(x, y, phi)`` of a planar platform, or ``[x, y, z, qx, qy, qz, qw]``
+        of a spatial one, in ``frame_id``.
+    covariance : array_like, shape (3, 3) or (6, 6)
+        Covariance of ``pose``: over ``(x, y, phi)`` (planar, padded by
+        :func:`covariance_6x6`), or over ``(x, y, z, rot X, rot Y, rot Z)``
+        about the fixed axes of ``frame_id`` (spatial, published as is).
     fixed_variance : float
-        Variance of z, roll and pitch (see :func:`covariance_6x6`).
+        Variance of z, roll and pitch of a planar pose (see
+        :func:`covariance_6x6`); unused for a spatial pose.
 
     """
     ns_to_stamp(stamp_ns, msg.header.stamp)
     msg.header.frame_id = frame_id
     _fill_pose(msg.pose.pose, pose)
-    msg.pose.covariance = covariance_6x6(covariance, fixed_variance)
+    msg.pose.covariance = _pose_covariance(pose, covariance, fixed_variance)
     return msg
+
+
+def _quat_matrix(q):
+    """Rotation matrix (platform -> base) of a unit quaternion ``(x, y, z, w)``."""
+    x, y, z, w = (float(v) for v in q)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
 
 
 def fill_odometry_msg(msg, *, stamp_ns, frame_id, child_frame_id, pose, velocity,
@@ -283,7 +325,9 @@ def fill_odometry_msg(msg, *, stamp_ns, frame_id, child_frame_id, pose, velocity
     Fill a ``nav_msgs/Odometry`` in place and return it.
 
     The twist is expressed in ``child_frame_id`` (the platform), as REP-105 and
-    nav_msgs/Odometry specify: ``v_body = Q(phi)^T v_base``.
+    nav_msgs/Odometry specify: ``v_body = R^T v_base`` (planar ``R = Q(phi)``;
+    spatial: the rotation of the pose, applied to the linear and the angular
+    velocity alike).
 
     Parameters
     ----------
@@ -295,29 +339,48 @@ def fill_odometry_msg(msg, *, stamp_ns, frame_id, child_frame_id, pose, velocity
         Base frame (of the pose).
     child_frame_id : str
         Platform frame (of the twist).
-    pose : array_like, shape (3,) [m, m, rad], base frame
-        ``(x, y, phi)``.
-    velocity : array_like, shape (3,) [m/s, m/s, rad/s], base frame
-        ``(vx, vy, omega)``.
-    covariance : array_like, shape (6, 6)
-        Covariance of the state ``(x, y, phi, vx, vy, omega)`` in the base frame.
+    pose : array_like, shape (3,) [m, m, rad] or (7,), base frame
+        ``(x, y, phi)``, or ``[x, y, z, qx, qy, qz, qw]`` of a spatial robot.
+    velocity : array_like, shape (3,) or (6,), base frame
+        ``(vx, vy, omega)`` [m/s, m/s, rad/s], or ``(vx, vy, vz, wx, wy, wz)``
+        (angular velocity about the fixed base axes) of a spatial robot.
+    covariance : array_like, shape (6, 6) or (12, 12)
+        Covariance of the filter state: ``(x, y, phi, vx, vy, omega)``, or
+        ``(x, y, z, rot X, rot Y, rot Z, vx, vy, vz, wx, wy, wz)`` (spatial), base
+        frame.
     fixed_variance : float
-        Variance of the fixed axes of pose and twist (z, roll, pitch).
+        Variance of the fixed axes of a planar pose and twist (z, roll, pitch).
 
     """
     P = np.asarray(covariance, dtype=float)
-    phi = float(pose[2])
-    c, s = math.cos(phi), math.sin(phi)
-    R_T = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])   # base -> platform
-    v_body = R_T @ np.asarray(velocity, dtype=float)
-    cov_twist = R_T @ P[3:, 3:] @ R_T.T       # first order, phi uncertainty neglected
+    spatial = len(pose) == 7
+    if spatial:
+        R = _quat_matrix(pose[3:])
+        T = np.zeros((6, 6))
+        T[:3, :3] = T[3:, 3:] = R.T                   # base -> platform, both halves
+        v_body = T @ np.asarray(velocity, dtype=float)
+        cov_twist = T @ P[6:, 6:] @ T.T               # first order, R uncertainty neglected
+        cov_pose = P[:6, :6]
+    else:
+        phi = float(pose[2])
+        c, s = math.cos(phi), math.sin(phi)
+        R_T = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])   # base -> platform
+        v_body = R_T @ np.asarray(velocity, dtype=float)
+        cov_twist = R_T @ P[3:, 3:] @ R_T.T       # first order, phi uncertainty neglected
+        cov_pose = P[:3, :3]
     ns_to_stamp(stamp_ns, msg.header.stamp)
     msg.header.frame_id = frame_id
     msg.child_frame_id = child_frame_id
     _fill_pose(msg.pose.pose, pose)
-    msg.pose.covariance = covariance_6x6(P[:3, :3], fixed_variance)
+    msg.pose.covariance = _pose_covariance(pose, cov_pose, fixed_variance)
     t = msg.twist.twist
-    t.linear.x, t.linear.y, t.linear.z = float(v_body[0]), float(v_body[1]), 0.0
-    t.angular.x, t.angular.y, t.angular.z = 0.0, 0.0, float(v_body[2])
-    msg.twist.covariance = covariance_6x6(0.5 * (cov_twist + cov_twist.T), fixed_variance)
+    cov_twist = 0.5 * (cov_twist + cov_twist.T)
+    if spatial:
+        (t.linear.x, t.linear.y, t.linear.z,
+         t.angular.x, t.angular.y, t.angular.z) = (float(v) for v in v_body)
+        msg.twist.covariance = cov_twist.reshape(36)
+    else:
+        t.linear.x, t.linear.y, t.linear.z = float(v_body[0]), float(v_body[1]), 0.0
+        t.angular.x, t.angular.y, t.angular.z = 0.0, 0.0, float(v_body[2])
+        msg.twist.covariance = covariance_6x6(cov_twist, fixed_variance)
     return msg
