@@ -17,6 +17,11 @@ the summary table on exit (SIGINT/SIGTERM), writes the summary as JSON to
 The statistics (:class:`AccuracyStats`, :class:`StampMatcher`,
 :func:`format_summary`) are plain Python/numpy, tested without spinning.
 
+A spatial robot file (three coordinates) is compared in 6 DOF: the error is
+``(t_hat - t, log(R_hat R^T))``, the position difference and the rotation
+vector of the fixed-axis difference (docs/spatial.md, sect. 1), against the
+full 6x6 covariance of the pose message; NEES has 6 degrees of freedom.
+
 """
 
 import bisect
@@ -30,15 +35,18 @@ import numpy as np
 
 from ..core import kernels
 from ..core.geometry import default_geometry_file, Geometry, wrap_angle
+from ..core.spatial_geometry import rotation_error, SpatialGeometry
 
 __all__ = ['AccuracyStats', 'StampMatcher', 'format_summary', 'format_live',
-           'CHI2_95_3DOF', 'AccuracyMonitor', 'main']
+           'CHI2_95_3DOF', 'CHI2_95_6DOF', 'pose_error', 'AccuracyMonitor', 'main']
 
 NODE_NAME = 'accuracy_monitor'
 #: While no pose is matched, the "waiting" line is repeated at most this often [s].
 WAITING_REPEAT_S = 30.0
 #: 95 % quantile of the chi-square distribution with 3 degrees of freedom.
 CHI2_95_3DOF = 7.814727903251178
+#: 95 % quantile of the chi-square distribution with 6 degrees of freedom.
+CHI2_95_6DOF = 12.591587243743977
 #: Index of (x, y, yaw) in the 6x6 ROS pose covariance (x, y, z, rot x, rot y, rot z).
 _XYYAW = [0, 1, 5]
 BASELINE_LABELS = {'fused': 'fused (fusion_node)', 'lengths': 'lengths only (core)',
@@ -48,11 +56,41 @@ BASELINE_LABELS = {'fused': 'fused (fusion_node)', 'lengths': 'lengths only (cor
 
 
 # ------------------------------------------------------------------ pure parts
+def pose_error(pose, true_pose):
+    """
+    Error of pose estimates against the truth, in the convention of their covariance.
+
+    Parameters
+    ----------
+    pose, true_pose : array_like, shape (N, 3) or (N, 7)
+        Planar ``(x, y, phi)`` or spatial ``[x, y, z, qx, qy, qz, qw]``.
+
+    Returns
+    -------
+    ndarray, shape (N, 3) or (N, 6)
+        Planar ``(dx, dy, wrap(dphi))`` [m, m, rad]; spatial
+        ``(t_hat - t, log(R_hat R^T))`` [m, rad], the rotation error about the
+        fixed base axes.
+
+    """
+    x = np.asarray(pose, dtype=float)
+    xt = np.asarray(true_pose, dtype=float)
+    if x.shape[-1] == 7:
+        return np.concatenate([x[..., :3] - xt[..., :3], rotation_error(x[..., 3:],
+                                                                        xt[..., 3:])], -1)
+    e = x - xt
+    e[..., 2] = wrap_angle(e[..., 2])
+    return e
+
+
 class AccuracyStats:
     r"""
     Running error statistics of one estimator against ground truth.
 
-    Errors ``e = (x - x_true, y - y_true, wrap(phi - phi_true))`` [m, m, rad].
+    Errors ``e = (x - x_true, y - y_true, wrap(phi - phi_true))`` [m, m, rad];
+    for spatial poses (7-vectors) ``e = (t_hat - t, log(R_hat R^T))`` (6,), the
+    position RMS over x, y, z, the orientation RMS of the rotation angle
+    ``|log(R_hat R^T)|``, NEES with 6 degrees of freedom (:func:`pose_error`).
 
     .. math::
         \mathrm{RMS}_{pos} = \sqrt{\tfrac1N \sum (e_x^2 + e_y^2)}, \quad
@@ -82,6 +120,7 @@ class AccuracyStats:
         self._bound_phi = 0.0
         self._bound_n = 0
         self.invalid = 0
+        self.dof = None                 # 3 (planar) or 6 (spatial), from the first rows
         self.latencies_s = deque(maxlen=latency_window)
 
     def add(self, pose, true_pose, covariance=None, *, bound=None, latency_s=None):
@@ -90,13 +129,14 @@ class AccuracyStats:
 
         Parameters
         ----------
-        pose : array_like, shape (3,) or (N, 3) [m, m, rad]
+        pose : array_like, shape (3,) or (N, 3) [m, m, rad], or (7,) / (N, 7)
             Estimates; rows with a non-finite value count as ``invalid``.
-        true_pose : array_like, shape (3,) or (N, 3) [m, m, rad]
+        true_pose : array_like, shape like ``pose``
             Ground truth at the same stamps.
         covariance : array_like, shape (3, 3) or (N, 3, 3), optional
             Covariance of the estimates [m^2, m rad, rad^2]; without it no NEES.
-        bound : array_like, shape (3, 3) or (N, 3, 3), optional
+            Spatial: (6, 6) / (N, 6, 6) over ``(x, y, z, rot X, rot Y, rot Z)``.
+        bound : array_like, shape like ``covariance``, optional
             Cramer-Rao covariance at the true poses; non-finite rows are skipped.
         latency_s : float or array_like, shape (N,) [s], optional
             Receipt time minus stamp of each estimate.
@@ -106,16 +146,22 @@ class AccuracyStats:
         xt = np.atleast_2d(np.asarray(true_pose, dtype=float))
         ok = np.all(np.isfinite(x), axis=1)
         self.invalid += int(np.count_nonzero(~ok))
-        e = x[ok] - xt[ok]
-        e[:, 2] = wrap_angle(e[:, 2])
+        k = 6 if x.shape[1] == 7 else 3
+        if self.dof is None:
+            self.dof = k
+        elif self.dof != k:
+            raise ValueError(f'pose: {x.shape[1]} columns; this estimator had '
+                             f'{7 if self.dof == 6 else 3}')
+        e = pose_error(x[ok], xt[ok])
         self.n += int(ok.sum())
-        sq = e[:, 0] ** 2 + e[:, 1] ** 2
+        npos = 3 if k == 6 else 2
+        sq = np.sum(e[:, :npos] ** 2, axis=1)
         self._sq_pos += float(sq.sum())
-        self._sq_phi += float((e[:, 2] ** 2).sum())
+        self._sq_phi += float((e[:, npos:] ** 2).sum())
         if sq.size:
             self._max_pos = max(self._max_pos, float(np.sqrt(sq.max())))
         if covariance is not None:
-            P = np.asarray(covariance, dtype=float).reshape(-1, 3, 3)[ok]
+            P = np.asarray(covariance, dtype=float).reshape(-1, k, k)[ok]
             good = np.all(np.isfinite(P), axis=(1, 2))
             if good.any():
                 try:
@@ -129,12 +175,14 @@ class AccuracyStats:
                 nees = nees[np.isfinite(nees)]
                 self._nees_sum += float(nees.sum())
                 self._nees_n += nees.size
-                self._inside95 += int(np.count_nonzero(nees <= CHI2_95_3DOF))
+                self._inside95 += int(np.count_nonzero(
+                    nees <= (CHI2_95_6DOF if k == 6 else CHI2_95_3DOF)))
         if bound is not None:
-            B = np.asarray(bound, dtype=float).reshape(-1, 3, 3)[ok]
+            B = np.asarray(bound, dtype=float).reshape(-1, k, k)[ok]
             good = np.all(np.isfinite(B), axis=(1, 2))
-            self._bound_pos += float((B[good, 0, 0] + B[good, 1, 1]).sum())
-            self._bound_phi += float(B[good, 2, 2].sum())
+            d = np.diagonal(B[good], axis1=1, axis2=2)
+            self._bound_pos += float(d[:, :npos].sum())
+            self._bound_phi += float(d[:, npos:].sum())
             self._bound_n += int(good.sum())
         if latency_s is not None:
             self.latencies_s.extend(np.atleast_1d(np.asarray(latency_s, dtype=float))[ok])
@@ -153,7 +201,8 @@ class AccuracyStats:
         Keys: ``n``, ``invalid``, ``position_rms_m``, ``position_max_m``,
         ``orientation_rms_rad``, ``nees_mean``, ``nees_n``, ``coverage95``,
         ``bound_position_rms_m``, ``bound_orientation_rms_rad``,
-        ``latency_p50_s``, ``latency_p95_s``, ``latency_max_s``.
+        ``latency_p50_s``, ``latency_p95_s``, ``latency_max_s``, ``dof`` (3
+        planar, 6 spatial: the expected NEES).
 
         """
         nan = math.nan
@@ -174,6 +223,7 @@ class AccuracyStats:
             'latency_p50_s': float(np.percentile(lat, 50)) if lat is not None else nan,
             'latency_p95_s': float(np.percentile(lat, 95)) if lat is not None else nan,
             'latency_max_s': float(lat.max()) if lat is not None else nan,
+            'dof': self.dof or 3,
         }
 
 
@@ -265,7 +315,8 @@ def format_live(elapsed_s, summary):
     line = (f't={elapsed_s:6.1f} s  poses {fused["n"]:6d}  '
             f'pos RMS {_cm(fused["position_rms_m"])} cm '
             f'(bound {_cm(fused["bound_position_rms_m"])})  '
-            f'phi RMS {_deg(fused["orientation_rms_rad"])} deg '
+            f'{"phi" if fused.get("dof", 3) == 3 else "rot"} RMS '
+            f'{_deg(fused["orientation_rms_rad"])} deg '
             f'(bound {_deg(fused["bound_orientation_rms_rad"])})  '
             f'NEES {_f(fused["nees_mean"], ".2f")}  '
             f'in95 {_f(100.0 * fused["coverage95"], ".1f")}%  '
@@ -291,8 +342,10 @@ def format_summary(summary):
 
     """
     rows = [('fused', summary.get('fused', {}))] + list(summary.get('baselines', {}).items())
+    dof = summary.get('fused', {}).get('dof', 3)
+    rot = 'phi RMS [deg]' if dof == 3 else 'rot RMS [deg]'
     head = (f'{"estimator":<26} {"samples":>7} {"pos RMS [cm]":>12} {"bound [cm]":>10} '
-            f'{"phi RMS [deg]":>13} {"bound [deg]":>11} {"NEES":>6} {"in 95%":>7}')
+            f'{rot:>13} {"bound [deg]":>11} {"NEES":>6} {"in 95%":>7}')
     lines = [head, '-' * len(head)]
     for name, s in rows:
         if not s:
@@ -315,8 +368,11 @@ def format_summary(summary):
                      f'{summary.get("unmatched_poses", 0)} pose(s) without ground truth'
                      + (f' ({summary["poses_before_truth"]} more before the first ground '
                         f'truth, not counted)' if summary.get('poses_before_truth') else ''))
-    lines.append('bound = Cramer-Rao bound at the true poses for the measurements used; '
-                 'NEES expected 3.00, in 95% expected 95.0 %')
+    if dof == 6:
+        lines.append('6 DOF: pos RMS over x, y, z; rot RMS of the rotation angle of '
+                     'R_hat R^T (fixed axes); NEES over (x, y, z, rot X, rot Y, rot Z)')
+    lines.append(f'bound = Cramer-Rao bound at the true poses for the measurements used; '
+                 f'NEES expected {dof:.2f}, in 95% expected 95.0 %')
     return '\n'.join(lines)
 
 
@@ -386,6 +442,7 @@ class AccuracyMonitor(Node):
         warn_unknown_parameters(self)
         self.geometry = Geometry.from_yaml(p['geometry_file'] or default_geometry_file())
         g = self.geometry
+        self.spatial = isinstance(g, SpatialGeometry)
         self.length_stddev = self._stddev(p['length_stddev_m'], g.length_stddev,
                                           'length_stddev_m')
         self.angle_stddev = self._stddev(p['angle_stddev_rad'], g.angle_stddev,
@@ -401,7 +458,8 @@ class AccuracyMonitor(Node):
             self.get_logger().warn(f'cdpm_fk estimators not available ({e}): '
                                    f'no bound, no baselines')
         methods = [m for m in p['baselines'] if m]
-        known = ('lengths', 'angles', 'three_components', 'paper', 'fusion')
+        known = (('lengths', 'angles', 'fusion') if self.spatial else
+                 ('lengths', 'angles', 'three_components', 'paper', 'fusion'))
         for m in methods:
             if m not in known:
                 raise ValueError(f'parameter baselines: unknown method {m!r} '
@@ -461,7 +519,7 @@ class AccuracyMonitor(Node):
             raise ValueError(f'parameter {name}: 0 gives no bound; use < 0 for the YAML value')
         if value < 0:
             return np.array(yaml_value, dtype=float)
-        return np.full(self.geometry.n, float(value))
+        return np.full(np.shape(yaml_value), float(value))
 
     # ------------------------------------------------------------- callbacks
     def _on_truth(self, msg):
@@ -469,7 +527,7 @@ class AccuracyMonitor(Node):
         self.truth_received += 1
         if self._first_truth_ns is None:
             self._first_truth_ns = self.get_clock().now().nanoseconds
-        pose = (msg.pose.position.x, msg.pose.position.y, _yaw(msg.pose.orientation))
+        pose = self._pose(msg.pose)
         started = self._first_match_ns is not None
         pair = self._fused.add_b(t, pose)
         if pair is not None:
@@ -491,14 +549,22 @@ class AccuracyMonitor(Node):
             return
         now_ns = self.get_clock().now().nanoseconds
         t = _stamp_ns(msg.header.stamp)
-        c = np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6)[np.ix_(_XYYAW, _XYYAW)]
-        pose = (msg.pose.pose.position.x, msg.pose.pose.position.y,
-                _yaw(msg.pose.pose.orientation))
+        c = np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6)
+        if not self.spatial:
+            c = c[np.ix_(_XYYAW, _XYYAW)]
+        pose = self._pose(msg.pose.pose)
         pair = self._fused.add_a(t, (pose, c, (now_ns - t) * 1e-9))
         if pair is not None:
             self._rows_fused.append(pair[0] + (pair[1],))
             if self._first_match_ns is None:
                 self._start_counting(t)
+
+    def _pose(self, p):
+        """``(x, y, phi)`` of a Pose message, or ``(x, y, z, qx, qy, qz, qw)`` (spatial)."""
+        if self.spatial:
+            o = p.orientation
+            return (p.position.x, p.position.y, p.position.z, o.x, o.y, o.z, o.w)
+        return (p.position.x, p.position.y, _yaw(p.orientation))
 
     def _start_counting(self, t):
         """First matched pair at stamp ``t``: count ground truth from there on."""
@@ -509,13 +575,13 @@ class AccuracyMonitor(Node):
     def _on_joints(self, topic, msg):
         g = self.geometry
         names = g.length_joints if topic == 'lengths' else g.angle_joints
-        values = np.full(g.n, np.nan)
+        values = np.full(len(names), np.nan)
         index = {nm: i for i, nm in enumerate(names)}
         for nm, v in zip(msg.name, msg.position):
             if nm in index:
                 values[index[nm]] = v
         if topic == 'angles':
-            values = g.arm_to_theta(values)
+            values = g.joints_to_angles(values) if self.spatial else g.arm_to_theta(values)
         t = _stamp_ns(msg.header.stamp)
         item = (t, values)
         pair = (self._sensors.add_a(t, item) if topic == 'lengths'
@@ -557,6 +623,13 @@ class AccuracyMonitor(Node):
         if self._crlb is None:
             return None
         sl, st = self.length_stddev, self.angle_stddev
+        if self.spatial:        # the measurements not in use as masks (docs/spatial.md)
+            n = self.geometry.n
+            use_l = np.full(n, method != 'angles')
+            use_a = np.full(2 * n, method != 'lengths')
+            with np.errstate(all='ignore'):
+                return self._crlb(self.geometry, truth, length_stddev=sl, angle_stddev=st,
+                                  use_lengths=use_l, use_angles=use_a)
         if method == 'lengths':
             st = np.full_like(st, np.inf)
         elif method == 'angles':
@@ -604,7 +677,7 @@ class AccuracyMonitor(Node):
                                           f'{self.geometry.frame_id}')
         if self._matched_since == 0:
             st.level, st.message = DiagnosticStatus.WARN, 'no matched pose/ground_truth pairs'
-        elif s['nees_n'] and (s['nees_mean'] > 2.0 * 3 or s['coverage95'] < 0.85):
+        elif s['nees_n'] and (s['nees_mean'] > 2.0 * s['dof'] or s['coverage95'] < 0.85):
             st.level, st.message = DiagnosticStatus.WARN, 'covariance overconfident'
         else:
             st.level, st.message = DiagnosticStatus.OK, 'ok'

@@ -7,6 +7,8 @@ A thin node over the numpy core: JointState -> arrays
 the measurement time; optional constant-velocity filter
 (:mod:`cdpm_fk.core.tracking`) with ``nav_msgs/Odometry``; ``/diagnostics`` at 1 Hz.
 Topics, parameters, pairing semantics and diagnostics keys: docs/fusion_node.md.
+A spatial robot file (three coordinates) runs the same pipeline with the 6-DOF
+pose, its full 6x6 covariance and the 6-DOF filter (docs/ros_spatial.md).
 
 Run: ``ros2 run cdpm_fk fusion_node --ros-args -p geometry_file:=robot.yaml`` or
 ``python -m cdpm_fk.ros.fusion_node``.
@@ -32,8 +34,10 @@ from ..core import kernels
 from ..core.geometry import default_geometry_file, Geometry
 from .pairing import ApproximatePairer
 from .qos import DIAGNOSTICS_QOS, POSE_QOS, sensor_in_qos
+from ..core.spatial_estimators import SPATIAL_METHODS
+from ..core.spatial_geometry import SpatialGeometry
 from .spinning import make_executor, run_node, spin, usage_text
-from ..core.tracking import ConstantVelocityTracker
+from ..core.tracking import ConstantVelocityTracker, SpatialConstantVelocityTracker
 
 # make_executor, spin: from cdpm_fk.ros.spinning (kept importable from here)
 __all__ = ['FusionNode', 'FusionLogic', 'make_executor', 'spin', 'main']
@@ -179,17 +183,25 @@ class FusionLogic:
             g = Geometry.from_yaml(path)
         except ValueError as e:
             raise ParameterError(f'parameter geometry_file: {e}') from None
+        spatial = isinstance(g, SpatialGeometry)
+        if spatial and p.method not in SPATIAL_METHODS:
+            raise ParameterError(f'parameter method: {p.method!r} is not available for the '
+                                 f'spatial robot {g.source}; use one of '
+                                 f'{", ".join(SPATIAL_METHODS)}')
         self.params = p
         self.geometry = g
+        self.spatial = spatial
         self.frame_id = p.frame_id or g.frame_id
         # compile the estimation kernels (first start) or load them from the cache, before
         # any message can arrive: the first estimate then costs no compilation
         seconds = kernels.warmup()
+        if spatial:
+            seconds += _warm_spatial(g, self._estimate)
         self.get_logger().info(f'estimation kernels ready in {seconds:.1f} s (cache: '
                                f'{kernels.cache_dir() or "none: compiled every start"})')
         self._length_stddev = p.length_stddev if p.length_stddev > 0 else None
         self._angle_stddev = p.angle_stddev if p.angle_stddev > 0 else None
-        span = max(float(np.hypot(*(a - b))) for a in g.anchors for b in g.anchors)
+        span = max(float(np.linalg.norm(a - b)) for a in g.anchors for b in g.anchors)
         self.max_length_m = p.max_length_m if p.max_length_m > 0 else 10.0 * span
         self._parser = JointStateParser(g.length_joints, g.angle_joints,
                                         max_length_m=self.max_length_m)
@@ -197,7 +209,8 @@ class FusionLogic:
                                          queue_size=p.pairing_queue_size)
         self.tracker = None
         if p.use_filter:
-            self.tracker = ConstantVelocityTracker(
+            tracker = SpatialConstantVelocityTracker if spatial else ConstantVelocityTracker
+            self.tracker = tracker(
                 linear_accel_psd=p.filter_linear_accel_psd,
                 angular_accel_psd=p.filter_angular_accel_psd,
                 max_gap_s=max(p.stale_timeout_s, 0.1),
@@ -383,9 +396,12 @@ class FusionLogic:
             c.late += 1
             return
         g = self.geometry
-        nan = np.full(g.n, np.nan)
-        L = lengths if lengths is not None else nan
-        T = g.arm_to_theta(arm_angles) if arm_angles is not None else nan
+        spatial = self.spatial
+        L = lengths if lengths is not None else np.full(g.n, np.nan)
+        if arm_angles is None:
+            T = np.full(2 * g.n if spatial else g.n, np.nan)
+        else:
+            T = g.joints_to_angles(arm_angles) if spatial else g.arm_to_theta(arm_angles)
         guess = None
         if self._last_pose is not None and \
                 stamp_ns - self._last_pose_ns <= _GUESS_MAX_AGE_S * _NS:
@@ -397,7 +413,8 @@ class FusionLogic:
                                      angle_stddev=self._angle_stddev,
                                      method=self.params.method, initial_guess=guess,
                                      **({'guess_margin': TRACKING_MARGIN}
-                                        if self.params.method == 'fusion' else {}))
+                                        if self.params.method == 'fusion' and not spatial
+                                        else {}))
         except Exception as e:  # noqa: BLE001 - the node must survive any core failure
             c.estimator_errors += 1
             self._warn('estimator_error', f'estimator failed: {type(e).__name__}: {e}')
@@ -428,11 +445,12 @@ class FusionLogic:
             tr.update(stamp_ns / _NS, pose, cov)
             P6 = tr.covariance
             pose_f = tr.pose
-            if not _finite_spd(pose_f, P6[:3, :3]) or not np.all(np.isfinite(P6)):
+            k = 6 if spatial else 3
+            if not _finite_spd(pose_f, P6[:k, :k]) or not np.all(np.isfinite(P6)):
                 c.bad_output += 1
                 tr.reset()
                 return
-            pose, cov = pose_f, P6[:3, :3]
+            pose, cov = pose_f, P6[:k, :k]
         fv = self.params.fixed_axis_variance
         self._last_out_ns = stamp_ns
         self._pose_pub.publish(fill_pose_msg(self._pose_msg, stamp_ns=stamp_ns,
@@ -457,9 +475,12 @@ class FusionLogic:
             for i in np.flatnonzero(el) if el is not None else ():
                 c.excluded_lengths[i] += 1
                 excluded.append(f'{names[i]} length')
-            for i in np.flatnonzero(ea) if ea is not None else ():
+            cables = np.flatnonzero(ea) if ea is not None else ()
+            if self.spatial:        # a gimbal's two joints are excluded as one group
+                cables = sorted({int(k) // 2 for k in cables})
+            for i in cables:
                 c.excluded_angles[i] += 1
-                excluded.append(f'{names[i]} angle')
+                excluded.append(f'{names[i]} angle{"s" if self.spatial else ""}')
             self._last_excluded = excluded
             self.get_logger().debug(f'excluded as a gross fault: {", ".join(excluded)}')
         elif status == 'inconsistent':
@@ -663,14 +684,51 @@ class FusionNode(FusionLogic, Node):
         self._log_start()
 
 
+def _warm_spatial(geometry, estimate_fn):
+    """
+    Compile or load the spatial estimation kernels on ``geometry``; return the seconds.
+
+    One estimate of each kind the node runs (both kinds, lengths only, angles
+    only) at the centre of the workspace (else of the anchors), untilted.
+    """
+    t0 = time.perf_counter()
+    g = geometry
+    centre = (np.array(g.workspace, dtype=float).mean(axis=1) if g.workspace is not None
+              else g.anchors.mean(axis=0))
+    pose = np.concatenate([centre, [0.0, 0.0, 0.0, 1.0]])
+    rho, ang = g.inverse_kinematics(pose)
+    nan_l, nan_a = np.full(g.n, np.nan), np.full(2 * g.n, np.nan)
+    with np.errstate(all='ignore'):
+        for L, A in ((rho, ang), (rho, nan_a), (nan_l, ang)):
+            try:
+                estimate_fn(g, lengths=L, angles=A, initial_guess=pose)
+            except Exception:  # noqa: BLE001 - a test's estimate_fn may refuse; not fatal
+                pass
+    return time.perf_counter() - t0
+
+
 def _finite_spd(pose, cov):
     """
-    Check that ``pose`` (3,) is finite and ``cov`` (3, 3) finite, symmetric and PD.
+    Check that ``pose`` is finite and ``cov`` finite, symmetric and positive definite.
 
-    Pure Python on 12 floats (an order of magnitude cheaper than numpy here):
-    symmetry to 1e-9 relative, then positive pivots of the Cholesky factorisation
-    (Schur complements).
+    Planar ``pose`` (3,), ``cov`` (3, 3): pure Python on 12 floats (an order of
+    magnitude cheaper than numpy here): symmetry to 1e-9 relative, then
+    positive pivots of the Cholesky factorisation (Schur complements).
+    Spatial ``pose`` (7,), ``cov`` (6, 6): the same checks with numpy (a
+    Cholesky factorisation), and a unit quaternion.
     """
+    if len(pose) != 3:
+        if not (np.all(np.isfinite(pose)) and np.all(np.isfinite(cov))):
+            return False
+        if abs(float(pose[3:] @ pose[3:]) - 1.0) > 1e-6:
+            return False
+        if np.max(np.abs(cov - cov.T)) > 1e-9 * float(np.abs(np.diag(cov)).sum()):
+            return False
+        try:
+            np.linalg.cholesky(cov)
+        except np.linalg.LinAlgError:
+            return False
+        return True
     p = pose.tolist()
     (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = cov.tolist()
     for v in (*p, a00, a01, a02, a10, a11, a12, a20, a21, a22):

@@ -6,10 +6,15 @@ Publishes (relative names, remappable; QoS as the README topic table lists):
 * ``cable_lengths`` (sensor_msgs/JointState): position = cable length [m],
   names = the YAML's ``length_joint`` names.
 * ``cable_angles`` (sensor_msgs/JointState): position = sensor-arm angle [rad]
-  through the mount offset/sign, names = the YAML's ``angle_joint`` names.
+  through the mount offset/sign, names = the YAML's ``angle_joint`` names; a
+  spatial robot (3-coordinate YAML) publishes its two gimbal joints per cable
+  (``angle_joints``, azimuth and elevation through their offset/sign).
 * ``ground_truth`` (geometry_msgs/PoseStamped): the true pose in the YAML's
-  ``frame_id``, with the same stamp as the two sensor messages.
-* ``markers`` (visualization_msgs/MarkerArray), if ``publish_markers``.
+  ``frame_id``, with the same stamp as the two sensor messages (spatial: the
+  full 3D position and orientation).
+* ``markers`` (visualization_msgs/MarkerArray), if ``publish_markers``: the
+  anchors, the cables as lines from the anchors to the platform points and
+  the platform outline, in 3D for a spatial robot.
 
 Timer-driven at ``rate_hz``; every stamp is the node clock at the measurement
 (so ``use_sim_time`` works), plus ``angle_stamp_skew_s`` on the angle topic.
@@ -23,6 +28,7 @@ import math
 import sys
 
 from geometry_msgs.msg import Point, PoseStamped
+import numpy as np
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
@@ -30,6 +36,7 @@ from sensor_msgs.msg import JointState
 from visualization_msgs.msg import Marker, MarkerArray
 
 from ..core.geometry import default_geometry_file, Geometry
+from ..core.spatial_geometry import SpatialGeometry
 from .fusion_params import warn_unknown_parameters
 from .qos import SENSOR_OUT_QOS
 from ..sim.simulation import (_number, parse_faults, parse_trajectory, perturbed_geometry,
@@ -166,6 +173,10 @@ class SimSensorNode(Node):
         seed = p['robot_error_seed']
         if isinstance(seed, bool) or not isinstance(seed, int):
             raise ValueError(f'parameter robot_error_seed: expected an integer, got {seed!r}')
+        if isinstance(true, SpatialGeometry) and seed >= 0:
+            raise ValueError(f'parameter robot_error_seed: seeded robot errors are drawn for '
+                             f'planar robots only; {true.source} is spatial (give a '
+                             f'true_geometry_file instead)')
         sizes = {k: _number(p['robot_error_' + k], 'parameter robot_error_' + k,
                             nonnegative=True) for k in ROBOT_ERROR_KINDS}
         if seed < 0:
@@ -235,7 +246,11 @@ class SimSensorNode(Node):
         truth.header.frame_id = g.frame_id
         truth.pose.position.x, truth.pose.position.y = float(s.pose[0]), float(s.pose[1])
         q = truth.pose.orientation
-        q.x, q.y, q.z, q.w = yaw_to_quaternion(float(s.pose[2]))
+        if s.pose.shape[0] == 7:                     # spatial: [x, y, z, qx, qy, qz, qw]
+            truth.pose.position.z = float(s.pose[2])
+            q.x, q.y, q.z, q.w = (float(v) for v in s.pose[3:])
+        else:
+            q.x, q.y, q.z, q.w = yaw_to_quaternion(float(s.pose[2]))
         if s.lengths_published:
             self._queue.append((now_ns + self._delay_ns['lengths'], 'lengths',
                                 self._joint_state(now_ns, g.length_joints, s.lengths,
@@ -266,15 +281,28 @@ class SimSensorNode(Node):
             m.pose.orientation.w = 1.0
             m.scale.x = m.scale.y = m.scale.z = scale
             m.color.r, m.color.g, m.color.b, m.color.a = rgba
-            m.points = [Point(x=float(x), y=float(y), z=0.0) for x, y in pts]
+            m.points = [Point(x=float(p[0]), y=float(p[1]),
+                              z=float(p[2]) if len(p) == 3 else 0.0) for p in pts]
             return m
 
         cables = [xy for i in range(g.n) for xy in (g.anchors[i], points[i])]
+        if isinstance(g, SpatialGeometry):
+            # the platform as the edges between its attachment points that are
+            # nearest neighbours (the edges of a box platform), as a line list
+            d = np.linalg.norm(g.attachments[:, None] - g.attachments[None], axis=-1)
+            np.fill_diagonal(d, np.inf)
+            near = d <= d.min(axis=1, keepdims=True) * (1.0 + 1e-6)
+            edges = [(i, j) for i in range(g.n) for j in range(i + 1, g.n)
+                     if near[i, j] or near[j, i]]
+            outline = marker(2, Marker.LINE_LIST, 0.02, (0.9, 0.3, 0.1, 1.0),
+                             [points[k] for e in edges for k in e])
+        else:
+            outline = marker(2, Marker.LINE_STRIP, 0.02, (0.9, 0.3, 0.1, 1.0),
+                             list(points) + [points[0]])
         msg = MarkerArray(markers=[
             marker(0, Marker.SPHERE_LIST, 0.05, (0.2, 0.2, 0.9, 1.0), g.anchors),
             marker(1, Marker.LINE_LIST, 0.01, (0.1, 0.1, 0.1, 1.0), cables),
-            marker(2, Marker.LINE_STRIP, 0.02, (0.9, 0.3, 0.1, 1.0),
-                   list(points) + [points[0]]),
+            outline,
         ])
         self._marker_pub.publish(msg)
 

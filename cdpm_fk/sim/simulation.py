@@ -56,6 +56,8 @@ from typing import Tuple
 import numpy as np
 
 from ..core.geometry import wrap_angle
+from ..core.spatial_geometry import SpatialGeometry
+from .spatial_trajectories import parse_spatial_trajectory, SPATIAL_TRAJECTORY_KEYS
 
 __all__ = [
     'StaticTrajectory', 'CircleTrajectory', 'LissajousTrajectory', 'WaypointTrajectory',
@@ -369,7 +371,8 @@ def parse_trajectory(spec, geometry=None):
     Build a trajectory from its text encoding ``"<kind> key=value ..."``.
 
     Kinds and keys (defaults from the geometry's workspace, centre ``c``,
-    half-extent ``h``):
+    half-extent ``h``; a spatial robot's kinds and keys, with 7-vector poses:
+    :mod:`cdpm_fk.sim.spatial_trajectories`):
 
     * ``static x= y= phi=`` [m, m, rad]; default: ``c``, phi 0.
     * ``circle center=cx,cy radius_m= period_s= phi_amplitude_rad= phi_period_s=
@@ -408,6 +411,9 @@ def parse_trajectory(spec, geometry=None):
     if kind not in _TRAJ_KEYS:
         raise ValueError(f'trajectory: unknown kind {kind!r} '
                          f'(known: {", ".join(TRAJECTORY_KINDS)})')
+    if isinstance(geometry, SpatialGeometry):
+        kv = _key_values(tokens[1:], what, SPATIAL_TRAJECTORY_KEYS[kind])
+        return parse_spatial_trajectory(kind, kv, geometry, number=_number, vector=_vector)
     kv = _key_values(tokens[1:], what, _TRAJ_KEYS[kind])
     (x0, x1), (y0, y1) = _workspace_box(geometry)
     c = ((x0 + x1) / 2.0, (y0 + y1) / 2.0)
@@ -462,7 +468,8 @@ class SensorModel:
     length_stddev_m : ndarray, shape (n,) [m]
         Gaussian length noise; 0 = noise-free.
     angle_stddev_rad : ndarray, shape (n,) [rad]
-        Gaussian cable-angle noise; 0 = noise-free.
+        Gaussian cable-angle noise; 0 = noise-free.  Spatial robot: shape (2n,),
+        one per gimbal joint (azimuth, elevation of each cable).
     length_quantum_m : float [m]
         Reel-encoder resolution; readings are rounded to multiples (0 = off).
     angle_quantum_rad : float [rad]
@@ -510,7 +517,8 @@ class SensorModel:
             if value is None:
                 return np.array(yaml_value, dtype=float)
             v = _number(value, name)
-            return np.array(yaml_value, dtype=float) if v < 0 else np.full(geometry.n, v)
+            return np.array(yaml_value, dtype=float) if v < 0 else \
+                np.full(np.shape(yaml_value), v)
 
         def nonneg(value, name):
             return _number(value, name, nonnegative=True)
@@ -547,7 +555,9 @@ class Fault:
     topic : str
         ``'lengths'`` or ``'angles'``.
     cables : tuple of int
-        Cable indices affected (all of them for ``'silent'``).
+        Indices affected in the topic's values: cables (all of them for
+        ``'silent'``); on a spatial robot's angle topic the gimbal joints,
+        ``2i`` (azimuth) and ``2i + 1`` (elevation) of cable ``i``.
     start_s, end_s : float [s]
         Window in simulation time (``end_s`` may be ``inf``).
     value : float [m] or [rad]
@@ -576,12 +586,15 @@ class Fault:
 
 def _cable_indices(token, geometry, topic, what):
     joints = geometry.length_joints if topic == 'lengths' else geometry.angle_joints
+    # a spatial robot's angle topic has two joints per cable: index the joints
+    per_cable = 2 if (topic == 'angles' and isinstance(geometry, SpatialGeometry)) else 1
     if token in ('all', '*'):
-        return tuple(range(geometry.n))
+        return tuple(range(per_cable * geometry.n))
     out = []
     for name in token.split(','):
         if name in geometry.names:
-            out.append(geometry.names.index(name))
+            i = geometry.names.index(name)
+            out.extend(range(per_cable * i, per_cable * (i + 1)))
         elif name in joints:
             out.append(joints.index(name))
         else:
@@ -595,7 +608,9 @@ def parse_fault(spec, geometry):
     Parse one fault ``"<kind> <topic> [<cables>] key=value ..."``.
 
     ``<cables>`` is a cable name, a joint name of that topic, a comma-separated
-    list of them, or ``all`` (default for silent; required otherwise).  Keys:
+    list of them, or ``all`` (default for silent; required otherwise).  On a
+    spatial robot's angle topic a cable name means both its gimbal joints, a
+    joint name (``cable_3_elevation``) that joint alone.  Keys:
     ``start_s``, ``end_s`` [s] (default 0, inf), ``value`` [m or rad],
     ``probability`` (spikes), ``mode`` (dropout: ``missing`` | ``nan``).
     For ``slack`` the topic may be left out (it is always ``lengths``).
@@ -689,7 +704,9 @@ class Sample:
     t_s : float [s]
         Simulation time (measurement time of both topics).
     pose : ndarray, shape (3,) [m, m, rad], base frame
-        Ground truth.
+        Ground truth; ``[x, y, z, qx, qy, qz, qw]`` (7,) for a spatial robot, whose
+        angle arrays below have shape (2n,) (azimuth, elevation of each cable's
+        gimbal; ``arm_angles`` are the joint values).
     true_lengths : ndarray, shape (n,) [m]
         Geometric lengths of the ground truth on the true robot.
     true_angles : ndarray, shape (n,) [rad]
@@ -804,21 +821,30 @@ class SensorSimulator:
         """
         g, m, true = self.geometry, self.sensor_model, self.true_geometry
         n = g.n
-        pose = np.asarray(self.trajectory(float(t_s)), dtype=float).reshape(3)
+        spatial = isinstance(g, SpatialGeometry)
+        pose = np.asarray(self.trajectory(float(t_s)), dtype=float).reshape(7 if spatial else 3)
         rho, theta = true.inverse_kinematics(pose)                # Eq. (1), (2)
+        k_angles = theta.shape[-1]                                 # n, or 2n gimbal joints
         # noise is drawn on every call so the streams do not depend on faults
         e_rho = self._noise_rng.standard_normal(n) * m.length_stddev_m
-        e_theta = self._noise_rng.standard_normal(n) * m.angle_stddev_rad
-        lengths = _quantise(true.reported_lengths(rho) + e_rho, m.length_quantum_m)
-        arm = _quantise(true.theta_to_arm(self._backlash(theta) + e_theta),
-                        m.angle_quantum_rad)
-        angles = g.arm_to_theta(arm)                               # the estimator's file
+        e_theta = self._noise_rng.standard_normal(k_angles) * m.angle_stddev_rad
+        if spatial:             # gimbal angles; joints = the angles through the mount map
+            lengths = _quantise(rho + e_rho, m.length_quantum_m)
+            arm = _quantise(true.angles_to_joints(self._backlash(theta) + e_theta),
+                            m.angle_quantum_rad)
+            angles = g.joints_to_angles(arm)                       # the estimator's file
+        else:
+            lengths = _quantise(true.reported_lengths(rho) + e_rho, m.length_quantum_m)
+            arm = _quantise(true.theta_to_arm(self._backlash(theta) + e_theta),
+                            m.angle_quantum_rad)
+            angles = g.arm_to_theta(arm)                           # the estimator's file
         values = {'lengths': lengths, 'angles': angles}
-        present = {'lengths': np.ones(n, bool), 'angles': np.ones(n, bool)}
+        present = {'lengths': np.ones(n, bool), 'angles': np.ones(k_angles, bool)}
         published = {'lengths': True, 'angles': True}
+        k_draw = max(n, k_angles)
         for k, f in enumerate(self.faults):
-            draw = self._fault_rng.random(n)                       # every call, see above
-            sign = np.where(self._fault_rng.random(n) < 0.5, -1.0, 1.0)
+            draw = self._fault_rng.random(k_draw)                  # every call, see above
+            sign = np.where(self._fault_rng.random(k_draw) < 0.5, -1.0, 1.0)
             if not f.active(t_s):
                 self._stuck[k] = None
                 continue
@@ -841,7 +867,7 @@ class SensorSimulator:
             elif f.kind == 'silent':
                 published[f.topic] = False
         angles = wrap_angle(values['angles'])
-        arm = g.theta_to_arm(angles)
+        arm = g.angles_to_joints(angles) if spatial else g.theta_to_arm(angles)
         return Sample(t_s=float(t_s), pose=pose, true_lengths=rho, true_angles=theta,
                       lengths=values['lengths'], angles=angles, arm_angles=arm,
                       length_present=present['lengths'], angle_present=present['angles'],
