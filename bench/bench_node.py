@@ -18,9 +18,17 @@ alone once ``stale_timeout_s`` has passed without angles.
 DDS stays on loopback (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) on a private
 domain (``--domain-id``, default 230), logs under a temporary folder.
 
+``--spatial`` runs only the spatial comparison instead: fusion_node at 1 kHz
+pairs on the planar 4-cable robot and on the 8-cable spatial robot
+(config/spatial_frame_8.yaml: 8 lengths + 16 gimbal joints per pair, 6-DOF
+pose with its 6x6 covariance), back to back; pairs lost and the CPU of the
+spatial case relative to the planar one (target: 0 lost, within 1.3x).
+
 Usage::
 
     .venv/bin/python bench/bench_node.py [--duration-s 10] [--quick] [--out docs/bench_node.md]
+    .venv/bin/python bench/bench_node.py --spatial [--duration-s 10] \
+        [--out docs/bench_spatial_node.md]
 """
 
 import argparse
@@ -67,12 +75,19 @@ def run_publisher(rate_hz, duration_s, geometry_file=None, lengths_only=False,
     rng = np.random.default_rng(0)
     count = int(rate_hz * duration_s)
     k_t = np.arange(count) / rate_hz
-    cx, cy = (np.mean(w) for w in g.workspace)
-    poses = np.column_stack([cx + 0.3 * np.cos(k_t), cy + 0.3 * np.sin(k_t),
-                             0.2 * np.sin(0.5 * k_t)])
-    L, T = g.inverse_kinematics(poses)
-    L = L + rng.normal(0.0, g.length_stddev, L.shape)
-    A = g.theta_to_arm(T + rng.normal(0.0, g.angle_stddev, T.shape))
+    if g.anchors.shape[1] == 3:         # spatial: the simulator's default 6-DOF Lissajous
+        from cdpm_fk.sim.simulation import parse_trajectory
+        poses = parse_trajectory('lissajous', g)(k_t)
+        L, T = g.inverse_kinematics(poses)
+        L = L + rng.normal(0.0, g.length_stddev, L.shape)
+        A = g.angles_to_joints(T + rng.normal(0.0, g.angle_stddev, T.shape))
+    else:
+        cx, cy = (np.mean(w) for w in g.workspace)
+        poses = np.column_stack([cx + 0.3 * np.cos(k_t), cy + 0.3 * np.sin(k_t),
+                                 0.2 * np.sin(0.5 * k_t)])
+        L, T = g.inverse_kinematics(poses)
+        L = L + rng.normal(0.0, g.length_stddev, L.shape)
+        A = g.theta_to_arm(T + rng.normal(0.0, g.angle_stddev, T.shape))
     ml, ma = JointState(), JointState()
     ml.name, ma.name = list(g.length_joints), list(g.angle_joints)
     clock = node.get_clock()
@@ -291,6 +306,50 @@ def report(base, sweep, duration_s, silent=()):
     return '\n'.join(lines) + '\n'
 
 
+def report_spatial(runs, duration_s):
+    """Markdown table of the planar 4-cable vs spatial 8-cable runs at 1 kHz."""
+    planar = [r for r in runs if r['robot'] == 'four_cable_robot']
+    lines = [
+        f'### fusion_node at 1 kHz pairs: planar 4-cable vs spatial 8-cable '
+        f'({duration_s:g} s each, {os.cpu_count()} cores, load average '
+        f'{os.getloadavg()[0]:.1f} at the end)',
+        '',
+        '| robot | DOF | joints per pair | sent | received | lost | p50 [ms] | p99 [ms] | '
+        'CPU [% of one core] | CPU / planar 4-cable | target |',
+        '|---|---|---|---|---|---|---|---|---|---|---|',
+    ]
+    for r in runs:
+        spatial = r['robot'] != 'four_cable_robot'
+        ratio = _ratio(r['cpu_pct'], planar[0]['cpu_pct']) if planar else 'n/a'
+        lines.append(f"| {r['robot']} | {6 if spatial else 3} | {r['joints']} | {r['sent']} | "
+                     f"{r['received']} | {r['lost']} | {r['p50_ms']:.3f} | "
+                     f"{r['p99_ms']:.3f} | {r['cpu_pct']:.1f} | {ratio} | "
+                     f"{'0 lost, <= 1.3' if spatial else '-'} |")
+    return '\n'.join(lines) + '\n'
+
+
+def main_spatial(args):
+    """``--spatial``: the planar 4-cable and the spatial 8-cable robot at 1 kHz."""
+    from cdpm_fk import Geometry
+    runs = []
+    with tempfile.TemporaryDirectory(prefix='bench_node_') as tmp:
+        _isolate(args.domain_id, tmp)
+        for yaml in ('four_cable_robot.yaml', 'spatial_frame_8.yaml'):
+            path = REPO / 'config' / yaml
+            g = Geometry.from_yaml(path)
+            r = measure('fusion_node', 1000, args.duration_s, tmp, geometry_file=path)
+            r['joints'] = len(g.length_joints) + len(g.angle_joints)
+            runs.append(r)
+    text = report_spatial(runs, args.duration_s)
+    sys.stdout.write(text)
+    if args.out:
+        Path(args.out).write_text(
+            '# fusion_node benchmark: spatial 8-cable robot\n\nCommand: `.venv/bin/python '
+            f'bench/bench_node.py --spatial --duration-s {args.duration_s:g} --out '
+            f'{args.out}`\n\n' + text)
+    return 0
+
+
 def main(argv=None):
     """Command line: run the benchmark (or one child role)."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
@@ -304,6 +363,8 @@ def main(argv=None):
     parser.add_argument('--out', help='also write the markdown to this file')
     parser.add_argument('--quick', action='store_true',
                         help='3 s per measurement and no rate sweep (make bench uses neither)')
+    parser.add_argument('--spatial', action='store_true',
+                        help='only the planar 4-cable vs spatial 8-cable comparison at 1 kHz')
     parser.add_argument('--geometry-file', help=argparse.SUPPRESS)     # publisher role
     parser.add_argument('--lengths-only', action='store_true', help=argparse.SUPPRESS)
     parser.add_argument('--stamps-file', help=argparse.SUPPRESS)
@@ -313,6 +374,8 @@ def main(argv=None):
                              args.lengths_only, args.stamps_file)
     if args.role == 'relay':
         return run_relay()
+    if args.spatial:
+        return main_spatial(args)
     if args.quick:
         args.duration_s, args.rates = 3.0, ''
     with tempfile.TemporaryDirectory(prefix='bench_node_') as tmp:

@@ -66,8 +66,12 @@ def test_parser_maps_two_angle_joints_per_cable_by_name():
 
 
 def _information_of_message_perturbation(msg, perturb):
-    """Fisher information of the measurements, with the Jacobian taken numerically by
-    perturbing the published pose: ``perturb(q, dtheta)`` rotates the quaternion."""
+    """
+    Fisher information of the measurements, the Jacobian from the published pose.
+
+    Central differences of the published position and of the published
+    quaternion rotated by ``perturb(q, dtheta)``.
+    """
     x0, _ = msg_pose(msg)
     h = 1e-6
     J = np.empty((3 * G.n, 6))
@@ -420,3 +424,32 @@ def test_spatial_lifecycle_node_configures_and_publishes(ros_context, ros_namesp
         ex.shutdown()
         node.destroy_node()
         tester.destroy_node()
+
+
+def test_spatial_output_guard_refuses_non_finite_non_unit_asymmetric_and_indefinite():
+    from cdpm_fk.ros.fusion_node import _finite_spd
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(6, 6))
+    C = A @ A.T + 1e-6 * np.eye(6)
+    assert _finite_spd(POSE, C)
+    bad_pose = POSE.copy()
+    bad_pose[0] = np.nan
+    assert not _finite_spd(bad_pose, C)
+    assert not _finite_spd(np.concatenate([POSE[:3], 1.01 * POSE[3:]]), C)
+    for i, j, v in ((0, 1, C[0, 1] + 1e-3), (5, 5, -1.0), (2, 3, np.inf)):
+        D = C.copy()
+        D[i, j] = v
+        assert not _finite_spd(POSE, D), (i, j, v)
+    w, V = np.linalg.eigh(C)
+    w[0] = -1e-9                                      # one negative eigenvalue
+    assert not _finite_spd(POSE, (V * w) @ V.T)
+    # the same verdict as numpy's Cholesky on random symmetric matrices
+    for _ in range(200):
+        B = rng.normal(size=(6, 6))
+        S = B + B.T + rng.uniform(-2, 6) * np.eye(6)
+        try:
+            np.linalg.cholesky(S)
+            expected = True
+        except np.linalg.LinAlgError:
+            expected = False
+        assert _finite_spd(POSE, S) == expected

@@ -229,7 +229,9 @@ def so3_exp(phi):
 
 def so3_left_jacobian(phi):
     r"""
-    Left Jacobian of SO(3): ``exp([phi + d]x) = exp([J_l(phi) d]x) exp([phi]x)`` to first order.
+    Left Jacobian of SO(3), ``exp([phi + d]x) = exp([J_l(phi) d]x) exp([phi]x)`` (first order).
+
+    ``phi`` : array_like, shape (3,) [rad]; returns ndarray, shape (3, 3).
 
     .. math::
         J_l(\phi) = I + \frac{1 - \cos\theta}{\theta^2} [\phi]_\times
@@ -288,8 +290,9 @@ class SpatialConstantVelocityTracker:
     (from ``exp(a) exp(b) = exp(Ad_a b) exp(a)`` and the left Jacobian):
 
     .. math::
-        F = \begin{bmatrix} I & 0 & dt I & 0 \\ 0 & \exp([\omega dt]_\times) & 0 & dt J_l(\omega dt)
-            \\ 0 & 0 & I & 0 \\ 0 & 0 & 0 & I \end{bmatrix},
+        F = \begin{bmatrix} I & 0 & dt I & 0 \\
+            0 & \exp([\omega dt]_\times) & 0 & dt J_l(\omega dt) \\
+            0 & 0 & I & 0 \\ 0 & 0 & 0 & I \end{bmatrix},
 
     process noise :func:`cv_process_noise` per axis (linear PSD on the
     position axes, angular on the rotation axes).  The measurement is the
@@ -468,6 +471,7 @@ def cv_process_noise_axes(dt_s, accel_psd):
     Parameters
     ----------
     dt_s : float [s]
+        Time step, > 0.
     accel_psd : array_like, shape (k,)
         White-acceleration spectral density of each axis.
 

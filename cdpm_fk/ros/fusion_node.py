@@ -50,6 +50,8 @@ _GUESS_MAX_AGE_S = 1.0
 TRACKING_MARGIN = 9.0
 #: False-alarm rate of the core's fault detection (``estimate(false_alarm_rate=...)``).
 FALSE_ALARM_RATE = 1e-3
+#: A spatial estimate with at least this many angles (six gimbals) gets no initial guess.
+_SPATIAL_START_ANGLES = 12
 #: After both inputs were stale, the first message waits this long (wall time, at
 #: least; ``slop_s`` if longer) for its partner before it is estimated alone [s].
 _RESUME_WAIT_MIN_S = 0.005
@@ -403,8 +405,12 @@ class FusionLogic:
         else:
             T = g.joints_to_angles(arm_angles) if spatial else g.arm_to_theta(arm_angles)
         guess = None
+        # a spatial fit with the angles of enough cables starts from the loop closure
+        # (docs/spatial.md, sect. 4) and needs no guess; lengths only do
         if self._last_pose is not None and \
-                stamp_ns - self._last_pose_ns <= _GUESS_MAX_AGE_S * _NS:
+                stamp_ns - self._last_pose_ns <= _GUESS_MAX_AGE_S * _NS and \
+                not (spatial and arm_angles is not None
+                     and np.count_nonzero(T == T) >= _SPATIAL_START_ANGLES):
             guess = self._last_pose
         t0 = time.perf_counter()
         try:
@@ -714,21 +720,11 @@ def _finite_spd(pose, cov):
     Planar ``pose`` (3,), ``cov`` (3, 3): pure Python on 12 floats (an order of
     magnitude cheaper than numpy here): symmetry to 1e-9 relative, then
     positive pivots of the Cholesky factorisation (Schur complements).
-    Spatial ``pose`` (7,), ``cov`` (6, 6): the same checks with numpy (a
-    Cholesky factorisation), and a unit quaternion.
+    Spatial ``pose`` (7,), ``cov`` (6, 6): the same checks on 43 floats (a
+    Cholesky factorisation in Python), and a unit quaternion.
     """
     if len(pose) != 3:
-        if not (np.all(np.isfinite(pose)) and np.all(np.isfinite(cov))):
-            return False
-        if abs(float(pose[3:] @ pose[3:]) - 1.0) > 1e-6:
-            return False
-        if np.max(np.abs(cov - cov.T)) > 1e-9 * float(np.abs(np.diag(cov)).sum()):
-            return False
-        try:
-            np.linalg.cholesky(cov)
-        except np.linalg.LinAlgError:
-            return False
-        return True
+        return _finite_spd_spatial(pose.tolist(), cov.tolist())
     p = pose.tolist()
     (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = cov.tolist()
     for v in (*p, a00, a01, a02, a10, a11, a12, a20, a21, a22):
@@ -745,6 +741,40 @@ def _finite_spd(pose, cov):
     s12 = a12 - a01 * a02 / a00
     d2 = a22 - a02 * a02 / a00 - s12 * s12 / d1
     return d2 > 0.0
+
+
+def _finite_spd_spatial(p, c):
+    """:func:`_finite_spd` of a spatial pose (list of 7) and covariance (6 lists of 6)."""
+    for v in p:
+        if not math.isfinite(v):
+            return False
+    if abs(p[3] * p[3] + p[4] * p[4] + p[5] * p[5] + p[6] * p[6] - 1.0) > 1e-6:
+        return False
+    k = len(c)
+    tol = 0.0
+    for i in range(k):
+        row = c[i]
+        for v in row:
+            if not math.isfinite(v):
+                return False
+        tol += abs(row[i])
+    tol *= 1e-9
+    for i in range(k):
+        for j in range(i):
+            if abs(c[i][j] - c[j][i]) > tol:
+                return False
+    L = [[0.0] * k for _ in range(k)]
+    for j in range(k):
+        Lj = L[j]
+        d = c[j][j] - sum(Lj[m] * Lj[m] for m in range(j))
+        if not d > 0.0:
+            return False
+        d = math.sqrt(d)
+        Lj[j] = d
+        for i in range(j + 1, k):
+            Li = L[i]
+            Li[j] = (c[i][j] - sum(Li[m] * Lj[m] for m in range(j))) / d
+    return True
 
 
 def _help():

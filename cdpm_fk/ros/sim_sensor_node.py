@@ -164,7 +164,7 @@ class SimSensorNode(Node):
     # ------------------------------------------------------------- parameters
     @staticmethod
     def _true_robot(p, g):
-        """The simulated robot: ``true_geometry_file`` (else ``g``) plus seeded errors."""
+        """Return the simulated robot: ``true_geometry_file`` (else ``g``) plus seeded errors."""
         true = Geometry.from_yaml(p['true_geometry_file']) if p['true_geometry_file'] else g
         if true.n != g.n or true.names != g.names:
             raise ValueError(f'parameter true_geometry_file: {true.source} has cables '

@@ -41,7 +41,12 @@ def rpy_to_quat(roll, pitch, yaw):
 
     Parameters
     ----------
-    roll, pitch, yaw : array_like [rad], broadcast together
+    roll : array_like [rad]
+        Rotation about the fixed X axis (applied first).
+    pitch : array_like [rad]
+        About the fixed Y axis.
+    yaw : array_like [rad]
+        About the fixed Z axis (applied last); the three broadcast together.
 
     Returns
     -------
