@@ -720,11 +720,11 @@ def _finite_spd(pose, cov):
     Planar ``pose`` (3,), ``cov`` (3, 3): pure Python on 12 floats (an order of
     magnitude cheaper than numpy here): symmetry to 1e-9 relative, then
     positive pivots of the Cholesky factorisation (Schur complements).
-    Spatial ``pose`` (7,), ``cov`` (6, 6): the same checks on 43 floats (a
-    Cholesky factorisation in Python), and a unit quaternion.
+    Spatial ``pose`` (7,), ``cov`` (6, 6): the same checks with numpy (one
+    sum for finiteness, numpy's Cholesky factorisation), and a unit quaternion.
     """
     if len(pose) != 3:
-        return _finite_spd_spatial(pose.tolist(), cov.tolist())
+        return _finite_spd_spatial(pose, cov)
     p = pose.tolist()
     (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = cov.tolist()
     for v in (*p, a00, a01, a02, a10, a11, a12, a20, a21, a22):
@@ -743,37 +743,26 @@ def _finite_spd(pose, cov):
     return d2 > 0.0
 
 
-def _finite_spd_spatial(p, c):
-    """:func:`_finite_spd` of a spatial pose (list of 7) and covariance (6 lists of 6)."""
-    for v in p:
-        if not math.isfinite(v):
-            return False
-    if abs(p[3] * p[3] + p[4] * p[4] + p[5] * p[5] + p[6] * p[6] - 1.0) > 1e-6:
+def _finite_spd_spatial(pose, cov):
+    """:func:`_finite_spd` of a spatial pose (7,) and covariance (6, 6)."""
+    # one sum is non-finite iff an entry is (inf - inf and NaN give NaN; an overflow of
+    # entries beyond 1e300 is refused as well)
+    if not math.isfinite(float(pose.sum()) + float(cov.sum())):
         return False
-    k = len(c)
-    tol = 0.0
-    for i in range(k):
-        row = c[i]
-        for v in row:
-            if not math.isfinite(v):
-                return False
-        tol += abs(row[i])
-    tol *= 1e-9
-    for i in range(k):
+    q = pose[3:].tolist()
+    if abs(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3] - 1.0) > 1e-6:
+        return False
+    c = cov.tolist()
+    tol = 1e-9 * sum(abs(c[i][i]) for i in range(6))
+    for i in range(1, 6):
+        ci = c[i]
         for j in range(i):
-            if abs(c[i][j] - c[j][i]) > tol:
+            if abs(ci[j] - c[j][i]) > tol:
                 return False
-    L = [[0.0] * k for _ in range(k)]
-    for j in range(k):
-        Lj = L[j]
-        d = c[j][j] - sum(Lj[m] * Lj[m] for m in range(j))
-        if not d > 0.0:
-            return False
-        d = math.sqrt(d)
-        Lj[j] = d
-        for i in range(j + 1, k):
-            Li = L[i]
-            Li[j] = (c[i][j] - sum(Li[m] * Lj[m] for m in range(j))) / d
+    try:
+        np.linalg.cholesky(cov)
+    except np.linalg.LinAlgError:
+        return False
     return True
 
 
