@@ -318,13 +318,25 @@ def report_spatial(runs, duration_s):
         'CPU [% of one core] | CPU / planar 4-cable | target |',
         '|---|---|---|---|---|---|---|---|---|---|---|',
     ]
-    for r in runs:
+    ratios = []
+    for k, r in enumerate(runs):
         spatial = r['robot'] != 'four_cable_robot'
-        ratio = _ratio(r['cpu_pct'], planar[0]['cpu_pct']) if planar else 'n/a'
+        # each spatial run against the planar run just before it (same load)
+        base = [p for p in runs[:k] if p['robot'] == 'four_cable_robot']
+        ratio = r['cpu_pct'] / base[-1]['cpu_pct'] if base and spatial else None
+        if ratio is not None:
+            ratios.append(ratio)
         lines.append(f"| {r['robot']} | {6 if spatial else 3} | {r['joints']} | {r['sent']} | "
                      f"{r['received']} | {r['lost']} | {r['p50_ms']:.3f} | "
-                     f"{r['p99_ms']:.3f} | {r['cpu_pct']:.1f} | {ratio} | "
+                     f"{r['p99_ms']:.3f} | {r['cpu_pct']:.1f} | "
+                     f"{f'{ratio:.2f}' if ratio is not None else '-'} | "
                      f"{'0 lost, <= 1.3' if spatial else '-'} |")
+    if ratios and planar:
+        lost = {rb: sum(r['lost'] for r in runs if r['robot'] == rb)
+                for rb in dict.fromkeys(r['robot'] for r in runs)}
+        lines += ['', f'Median CPU ratio spatial / planar over {len(ratios)} pair(s) of runs: '
+                  f'{sorted(ratios)[len(ratios) // 2]:.2f}; pairs lost in all: '
+                  + ', '.join(f'{rb} {n}' for rb, n in lost.items()) + '.']
     return '\n'.join(lines) + '\n'
 
 
@@ -334,7 +346,7 @@ def main_spatial(args):
     runs = []
     with tempfile.TemporaryDirectory(prefix='bench_node_') as tmp:
         _isolate(args.domain_id, tmp)
-        for yaml in ('four_cable_robot.yaml', 'spatial_frame_8.yaml'):
+        for yaml in ('four_cable_robot.yaml', 'spatial_frame_8.yaml') * args.repeat:
             path = REPO / 'config' / yaml
             g = Geometry.from_yaml(path)
             r = measure('fusion_node', 1000, args.duration_s, tmp, geometry_file=path)
@@ -345,7 +357,8 @@ def main_spatial(args):
     if args.out:
         Path(args.out).write_text(
             '# fusion_node benchmark: spatial 8-cable robot\n\nCommand: `.venv/bin/python '
-            f'bench/bench_node.py --spatial --duration-s {args.duration_s:g} --out '
+            f'bench/bench_node.py --spatial --duration-s {args.duration_s:g} '
+            f'--repeat {args.repeat} --out '
             f'{args.out}`\n\n' + text)
     return 0
 
@@ -365,6 +378,8 @@ def main(argv=None):
                         help='3 s per measurement and no rate sweep (make bench uses neither)')
     parser.add_argument('--spatial', action='store_true',
                         help='only the planar 4-cable vs spatial 8-cable comparison at 1 kHz')
+    parser.add_argument('--repeat', type=int, default=1,
+                        help='with --spatial: alternate the two robots this many times')
     parser.add_argument('--geometry-file', help=argparse.SUPPRESS)     # publisher role
     parser.add_argument('--lengths-only', action='store_true', help=argparse.SUPPRESS)
     parser.add_argument('--stamps-file', help=argparse.SUPPRESS)
