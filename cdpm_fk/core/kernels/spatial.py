@@ -334,47 +334,53 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T):
                 if not use_l:
                     continue
                 s = G[i, G_SL]
-                wx, wy, wz = dx / rho, dy / rho, dz / rho
+                inv_rho = 1.0 / rho
+                wx, wy, wz = dx * inv_rho, dy * inv_rho, dz * inv_rho
                 e = (L[i] - rho) / s
                 c = e / s
                 u = (wx, wy, wz)
+                cr = c * inv_rho
                 for a in range(3):
                     for b in range(3):
-                        K[a, b] += c * ((1.0 if a == b else 0.0) - u[a] * u[b]) / rho
+                        K[a, b] += cr * ((1.0 if a == b else 0.0) - u[a] * u[b])
             else:
                 if not ma[2 * i + k - 1]:
                     continue
                 if k == 1:
                     s = G[i, G_SAZ]
-                    gx, gy, gz = -vy / h2, vx / h2, 0.0
+                    inv_h2 = 1.0 / h2
+                    gx, gy, gz = -vy * inv_h2, vx * inv_h2, 0.0
                     e = wrap(A[2 * i] - math.atan2(vy, vx)) / s
                     c = e / s
-                    h4 = h2 * h2                                     # Hess_v atan2(vy, vx)
-                    T[0, 0] += c * 2.0 * vx * vy / h4
-                    T[1, 1] -= c * 2.0 * vx * vy / h4
-                    T[0, 1] += c * (vy * vy - vx * vx) / h4
+                    ch4 = c * inv_h2 * inv_h2                        # Hess_v atan2(vy, vx)
+                    T[0, 0] += ch4 * 2.0 * vx * vy
+                    T[1, 1] -= ch4 * 2.0 * vx * vy
+                    T[0, 1] += ch4 * (vy * vy - vx * vx)
                 else:
                     s = G[i, G_SEL]
                     r2 = rho * rho
-                    gx, gy, gz = -vx * vz / (h * r2), -vy * vz / (h * r2), h / r2
+                    inv_r2 = 1.0 / r2
+                    inv_hr2 = inv_r2 / h
+                    gx, gy, gz = -vx * vz * inv_hr2, -vy * vz * inv_hr2, h * inv_r2
                     e = wrap(A[2 * i + 1] - math.atan2(vz, h)) / s
                     c = e / s
-                    c3 = h2 * h * r2 * r2                            # Hess_v atan2(vz, h)
+                    cc3 = c * inv_hr2 * inv_r2 / h2                  # Hess_v atan2(vz, h)
                     f = r2 + 2.0 * h2
                     m = r2 - 2.0 * vz * vz
-                    T[0, 0] -= c * vz * (h2 * r2 - vx * vx * f) / c3
-                    T[1, 1] -= c * vz * (h2 * r2 - vy * vy * f) / c3
-                    T[0, 1] += c * vx * vy * vz * f / c3
-                    T[2, 2] -= c * 2.0 * h * vz / (r2 * r2)
-                    T[0, 2] -= c * vx * m / (h * r2 * r2)
-                    T[1, 2] -= c * vy * m / (h * r2 * r2)
+                    T[0, 0] -= cc3 * vz * (h2 * r2 - vx * vx * f)
+                    T[1, 1] -= cc3 * vz * (h2 * r2 - vy * vy * f)
+                    T[0, 1] += cc3 * vx * vy * vz * f
+                    T[2, 2] -= c * 2.0 * h * vz * inv_r2 * inv_r2
+                    T[0, 2] -= c * vx * m * inv_hr2 * inv_r2
+                    T[1, 2] -= c * vy * m * inv_hr2 * inv_r2
                 wx = M[0] * gx + M[1] * gy + M[2] * gz               # w = M g
                 wy = M[3] * gx + M[4] * gy + M[5] * gz
                 wz = M[6] * gx + M[7] * gy + M[8] * gz
-            row[0], row[1], row[2] = wx / s, wy / s, wz / s
-            row[3] = (qy * wz - qz * wy) / s                         # (R p) x w
-            row[4] = (qz * wx - qx * wz) / s
-            row[5] = (qx * wy - qy * wx) / s
+            inv_s = 1.0 / s
+            row[0], row[1], row[2] = wx * inv_s, wy * inv_s, wz * inv_s
+            row[3] = (qy * wz - qz * wy) * inv_s                     # (R p) x w
+            row[4] = (qz * wx - qx * wz) * inv_s
+            row[5] = (qx * wy - qy * wx) * inv_s
             chi2 += e * e
             for a in range(6):
                 g[a] += row[a] * e
@@ -736,11 +742,14 @@ def solve(G, W, L, A, ml, ma, guess, has_guess, fit, cand, ws, P, thr, rescue):
     """
     Maximum-likelihood fit of the measurements in use (steps 1-2) into ``fit``.
 
-    The loop-closure start; where it does not exist, and (``rescue``) where
-    its fit fails the chi-square test (a wrong basin is no fault) or no length
-    is used (the start's weights then guess the distances), also the guess
-    and the fixed starts, at the fit's position where there is one
-    (the least chi-square wins).
+    The loop-closure start; where it does not exist, and (``rescue``, the
+    row's own fit) where its fit does not converge, fails the chi-square test
+    (a wrong basin is no fault) or no length is used (the start's weights
+    then guess the distances), also the guess and the fixed starts, at the
+    fit's position where there is one (the least chi-square wins).  An
+    exclusion trial (not ``rescue``) is
+    started from the loop closure and, where there is none, from ``guess``
+    (the row's fit) only: that bounds the work of a row.
     """
     n = G.shape[0]
     m = 0
@@ -755,8 +764,8 @@ def solve(G, W, L, A, ml, ma, guess, has_guess, fit, cand, ws, P, thr, rescue):
     if loop_closure_start(G, W, L, A, ml, ma, guess, has_guess, pose, ws, P[P_PIVOT]):
         newton(G, L, A, ml, ma, pose, fit, ws, P)
         passes = m <= 6 or (fit[F_CHI2] <= thr[m - 6] and n_lengths > 0)
-        if fit[F_CONV] > 0.0 and (not rescue or passes):
-            fit[F_M] = m
+        if not rescue or (fit[F_CONV] > 0.0 and passes):
+            fit[F_M] = m                  # an exclusion trial: the loop-closure fit only
             return
     if has_guess:
         for k in range(7):
@@ -764,6 +773,9 @@ def solve(G, W, L, A, ml, ma, guess, has_guess, fit, cand, ws, P, thr, rescue):
         _normalise(pose[3:7])
         newton(G, L, A, ml, ma, pose, cand, ws, P)
         _keep_better(fit, cand)
+    if not rescue:
+        fit[F_M] = m
+        return
     c = np.empty(3)
     _centre(G, W, c)
     if fit[F_CONV] > 0.0:
@@ -844,7 +856,8 @@ def fuse_row(G, W, L, A, ml, ma, guess, has_guess, P, thr, fit, cand, best, tria
             ma2[2 * i + 1] = False
         if dof - size < 1:
             continue
-        solve(G, W, L, A, ml2, ma2, guess, has_guess, trial_fit, cand, ws, P, thr, False)
+        solve(G, W, L, A, ml2, ma2, fit[F_T:F_T + 7], True, trial_fit, cand, ws, P, thr,
+              False)
         if not (trial_fit[F_CONV] > 0.0 and trial_fit[F_OK] > 0.0):
             continue
         if trial_fit[F_CHI2] > thr[dof - size]:
