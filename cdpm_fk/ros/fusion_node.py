@@ -190,6 +190,9 @@ class FusionLogic:
             raise ParameterError(f'parameter method: {p.method!r} is not available for the '
                                  f'spatial robot {g.source}; use one of '
                                  f'{", ".join(SPATIAL_METHODS)}')
+        if not spatial and g.has_pulleys and p.method != 'fusion':
+            raise ParameterError(f'parameter method: {p.method!r} has point anchors only; the '
+                                 f'robot file {path} has pulleys: use method fusion')
         self.params = p
         self.geometry = g
         self.spatial = spatial
@@ -204,8 +207,16 @@ class FusionLogic:
         self._length_stddev = p.length_stddev if p.length_stddev > 0 else None
         self._angle_stddev = p.angle_stddev if p.angle_stddev > 0 else None
         span = max(float(np.linalg.norm(a - b)) for a in g.anchors for b in g.anchors)
-        self.max_length_m = p.max_length_m if p.max_length_m > 0 else 10.0 * span
+        if spatial:             # point anchors, reels reporting the geometric length
+            self.max_length_m = p.max_length_m if p.max_length_m > 0 else 10.0 * span
+            min_length_m = 1e-6
+        else:
+            # plausible lengths as the reels report them (length_scale * l + length_offset)
+            self.max_length_m = p.max_length_m if p.max_length_m > 0 else float(
+                np.max(g.reported_lengths(np.full(g.n, 10.0 * span))))
+            min_length_m = min(1e-6, float(np.min(g.reported_lengths(np.full(g.n, 1e-6)))))
         self._parser = JointStateParser(g.length_joints, g.angle_joints,
+                                        min_length_m=min_length_m,
                                         max_length_m=self.max_length_m)
         self._pairer = ApproximatePairer(round(p.slop_s * _NS),
                                          queue_size=p.pairing_queue_size)
