@@ -466,7 +466,7 @@ class AccuracyMonitor(Node):
                                  f'(known: {", ".join(known)})')
         if self._estimate is None:
             methods = []
-        if self.geometry.has_pulleys:
+        if not self.spatial and self.geometry.has_pulleys:
             # the paper's closed forms have point anchors: with pulleys the one-sensor
             # baselines are the maximum likelihood of that sensor alone ('fusion')
             dropped = [m for m in methods if m in ('three_components', 'paper')]
@@ -618,10 +618,11 @@ class AccuracyMonitor(Node):
             L = np.array([r[0] for r in rows])
             T = np.array([r[1] for r in rows])
             truth = np.array([r[2] for r in rows])
+            pulleys = not self.spatial and self.geometry.has_pulleys
             for m in self.methods:
                 # the true pose only picks the assembly mode (several exact
                 # solutions with three cables); the estimate is from L, T alone
-                if self.geometry.has_pulleys and m in ('lengths', 'angles'):
+                if pulleys and m in ('lengths', 'angles'):
                     est = self._estimate(self.geometry, lengths=L if m == 'lengths' else None,
                                          angles=T if m == 'angles' else None,
                                          length_stddev=self.length_stddev,
