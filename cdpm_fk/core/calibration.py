@@ -37,7 +37,7 @@ from .geometry import wrap_angle
 from .kernels import calibration as kc
 
 __all__ = ['calibrate', 'CalibrationResult', 'ParameterEstimate', 'PARAMETERS',
-           'DEFAULT_PARAMETERS', 'DEFAULT_TOLERANCE', 'GAUGES']
+           'DEFAULT_PARAMETERS', 'DEFAULT_TOLERANCE', 'GAUGES', 'warmup']
 
 #: Parameter kinds, each per cable (anchor and attachment: x and y).
 PARAMETERS = ('anchor', 'attachment', 'pulley_radius', 'length_offset', 'length_scale',
@@ -926,3 +926,24 @@ def _align(geometry, poses, fix):
                    angle_offset=wrap_angle(Gt[:, kc.T_ANGLE_OFFSET]),
                    pulley_radius=Gt[:, kc.T_R], length_scale=Gt[:, kc.T_SCALE],
                    pulley_entry_angle=wrap_angle(Gt[:, kc.T_ENTRY])), X
+
+
+def warmup():
+    """
+    Compile or load the calibration kernels: one short calibration of a small robot.
+
+    Returns
+    -------
+    CalibrationResult
+
+    """
+    from .geometry import Geometry
+    g = Geometry(anchors=[[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]],
+                 attachments=[[-0.1, -0.1], [0.1, -0.1], [0.1, 0.1], [-0.1, 0.1]],
+                 length_stddev=0.005, angle_stddev=0.02)
+    k = np.arange(40.0)
+    poses = np.column_stack([1.0 + 0.3 * np.cos(0.3 * k), 1.0 + 0.3 * np.sin(0.2 * k),
+                             0.2 * np.sin(0.1 * k)])
+    rho, theta = g.inverse_kinematics(poses)
+    return calibrate(g, lengths=g.reported_lengths(rho), arm_angles=g.theta_to_arm(theta),
+                     max_iterations=2, bias_correction=True)

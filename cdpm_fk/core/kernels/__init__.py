@@ -78,9 +78,9 @@ _configure()
 
 
 _WARM = {}          # kind -> seconds the first warm-up of that kind took in this process
-#: What :func:`warmup` can compile: the planar estimators (every node and tool) and the
-#: spatial ones (a spatial robot).
-KINDS = ('planar', 'spatial')
+#: What :func:`warmup` can compile: the planar estimators (every node and tool), the
+#: spatial ones (a spatial robot) and the self-calibration.
+KINDS = ('planar', 'spatial', 'calibration')
 
 
 def _warm_kind(kind):
@@ -92,6 +92,9 @@ def _warm_kind(kind):
     elif kind == 'spatial':
         from .. import spatial_estimators
         spatial_estimators.warmup()
+    elif kind == 'calibration':
+        from .. import calibration
+        calibration.warmup()
     else:
         raise ValueError(f'unknown kernel kind {kind!r}; expected one of {KINDS}')
 
