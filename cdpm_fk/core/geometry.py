@@ -333,6 +333,59 @@ def _load_yaml(text, path, fast=True):
         loader.dispose()
 
 
+def _robot_sections(data, src, *, top_keys, min_cables, kind):
+    """
+    Check the top level of a robot mapping; return ``(sensor defaults, cables)``.
+
+    Shared by the planar and the spatial loader: ``frame_id``, ``sensors`` (both
+    stddevs, positive) and a list of at least ``min_cables`` cables are required;
+    unknown keys are refused with the closest valid one suggested.
+    """
+    if not isinstance(data, dict):
+        raise ValueError(f'{src}: expected a mapping with keys frame_id, sensors, cables; '
+                         f'got {type(data).__name__}')
+    _unknown_keys(data, top_keys, src)
+    for key in ('frame_id', 'sensors', 'cables'):
+        if key not in data:
+            raise ValueError(f'{_where(src, key=key)}: required key is missing')
+    sensors = data['sensors']
+    if not isinstance(sensors, dict):
+        raise ValueError(f'{_where(src, key="sensors")}: expected a mapping with '
+                         f'length_stddev and angle_stddev')
+    _unknown_keys(sensors, SENSOR_KEYS, src, prefix='sensors.')
+    defaults = {}
+    for key in SENSOR_KEYS:
+        if key not in sensors:
+            raise ValueError(f'{_where(src, key="sensors." + key)}: required key is missing')
+        defaults[key] = Geometry._scalar(sensors[key], src, None, None, 'sensors.' + key,
+                                         positive=True)
+    cables = data['cables']
+    if not isinstance(cables, list):
+        raise ValueError(f'{_where(src, key="cables")}: expected a list of cables, '
+                         f'got {type(cables).__name__}')
+    if len(cables) < min_cables:
+        raise ValueError(f'{_where(src, key="cables")}: a {kind} CDPM needs at least '
+                         f'{min_cables} cables, got {len(cables)}')
+    return defaults, cables
+
+
+def _cable_name(c, src, i, valid_keys):
+    """Check cable ``i``'s mapping (keys; ``name``, ``anchor``, ``attachment``): its name."""
+    if not isinstance(c, dict):
+        raise ValueError(f'{_where(src, i)}: expected a mapping with name, anchor, '
+                         f'attachment; got {_short(c)}')
+    label = c.get('name') if isinstance(c.get('name'), str) else None
+    _unknown_keys(c, valid_keys, src, i, label)
+    for key in ('name', 'anchor', 'attachment'):
+        if key not in c:
+            raise ValueError(f'{_where(src, i, label, key)}: required key is missing')
+    name = c['name']
+    if not isinstance(name, str) or not name.strip():
+        raise ValueError(f'{_where(src, i, None, "name")}: must be a non-empty string, '
+                         f'got {_short(name)}')
+    return name
+
+
 @dataclass(frozen=True, eq=False)
 class Geometry:
     """
@@ -643,50 +696,15 @@ class Geometry:
         if data is None:
             raise ValueError(f'{src}: file is empty; expected a mapping with keys '
                              f"'frame_id', 'sensors', 'cables'")
-        if not isinstance(data, dict):
-            raise ValueError(f'{src}: expected a mapping with keys frame_id, sensors, cables; '
-                             f'got {type(data).__name__}')
-        _unknown_keys(data, TOP_KEYS, src)
-        for key in ('frame_id', 'sensors', 'cables'):
-            if key not in data:
-                raise ValueError(f'{_where(src, key=key)}: required key is missing')
-        sensors = data['sensors']
-        if not isinstance(sensors, dict):
-            raise ValueError(f'{_where(src, key="sensors")}: expected a mapping with '
-                             f'length_stddev and angle_stddev')
-        _unknown_keys(sensors, SENSOR_KEYS, src, prefix='sensors.')
-        defaults = {}
-        for key in SENSOR_KEYS:
-            if key not in sensors:
-                raise ValueError(f'{_where(src, key="sensors." + key)}: required key is missing')
-            defaults[key] = cls._scalar(sensors[key], src, None, None, 'sensors.' + key,
-                                        positive=True)
-        cables = data['cables']
-        if not isinstance(cables, list):
-            raise ValueError(f'{_where(src, key="cables")}: expected a list of cables, '
-                             f'got {type(cables).__name__}')
-        if len(cables) < 3:
-            raise ValueError(f'{_where(src, key="cables")}: a planar CDPM needs at least '
-                             f'3 cables, got {len(cables)}')
+        defaults, cables = _robot_sections(data, src, top_keys=TOP_KEYS, min_cables=3,
+                                           kind='planar')
         cols = {k: [] for k in ('names', 'anchors', 'attachments', 'length_joints',
                                 'angle_joints', 'length_stddev', 'angle_stddev',
                                 'angle_offset', 'angle_sign', 'pulley_radius', 'pulley_side',
                                 'pulley_entry_angle', 'length_offset', 'length_scale')}
         unc = {k: [] for k in UNCERTAINTY_KEYS}
         for i, c in enumerate(cables):
-            if not isinstance(c, dict):
-                raise ValueError(f'{_where(src, i)}: expected a mapping with name, anchor, '
-                                 f'attachment; got {_short(c)}')
-            label = c.get('name') if isinstance(c.get('name'), str) else None
-            _unknown_keys(c, CABLE_KEYS, src, i, label)
-            for key in ('name', 'anchor', 'attachment'):
-                if key not in c:
-                    raise ValueError(f'{_where(src, i, label, key)}: required key '
-                                     f'is missing')
-            name = c['name']
-            if not isinstance(name, str) or not name.strip():
-                raise ValueError(f'{_where(src, i, None, "name")}: must be a non-empty string, '
-                                 f'got {_short(name)}')
+            name = _cable_name(c, src, i, CABLE_KEYS)
             cols['names'].append(name)
             for key, col in (('anchor', 'anchors'), ('attachment', 'attachments')):
                 cols[col].append(cls._point(c[key], src, i, name, key))

@@ -24,14 +24,15 @@ from typing import Optional, Tuple
 
 import numpy as np
 
-from .geometry import (_frozen, _MIN_ANCHOR_DISTANCE_M, _short,
+from .geometry import (_cable_name, _frozen, _MIN_ANCHOR_DISTANCE_M, _robot_sections, _short,
                        _unknown_keys, _where, DEFAULT_ANGLE_STDDEV_RAD, DEFAULT_FRAME_ID,
-                       DEFAULT_LENGTH_STDDEV_M, Geometry, SENSOR_KEYS, wrap_angle)
+                       DEFAULT_LENGTH_STDDEV_M, Geometry, TOP_KEYS, wrap_angle)
 
 __all__ = ['SpatialGeometry', 'is_spatial', 'quat_to_matrix', 'matrix_to_quat',
            'rotvec_to_quat', 'quat_multiply', 'rpy_to_matrix', 'rotation_error']
 
 MIN_CABLES = 6
+SPATIAL_TOP_KEYS = TOP_KEYS          # the same top level as a planar file
 SPATIAL_CABLE_KEYS = ('name', 'anchor', 'attachment', 'length_joint', 'angle_joints',
                       'angle_offset', 'angle_sign', 'length_stddev', 'angle_stddev',
                       'mount_rpy')
@@ -353,50 +354,18 @@ class SpatialGeometry:
     @classmethod
     def _from_dict(cls, data, source):
         src = source or 'geometry'
-        if not isinstance(data, dict):
-            raise ValueError(f'{src}: expected a mapping with keys frame_id, sensors, cables')
-        _unknown_keys(data, ('frame_id', 'sensors', 'workspace', 'cables'), src)
-        for key in ('frame_id', 'sensors', 'cables'):
-            if key not in data:
-                raise ValueError(f'{_where(src, key=key)}: required key is missing')
-        sensors = data['sensors']
-        if not isinstance(sensors, dict):
-            raise ValueError(f'{_where(src, key="sensors")}: expected a mapping with '
-                             f'length_stddev and angle_stddev')
-        _unknown_keys(sensors, SENSOR_KEYS, src, prefix='sensors.')
-        defaults = {}
-        for key in SENSOR_KEYS:
-            if key not in sensors:
-                raise ValueError(f'{_where(src, key="sensors." + key)}: required key is missing')
-            defaults[key] = Geometry._scalar(sensors[key], src, None, None, 'sensors.' + key,
-                                             positive=True)
-        cables = data['cables']
-        if not isinstance(cables, list):
-            raise ValueError(f'{_where(src, key="cables")}: expected a list of cables, '
-                             f'got {type(cables).__name__}')
-        if len(cables) < MIN_CABLES:
-            raise ValueError(f'{_where(src, key="cables")}: a spatial CDPM needs at least '
-                             f'{MIN_CABLES} cables, got {len(cables)}')
+        defaults, cables = _robot_sections(data, src, top_keys=SPATIAL_TOP_KEYS,
+                                           min_cables=MIN_CABLES, kind='spatial')
         cols = {k: [] for k in ('names', 'anchors', 'attachments', 'length_joints',
                                 'angle_joints', 'length_stddev', 'angle_stddev',
                                 'angle_offset', 'angle_sign', 'mount_rpy')}
         for i, c in enumerate(cables):
-            if not isinstance(c, dict):
-                raise ValueError(f'{_where(src, i)}: expected a mapping with name, anchor, '
-                                 f'attachment; got {_short(c)}')
-            label = c.get('name') if isinstance(c.get('name'), str) else None
-            if 'angle_joint' in c:
+            if isinstance(c, dict) and 'angle_joint' in c:
+                label = c.get('name') if isinstance(c.get('name'), str) else None
                 raise ValueError(f"{_where(src, i, label, 'angle_joint')}: a spatial cable has "
                                  f"two angle joints; write 'angle_joints: [azimuth, "
                                  f"elevation]'")
-            _unknown_keys(c, SPATIAL_CABLE_KEYS, src, i, label)
-            for key in ('name', 'anchor', 'attachment'):
-                if key not in c:
-                    raise ValueError(f'{_where(src, i, label, key)}: required key is missing')
-            name = c['name']
-            if not isinstance(name, str) or not name.strip():
-                raise ValueError(f'{_where(src, i, None, "name")}: must be a non-empty string, '
-                                 f'got {_short(name)}')
+            name = _cable_name(c, src, i, SPATIAL_CABLE_KEYS)
             cols['names'].append(name)
             for key, col in (('anchor', 'anchors'), ('attachment', 'attachments')):
                 cols[col].append(cls._triple(c[key], src, i, name, key, 'x, y, z',
