@@ -68,7 +68,66 @@ def cv_process_noise(dt_s, accel_psd):
     return Q
 
 
-class ConstantVelocityTracker:
+class _GatedTracker:
+    """
+    What both constant-velocity filters share: gap restarts and innovation gating.
+
+    A measurement after more than ``max_gap_s`` (or not after the last one)
+    restarts the filter on it; one whose NIS exceeds ``gate_chi2`` is gated out
+    (the state stays the prediction), and ``max_gated`` gated in a row restart
+    the filter on the last one (the platform really moved).
+    """
+
+    def _init_gating(self, accel_psd, P_vel0, max_gap_s, gate_chi2, max_gated):
+        self.accel_psd = accel_psd
+        self._P_vel0 = P_vel0
+        self.max_gap_s = float(max_gap_s)
+        self.gate_chi2 = gate_chi2
+        self.max_gated = int(max_gated)
+        self._t_s = None
+        self._consecutive_gated = 0
+        self.nis = math.nan
+        self.restarts = 0
+        self.gated = 0
+
+    @property
+    def initialized(self) -> bool:
+        """Tell whether a measurement has been taken in since the last (re)start."""
+        return self._t_s is not None
+
+    def reset(self):
+        """Forget the state; the next measurement restarts the filter."""
+        self._t_s = None
+        self._consecutive_gated = 0
+
+    def _step(self, t_s, z, R):
+        """The time step ``dt`` [s] to predict over, or None where ``z`` restarted the filter."""
+        if self._t_s is not None:
+            dt = t_s - self._t_s
+            if 0.0 < dt <= self.max_gap_s:
+                return dt
+        self._start(t_s, z, R)
+        return None
+
+    def _gate(self, t_s, z, R):
+        """
+        Gate on ``self.nis``: None to take ``z`` in, else the value :meth:`update` returns.
+
+        False: gated out, the state is the prediction; True: ``max_gated`` in a
+        row, the filter restarted on ``z``.
+        """
+        if self.gate_chi2 is not None and self.nis > self.gate_chi2:
+            self.gated += 1
+            self._consecutive_gated += 1
+            if self._consecutive_gated >= self.max_gated:
+                self._start(t_s, z, R)
+                return True
+            return False
+        self._consecutive_gated = 0
+        return None
+
+
+class ConstantVelocityTracker(_GatedTracker):
     """
     Constant-velocity Kalman filter over the planar pose (filterpy).
 
@@ -106,31 +165,13 @@ class ConstantVelocityTracker:
                  gate_chi2=None, max_gated=5):
         if not (linear_accel_psd > 0 and angular_accel_psd > 0):
             raise ValueError('accel spectral densities must be > 0')
-        self.accel_psd = np.array([linear_accel_psd, linear_accel_psd, angular_accel_psd],
-                                  dtype=float)
         v_lin, v_ang = initial_velocity_stddev
-        self._P_vel0 = np.diag([v_lin ** 2, v_lin ** 2, v_ang ** 2])
-        self.max_gap_s = float(max_gap_s)
-        self.gate_chi2 = gate_chi2
-        self.max_gated = int(max_gated)
+        self._init_gating(
+            np.array([linear_accel_psd, linear_accel_psd, angular_accel_psd], dtype=float),
+            np.diag([v_lin ** 2, v_lin ** 2, v_ang ** 2]), max_gap_s, gate_chi2, max_gated)
         self.kf = KalmanFilter(dim_x=6, dim_z=3)
         self.kf.H = np.hstack([np.eye(3), np.zeros((3, 3))])
         self._F = np.eye(6)
-        self._t_s = None
-        self._consecutive_gated = 0
-        self.nis = math.nan
-        self.restarts = 0
-        self.gated = 0
-
-    @property
-    def initialized(self) -> bool:
-        """Tell whether a measurement has been taken in since the last (re)start."""
-        return self._t_s is not None
-
-    def reset(self):
-        """Forget the state; the next measurement restarts the filter."""
-        self._t_s = None
-        self._consecutive_gated = 0
 
     def _start(self, t_s, pose, R):
         kf = self.kf
@@ -165,12 +206,8 @@ class ConstantVelocityTracker:
         """
         z = np.asarray(pose, dtype=float)
         R = np.asarray(covariance, dtype=float)
-        if self._t_s is None:
-            self._start(t_s, z, R)
-            return True
-        dt = t_s - self._t_s
-        if not (0.0 < dt <= self.max_gap_s):
-            self._start(t_s, z, R)
+        dt = self._step(t_s, z, R)
+        if dt is None:                                  # (re)started on z
             return True
         kf = self.kf
         F = self._F
@@ -183,14 +220,9 @@ class ConstantVelocityTracker:
         y = z_adj - kf.H @ kf.x                         # y = z - Hx
         S = kf.P[:3, :3] + R                            # S = HPH' + R
         self.nis = float(y[:, 0] @ np.linalg.solve(S, y[:, 0]))
-        if self.gate_chi2 is not None and self.nis > self.gate_chi2:
-            self.gated += 1
-            self._consecutive_gated += 1
-            if self._consecutive_gated >= self.max_gated:
-                self._start(t_s, z, R)
-                return True
-            return False
-        self._consecutive_gated = 0
+        gated = self._gate(t_s, z, R)
+        if gated is not None:
+            return gated
         kf.update(z_adj, R=R)                           # Joseph-form update
         kf.x[2, 0] = wrap_angle(kf.x[2, 0])
         kf.P = 0.5 * (kf.P + kf.P.T)
@@ -272,7 +304,7 @@ def _quat_log_left(q_a, q_b):
     return d[:3] * (2.0 * math.atan2(s, d[3]) / s)
 
 
-class SpatialConstantVelocityTracker:
+class SpatialConstantVelocityTracker(_GatedTracker):
     r"""
     Constant-velocity error-state Kalman filter of a 6-DOF pose (filterpy).
 
@@ -332,33 +364,15 @@ class SpatialConstantVelocityTracker:
                  gate_chi2=None, max_gated=5):
         if not (linear_accel_psd > 0 and angular_accel_psd > 0):
             raise ValueError('accel spectral densities must be > 0')
-        self.accel_psd = np.array([linear_accel_psd] * 3 + [angular_accel_psd] * 3,
-                                  dtype=float)
         v_lin, v_ang = initial_velocity_stddev
-        self._P_vel0 = np.diag([v_lin ** 2] * 3 + [v_ang ** 2] * 3)
-        self.max_gap_s = float(max_gap_s)
-        self.gate_chi2 = gate_chi2
-        self.max_gated = int(max_gated)
+        self._init_gating(
+            np.array([linear_accel_psd] * 3 + [angular_accel_psd] * 3, dtype=float),
+            np.diag([v_lin ** 2] * 3 + [v_ang ** 2] * 3), max_gap_s, gate_chi2, max_gated)
         self.kf = KalmanFilter(dim_x=12, dim_z=6)
         self.kf.H = np.hstack([np.eye(6), np.zeros((6, 6))])
         self._t = np.zeros(3)
         self._q = np.array([0.0, 0.0, 0.0, 1.0])
         self._vel = np.zeros(6)
-        self._t_s = None
-        self._consecutive_gated = 0
-        self.nis = math.nan
-        self.restarts = 0
-        self.gated = 0
-
-    @property
-    def initialized(self) -> bool:
-        """Tell whether a measurement has been taken in since the last (re)start."""
-        return self._t_s is not None
-
-    def reset(self):
-        """Forget the state; the next measurement restarts the filter."""
-        self._t_s = None
-        self._consecutive_gated = 0
 
     def _start(self, t_s, pose, R):
         self._t = pose[:3].copy()
@@ -404,12 +418,8 @@ class SpatialConstantVelocityTracker:
         """
         z = np.asarray(pose, dtype=float)
         R = np.asarray(covariance, dtype=float)
-        if self._t_s is None:
-            self._start(t_s, z, R)
-            return True
-        dt = t_s - self._t_s
-        if not (0.0 < dt <= self.max_gap_s):
-            self._start(t_s, z, R)
+        dt = self._step(t_s, z, R)
+        if dt is None:                                  # (re)started on z
             return True
         kf = self.kf
         F = self.transition(dt)
@@ -426,14 +436,9 @@ class SpatialConstantVelocityTracker:
                                                             self._q)])
         S = kf.P[:6, :6] + R
         self.nis = float(y @ np.linalg.solve(S, y))
-        if self.gate_chi2 is not None and self.nis > self.gate_chi2:
-            self.gated += 1
-            self._consecutive_gated += 1
-            if self._consecutive_gated >= self.max_gated:
-                self._start(t_s, z, R)
-                return True
-            return False
-        self._consecutive_gated = 0
+        gated = self._gate(t_s, z, R)
+        if gated is not None:
+            return gated
         kf.update(y.reshape(6, 1), R=R)                      # Joseph form
         d = kf.x[:, 0].copy()
         self._t = self._t + d[:3]
