@@ -101,7 +101,7 @@ class _GatedTracker:
         self._consecutive_gated = 0
 
     def _step(self, t_s, z, R):
-        """The time step ``dt`` [s] to predict over, or None where ``z`` restarted the filter."""
+        """Return the step ``dt`` [s] to predict over, or None where ``z`` restarted the filter."""
         if self._t_s is not None:
             dt = t_s - self._t_s
             if 0.0 < dt <= self.max_gap_s:
