@@ -30,6 +30,7 @@ setup(
             'accuracy_monitor = cdpm_fk.ros.accuracy_monitor:main',
             'record = cdpm_fk.tools.record:main',
             'replay = cdpm_fk.tools.replay:main',
+            'calibrate = cdpm_fk.tools.calibrate:main',
         ],
     },
 )

@@ -19,7 +19,8 @@ import pytest
 
 REPO = Path(__file__).resolve().parent.parent
 COLCON = Path(sys.executable).parent / 'colcon'
-EXECUTABLES = ('fusion_node', 'fusion_lifecycle_node', 'sim_sensor_node', 'accuracy_monitor')
+EXECUTABLES = ('fusion_node', 'fusion_lifecycle_node', 'sim_sensor_node', 'accuracy_monitor',
+               'record', 'replay', 'calibrate')
 
 
 @pytest.fixture(scope='module')
