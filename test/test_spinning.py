@@ -79,7 +79,9 @@ def test_a_stop_signal_ends_the_spin_and_a_second_is_ignored(node_and_executor, 
         spin(executor, ros_context, period_s=0.05, stop=stop)
     finally:
         stop.uninstall()
-    assert stop.requested and stop.signum == signal.SIGINT and stop.count == 2
+    # two SIGINTs back to back: the second is merged into the first while it is still
+    # pending (POSIX does not queue standard signals), or counted and ignored
+    assert stop.requested and stop.signum == signal.SIGINT and stop.count in (1, 2)
     assert len(ticks) >= 3 and ros_context.ok()     # the context is ours to shut down
     assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN   # a late one cannot kill
     signal.signal(signal.SIGINT, previous)

@@ -79,7 +79,8 @@ class StopRequest:
     signum : int or None
         The first signal received.
     count : int
-        Signals received (the second and later ones are ignored).
+        Signals received (the second and later ones are ignored; one sent while
+        the previous is still pending is merged into it, as POSIX does).
 
     """
 
