@@ -170,7 +170,8 @@ def estimate(geometry, lengths=None, angles=None, *, length_stddev=None, angle_s
         in chi-square (the nodes pass 9: a twin pose of one sensor kind must
         not capture the track on noise).  0 (default): the better fit wins.
         Either way a second minimum within 9 of the estimate's chi-square is
-        covered by its covariance.  No effect for a spatial robot.
+        covered by its covariance.  The same for a spatial robot (its
+        multi-start minima, lengths only).
 
     A :class:`~cdpm_fk.core.spatial_geometry.SpatialGeometry` is estimated by
     :func:`cdpm_fk.core.spatial_estimators.estimate_spatial` (angles (2n,),
@@ -195,7 +196,8 @@ def estimate(geometry, lengths=None, angles=None, *, length_stddev=None, angle_s
         return estimate_spatial(geometry, lengths, angles, length_stddev=length_stddev,
                                 angle_stddev=angle_stddev, method=method,
                                 initial_guess=initial_guess, fault_exclusion=fault_exclusion,
-                                false_alarm_rate=false_alarm_rate)
+                                false_alarm_rate=false_alarm_rate,
+                                guess_margin=guess_margin)
     if (method == 'fusion' and length_stddev is None and angle_stddev is None
             and type(fault_exclusion) is bool and type(false_alarm_rate) is float
             and type(guess_margin) is float):

@@ -13,6 +13,7 @@ import numpy as np
 
 from . import integrity
 from .estimators import Estimate
+from .inputs import guess_margin_value
 from .kernels import spatial as ks
 from .spatial_geometry import SpatialGeometry
 
@@ -28,12 +29,13 @@ _TOL = 1e-10              # stop when the step has delta^T H delta <= _TOL (1 + 
 _EXPLAIN_MARGIN = 9.0     # a rival exclusion within this of the best: inconsistent
 _PIVOT = 1e-10
 _SAME_POSE = integrity.chi2_ppf(0.999, 6)
+_AMBIGUITY = 9.0          # a distinct minimum within this of the estimate's chi2 is covered
 
 _CONSTANTS = {}
 
 
-def _constants(n, fault_exclusion, false_alarm_rate):
-    key = (n, bool(fault_exclusion), float(false_alarm_rate))
+def _constants(n, fault_exclusion, false_alarm_rate, guess_margin=0.0):
+    key = (n, bool(fault_exclusion), float(false_alarm_rate), float(guess_margin))
     C = _CONSTANTS.get(key)
     if C is None:
         P = np.zeros(ks.N_PARAMS)
@@ -41,6 +43,7 @@ def _constants(n, fault_exclusion, false_alarm_rate):
         P[ks.P_FAULT_EXCLUSION] = 1.0 if fault_exclusion else 0.0
         P[ks.P_EXPLAIN_MARGIN], P[ks.P_SAME_POSE] = _EXPLAIN_MARGIN, _SAME_POSE
         P[ks.P_PIVOT] = _PIVOT
+        P[ks.P_GUESS_MARGIN], P[ks.P_AMBIGUITY] = guess_margin, _AMBIGUITY
         thr = integrity.chi2_threshold(np.arange(3 * n + 1), false_alarm_rate)
         C = _CONSTANTS[key] = ks.constants(P, thr)
         C.setflags(write=False)
@@ -101,7 +104,7 @@ def _rows(value, width, key):
 
 def estimate_spatial(geometry, lengths=None, angles=None, *, length_stddev=None,
                      angle_stddev=None, method='fusion', initial_guess=None,
-                     fault_exclusion=True, false_alarm_rate=1e-3):
+                     fault_exclusion=True, false_alarm_rate=1e-3, guess_margin=0.0):
     """
     Estimate the 6-DOF pose of a spatial CDPM (see :func:`cdpm_fk.estimate`).
 
@@ -122,6 +125,12 @@ def estimate_spatial(geometry, lengths=None, angles=None, *, length_stddev=None,
         not exist (lengths only), beside the fixed starts.
     fault_exclusion : bool
     false_alarm_rate : float, in (0, 1)
+    guess_margin : float, >= 0 [chi-square units]
+        With ``initial_guess`` (tracking): the minimum reached from the guess is
+        kept unless another fits better by more than this (the nodes pass 9).
+        0 (default): the best fit wins.  Either way a second distinct minimum
+        of the multi-start within 9 of the estimate's chi-square is covered by
+        its covariance (docs/spatial.md, sect. 5).
 
     Returns
     -------
@@ -171,7 +180,7 @@ def estimate_spatial(geometry, lengths=None, angles=None, *, length_stddev=None,
         Z[:, 3 * n:] = parts[2][0]
     sl = _stddev(length_stddev, n, 'length_stddev')
     sa = _stddev(angle_stddev, 2 * n, 'angle_stddev')
-    C = _constants(n, fault_exclusion, false_alarm_rate)
+    C = _constants(n, fault_exclusion, false_alarm_rate, guess_margin_value(guess_margin))
     out = np.empty((N, ks.out_columns(n)))
     run = ks.fuse_batch if N > 1 else ks.fuse_serial
     run(_table(g, sl, sa), _workspace(g), Z, C, out)
@@ -190,7 +199,7 @@ def _single_fusion(g, lengths, angles, fault_exclusion, false_alarm_rate):
             and type(angles) is np.ndarray and angles.shape == (2 * n,)
             and angles.dtype == float):
         return None
-    C = _CONSTANTS.get((n, fault_exclusion, false_alarm_rate))
+    C = _CONSTANTS.get((n, fault_exclusion, false_alarm_rate, 0.0))
     T = g.__dict__.get('_kernel_table')
     if C is None or T is None:
         return None

@@ -430,7 +430,7 @@ class FusionLogic:
                                      angle_stddev=self._angle_stddev,
                                      method=self.params.method, initial_guess=guess,
                                      **({'guess_margin': TRACKING_MARGIN}
-                                        if self.params.method == 'fusion' and not spatial
+                                        if self.params.method == 'fusion'
                                         else {}))
         except Exception as e:  # noqa: BLE001 - the node must survive any core failure
             c.estimator_errors += 1

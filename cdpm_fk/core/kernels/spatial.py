@@ -11,7 +11,11 @@ For each measurement set (docs/spatial.md):
    and a fixed set of :data:`N_STARTS` starts, the least chi-square wins.
 2. **Newton on SO(3)** (:func:`newton`): Gauss-Newton with Levenberg-Marquardt
    damping over ``(dt, dtheta)``, ``q <- q(dtheta) * q`` (fixed axes).
-3. **Covariance**: the inverse of the information ``J^T J`` at the estimate.
+   Tracking (``guess_margin`` > 0 and a guess): the minimum reached from the
+   guess is kept unless another fits better by more than ``guess_margin``.
+3. **Covariance**: the inverse of the information ``J^T J`` at the estimate;
+   where the multi-start found other distinct minima within ``ambiguity``
+   of the estimate's chi-square, grown to cover them (:func:`cover_minima`).
 4. **Integrity**: chi-square test; on failure each measurement group (a
    cable's length, a cable's two angles) is excluded in turn and the problem
    solved from scratch; the best passing exclusion is kept unless a rival
@@ -34,8 +38,9 @@ G_ANCHOR, G_ATTACH, G_MOUNT, G_SL, G_SAZ, G_SEL = 0, 3, 6, 15, 16, 17
 G_COLUMNS = 18
 
 # parameter vector
-(P_MAX_ITER, P_TOL, P_FAULT_EXCLUSION, P_EXPLAIN_MARGIN, P_SAME_POSE, P_PIVOT) = range(6)
-N_PARAMS = 6
+(P_MAX_ITER, P_TOL, P_FAULT_EXCLUSION, P_EXPLAIN_MARGIN, P_SAME_POSE, P_PIVOT,
+ P_GUESS_MARGIN, P_AMBIGUITY) = range(8)
+N_PARAMS = 8
 
 # status codes (cdpm_fk.core.estimators.STATUSES in this order)
 OK, EXCLUDED, INCONSISTENT, UNOBSERVABLE, UNCONVERGED = 0, 1, 2, 3, 4
@@ -52,6 +57,8 @@ BLOCK = 64
 N_STARTS = 40                  # 8 yaws x (untilted, 30 deg about +-X, +-Y)
 START_TILT = math.radians(30.0)
 MIN_COS_ELEVATION = 0.05       # azimuth weight of the start: cos(beta) clamped here
+COVER_SIGMA = 3.0              # another minimum is covered within 3 sigma
+MAX_MINIMA = 6                 # distinct minima of a row's multi-start remembered
 QUADRATIC_TOL = 1e-6           # Newton stops at steps this small (delta^T H delta / chi2)
 
 
@@ -738,7 +745,8 @@ def start_pose(k, c, pose):
 
 
 @njit(cache=True, error_model='numpy')
-def solve(G, W, L, A, ml, ma, guess, has_guess, fit, cand, ws, P, thr, rescue):
+def solve(G, W, L, A, ml, ma, guess, has_guess, fit, cand, ws, P, thr, rescue, mins,
+          gfit):
     """
     Maximum-likelihood fit of the measurements in use (steps 1-2) into ``fit``.
 
@@ -750,6 +758,11 @@ def solve(G, W, L, A, ml, ma, guess, has_guess, fit, cand, ws, P, thr, rescue):
     exclusion trial (not ``rescue``) is
     started from the loop closure and, where there is none, from ``guess``
     (the row's fit) only: that bounds the work of a row.
+
+    ``rescue`` only: ``mins`` (MAX_MINIMA, FIT_SIZE) receives the distinct
+    converged minima found (``F_CONV`` 0: empty); with ``P_GUESS_MARGIN`` > 0
+    the guess's fit (``gfit``, scratch) is reported unless another fits better
+    by more than the margin.
     """
     n = G.shape[0]
     m = 0
@@ -761,8 +774,15 @@ def solve(G, W, L, A, ml, ma, guess, has_guess, fit, cand, ws, P, thr, rescue):
     fit[:] = math.nan
     fit[F_CONV] = 0.0
     fit[F_M] = m
+    if rescue:
+        for j in range(mins.shape[0]):
+            mins[j, F_CONV] = 0.0
+        gfit[F_CONV] = 0.0
+    d6 = np.empty(6)
     if loop_closure_start(G, W, L, A, ml, ma, guess, has_guess, pose, ws, P[P_PIVOT]):
         newton(G, L, A, ml, ma, pose, fit, ws, P)
+        if rescue:
+            _add_minimum(mins, fit, d6, P)
         passes = m <= 6 or (fit[F_CHI2] <= thr[m - 6] and n_lengths > 0)
         if not rescue or (fit[F_CONV] > 0.0 and passes):
             fit[F_M] = m                  # an exclusion trial: the loop-closure fit only
@@ -773,6 +793,9 @@ def solve(G, W, L, A, ml, ma, guess, has_guess, fit, cand, ws, P, thr, rescue):
         _normalise(pose[3:7])
         newton(G, L, A, ml, ma, pose, cand, ws, P)
         _keep_better(fit, cand)
+        if rescue:
+            gfit[:] = cand
+            _add_minimum(mins, cand, d6, P)
     if not rescue:
         fit[F_M] = m
         return
@@ -785,7 +808,86 @@ def solve(G, W, L, A, ml, ma, guess, has_guess, fit, cand, ws, P, thr, rescue):
         start_pose(k, c, pose)
         newton(G, L, A, ml, ma, pose, cand, ws, P)
         _keep_better(fit, cand)
+        _add_minimum(mins, cand, d6, P)
+    if (has_guess and P[P_GUESS_MARGIN] > 0.0 and _usable(gfit) and fit[F_CONV] > 0.0
+            and not gfit[F_CHI2] > fit[F_CHI2] + P[P_GUESS_MARGIN]):
+        fit[:] = gfit     # tracking: the guess's minimum unless another is better by the margin
     fit[F_M] = m
+
+
+@njit(cache=True, error_model='numpy')
+def _usable(f):
+    """Whether the fit record ``f`` is a converged, observable minimum."""
+    return f[F_CONV] > 0.0 and f[F_OK] > 0.0 and math.isfinite(f[F_CHI2])
+
+
+@njit(cache=True, error_model='numpy')
+def _add_minimum(mins, cand, d6, P):
+    """
+    Remember ``cand`` among the distinct minima ``mins`` (MAX_MINIMA, FIT_SIZE).
+
+    Two fits are one minimum where their pose difference is within
+    ``P_SAME_POSE`` (``d^T H d``, H of the stored one): the better is kept.
+    A full table drops its worst minimum for a better one.
+    """
+    if not _usable(cand):
+        return
+    worst = -1
+    for j in range(mins.shape[0]):
+        if not _usable(mins[j]):
+            if worst < 0 or _usable(mins[worst]):
+                worst = j
+            continue
+        if not _pose_distance2(mins[j], cand, d6) > P[P_SAME_POSE]:
+            if cand[F_CHI2] < mins[j, F_CHI2]:
+                mins[j, :] = cand
+            return
+        if worst < 0 or (_usable(mins[worst]) and mins[j, F_CHI2] > mins[worst, F_CHI2]):
+            worst = j
+    if not _usable(mins[worst]) or cand[F_CHI2] < mins[worst, F_CHI2]:
+        mins[worst, :] = cand
+
+
+@njit(cache=True, error_model='numpy')
+def cover_minima(fit, mins, cov, Hc, d6, P):
+    r"""
+    Grow ``cov`` (6, 6) to cover the other minima that explain the data almost as well.
+
+    Each minimum of ``mins`` distinct from ``fit`` (``d^T H d`` >
+    ``P_SAME_POSE``, ``d = (t_m - t, log(R_m R^T))``) within ``P_AMBIGUITY``
+    of its chi-square: the data cannot tell them apart.  In turn,
+    ``C <- C + kappa d d^T`` with the least ``kappa`` that puts the minimum
+    within ``COVER_SIGMA`` standard deviations: for ``q = d^T C^{-1} d``,
+    ``d^T (C + kappa d d^T)^{-1} d = q / (1 + kappa q)``; ``C^{-1}`` (``Hc``,
+    scratch (6, 6)) follows by Sherman-Morrison.  Returns how many grew it.
+    """
+    for a in range(6):
+        for b in range(6):
+            Hc[a, b] = fit[F_H + 6 * a + b]
+    grown = 0
+    u = np.empty(6)
+    for j in range(mins.shape[0]):
+        m = mins[j]
+        if not _usable(m) or m[F_CHI2] > fit[F_CHI2] + P[P_AMBIGUITY]:
+            continue
+        if not _pose_distance2(fit, m, d6) > P[P_SAME_POSE]:
+            continue
+        q = 0.0
+        for a in range(6):
+            u[a] = 0.0
+            for b in range(6):
+                u[a] += Hc[a, b] * d6[b]
+            q += d6[a] * u[a]
+        if not q > COVER_SIGMA ** 2:
+            continue
+        kappa = 1.0 / COVER_SIGMA ** 2 - 1.0 / q
+        f = kappa / (1.0 + kappa * q)
+        for a in range(6):
+            for b in range(6):
+                cov[a, b] += kappa * d6[a] * d6[b]
+                Hc[a, b] -= f * u[a] * u[b]
+        grown += 1
+    return grown
 
 
 @njit(cache=True, error_model='numpy')
@@ -805,13 +907,13 @@ def _pose_distance2(a, b, d):
 
 @njit(cache=True, error_model='numpy')
 def fuse_row(G, W, L, A, ml, ma, guess, has_guess, P, thr, fit, cand, best, trial_fit, ml2,
-             ma2, ws):
+             ma2, ws, mins):
     """
     One row: fit, chi-square test and single-fault exclusion; ``(status, excluded)``.
 
     ``excluded``: -1 none, ``i`` the length of cable i, ``n + i`` its angle pair.
     On return ``fit`` holds the reported fit and ``ml``, ``ma`` the measurements
-    it uses.
+    it uses, ``mins`` the distinct minima of the row's multi-start (:func:`solve`).
     """
     n = G.shape[0]
     m = 0
@@ -821,7 +923,7 @@ def fuse_row(G, W, L, A, ml, ma, guess, has_guess, P, thr, fit, cand, best, tria
         fit[:] = math.nan
         fit[F_M] = m
         return UNOBSERVABLE, -1
-    solve(G, W, L, A, ml, ma, guess, has_guess, fit, cand, ws, P, thr, True)
+    solve(G, W, L, A, ml, ma, guess, has_guess, fit, cand, ws, P, thr, True, mins, best)
     if not math.isfinite(fit[F_CHI2]):
         return UNCONVERGED, -1
     if not fit[F_OK] > 0.0:
@@ -857,7 +959,7 @@ def fuse_row(G, W, L, A, ml, ma, guess, has_guess, P, thr, fit, cand, best, tria
         if dof - size < 1:
             continue
         solve(G, W, L, A, ml2, ma2, fit[F_T:F_T + 7], True, trial_fit, cand, ws, P, thr,
-              False)
+              False, mins, best)
         if not (trial_fit[F_CONV] > 0.0 and trial_fit[F_OK] > 0.0):
             continue
         if trial_fit[F_CHI2] > thr[dof - size]:
@@ -906,6 +1008,8 @@ def _block(lo, hi, G, W, Z, C, out):
     cand = np.empty(FIT_SIZE)
     best = np.empty(FIT_SIZE)
     trial_fit = np.empty(FIT_SIZE)
+    mins = np.zeros((MAX_MINIMA, FIT_SIZE))
+    Hc = np.empty((6, 6))
     ml = np.zeros(n, dtype=np.bool_)
     ma = np.zeros(2 * n, dtype=np.bool_)
     ml2 = np.zeros(n, dtype=np.bool_)
@@ -935,7 +1039,7 @@ def _block(lo, hi, G, W, Z, C, out):
             s = math.sqrt(guess[3] ** 2 + guess[4] ** 2 + guess[5] ** 2 + guess[6] ** 2)
             has_guess = s > 0.0
         st, ex = fuse_row(G, W, L, A, ml, ma, guess, has_guess, P, thr, fit, cand, best,
-                          trial_fit, ml2, ma2, ws)
+                          trial_fit, ml2, ma2, ws, mins)
         o = out[r]
         valid = st < UNOBSERVABLE
         if valid:
@@ -948,6 +1052,8 @@ def _block(lo, hi, G, W, Z, C, out):
         dof = fit[F_M] - 6.0
         if valid:
             cholesky_inverse(Lf, cov, e6, x6, 6)
+            if st == OK:
+                cover_minima(fit, mins, cov, Hc, e6, P)
             scale = fit[F_CHI2] / dof if (st == INCONSISTENT and dof > 0) else 1.0
             for k in range(7):
                 o[O_POSE + k] = fit[k]
