@@ -49,7 +49,7 @@ def _difference(a, b):
 
 
 def _true_mode(g, poses, rho):
-    """The minimum reached from the truth (tracking with an unbeatable margin)."""
+    """Return the minimum reached from the truth (tracking with an unbeatable margin)."""
     return estimate(g, lengths=rho, initial_guess=poses, guess_margin=1e9,
                     fault_exclusion=False)
 
