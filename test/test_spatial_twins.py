@@ -110,3 +110,5 @@ def test_guess_margin_is_checked_for_spatial_robots(frame):
     for bad in (-1.0, np.inf, 'nine', True):
         with pytest.raises(ValueError, match='guess_margin'):
             estimate(g, lengths=rho[0], initial_guess=poses[0], guess_margin=bad)
+        with pytest.raises(ValueError, match='guess_margin'):
+            estimate(g, lengths=rho[0], angles=np.zeros(2 * g.n), guess_margin=bad)

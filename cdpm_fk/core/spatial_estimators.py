@@ -147,6 +147,7 @@ def estimate_spatial(geometry, lengths=None, angles=None, *, length_stddev=None,
 
     """
     g = geometry
+    guess_margin = guess_margin_value(guess_margin)
     if (method == 'fusion' and length_stddev is None and angle_stddev is None
             and initial_guess is None and type(fault_exclusion) is bool
             and type(false_alarm_rate) is float):
@@ -180,7 +181,7 @@ def estimate_spatial(geometry, lengths=None, angles=None, *, length_stddev=None,
         Z[:, 3 * n:] = parts[2][0]
     sl = _stddev(length_stddev, n, 'length_stddev')
     sa = _stddev(angle_stddev, 2 * n, 'angle_stddev')
-    C = _constants(n, fault_exclusion, false_alarm_rate, guess_margin_value(guess_margin))
+    C = _constants(n, fault_exclusion, false_alarm_rate, guess_margin)
     out = np.empty((N, ks.out_columns(n)))
     run = ks.fuse_batch if N > 1 else ks.fuse_serial
     run(_table(g, sl, sa), _workspace(g), Z, C, out)
