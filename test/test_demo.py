@@ -75,7 +75,10 @@ def test_demo_interrupted_stops_its_children(ros_env, tmp_path):
         assert wait_for(lambda: 'running; live figures' in text() or p.poll() is not None,
                         60.0), text()
         p.send_signal(signal.SIGINT)
-        p.wait(timeout=60)
+        try:
+            p.wait(timeout=60)
+        except subprocess.TimeoutExpired:   # seen once under a CPU hog: show where it was
+            pytest.fail(f'the demo did not exit within 60 s of SIGINT:\n{text()[-4000:]}')
         out = text()
         assert p.returncode == 130, out
         assert 'fused (fusion_node)' in out                # the table of what was measured
