@@ -360,6 +360,28 @@ def _plain_vector(values, n):
     return False
 
 
+_NO_PACKED = {}
+_NAN_VECTORS = {}
+_NAN3 = np.full(3, np.nan)
+_NAN3.setflags(write=False)
+_O_STATUS = kf.O_STATUS
+_out_columns = kf.out_columns
+_fuse_one = kf.fuse_one
+
+
+def _packed_constants(geometry, fault_exclusion, false_alarm_rate, guess_margin):
+    """:func:`.kernels.fusion.pack` of the geometry's table, cached on it per parameter set."""
+    C = _PARAMS.get((fault_exclusion, false_alarm_rate, geometry.n, guess_margin))
+    if C is None:
+        return None
+    K = kf.pack(C, _workspace(geometry), _geometry_table(geometry, None, None))
+    K.setflags(write=False)
+    packed = dict(geometry.__dict__.get('_kernel_packed', _NO_PACKED))
+    packed[(fault_exclusion, false_alarm_rate, guess_margin)] = K
+    object.__setattr__(geometry, '_kernel_packed', packed)
+    return K
+
+
 def _single_fusion(geometry, lengths, angles, initial_guess, fault_exclusion,
                    false_alarm_rate, guess_margin):
     """
@@ -372,18 +394,20 @@ def _single_fusion(geometry, lengths, angles, initial_guess, fault_exclusion,
     if not (_plain_vector(lengths, n) and _plain_vector(angles, n)
             and _plain_vector(initial_guess, 3)):
         return None
-    C = _PARAMS.get((fault_exclusion, false_alarm_rate, n, guess_margin))
-    if C is None:
-        return None
-    Z = np.empty((1, 2 * n + 3))
-    z = Z[0]
-    z[:n] = np.nan if lengths is None else lengths
-    z[n:2 * n] = np.nan if angles is None else angles
-    z[2 * n:] = np.nan if initial_guess is None else initial_guess
-    out = np.empty((1, kf.out_columns(n)))
-    kf.fuse_serial(_geometry_table(geometry, None, None), _workspace(geometry), Z, C, out)
-    o = out[0]
-    code = int(o[kf.O_STATUS])
+    K = geometry.__dict__.get('_kernel_packed', _NO_PACKED).get(
+        (fault_exclusion, false_alarm_rate, guess_margin))
+    if K is None:
+        K = _packed_constants(geometry, fault_exclusion, false_alarm_rate, guess_margin)
+        if K is None:
+            return None
+    nan = _NAN_VECTORS.get(n)
+    if nan is None:
+        nan = _NAN_VECTORS[n] = np.full(n, np.nan)
+    z = np.concatenate((nan if lengths is None else lengths, nan if angles is None else angles,
+                        _NAN3 if initial_guess is None else initial_guess))
+    o = np.empty(_out_columns(n))
+    _fuse_one(K, z, o)
+    code = int(o[_O_STATUS])
     key = o[kf.O_EXCLUDED:].tobytes()
     flags = _FLAGS.get(key)
     if flags is None:

@@ -35,7 +35,7 @@ OUT_SIZE = 14
  O_TR) = range(OUT_SIZE)
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def free_segment(r, side, entry, dx, dy):
     """
     Return the free segment of a cable whose platform point is ``d = (dx, dy)`` from C.
@@ -62,7 +62,7 @@ def free_segment(r, side, entry, dx, dy):
     return math.cos(theta), math.sin(theta), lam, r * psi + lam, psi
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def exit_point(ax, ay, r, side, entry, cos_t, sin_t):
     """
     Return the exit point a measured free-segment direction fixes, and the wrapped arc.
@@ -79,7 +79,7 @@ def exit_point(ax, ay, r, side, entry, cos_t, sin_t):
     return ax + side * r * sin_t, ay - side * r * cos_t, r * psi
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def cable_predict(ax, ay, px, py, r, side, entry, x, y, phi, out):
     """
     Predict one cable's geometric length and free-segment angle, with derivatives.
@@ -147,7 +147,7 @@ def cable_predict(ax, ay, px, py, r, side, entry, x, y, phi, out):
     return lam
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def predict_rows(cables, attachments, poses, out):
     """
     :func:`cable_predict` of every cable at every pose.

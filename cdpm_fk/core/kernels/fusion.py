@@ -56,7 +56,7 @@ from numba import njit, prange
 import numpy as np
 
 from .cable_model import exit_point, free_segment
-from .linalg import inverse3, mahalanobis2, quad3, TWO_PI, wrap
+from .linalg import copy_into, inverse3, mahalanobis2, quad3, TWO_PI, wrap
 from .lengths import solve_lengths_row
 from .profile import profile_growth_row
 from .loop_closure import minimise_on_circle, pose_from_v, reduce_weighted
@@ -79,14 +79,14 @@ COVER_SIGMA = 3.0                # a runner-up minimum is covered within 3 sigma
 TIE = 1e-6                       # fits this close in chi2 (relative to 1 + chi2) are equal
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def _guess_distance(fit, guess):
     """Distance used to pick between fits near a guess: 0.5 m per rad."""
     dphi = wrap(fit[F_X + 2] - guess[2])
     return (fit[F_X] - guess[0]) ** 2 + (fit[F_X + 1] - guess[1]) ** 2 + (0.5 * dphi) ** 2
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def _behind(anchors, attachments, fit, cos_t, sin_t, ma):
     """Measured angles whose ray points away from the platform point (Eq. 4a)."""
     c, s = math.cos(fit[F_X + 2]), math.sin(fit[F_X + 2])
@@ -102,7 +102,7 @@ def _behind(anchors, attachments, fit, cos_t, sin_t, ma):
     return k
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def _same(fit, alt, limit):
     """Whether ``alt``'s pose is within ``limit`` (``d^T A d``, A of ``fit``) of ``fit``'s."""
     return mahalanobis2(fit[F_L], fit[F_L + 1], fit[F_L + 2], fit[F_L + 3], fit[F_L + 4],
@@ -110,21 +110,21 @@ def _same(fit, alt, limit):
                         wrap(alt[F_X + 2] - fit[F_X + 2])) <= limit
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def _refine(anchors, attachments, x, y, phi, L, cos_t, sin_t, wl, wa, out, P, target):
     refine(anchors, attachments, x, y, phi, L, cos_t, sin_t, wl, wa, out, int(P[P_MAX_ITER]),
            P[P_REL_TOL], P[P_NEWTON_TOL], P[P_ABS_TOL], P[P_CONTRACTION], P[P_WELL_POSED],
            target, P[P_JOIN])
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def _keep_runner(runner, cand):
     """Remember ``cand`` as the runner-up minimum where it fits better than the last one."""
     if not runner[F_PD] > 0.0 or cand[F_CHI2] < runner[F_CHI2]:
-        runner[:] = cand
+        copy_into(runner, cand)
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def _consider(anchors, attachments, fit, alt, runner, guess, has_guess, tie_rule, cos_t,
               sin_t, ma, P):
     """Keep ``alt`` in ``fit`` where it is the better of the two fits (step 3)."""
@@ -157,12 +157,12 @@ def _consider(anchors, attachments, fit, alt, runner, guess, has_guess, tie_rule
     if better:
         if fit[F_PD] > 0.0:
             _keep_runner(runner, fit)
-        fit[:] = alt
+        copy_into(fit, alt)
     else:
         _keep_runner(runner, alt)
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=True)
 def phi_scan(anchors, attachments, L, cos_t, sin_t, ml, ma, wl, wa, rho_w, cands):
     r"""
     Global search over the orientation for any subset of measurements: starts into ``cands``.
@@ -264,7 +264,7 @@ def phi_scan(anchors, attachments, L, cos_t, sin_t, ml, ma, wl, wa, rho_w, cands
     return m
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def solve(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_guess, P,
           thr, fit, alt, target, runner, work, scan, workspace, rescan):
     """
@@ -346,12 +346,12 @@ def solve(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_gues
         _refine(anchors, attachments, x0, y0, p0, L, cos_t, sin_t, wl, wa, fit, P, target)
     # -- 3. more starts ----------------------------------------------------------
     if ok and second:                            # the mirror, or the other exact solution
-        target[:] = fit
+        copy_into(target, fit)
         _refine(anchors, attachments, x1, y1, p1, L, cos_t, sin_t, wl, wa, alt, P, target)
         _consider(anchors, attachments, fit, alt, runner, guess, has_guess, True, cos_t, sin_t,
                   ma, P)
     if has_guess and ok and fit[F_PD] > 0.0 and (n_len == 0 or n_ang == 0):
-        target[:] = fit                          # one kind only: a twin of the guess's pose
+        copy_into(target, fit)                   # one kind only: a twin of the guess's pose
         _refine(anchors, attachments, guess[0], guess[1], guess[2], L, cos_t, sin_t, wl, wa,
                 alt, P, target)
         _consider(anchors, attachments, fit, alt, runner, guess, has_guess, False, cos_t,
@@ -361,7 +361,7 @@ def solve(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_gues
     if not (ok and fit[F_PD] > 0.0 and fit[F_CONV] > 0.0):
         search = True                            # undetermined loop closure: the guess
         if has_guess:                            # and the global search are the starts
-            target[:] = fit
+            copy_into(target, fit)
             _refine(anchors, attachments, guess[0], guess[1], guess[2], L, cos_t, sin_t, wl,
                     wa, alt, P, target)
             _consider(anchors, attachments, fit, alt, runner, guess, has_guess, True, cos_t,
@@ -381,7 +381,7 @@ def solve(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_gues
             if solve_lengths_row(anchors, attachments, L, ml, sl, guess, has_guess, True,
                                  workspace, pose):
                 found = True
-                target[:] = fit
+                copy_into(target, fit)
                 _refine(anchors, attachments, pose[0], pose[1], pose[2], L, cos_t, sin_t, wl,
                         wa, alt, P, target)
                 _consider(anchors, attachments, fit, alt, runner, guess, has_guess, False,
@@ -389,7 +389,7 @@ def solve(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_gues
         if not found:                            # any subset: the orientation scan
             for k in range(phi_scan(anchors, attachments, L, cos_t, sin_t, ml, ma, wl, wa,
                                     rho_w, scan)):
-                target[:] = fit
+                copy_into(target, fit)
                 _refine(anchors, attachments, scan[k, 0], scan[k, 1], scan[k, 2], L, cos_t,
                         sin_t, wl, wa, alt, P, target)
                 _consider(anchors, attachments, fit, alt, runner, guess, has_guess, True,
@@ -397,7 +397,7 @@ def solve(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_gues
     fit[F_M] = n_len + n_ang
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def _jacobian_row(anchors, attachments, fit, k, n, sl, st):
     """Whitened Jacobian row of measurement k (lengths 0..n-1, angles n..2n-1) at the fit."""
     i = k if k < n else k - n
@@ -413,7 +413,7 @@ def _jacobian_row(anchors, attachments, fit, k, n, sl, st):
     return -w * uy, w * ux, w * (uy * qy + ux * qx)
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def _base_covariance(anchors, attachments, fit, L, ml, ma, sl, cov, wl, grow):
     """
     Fill ``cov`` with the fit's inverse information, grown along the phi profile.
@@ -439,7 +439,7 @@ def _base_covariance(anchors, attachments, fit, L, ml, ma, sl, cov, wl, grow):
             cov[a, b] = cov[b, a] = cov[a, b] + 0.5 * (grow[a, b] + grow[b, a])
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def fuse_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_guess, P, thr,
              fit, alt, target, runner, work, scan, cands, ml2, ma2, cov, grow, workspace):
     """
@@ -480,8 +480,8 @@ def fuse_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_g
             j0, j1, j2 = _jacobian_row(anchors, attachments, fit, k, n, sl, st)
             if not 1.0 - quad3(c[0], c[1], c[2], c[3], c[4], c[5], j0, j1, j2) > 1e-6:
                 continue                         # not redundant: cannot be tested
-            ml2[:] = ml
-            ma2[:] = ma
+            copy_into(ml2, ml)
+            copy_into(ma2, ma)
             if k < n:
                 ml2[k] = False
             else:
@@ -509,7 +509,7 @@ def fuse_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_g
                     if far and cands[k, F_CHI2] <= best[F_CHI2] + P[P_EXPLAIN_MARGIN]:
                         rival = True
             if best[F_CHI2] <= thr2 and not rival:
-                fit[:] = best
+                copy_into(fit, best)
                 if jbest < n:
                     ml[jbest] = False
                 else:
@@ -537,7 +537,7 @@ def fuse_row(anchors, attachments, L, cos_t, sin_t, ml, ma, sl, st, guess, has_g
     return INCONSISTENT, -1
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def _cover_runner(fit, runner, cov, P):
     r"""
     Grow ``cov`` to cover a second minimum that explains the data almost as well.
@@ -567,7 +567,7 @@ def _cover_runner(fit, runner, cov, P):
             cov[b, a] = cov[a, b]                # exactly symmetric
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def _fill_cov(cov, c):
     cov[0, 0], cov[0, 1], cov[0, 2] = c[0], c[1], c[2]
     cov[1, 0], cov[1, 1], cov[1, 2] = c[1], c[3], c[4]
@@ -589,7 +589,7 @@ def constants(P, thr):
     return np.concatenate([P, thr])
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=True)
 def _block(lo, hi, G, W, Z, C, out):
     """Rows ``lo`` to ``hi`` (exclusive) of :func:`fuse_batch`, with one scratch set."""
     n = G.shape[0]
@@ -626,8 +626,9 @@ def _block(lo, hi, G, W, Z, C, out):
             ml[i] = math.isfinite(rho) and rho > 0.0       # zero/negative lengths: missing
             ma[i] = math.isfinite(th)
             L[i] = rho if ml[i] else 0.0
-            cos_t[i] = math.cos(th) if ma[i] else 0.0
-            sin_t[i] = math.sin(th) if ma[i] else 0.0
+            cos_t[i] = sin_t[i] = 0.0
+            if ma[i]:                                      # one sincos
+                cos_t[i], sin_t[i] = math.cos(th), math.sin(th)
         has_guess = True
         for k in range(3):
             guess[k] = Z[r, 2 * n + k]
@@ -691,3 +692,23 @@ def fuse_batch(G, W, Z, C, out):
 def fuse_serial(G, W, Z, C, out):
     """:func:`fuse_batch` on one thread (a single solve: no thread pool to wake)."""
     _block(0, Z.shape[0], G, W, Z, C, out)
+
+
+def pack(C, W, G):
+    """One read-only-to-be vector ``[C, W, G]`` for :func:`fuse_one` (numpy, not compiled)."""
+    return np.concatenate((C, W, np.ascontiguousarray(G).reshape(-1)))
+
+
+@njit(cache=True, error_model='numpy')
+def fuse_one(K, z, o):
+    """
+    One row of :func:`fuse_serial` with three arguments to unbox (the 1 kHz single call).
+
+    ``K`` is :func:`pack` of the constants, workspace and cable table, ``z`` the
+    row (2 n + 3,) and ``o`` its output (``out_columns(n)``,).
+    """
+    n = (z.shape[0] - 3) // 2
+    nc = N_PARAMS + 2 * n + 1
+    G = K[nc + 4:nc + 4 + 11 * n].reshape((n, 11))
+    Z = z.reshape((1, z.shape[0]))
+    _block(0, Z.shape[0], G, K[nc:nc + 4], Z, K[:nc], o.reshape((1, o.shape[0])))

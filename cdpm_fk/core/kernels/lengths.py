@@ -84,7 +84,7 @@ _DFT_C = np.cos(2.0 * np.pi * np.arange(_DFT_N) / _DFT_N)
 _DFT_S = np.sin(2.0 * np.pi * np.arange(_DFT_N) / _DFT_N)
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=True)
 def _sextic(Bx0, By0, Bx1, By1, dx0, dy0, dx1, dy1, r0, r1, r2):
     """
     Coefficients of ``F`` as a Laurent polynomial in ``z``, powers z^-3 .. z^3 (7,).
@@ -157,7 +157,7 @@ def _aberth(coef, z, radius, offset):
     return True
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=True)
 def _unit_roots(F, phi):
     """Angles of the unit-modulus roots of ``z^3 F(z)`` into ``phi`` (6,), NaN-padded."""
     phi[:] = np.nan
@@ -249,7 +249,7 @@ def _polish(B, P, r, X, J, M, f, g):
     return res
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=True)
 def modes3_row(anchors, attachments, i0, i1, i2, rho, out):
     """
     Every real assembly mode of cables ``i0, i1, i2`` (planar 3-RPR direct kinematics).
@@ -427,7 +427,7 @@ def _mode_score(pose, workspace):
 
 
 # ------------------------------------------------------- least squares
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=True)
 def _grid_start(anchors, attachments, rho, present, phi, out):
     """
     Start for noisy lengths with no exact mode: ``phi`` given, ``t`` linear.
@@ -472,7 +472,7 @@ def _grid_start(anchors, attachments, rho, present, phi, out):
     out[2] = phi
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=True)
 def solve_lengths_row(anchors, attachments, rho, present, sigma, guess, has_guess,
                       exact_three, workspace, out_pose):
     r"""

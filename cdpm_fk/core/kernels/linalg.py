@@ -16,13 +16,15 @@ TWO_PI = 2.0 * math.pi
 PIVOT = 1e-10
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def wrap(a):
-    """Wrap an angle [rad] to (-pi, pi]."""
+    """Wrap an angle [rad] to (-pi, pi] (an angle already there is returned as it is)."""
+    if -math.pi < a <= math.pi:
+        return a
     return math.pi - (math.pi - a) % TWO_PI
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def chol3(a00, a01, a02, a11, a12, a22):
     """
     Cholesky factor of a symmetric 3x3 matrix; ``(ok, l11, l21, l31, l22, l32, l33)``.
@@ -47,7 +49,7 @@ def chol3(a00, a01, a02, a11, a12, a22):
     return True, l11, l21, l31, l22, l32, math.sqrt(p33)
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def solve3(l11, l21, l31, l22, l32, l33, b0, b1, b2):
     """Solve ``L L^T d = b``: forward, then back substitution."""
     y1 = b0 / l11                                  # L y = b
@@ -58,7 +60,7 @@ def solve3(l11, l21, l31, l22, l32, l33, b0, b1, b2):
     return (y1 - l21 * d1 - l31 * d2) / l11, d1, d2
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def inverse3(l11, l21, l31, l22, l32, l33):
     """``A^-1 = L^-T L^-1`` from the factor; upper entries ``(c00, c01, c02, c11, c12, c22)``."""
     m11, m22, m33 = 1.0 / l11, 1.0 / l22, 1.0 / l33    # M = L^-1 (lower triangular)
@@ -70,7 +72,7 @@ def inverse3(l11, l21, l31, l22, l32, l33):
             m22 * m22 + m32 * m32, m32 * m33, m33 * m33)
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def mahalanobis2(l11, l21, l31, l22, l32, l33, d0, d1, d2):
     """``d^T A d`` for ``A = L L^T``: ``|L^T d|^2``."""
     e0 = l11 * d0 + l21 * d1 + l31 * d2
@@ -79,8 +81,16 @@ def mahalanobis2(l11, l21, l31, l22, l32, l33, d0, d1, d2):
     return e0 * e0 + e1 * e1 + e2 * e2
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def quad3(a00, a01, a02, a11, a12, a22, d0, d1, d2):
     """``d^T A d`` for a symmetric matrix given by its upper entries."""
     return (a00 * d0 * d0 + a11 * d1 * d1 + a22 * d2 * d2
             + 2.0 * (a01 * d0 * d1 + a02 * d0 * d2 + a12 * d1 * d2))
+
+
+@njit(cache=True, error_model='numpy', _nrt=False)
+def copy_into(dst, src):
+    """``dst[:] = src`` for 1-D arrays of one length, without the runtime's temporary."""
+    for k in range(src.shape[0]):
+        dst[k] = src[k]
+

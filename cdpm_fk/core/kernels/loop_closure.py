@@ -31,7 +31,7 @@ TINY = 1e-300
 SECULAR_ITERATIONS = 60
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def reduce_weighted(anchors, attachments, L, cos_t, sin_t, a_along, a_perp):
     """
     Reduce the weighted loop closure to the unit circle (``t`` eliminated).
@@ -115,7 +115,7 @@ def reduce_weighted(anchors, attachments, L, cos_t, sin_t, a_along, a_perp):
     return (ok, rows, H00, H01, H11, g0, g1, c0, i00, i01, i11, n02, n03, n12, n13, h0, h1)
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def minimise_on_circle(H00, H01, H11, g0, g1):
     r"""
     Global minimiser of ``v^T H v - 2 g^T v`` subject to ``||v|| = 1``.
@@ -207,7 +207,7 @@ def minimise_on_circle(H00, H01, H11, g0, g1):
     return va0, va_1, vb0, vb_1, two, margin
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def pose_from_v(i00, i01, i11, n02, n03, n12, n13, h0, h1, v0, v1):
     """Back-substitute ``t = Ntt^-1 (ht - Ntv v)``; return the pose ``(x, y, phi)``."""
     a0 = h0 - (n02 * v0 + n03 * v1)
@@ -215,7 +215,7 @@ def pose_from_v(i00, i01, i11, n02, n03, n12, n13, h0, h1, v0, v1):
     return i00 * a0 + i01 * a1, i01 * a0 + i11 * a1, math.atan2(v1, v0)
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def circle_cost(H00, H01, H11, g0, g1, c0, v0, v1):
     """Reduced cost ``C(v) = v^T H v - 2 g^T v + c0``."""
     return H00 * v0 * v0 + 2.0 * H01 * v0 * v1 + H11 * v1 * v1 - 2.0 * (g0 * v0 + g1 * v1) + c0

@@ -43,7 +43,7 @@ FIT_SIZE = 20
 NEWTON_ZONE = 1.0                # a Newton step larger than this (d^T A d) is checked
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def evaluate(anchors, attachments, x, y, phi, L, cos_t, sin_t, wl, wa):
     """
     Chi-square, gradient ``b = J^T e``, information ``A`` and Hessian ``A - S`` at a pose.
@@ -116,7 +116,7 @@ def evaluate(anchors, attachments, x, y, phi, L, cos_t, sin_t, wl, wa):
     return (chi2, b0, b1, b2, A00, A01, A02, A11, A12, A22, H00, H01, H02, H11, H12, H22)
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def chi2_at(anchors, attachments, x, y, phi, L, cos_t, sin_t, wl, wa):
     """Chi-square of the whitened residuals at a pose (no derivatives)."""
     c, s = math.cos(phi), math.sin(phi)
@@ -143,7 +143,7 @@ def chi2_at(anchors, attachments, x, y, phi, L, cos_t, sin_t, wl, wa):
     return chi2
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def record(anchors, attachments, x, y, phi, L, cos_t, sin_t, wl, wa, fit):
     """Fill ``fit`` with the pose, its chi-square, information and factor (``pd``)."""
     ev = evaluate(anchors, attachments, x, y, phi, L, cos_t, sin_t, wl, wa)
@@ -157,7 +157,7 @@ def record(anchors, attachments, x, y, phi, L, cos_t, sin_t, wl, wa, fit):
     fit[F_PD] = 1.0 if (f[0] and math.isfinite(ev[0])) else 0.0
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def refine(anchors, attachments, x, y, phi, L, cos_t, sin_t, wl, wa, fit, max_iter,
            rel_tol, newton_tol, abs_tol, contraction, well_posed, target, join):
     r"""

@@ -150,7 +150,7 @@ def _add_moment(S, w, d0, d1, d2):
             S[a, b] += w * d[a] * d[b]
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=True)
 def profile_growth_row(anchors, attachments, x, cov, L, wl, chi2, out):
     """
     Covariance growth of a lengths-only estimate along its phi profile, one row.
@@ -283,7 +283,7 @@ def profile_growth_batch(anchors, attachments, x, cov, L, wl, chi2, out):
         profile_growth_row(anchors, attachments, x[k], cov[k], L[k], wl[k], chi2[k], out[k])
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=True)
 def profile_growth_rows(anchors, attachments, x, cov, L, wl, chi2, out):
     """:func:`profile_growth_row` over rows, serially."""
     for k in range(x.shape[0]):

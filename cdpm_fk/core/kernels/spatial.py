@@ -31,7 +31,7 @@ import math
 from numba import njit, prange
 import numpy as np
 
-from .linalg import wrap
+from .linalg import copy_into, wrap
 
 # geometry table columns (one row per cable)
 G_ANCHOR, G_ATTACH, G_MOUNT, G_SL, G_SAZ, G_SEL = 0, 3, 6, 15, 16, 17
@@ -73,7 +73,7 @@ def constants(P, thr):
 
 
 # ------------------------------------------------------------------ rotations
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def quat_to_matrix(q, R):
     """Fill ``R`` (3, 3) with the rotation of the unit quaternion ``q`` (x, y, z, w)."""
     x, y, z, w = q[0], q[1], q[2], q[3]
@@ -88,7 +88,7 @@ def quat_to_matrix(q, R):
     R[2, 2] = 1.0 - 2.0 * (x * x + y * y)
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def matrix_to_quat(R, q):
     """Fill ``q`` (x, y, z, w), ``w >= 0``, with the quaternion of the rotation ``R``."""
     tr = R[0, 0] + R[1, 1] + R[2, 2]
@@ -113,7 +113,7 @@ def matrix_to_quat(R, q):
     _normalise(q)
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def _normalise(q):
     s = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     if q[3] < 0.0:
@@ -122,7 +122,7 @@ def _normalise(q):
         q[k] /= s
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def rotate_left(q, d0, d1, d2, out):
     """``out = q(dtheta) * q``: ``q`` rotated by the rotation vector ``dtheta`` (fixed axes)."""
     a = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
@@ -136,7 +136,7 @@ def rotate_left(q, d0, d1, d2, out):
     _normalise(out)
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def rotation_difference(qa, qb, out):
     """``out = log(R_a R_b^T)`` [rad] (3,): the fixed-axis rotation from ``qb`` to ``qa``."""
     # d = qa * conj(qb)
@@ -154,7 +154,7 @@ def rotation_difference(qa, qb, out):
 
 
 # ------------------------------------------------------------- linear algebra
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def cholesky(A, Lf, k, pivot):
     """
     Cholesky factor ``Lf`` of the leading k x k block of symmetric ``A``; success.
@@ -177,7 +177,7 @@ def cholesky(A, Lf, k, pivot):
     return True
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def cholesky_solve(Lf, b, x, k):
     """Solve ``Lf Lf^T x = b`` (leading k entries)."""
     for i in range(k):
@@ -192,7 +192,7 @@ def cholesky_solve(Lf, b, x, k):
         x[i] = s / Lf[i, i]
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def cholesky_inverse(Lf, C, e, x, k):
     """``C = (Lf Lf^T)^-1`` (k x k), column by column; ``e``, ``x``: scratch (k,)."""
     for j in range(k):
@@ -209,14 +209,14 @@ def cholesky_inverse(Lf, C, e, x, k):
             C[j, i] = s
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def _det3(M):
     return (M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
             - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
             + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0]))
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=True)
 def nearest_rotation(M, R, X):
     """
     ``R = argmin |R - M|_F`` over SO(3) (orthogonal Procrustes); success.
@@ -271,7 +271,7 @@ def nearest_rotation(M, R, X):
 
 
 # ------------------------------------------------------------ measurement model
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T):
     """
     Whitened chi-square, information ``H = J^T J``, ``g = J^T e`` and the curvature term.
@@ -407,7 +407,7 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T):
     return chi2
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def _add_mount_curvature(K, T, M):
     """``K += M T M^T`` (``M`` row-major (9,), ``T`` symmetric (3, 3))."""
     for a in range(3):
@@ -418,7 +418,7 @@ def _add_mount_curvature(K, T, M):
             K[b, a] += M[3 * b] * t0 + M[3 * b + 1] * t1 + M[3 * b + 2] * t2
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def _add_curvature(S, K, wx, wy, wz, qx, qy, qz):
     """
     Add the Hessian over ``(dt, dtheta)`` of a cable's weighted measurements to ``S``.
@@ -473,7 +473,7 @@ def _add_curvature(S, K, wx, wy, wz, qx, qy, qz):
 
 
 # ------------------------------------------------------------------- Newton
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def newton(G, L, A, ml, ma, pose, fit, ws, P):
     """
     Newton on SO(3) from ``pose`` (7,), Gauss-Newton/Levenberg-Marquardt as the fallback.
@@ -560,7 +560,7 @@ def newton(G, L, A, ml, ma, pose, fit, ws, P):
             fit[F_H + 6 * a + b] = H[a, b]
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=True)
 def model_matrices(G, pose, L, A, ml, ma):
     """``(chi2, J^T J, J^T e, S)`` at ``pose`` (7,): :func:`evaluate` for tests and tools."""
     H, S = np.empty((6, 6)), np.empty((6, 6))
@@ -571,7 +571,7 @@ def model_matrices(G, pose, L, A, ml, ma):
 
 
 # --------------------------------------------------------------- global start
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def _add_row(N12, r12, a, c0, c1, c2, p, b, rhs, w):
     """Add ``w (a^T z - rhs')^2`` of ``c^T (t + R p - b) = rhs`` to the normal system."""
     a[0], a[1], a[2] = c0, c1, c2
@@ -585,7 +585,7 @@ def _add_row(N12, r12, a, c0, c1, c2, p, b, rhs, w):
             N12[i, j] += w * a[i] * a[j]
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def _loop_closure_pass(G, L, A, ml, ma, rho, pose, ws, pivot):
     """One weighted linear loop closure with ``rho`` in the angle weights; success."""
     N12, r12, L12, z12, a12, M3, X3, Rr = ws[8], ws[9], ws[10], ws[11], ws[12], ws[13], \
@@ -647,7 +647,7 @@ def _loop_closure_pass(G, L, A, ml, ma, rho, pose, ws, pivot):
     return True
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=True)
 def loop_closure_start(G, W, L, A, ml, ma, guess, has_guess, pose, ws, pivot):
     """
     Global start (docs/spatial.md, sect. 4) into ``pose`` (7,); success.
@@ -687,7 +687,7 @@ def loop_closure_start(G, W, L, A, ml, ma, guess, has_guess, pose, ws, pivot):
     return True
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def _centre(G, W, c):
     """Centre of the workspace, else of the anchors [m]."""
     n = G.shape[0]
@@ -701,7 +701,7 @@ def _centre(G, W, c):
                 c[k] += G[i, G_ANCHOR + k] / n
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def _distances(G, t, R, ml, L, rho):
     """``rho_i`` of the cables without a length at the pose ``(t, R)`` (floored at 1 cm)."""
     for i in range(G.shape[0]):
@@ -717,20 +717,20 @@ def _distances(G, t, R, ml, L, rho):
 
 
 # -------------------------------------------------------------------- solving
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def _keep_better(fit, cand):
     """Copy ``cand`` into ``fit`` where it is the better fit (converged first, then chi2)."""
     if not math.isfinite(cand[F_CHI2]):
         return
     if not math.isfinite(fit[F_CHI2]):
-        fit[:] = cand
+        copy_into(fit, cand)
         return
     if cand[F_CONV] > fit[F_CONV] or (cand[F_CONV] == fit[F_CONV]
                                       and cand[F_CHI2] < fit[F_CHI2]):
-        fit[:] = cand
+        copy_into(fit, cand)
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=True)
 def start_pose(k, c, pose):
     """Write the k-th of the :data:`N_STARTS` fixed starts (position ``c``) into ``pose``."""
     yaw = (k // 5) * (math.pi / 4.0)
@@ -744,7 +744,7 @@ def start_pose(k, c, pose):
     rotate_left(qy, d[0], d[1], d[2], pose[3:7])
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=True)
 def solve(G, W, L, A, ml, ma, guess, has_guess, fit, cand, ws, P, thr, rescue, mins,
           gfit):
     """
@@ -815,13 +815,13 @@ def solve(G, W, L, A, ml, ma, guess, has_guess, fit, cand, ws, P, thr, rescue, m
     fit[F_M] = m
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def _usable(f):
     """Whether the fit record ``f`` is a converged, observable minimum."""
     return f[F_CONV] > 0.0 and f[F_OK] > 0.0 and math.isfinite(f[F_CHI2])
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=False)
 def _add_minimum(mins, cand, d6, P):
     """
     Remember ``cand`` among the distinct minima ``mins`` (MAX_MINIMA, FIT_SIZE).
@@ -840,15 +840,15 @@ def _add_minimum(mins, cand, d6, P):
             continue
         if not _pose_distance2(mins[j], cand, d6) > P[P_SAME_POSE]:
             if cand[F_CHI2] < mins[j, F_CHI2]:
-                mins[j, :] = cand
+                copy_into(mins[j], cand)
             return
         if worst < 0 or (_usable(mins[worst]) and mins[j, F_CHI2] > mins[worst, F_CHI2]):
             worst = j
     if not _usable(mins[worst]) or cand[F_CHI2] < mins[worst, F_CHI2]:
-        mins[worst, :] = cand
+        copy_into(mins[worst], cand)
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=True)
 def cover_minima(fit, mins, cov, Hc, d6, P):
     r"""
     Grow ``cov`` (6, 6) to cover the other minima that explain the data almost as well.
@@ -890,7 +890,7 @@ def cover_minima(fit, mins, cov, Hc, d6, P):
     return grown
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=True)
 def _pose_distance2(a, b, d):
     """``d^T H_a d`` of the pose difference ``d = (t_b - t_a, log(R_b R_a^T))``."""
     e = np.empty(3)
@@ -905,7 +905,7 @@ def _pose_distance2(a, b, d):
     return s
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=True)
 def fuse_row(G, W, L, A, ml, ma, guess, has_guess, P, thr, fit, cand, best, trial_fit, ml2,
              ma2, ws, mins):
     """
@@ -988,7 +988,7 @@ def fuse_row(G, W, L, A, ml, ma, guess, has_guess, P, thr, fit, cand, best, tria
 
 
 # ------------------------------------------------------------------- drivers
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=True)
 def _scratch():
     return (np.empty((3, 3)), np.empty((6, 6)), np.empty(6), np.empty((6, 6)), np.empty(6),
             np.zeros((12, 12)), np.empty(6), np.empty(7), np.empty((12, 12)), np.empty(12),
@@ -997,7 +997,7 @@ def _scratch():
             np.empty((6, 6)), np.empty((3, 3)), np.zeros((3, 3)))
 
 
-@njit(cache=True, error_model='numpy')
+@njit(cache=True, error_model='numpy', _nrt=True)
 def _block(lo, hi, G, W, Z, C, out):
     """Rows ``lo`` to ``hi`` (exclusive) of :func:`fuse_batch`, with one scratch set."""
     n = G.shape[0]
