@@ -93,4 +93,3 @@ def copy_into(dst, src):
     """``dst[:] = src`` for 1-D arrays of one length, without the runtime's temporary."""
     for k in range(src.shape[0]):
         dst[k] = src[k]
-
