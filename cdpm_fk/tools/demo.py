@@ -114,12 +114,25 @@ class Child:
         """Whether the process is still running."""
         return self.popen.poll() is None
 
-    def stop(self, timeout_s=STOP_TIMEOUT_S):
-        """SIGINT, then SIGKILL after ``timeout_s`` [s]; return the exit code."""
+    def interrupt(self):
+        """Send SIGINT where the process still runs (the first half of :meth:`stop`)."""
         if self.popen.poll() is None:
             try:
                 self.popen.send_signal(signal.SIGINT)
-                self.popen.wait(timeout=timeout_s)
+            except ProcessLookupError:
+                pass
+
+    def stop(self, timeout_s=STOP_TIMEOUT_S, deadline=None):
+        """
+        SIGINT, then SIGKILL after ``timeout_s`` [s] (or at ``deadline``); return the exit code.
+
+        ``deadline`` (``time.monotonic()``) is shared by children stopped together.
+        """
+        if self.popen.poll() is None:
+            self.interrupt()
+            wait_s = timeout_s if deadline is None else max(deadline - time.monotonic(), 0.1)
+            try:
+                self.popen.wait(timeout=wait_s)
             except subprocess.TimeoutExpired:
                 self.killed = True
                 self.popen.kill()
@@ -340,12 +353,22 @@ def run_demo(*, duration_s, geometry_file, rate_hz=200.0, seed=1, trajectory='li
 
 
 def _stop_all(children):
-    """Stop in start order reversed for the producers: sim, fusion, then the monitor."""
-    order = sorted(children, key=lambda c: {'sim_sensor_node': 0, 'fusion_node': 1}.get(
-        c.name, 2))
+    """
+    Stop the producers (sim and fusion) together, then the monitor; return the exit codes.
+
+    The producers get one SIGINT each at once and share one deadline, so a slow
+    shutdown (a loaded machine) costs ``STOP_TIMEOUT_S`` once, not per child;
+    the monitor is stopped last, after the poses it counts have stopped.
+    """
+    producers = [c for c in children if c.name in ('sim_sensor_node', 'fusion_node')]
+    others = [c for c in children if c not in producers]
     codes = {}
-    for c in order:
-        codes[c.name] = c.stop()
+    for group in (producers, others):
+        for c in group:
+            c.interrupt()
+        deadline = time.monotonic() + STOP_TIMEOUT_S
+        for c in group:
+            codes[c.name] = c.stop(deadline=deadline)
     return codes
 
 
