@@ -63,6 +63,8 @@ def _table(g, sl, sa):
     T[:, ks.G_SL] = g.length_stddev if sl is None else sl
     s = (g.angle_stddev if sa is None else sa).reshape(g.n, 2)
     T[:, ks.G_SAZ], T[:, ks.G_SEL] = s[:, 0], s[:, 1]
+    T[:, ks.G_SWIVEL] = g.is_swivel
+    T[:, ks.G_RADIUS] = g.swivel_radius
     T.setflags(write=False)
     if sl is None and sa is None:
         object.__setattr__(g, '_kernel_table', T)

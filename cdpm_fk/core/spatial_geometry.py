@@ -13,6 +13,10 @@ Conventions (docs/spatial.md; REP-103):
   with orientation ``M_i`` (``mount_rpy``), measures the direction
   ``v = M_i^T (P_i - b_i)`` as the azimuth ``atan2(v_y, v_x)`` and the
   elevation ``atan2(v_z, hypot(v_x, v_y))``.
+* Or a swivel pulley at the anchor (``swivel``: axis, reference, radius): the
+  pulley turns about the fixed axis (swivel angle), the cable wraps it and
+  leaves tangentially (wrap angle); the length is the free segment plus the
+  wrapped arc (docs/spatial.md, sect. 11; :mod:`cdpm_fk.core.kernels.swivel`).
 * Each angle is a joint of its own: ``angle = sign * joint + offset``.
 
 Nothing here imports rclpy.
@@ -28,16 +32,49 @@ from .geometry import (_cable_name, _frozen, _MIN_ANCHOR_DISTANCE_M, _robot_sect
                        _unknown_keys, _where, DEFAULT_ANGLE_STDDEV_RAD, DEFAULT_FRAME_ID,
                        DEFAULT_LENGTH_STDDEV_M, Geometry, TOP_KEYS, wrap_angle)
 
-__all__ = ['SpatialGeometry', 'is_spatial', 'quat_to_matrix', 'matrix_to_quat',
+__all__ = ['SpatialGeometry', 'Swivel', 'is_spatial', 'quat_to_matrix', 'matrix_to_quat',
            'rotvec_to_quat', 'quat_multiply', 'rpy_to_matrix', 'rotation_error']
 
 MIN_CABLES = 6
 SPATIAL_TOP_KEYS = TOP_KEYS          # the same top level as a planar file
 SPATIAL_CABLE_KEYS = ('name', 'anchor', 'attachment', 'length_joint', 'angle_joints',
                       'angle_offset', 'angle_sign', 'length_stddev', 'angle_stddev',
-                      'mount_rpy')
+                      'mount_rpy', 'swivel')
 SPATIAL_WORKSPACE_KEYS = ('x', 'y', 'z')
+SWIVEL_KEYS = ('axis', 'reference', 'radius')
 ANGLE_SUFFIXES = ('azimuth', 'elevation')
+SWIVEL_SUFFIXES = ('swivel', 'wrap')
+#: a swivel's reference must make at least this sine with its axis
+_MIN_REFERENCE_SINE = 0.1
+
+
+@dataclass(frozen=True)
+class Swivel:
+    """
+    A swivel pulley at a cable's anchor (docs/spatial.md, sect. 11).
+
+    Attributes
+    ----------
+    axis : tuple of 3 float
+        Unit swivel axis ``a`` (base frame), pointing the way the cable runs
+        along it into the pulley.
+    reference : tuple of 3 float
+        Unit vector perpendicular to the axis: the direction from the axis to
+        the pulley centre at swivel angle 0 (the given reference projected).
+    radius : float [m], >= 0
+        Pulley radius (the groove's, where the cable runs).
+
+    """
+
+    axis: Tuple[float, float, float]
+    reference: Tuple[float, float, float]
+    radius: float
+
+    @property
+    def frame(self):
+        """Swivel frame ``[e1, e2, a]`` (columns; ``e1`` the reference, ``e2 = a x e1``)."""
+        a, e1 = np.array(self.axis), np.array(self.reference)
+        return np.stack([e1, np.cross(a, e1), a], axis=1)
 
 
 # ----------------------------------------------------------- rotation helpers
@@ -194,7 +231,13 @@ class SpatialGeometry:
         ``angle = sign * joint + offset`` per joint.
     mount_rpy : array_like, shape (n, 3) [rad], optional
         Gimbal mount orientation ``M_i = Rz(yaw) Ry(pitch) Rx(roll)`` (mount ->
-        base); default identity.
+        base); default identity.  Zero for a swivel cable.
+    swivels : sequence of n (None, Swivel or mapping), optional
+        Per cable: None for a point anchor with a two-axis gimbal (the
+        default), else its swivel pulley (a :class:`Swivel` or a mapping
+        with ``axis``, ``reference``, ``radius``); its two angle joints are
+        then the swivel and the wrap angle (default names ``<name>_swivel``,
+        ``<name>_wrap``).
     workspace : ((xmin, xmax), (ymin, ymax), (zmin, zmax)) [m], optional
     source : str, optional
         Where the geometry came from; used in error messages.
@@ -217,6 +260,7 @@ class SpatialGeometry:
     angle_offset: np.ndarray = 0.0
     angle_sign: np.ndarray = 1.0
     mount_rpy: np.ndarray = None
+    swivels: Tuple[Optional[Swivel], ...] = None
     workspace: Optional[Tuple[Tuple[float, float], ...]] = None
     source: Optional[str] = field(default=None, repr=False)
 
@@ -245,7 +289,11 @@ class SpatialGeometry:
         set_(self, 'names', names)
         set_(self, 'length_joints',
              Geometry._names(self.length_joints, n, 'length_joint', names, src))
-        default_joints = [f'{nm}_{s}' for nm in names for s in ANGLE_SUFFIXES]
+        swivels = self._swivels(self.swivels, n, names, src)
+        set_(self, 'swivels', swivels)
+        set_(self, '_suffixes', tuple(ANGLE_SUFFIXES if s is None else SWIVEL_SUFFIXES
+                                      for s in swivels))
+        default_joints = [f'{nm}_{s}' for nm, sfx in zip(names, self._suffixes) for s in sfx]
         joints = Geometry._names(self.angle_joints, 2 * n, 'angle_joints', default_joints, src)
         clash = set(joints) & set(self.length_joints)
         if clash:
@@ -259,10 +307,12 @@ class SpatialGeometry:
                                          positive=True)))
         set_(self, 'angle_stddev',
              _frozen(self._per_joint(self.angle_stddev, n, 'angle_stddev', names, src,
-                                     positive=True)))
+                                     positive=True, suffixes=self._suffixes)))
         set_(self, 'angle_offset',
-             _frozen(self._per_joint(self.angle_offset, n, 'angle_offset', names, src)))
-        sign = self._per_joint(self.angle_sign, n, 'angle_sign', names, src)
+             _frozen(self._per_joint(self.angle_offset, n, 'angle_offset', names, src,
+                                     suffixes=self._suffixes)))
+        sign = self._per_joint(self.angle_sign, n, 'angle_sign', names, src,
+                               suffixes=self._suffixes)
         bad = np.flatnonzero(np.abs(np.abs(sign) - 1.0) > 0)
         if bad.size:
             k = int(bad[0])
@@ -274,8 +324,22 @@ class SpatialGeometry:
         if rpy.shape != (n, 3):
             raise ValueError(f'{_where(src, key="mount_rpy")}: expected shape ({n}, 3), '
                              f'got {rpy.shape}')
+        mounts = rpy_to_matrix(rpy)
+        for i, sv in enumerate(swivels):
+            if sv is None:
+                continue
+            if np.any(rpy[i] != 0.0):
+                raise ValueError(f'{_where(src, i, names[i], "mount_rpy")}: a swivel cable '
+                                 f'has no gimbal mount; its frame is swivel.axis and '
+                                 f'swivel.reference')
+            mounts[i] = sv.frame
         set_(self, 'mount_rpy', _frozen(rpy))
-        set_(self, '_mounts', _frozen(rpy_to_matrix(rpy)))
+        set_(self, '_mounts', _frozen(mounts))
+        is_swivel = np.array([s is not None for s in swivels], dtype=bool)
+        is_swivel.setflags(write=False)
+        set_(self, '_is_swivel', is_swivel)
+        set_(self, '_swivel_radius',
+             _frozen(np.array([0.0 if s is None else s.radius for s in swivels])))
         if not isinstance(self.frame_id, str) or not self.frame_id.strip():
             raise ValueError(f'{_where(src, key="frame_id")}: must be a non-empty string, '
                              f'got {_short(self.frame_id)}')
@@ -299,7 +363,24 @@ class SpatialGeometry:
         return a
 
     @staticmethod
-    def _per_joint(value, n, key, names, src, positive=False):
+    def _swivels(value, n, names, src):
+        """Validate the per-cable swivels: a tuple of n (None or :class:`Swivel`)."""
+        if value is None:
+            return (None,) * n
+        if isinstance(value, (str, bytes, dict)) or not hasattr(value, '__len__') \
+                or len(value) != n:
+            raise ValueError(f'{_where(src, key="swivels")}: expected {n} entries (None or '
+                             f'a swivel), got {_short(value)}')
+        out = []
+        for i, sv in enumerate(value):
+            if sv is None or isinstance(sv, Swivel):
+                sv = None if sv is None else {'axis': sv.axis, 'reference': sv.reference,
+                                              'radius': sv.radius}
+            out.append(None if sv is None else _swivel(sv, src, i, names[i]))
+        return tuple(out)
+
+    @staticmethod
+    def _per_joint(value, n, key, names, src, positive=False, suffixes=None):
         try:
             a = np.array(value, dtype=float)
         except (TypeError, ValueError, OverflowError):
@@ -314,8 +395,9 @@ class SpatialGeometry:
                              f'{2 * n} numbers (two per cable), got shape {a.shape}')
         for k in range(2 * n):
             if not math.isfinite(a[k]) or (positive and a[k] <= 0.0):
+                sfx = ANGLE_SUFFIXES if suffixes is None else suffixes[k // 2]
                 raise ValueError(f'{_where(src, k // 2, names[k // 2], key)}: '
-                                 f'{ANGLE_SUFFIXES[k % 2]} must be a finite '
+                                 f'{sfx[k % 2]} must be a finite '
                                  f'{"positive " if positive else ""}number, got {float(a[k])!r}')
         return a
 
@@ -358,7 +440,7 @@ class SpatialGeometry:
                                            min_cables=MIN_CABLES, kind='spatial')
         cols = {k: [] for k in ('names', 'anchors', 'attachments', 'length_joints',
                                 'angle_joints', 'length_stddev', 'angle_stddev',
-                                'angle_offset', 'angle_sign', 'mount_rpy')}
+                                'angle_offset', 'angle_sign', 'mount_rpy', 'swivels')}
         for i, c in enumerate(cables):
             if isinstance(c, dict) and 'angle_joint' in c:
                 label = c.get('name') if isinstance(c.get('name'), str) else None
@@ -370,6 +452,12 @@ class SpatialGeometry:
             for key, col in (('anchor', 'anchors'), ('attachment', 'attachments')):
                 cols[col].append(cls._triple(c[key], src, i, name, key, 'x, y, z',
                                              'in metres'))
+            sv = c.get('swivel')
+            if sv is not None and 'mount_rpy' in c:
+                raise ValueError(f'{_where(src, i, name, "mount_rpy")}: a swivel cable has no '
+                                 f'gimbal mount; its frame is swivel.axis and swivel.reference')
+            cols['swivels'].append(None if sv is None else _swivel(sv, src, i, name))
+            sfx = ANGLE_SUFFIXES if sv is None else SWIVEL_SUFFIXES
             cols['mount_rpy'].append(cls._triple(c.get('mount_rpy', [0.0, 0.0, 0.0]), src, i,
                                                  name, 'mount_rpy', 'roll, pitch, yaw',
                                                  'in radians'))
@@ -378,11 +466,11 @@ class SpatialGeometry:
                 raise ValueError(f'{_where(src, i, name, "length_joint")}: must be a non-empty '
                                  f'string, got {_short(jn)}')
             cols['length_joints'].append(jn)
-            joints = c.get('angle_joints', [f'{name}_{s}' for s in ANGLE_SUFFIXES])
+            joints = c.get('angle_joints', [f'{name}_{s}' for s in sfx])
             if not isinstance(joints, list) or len(joints) != 2 or not all(
                     isinstance(j, str) and j.strip() for j in joints):
                 raise ValueError(f'{_where(src, i, name, "angle_joints")}: expected two '
-                                 f'non-empty names [azimuth, elevation], got {_short(joints)}')
+                                 f'non-empty names [{sfx[0]}, {sfx[1]}], got {_short(joints)}')
             cols['angle_joints'].extend(joints)
             cols['length_stddev'].append(Geometry._scalar(
                 c.get('length_stddev', defaults['length_stddev']), src, i, name,
@@ -390,7 +478,8 @@ class SpatialGeometry:
             for key, default, positive in (('angle_stddev', defaults['angle_stddev'], True),
                                            ('angle_offset', 0.0, False),
                                            ('angle_sign', 1, False)):
-                cols[key].extend(cls._pair(c.get(key, default), src, i, name, key, positive))
+                cols[key].extend(cls._pair(c.get(key, default), src, i, name, key, positive,
+                                           sfx))
         workspace = data.get('workspace')
         if workspace is not None:
             if isinstance(workspace, dict):
@@ -411,11 +500,11 @@ class SpatialGeometry:
         return xyz
 
     @staticmethod
-    def _pair(value, src, i, name, key, positive):
+    def _pair(value, src, i, name, key, positive, suffixes=ANGLE_SUFFIXES):
         values = value if isinstance(value, (list, tuple)) else [value, value]
         if len(values) != 2:
             raise ValueError(f'{_where(src, i, name, key)}: expected a number or two '
-                             f'[azimuth, elevation], got {_short(value)}')
+                             f'[{suffixes[0]}, {suffixes[1]}], got {_short(value)}')
         return [Geometry._scalar(v, src, i, name, key, positive=positive) for v in values]
 
     # --------------------------------------------------------------- kinematics
@@ -426,8 +515,28 @@ class SpatialGeometry:
 
     @property
     def mounts(self):
-        """Gimbal mount rotations ``M_i`` (mount -> base), shape (n, 3, 3)."""
+        """
+        Sensor frames (frame -> base), shape (n, 3, 3).
+
+        A gimbal's mount rotation ``M_i``; a swivel's frame ``[e1, e2, a]``
+        (reference, ``a x e1``, axis as columns).
+        """
         return self._mounts
+
+    @property
+    def is_swivel(self):
+        """Per cable, whether it leaves over a swivel pulley, shape (n,) bool."""
+        return self._is_swivel
+
+    @property
+    def has_swivels(self) -> bool:
+        """Whether any cable leaves over a swivel pulley."""
+        return bool(self._is_swivel.any())
+
+    @property
+    def swivel_radius(self):
+        """Pulley radius of every swivel cable (0 for a gimbal cable), shape (n,) [m]."""
+        return self._swivel_radius
 
     def platform_points(self, pose):
         """
@@ -499,7 +608,28 @@ class SpatialGeometry:
         J_el = np.concatenate([w_el, np.cross(q, w_el)], axis=-1)
         angles = np.stack([az, el], axis=-1).reshape(az.shape[:-1] + (2 * self.n,))
         J_angles = np.stack([J_az, J_el], axis=-2).reshape(J_az.shape[:-2] + (2 * self.n, 6))
+        if self.has_swivels:
+            self._swivel_model(pose, rho, angles, J_rho, J_angles)
         return rho, angles, J_rho, J_angles
+
+    def _swivel_model(self, pose, rho, angles, J_rho, J_angles):
+        """Overwrite the swivel cables' entries with the swivel kernel's (in place)."""
+        from .kernels.swivel import predict_rows
+        idx = np.flatnonzero(self._is_swivel)
+        pose = np.asarray(pose, dtype=float)
+        shape = pose.shape[:-1]
+        poses = np.array(pose.reshape(-1, 7))
+        poses[:, 3:] /= np.linalg.norm(poses[:, 3:], axis=1, keepdims=True)
+        out = np.empty((poses.shape[0], idx.size, 3, 7))
+        predict_rows(np.ascontiguousarray(self._mounts[idx].reshape(-1, 9)),
+                     self._swivel_radius[idx], np.ascontiguousarray(self.anchors[idx]),
+                     np.ascontiguousarray(self.attachments[idx]), poses, out)
+        out = out.reshape(shape + out.shape[1:])
+        rho[..., idx] = out[..., 0, 0]
+        J_rho[..., idx, :] = out[..., 0, 1:]
+        for m in (1, 2):
+            angles[..., 2 * idx + m - 1] = out[..., m, 0]
+            J_angles[..., 2 * idx + m - 1, :] = out[..., m, 1:]
 
     def measurement_jacobians(self, pose):
         """``(J_rho (..., n, 6), J_angles (..., 2n, 6))``, see :meth:`measurement_model`."""
@@ -507,7 +637,10 @@ class SpatialGeometry:
 
     def directions(self, angles):
         """
-        Return the unit cable directions in the base frame from gimbal angles.
+        Return the unit cable directions in the base frame from the measured angles.
+
+        A gimbal's azimuth and elevation, or a swivel's swivel and wrap angle
+        (the direction of the free segment, ``sin(beta) n + cos(beta) a``).
 
         Parameters
         ----------
@@ -520,6 +653,7 @@ class SpatialGeometry:
         """
         a = np.asarray(angles, dtype=float).reshape(np.shape(angles)[:-1] + (self.n, 2))
         az, el = a[..., 0], a[..., 1]
+        el = np.where(self._is_swivel, 0.5 * np.pi - el, el)   # wrap angle = pi/2 - elevation
         v = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], -1)
         return np.einsum('nab,...nb->...na', self._mounts, v)
 
@@ -546,7 +680,44 @@ class SpatialGeometry:
             length_joints=pick(self.length_joints, idx),
             angle_joints=pick(self.angle_joints, jdx), angle_offset=self.angle_offset[jdx],
             angle_sign=self.angle_sign[jdx], mount_rpy=self.mount_rpy[idx],
-            workspace=self.workspace, source=self.source)
+            swivels=pick(self.swivels, idx), workspace=self.workspace, source=self.source)
+
+
+def _swivel(value, src, i, name):
+    """Validate one cable's ``swivel`` mapping (axis, reference, radius): a :class:`Swivel`."""
+    key = 'swivel'
+    if not isinstance(value, dict):
+        raise ValueError(f'{_where(src, i, name, key)}: expected a mapping with axis, '
+                         f'reference, radius; got {_short(value)}')
+    _unknown_keys(value, SWIVEL_KEYS, src, i, name, prefix='swivel.')
+    for k in SWIVEL_KEYS:
+        if k not in value:
+            raise ValueError(f'{_where(src, i, name, "swivel." + k)}: required key is missing')
+    vec = {}
+    for k in ('axis', 'reference'):
+        v = value[k]
+        xyz = [Geometry._finite(c) for c in v] \
+            if isinstance(v, (list, tuple, np.ndarray)) and len(v) == 3 else None
+        norm = math.sqrt(sum(c * c for c in xyz)) if xyz and None not in xyz else 0.0
+        if not norm > 1e-9 or not math.isfinite(norm):
+            raise ValueError(f'{_where(src, i, name, "swivel." + k)}: expected [x, y, z], '
+                             f'three finite numbers, not all zero (a direction, base frame), '
+                             f'got {_short(v)}')
+        vec[k] = np.array(xyz) / norm
+    a = vec['axis']
+    e1 = vec['reference'] - (vec['reference'] @ a) * a
+    s = float(np.linalg.norm(e1))
+    if not s >= _MIN_REFERENCE_SINE:
+        deg = math.degrees(math.asin(_MIN_REFERENCE_SINE))
+        raise ValueError(f'{_where(src, i, name, "swivel.reference")}: must not be (nearly) '
+                         f'parallel to swivel.axis (at least {deg:.1f} deg apart), '
+                         f'got {_short(value["reference"])}')
+    radius = Geometry._scalar(value['radius'], src, i, name, 'swivel.radius')
+    if radius < 0.0:
+        raise ValueError(f'{_where(src, i, name, "swivel.radius")}: must be >= 0 [m], '
+                         f'got {radius!r}')
+    return Swivel(axis=tuple(float(c) for c in a), reference=tuple(float(c) for c in e1 / s),
+                  radius=radius)
 
 
 def _first_coincident_3d(anchors):

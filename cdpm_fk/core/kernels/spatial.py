@@ -32,10 +32,12 @@ from numba import njit, prange
 import numpy as np
 
 from .linalg import wrap
+from .swivel import add_swivel_hessian, exit_point, swivel_measurement, swivel_state
 
-# geometry table columns (one row per cable)
-G_ANCHOR, G_ATTACH, G_MOUNT, G_SL, G_SAZ, G_SEL = 0, 3, 6, 15, 16, 17
-G_COLUMNS = 18
+# geometry table columns (one row per cable); a swivel cable (G_SWIVEL 1) keeps its
+# swivel frame in G_MOUNT and its stddevs (length, swivel, wrap) in G_SL, G_SAZ, G_SEL
+G_ANCHOR, G_ATTACH, G_MOUNT, G_SL, G_SAZ, G_SEL, G_SWIVEL, G_RADIUS = 0, 3, 6, 15, 16, 17, 18, 19
+G_COLUMNS = 20
 
 # parameter vector
 (P_MAX_ITER, P_TOL, P_FAULT_EXCLUSION, P_EXPLAIN_MARGIN, P_SAME_POSE, P_PIVOT,
@@ -285,7 +287,9 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T):
     ----------
     G : ndarray, shape (n, G_COLUMNS)
         Per cable: anchor [m], attachment [m], mount rotation (row-major),
-        stddevs (length [m], azimuth, elevation [rad]).
+        stddevs (length [m], azimuth, elevation [rad]), swivel flag, pulley
+        radius [m] (a swivel cable: its frame, its swivel and wrap angles;
+        :mod:`.swivel`).
     t : ndarray, shape (3,) [m]; q : ndarray, shape (4,); R : scratch (3, 3)
     L : ndarray, shape (n,) [m]; A : ndarray, shape (2n,) [rad]
     ml, ma : ndarray of bool, shape (n,), (2n,)
@@ -297,7 +301,8 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T):
     -------
     float
         chi2; NaN where a used cable has no direction (zero length, or along
-        its gimbal's mount z axis while an angle is used).
+        its gimbal's mount z axis while an angle is used; a swivel cable on
+        its swivel axis or inside its pulley).
 
     """
     n = G.shape[0]
@@ -327,7 +332,12 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T):
             for b in range(3):
                 K[a, b] = 0.0                    # sum of (e/s) * Hessian over d (base)
                 T[a, b] = 0.0                    # ... of the angles, mount frame
-        if use_az or use_el:
+        swivel = G[i, G_SWIVEL] > 0.0
+        if swivel:                               # length, swivel and wrap angle (.swivel)
+            st = swivel_state(G[i, G_MOUNT:G_MOUNT + 9], G[i, G_RADIUS], dx, dy, dz)
+            if not st[3] > 0.0:
+                return math.nan
+        elif use_az or use_el:
             M = G[i, G_MOUNT:G_MOUNT + 9]
             vx = M[0] * dx + M[3] * dy + M[6] * dz                   # M^T d
             vy = M[1] * dx + M[4] * dy + M[7] * dz
@@ -337,7 +347,15 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T):
             if not h > 0.0:
                 return math.nan
         for k in range(3):
-            if k == 0:
+            if swivel:
+                if not (use_l if k == 0 else ma[2 * i + k - 1]):
+                    continue
+                s = G[i, G_SL + k]
+                h_k, wx, wy, wz = swivel_measurement(st, k)
+                e = (L[i] - h_k if k == 0 else wrap(A[2 * i + k - 1] - h_k)) / s
+                c = e / s
+                add_swivel_hessian(K, st, k, c)
+            elif k == 0:
                 if not use_l:
                     continue
                 s = G[i, G_SL]
@@ -396,7 +414,7 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T):
             cx += c * wx
             cy += c * wy
             cz += c * wz
-        if use_az or use_el:
+        if (use_az or use_el) and not swivel:
             T[1, 0], T[2, 0], T[2, 1] = T[0, 1], T[0, 2], T[1, 2]
             _add_mount_curvature(K, T, M)
         _add_curvature(S, K, cx, cy, cz, qx, qy, qz)
@@ -603,8 +621,29 @@ def _loop_closure_pass(G, L, A, ml, ma, rho, pose, ws, pivot):
         b = G[i, G_ANCHOR:G_ANCHOR + 3]
         ca, sa = math.cos(A[2 * i]), math.sin(A[2 * i])
         cb, sb = math.cos(A[2 * i + 1]), math.sin(A[2 * i + 1])
+        swivel = G[i, G_SWIVEL] > 0.0
+        if swivel:          # the rows hold at the exit point the angles fix (sect. 11)
+            r = G[i, G_RADIUS]
+            ox, oy, oz, _, _, _, arc = exit_point(M, r, A[2 * i], A[2 * i + 1])
+            lam = max(rho[i] - arc if ml[i] else rho[i], 0.01)          # free length
+            xs = max(lam * sb + r * (1.0 - cb), MIN_COS_ELEVATION * lam)  # from the axis
         for k in range(3):
-            if k == 0:
+            if swivel:
+                if k == 0:
+                    if not ml[i]:
+                        continue
+                    vx, vy, vz = sb * ca, sb * sa, cb                       # u
+                    w = 1.0 / G[i, G_SL] ** 2
+                    rhs = L[i] - arc
+                elif k == 1:
+                    vx, vy, vz = -sa, ca, 0.0                               # e_gamma
+                    w = 1.0 / (xs * G[i, G_SAZ]) ** 2
+                    rhs = 0.0
+                else:
+                    vx, vy, vz = cb * ca, cb * sa, -sb                      # e_beta
+                    w = 1.0 / (lam * G[i, G_SEL]) ** 2
+                    rhs = 0.0
+            elif k == 0:
                 if not ml[i]:
                     continue
                 vx, vy, vz = cb * ca, cb * sa, sb
@@ -618,9 +657,12 @@ def _loop_closure_pass(G, L, A, ml, ma, rho, pose, ws, pivot):
                 vx, vy, vz = -sb * ca, -sb * sa, cb
                 w = 1.0 / (rho[i] * G[i, G_SEL]) ** 2
                 rhs = 0.0
-            _add_row(N12, r12, a12, M[0] * vx + M[1] * vy + M[2] * vz,
-                     M[3] * vx + M[4] * vy + M[5] * vz, M[6] * vx + M[7] * vy + M[8] * vz,
-                     p, b, rhs, w)
+            c0 = M[0] * vx + M[1] * vy + M[2] * vz
+            c1 = M[3] * vx + M[4] * vy + M[5] * vz
+            c2 = M[6] * vx + M[7] * vy + M[8] * vz
+            if swivel:
+                rhs += c0 * ox + c1 * oy + c2 * oz                          # c . (T - b)
+            _add_row(N12, r12, a12, c0, c1, c2, p, b, rhs, w)
     for i in range(12):
         for j in range(i):
             N12[i, j] = N12[j, i]
