@@ -1,5 +1,5 @@
 """
-Swivel pulleys on spatial robots (docs/spatial.md, sect. 11).
+Swivel pulleys on spatial robots (docs/spatial.md, sect. 9).
 
 The model of one cable (length, swivel and wrap angle) against central finite
 differences and against a construction of its own (the swivel plane and the
@@ -38,7 +38,7 @@ def _raw():
 
 
 def mixed_robot():
-    """The swivel robot with cables 2 and 5 on gimbals, one swivel with offset and sign."""
+    """Return the swivel robot with cables 2 and 5 on gimbals, one swivel with offset, sign."""
     data = _raw()
     frame = yaml.safe_load(FRAME8.read_text())
     for i in (1, 4):
@@ -179,6 +179,24 @@ def test_zero_radius_is_a_point_anchor_with_a_gimbal_on_the_swivel_frame():
     u = d / np.linalg.norm(d)
     np.testing.assert_allclose(hess[0], (np.eye(3) - np.outer(u, u)) / np.linalg.norm(d),
                                atol=1e-14)
+
+
+def test_exit_points_are_where_the_free_segment_starts():
+    rng = np.random.default_rng(11)
+    poses = random_poses(MIXED, rng, 4)
+    T = MIXED.exit_points(poses)
+    assert T.shape == (4, 8, 3)
+    L, A = MIXED.inverse_kinematics(poses)
+    P = MIXED.platform_points(poses)
+    free = P - T
+    lam = np.linalg.norm(free, axis=-1)
+    s = MIXED.is_swivel
+    np.testing.assert_array_equal(T[:, ~s], np.broadcast_to(MIXED.anchors[~s], (4, 2, 3)))
+    beta = A[:, 1::2][:, s]
+    np.testing.assert_allclose(lam[:, s] + MIXED.swivel_radius[s] * beta, L[:, s], atol=1e-12)
+    np.testing.assert_allclose(free / lam[..., None], MIXED.directions(A), atol=1e-12)
+    assert np.all(np.linalg.norm(T - MIXED.anchors, axis=-1)[:, s] > 0.02)
+    np.testing.assert_array_equal(MIXED.exit_points(poses[0]), T[0])
 
 
 def test_the_model_is_nan_on_the_swivel_axis_and_inside_the_pulley():

@@ -116,9 +116,9 @@ def estimate_spatial(geometry, lengths=None, angles=None, *, length_stddev=None,
     lengths : array_like, shape (n,) or (N, n) [m], optional
         NaN (or <= 0) = missing.
     angles : array_like, shape (2n,) or (N, 2n) [rad], optional
-        (azimuth, elevation) of each cable in its gimbal's mount frame (already
-        mapped from the joints, :meth:`SpatialGeometry.joints_to_angles`); NaN =
-        missing.
+        (azimuth, elevation) of each cable in its gimbal's mount frame, or
+        (swivel, wrap) of a swivel pulley, already mapped from the joints
+        (:meth:`SpatialGeometry.joints_to_angles`); NaN = missing.
     length_stddev : float or array_like, shape (n,) [m], optional
     angle_stddev : float or array_like, shape (2n,) [rad], optional
     method : {'fusion', 'lengths', 'angles'}

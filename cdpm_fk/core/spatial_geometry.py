@@ -16,7 +16,7 @@ Conventions (docs/spatial.md; REP-103):
 * Or a swivel pulley at the anchor (``swivel``: axis, reference, radius): the
   pulley turns about the fixed axis (swivel angle), the cable wraps it and
   leaves tangentially (wrap angle); the length is the free segment plus the
-  wrapped arc (docs/spatial.md, sect. 11; :mod:`cdpm_fk.core.kernels.swivel`).
+  wrapped arc (docs/spatial.md, sect. 9; :mod:`cdpm_fk.core.kernels.swivel`).
 * Each angle is a joint of its own: ``angle = sign * joint + offset``.
 
 Nothing here imports rclpy.
@@ -51,7 +51,7 @@ _MIN_REFERENCE_SINE = 0.1
 @dataclass(frozen=True)
 class Swivel:
     """
-    A swivel pulley at a cable's anchor (docs/spatial.md, sect. 11).
+    A swivel pulley at a cable's anchor (docs/spatial.md, sect. 9).
 
     Attributes
     ----------
@@ -222,7 +222,8 @@ class SpatialGeometry:
     frame_id : str
     length_stddev : float or array_like, shape (n,) [m], > 0
     angle_stddev : float or array_like, shape (n, 2) or (2n,) [rad], > 0
-        Per angle joint: (azimuth, elevation) of each cable.
+        Per angle joint: (azimuth, elevation) of each gimbal cable, (swivel,
+        wrap) of each swivel cable.
     length_joints : sequence of str, shape (n,), optional (default ``names``)
     angle_joints : sequence of str, shape (2n,), optional
         Default ``<name>_azimuth``, ``<name>_elevation`` per cable.
@@ -566,7 +567,9 @@ class SpatialGeometry:
         -------
         lengths : ndarray, shape (..., n) [m]
         angles : ndarray, shape (..., 2n) [rad]
-            (azimuth, elevation) of each cable in its mount frame.
+            (azimuth, elevation) of each gimbal cable in its mount frame;
+            (swivel, wrap) angle of each swivel cable, whose length is the free
+            segment plus the wrapped arc (docs/spatial.md, sect. 9).
 
         """
         rho, angles, _, _ = self.measurement_model(pose)
@@ -656,6 +659,38 @@ class SpatialGeometry:
         el = np.where(self._is_swivel, 0.5 * np.pi - el, el)   # wrap angle = pi/2 - elevation
         v = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], -1)
         return np.einsum('nab,...nb->...na', self._mounts, v)
+
+    def exit_points(self, pose):
+        """
+        Where each cable leaves the frame towards the platform, base frame [m].
+
+        The anchor of a gimbal cable; the tangent point of a swivel pulley, which
+        moves with the cable (:func:`cdpm_fk.core.kernels.swivel.exit_point`).
+
+        Parameters
+        ----------
+        pose : array_like, shape (..., 7)
+
+        Returns
+        -------
+        ndarray, shape (..., n, 3) [m]
+
+        """
+        pose = np.asarray(pose, dtype=float)
+        out = np.broadcast_to(self.anchors, pose.shape[:-1] + self.anchors.shape).copy()
+        if not self.has_swivels:
+            return out
+        from .kernels.swivel import exit_point
+        _, angles = self.inverse_kinematics(pose)
+        flat_a = angles.reshape(-1, 2 * self.n)
+        flat = out.reshape(-1, self.n, 3)
+        F = self._mounts.reshape(self.n, 9)
+        for k in range(flat.shape[0]):
+            for i in np.flatnonzero(self._is_swivel):
+                ox, oy, oz = exit_point(F[i], self._swivel_radius[i], flat_a[k, 2 * i],
+                                        flat_a[k, 2 * i + 1])[:3]
+                flat[k, i] += (ox, oy, oz)
+        return flat.reshape(out.shape)
 
     # ------------------------------------------------------------------ sensors
     def joints_to_angles(self, joints):

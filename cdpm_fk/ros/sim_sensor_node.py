@@ -287,7 +287,9 @@ class SimSensorNode(Node):
                               z=float(p[2]) if len(p) == 3 else 0.0) for p in pts]
             return m
 
-        cables = [xy for i in range(g.n) for xy in (g.anchors[i], points[i])]
+        # a cable from where it leaves the frame (a swivel pulley's moving exit point)
+        starts = g.exit_points(s.pose) if isinstance(g, SpatialGeometry) else g.anchors
+        cables = [xy for i in range(g.n) for xy in (starts[i], points[i])]
         if isinstance(g, SpatialGeometry):
             # the platform as the edges between its attachment points that are
             # nearest neighbours (the edges of a box platform), as a line list

@@ -32,7 +32,7 @@ from numba import njit, prange
 import numpy as np
 
 from .linalg import wrap
-from .swivel import add_swivel_hessian, exit_point, swivel_measurement, swivel_state
+from .swivel import add_swivel_hessian, exit_point, S_LAM, swivel_measurement, swivel_state
 
 # geometry table columns (one row per cable); a swivel cable (G_SWIVEL 1) keeps its
 # swivel frame in G_MOUNT and its stddevs (length, swivel, wrap) in G_SL, G_SAZ, G_SEL
@@ -335,7 +335,7 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T):
         swivel = G[i, G_SWIVEL] > 0.0
         if swivel:                               # length, swivel and wrap angle (.swivel)
             st = swivel_state(G[i, G_MOUNT:G_MOUNT + 9], G[i, G_RADIUS], dx, dy, dz)
-            if not st[3] > 0.0:
+            if not st[S_LAM] > 0.0:
                 return math.nan
         elif use_az or use_el:
             M = G[i, G_MOUNT:G_MOUNT + 9]
@@ -622,7 +622,7 @@ def _loop_closure_pass(G, L, A, ml, ma, rho, pose, ws, pivot):
         ca, sa = math.cos(A[2 * i]), math.sin(A[2 * i])
         cb, sb = math.cos(A[2 * i + 1]), math.sin(A[2 * i + 1])
         swivel = G[i, G_SWIVEL] > 0.0
-        if swivel:          # the rows hold at the exit point the angles fix (sect. 11)
+        if swivel:          # the rows hold at the exit point the angles fix (sect. 9)
             r = G[i, G_RADIUS]
             ox, oy, oz, _, _, _, arc = exit_point(M, r, A[2 * i], A[2 * i + 1])
             lam = max(rho[i] - arc if ml[i] else rho[i], 0.01)          # free length

@@ -1,5 +1,5 @@
 r"""
-One spatial cable over a swivel pulley: length, swivel and wrap angle (docs/spatial.md, sect. 11).
+One spatial cable over a swivel pulley: length, swivel and wrap angle (docs/spatial.md, sect. 9).
 
 The swivel frame ``F = [e1, e2, a]`` (columns, base frame; row-major ``(9,)``
 as the kernels store mount rotations): ``a`` the swivel axis, pointing the way
