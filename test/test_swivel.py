@@ -26,6 +26,8 @@ from cdpm_fk.core.spatial_estimators import _table, _workspace
 from cdpm_fk.core.spatial_geometry import rotation_error, SpatialGeometry, Swivel
 from cdpm_fk.sim.simulation import parse_faults, parse_trajectory, SensorModel, SensorSimulator
 from test_spatial import _scipy_fit, left, noisy, numeric_jacobian, random_poses
+from test_spatial import test_a_gross_fault_is_excluded_and_named as _gross_fault_check
+from test_spatial import test_hostile_measurements_give_statuses_not_errors as _hostile_check
 
 ROOT = Path(__file__).resolve().parent.parent
 SWIVEL8 = ROOT / 'config' / 'spatial_swivel_8.yaml'
@@ -434,6 +436,17 @@ def test_batch_equals_single_with_faults_and_missing(robot):
             np.testing.assert_array_equal(one.pose, batch.pose[k])
             np.testing.assert_array_equal(one.covariance, batch.covariance[k])
             assert (one.excluded_angles == batch.excluded_angles[k]).all()
+
+
+@pytest.mark.parametrize('which', ['length', 'angles'])
+def test_a_gross_fault_is_excluded_and_named(robot, which):
+    """Run test_spatial.py's check on the swivel robots: a length, a pulley's encoders."""
+    _gross_fault_check(robot, which)
+
+
+def test_hostile_measurements_give_statuses_not_errors(robot):
+    """Run test_spatial.py's check on the swivel robots: garbage is never 'ok'."""
+    _hostile_check(robot)
 
 
 def test_a_missing_joint_is_nan_and_the_rest_is_used():

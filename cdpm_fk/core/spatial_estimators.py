@@ -308,6 +308,9 @@ def warmup():
     """
     Compile or load the spatial kernels: one single and one batch solve of a small robot.
 
+    Also the swivel-pulley kinematics (a single solve of the same robot with
+    swivel pulleys).
+
     Returns
     -------
     (Estimate, Estimate, ndarray)
@@ -319,5 +322,13 @@ def warmup():
                         length_stddev=0.005, angle_stddev=0.02)
     pose = np.array([[0.1, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0], [0.0, 0.1, 1.1, 0.1, 0.0, 0.0, 1.0]])
     rho, ang = g.inverse_kinematics(pose)
+    # the swivel-pulley model of the geometry (its kinematics kernel and exit points)
+    swivels = [{'axis': [0.0, 0.0, 1.0 if c[2] == 0.0 else -1.0],
+                'reference': [-c[0], -c[1], 0.0], 'radius': 0.03} for c in corners]
+    gs = SpatialGeometry(anchors=corners, attachments=g.attachments, length_stddev=0.005,
+                         angle_stddev=0.02, swivels=swivels)
+    gs.exit_points(pose[0])
+    rho_s, ang_s = gs.inverse_kinematics(pose)
+    estimate_spatial(gs, lengths=rho_s[0], angles=ang_s[0])
     return (estimate_spatial(g, lengths=rho[0], angles=ang[0]),
             estimate_spatial(g, lengths=rho, angles=ang), pose.copy())

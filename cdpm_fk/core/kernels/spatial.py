@@ -1128,7 +1128,9 @@ def fuse_batch(G, W, Z, C, out):
     G : ndarray, shape (n, G_COLUMNS)
         Per cable: anchor ``b_i`` [m] (base frame), attachment ``p_i`` [m]
         (platform frame), gimbal mount rotation ``M_i`` (row-major), the
-        length [m], azimuth and elevation [rad] standard deviations.
+        length [m], azimuth and elevation [rad] standard deviations, the
+        swivel flag and the pulley radius [m] (a swivel cable: its swivel
+        frame and the stddevs of its swivel and wrap angles; :mod:`.swivel`).
     W : ndarray, shape (6,)
         Workspace ``(xmin, xmax, ymin, ymax, zmin, zmax)`` [m]; NaN: none.
     Z : ndarray, shape (N, 3 n + 7)
