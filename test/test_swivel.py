@@ -449,6 +449,20 @@ def test_hostile_measurements_give_statuses_not_errors(robot):
     _hostile_check(robot)
 
 
+def test_lengths_only_with_the_guess_and_margin_keeps_the_mode():
+    rng = np.random.default_rng(12)
+    poses = random_poses(G, rng, 200)
+    rho, _ = noisy(G, poses, rng)
+    e = estimate(G, lengths=rho, initial_guess=poses, guess_margin=9.0)
+    assert np.all(e.valid) and not e.used_angles.any()
+    far = np.linalg.norm(rotation_error(e.pose[:, 3:], poses[:, 3:]), axis=1) > np.radians(20)
+    assert far.mean() <= 0.03, far.sum()
+    # without the guess the symmetric layout's other modes are reached (56 of 200 here)
+    e = estimate(G, lengths=rho)
+    far = np.linalg.norm(rotation_error(e.pose[:, 3:], poses[:, 3:]), axis=1) > np.radians(20)
+    assert far.mean() > 0.1, far.sum()
+
+
 def test_a_missing_joint_is_nan_and_the_rest_is_used():
     rng = np.random.default_rng(10)
     pose = random_poses(G, rng, 1)[0]
