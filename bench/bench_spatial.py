@@ -210,7 +210,19 @@ def swivel_monte_carlo(seed, N):
     rho = rho + g.length_stddev * rng.standard_normal(rho.shape)
     ang = ang + g.angle_stddev * rng.standard_normal(ang.shape)
     crb = cramer_rao_bound(g, poses)
-    out = {}
+    L, A = g.inverse_kinematics(poses)
+    d = g.platform_points(poses) - g.anchors
+    axis = g.mounts[:, :, 2]
+    beta = np.degrees(np.mod(A[:, 1::2], 2 * np.pi))
+    out = {'geometry': dict(
+        exit_from_anchor_mm=[1e3 * float(v) for v in np.quantile(
+            np.linalg.norm(g.exit_points(poses) - g.anchors, axis=-1), [0, 1])],
+        length_minus_distance_mm=[1e3 * float(v) for v in np.quantile(
+            L - np.linalg.norm(d, axis=-1), [0, 1])],
+        wrap_deg=[float(beta.min()), float(beta.max())],
+        swivel_abs_max_deg=float(np.degrees(np.abs(A[:, 0::2]).max())),
+        distance_from_axis_min_m=float(np.linalg.norm(
+            d - np.einsum('pnk,nk->pn', d, axis)[..., None] * axis, axis=-1).min()))}
     for key, model in (('swivel model', g), ('radius 0', point)):
         e = estimate(model, lengths=rho, angles=ang, fault_exclusion=False)
         err = np.concatenate([e.pose[:, :3] - poses[:, :3],
@@ -223,12 +235,21 @@ def swivel_monte_carlo(seed, N):
 
 
 def _monte_carlo_lines(mc, seed, N):
-    lines = ['', f'Swivel robot, the Monte Carlo of test/test_swivel.py ({N} poses, seed '
+    s = mc['geometry']
+    lines = ['', f'Swivel robot over those poses: exit point {s["exit_from_anchor_mm"][0]:.1f}-'
+             f'{s["exit_from_anchor_mm"][1]:.1f} mm from the anchor, length minus |P - b| '
+             f'{s["length_minus_distance_mm"][0]:.1f}-{s["length_minus_distance_mm"][1]:.1f} mm, '
+             f'wrap {s["wrap_deg"][0]:.1f}-{s["wrap_deg"][1]:.1f} deg, swivel within '
+             f'+-{s["swivel_abs_max_deg"]:.1f} deg, platform points at least '
+             f'{s["distance_from_axis_min_m"]:.3f} m from the swivel axes.',
+             '', f'Swivel robot, the Monte Carlo of test/test_swivel.py ({N} poses, seed '
              f'{seed}); the same readings with the file at radius 0:', '',
              '| model | RMS pos / bound [mm] | ratio | RMS rot / bound [deg] | ratio | NEES (6) '
              '| 95 % coverage | mean chi2 (18) | rejected (1e-3) |',
              '|---|---|---|---|---|---|---|---|---|']
     for key, a in mc.items():
+        if key == 'geometry':
+            continue
         lines.append(
             f'| {key} | {a["rms_position_mm"]:.3f} / {a["bound_position_mm"]:.3f} | '
             f'{a["rms_position_mm"] / a["bound_position_mm"]:.3f} | '
