@@ -63,6 +63,8 @@ def _table(g, sl, sa):
     T[:, ks.G_SL] = g.length_stddev if sl is None else sl
     s = (g.angle_stddev if sa is None else sa).reshape(g.n, 2)
     T[:, ks.G_SAZ], T[:, ks.G_SEL] = s[:, 0], s[:, 1]
+    T[:, ks.G_SWIVEL] = g.is_swivel
+    T[:, ks.G_RADIUS] = g.swivel_radius
     T.setflags(write=False)
     if sl is None and sa is None:
         object.__setattr__(g, '_kernel_table', T)
@@ -114,9 +116,9 @@ def estimate_spatial(geometry, lengths=None, angles=None, *, length_stddev=None,
     lengths : array_like, shape (n,) or (N, n) [m], optional
         NaN (or <= 0) = missing.
     angles : array_like, shape (2n,) or (N, 2n) [rad], optional
-        (azimuth, elevation) of each cable in its gimbal's mount frame (already
-        mapped from the joints, :meth:`SpatialGeometry.joints_to_angles`); NaN =
-        missing.
+        (azimuth, elevation) of each cable in its gimbal's mount frame, or
+        (swivel, wrap) of a swivel pulley, already mapped from the joints
+        (:meth:`SpatialGeometry.joints_to_angles`); NaN = missing.
     length_stddev : float or array_like, shape (n,) [m], optional
     angle_stddev : float or array_like, shape (2n,) [rad], optional
     method : {'fusion', 'lengths', 'angles'}
@@ -306,6 +308,9 @@ def warmup():
     """
     Compile or load the spatial kernels: one single and one batch solve of a small robot.
 
+    Also the swivel-pulley kinematics (a single solve of the same robot with
+    swivel pulleys).
+
     Returns
     -------
     (Estimate, Estimate, ndarray)
@@ -317,5 +322,13 @@ def warmup():
                         length_stddev=0.005, angle_stddev=0.02)
     pose = np.array([[0.1, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0], [0.0, 0.1, 1.1, 0.1, 0.0, 0.0, 1.0]])
     rho, ang = g.inverse_kinematics(pose)
+    # the swivel-pulley model of the geometry (its kinematics kernel and exit points)
+    swivels = [{'axis': [0.0, 0.0, 1.0 if c[2] == 0.0 else -1.0],
+                'reference': [-c[0], -c[1], 0.0], 'radius': 0.03} for c in corners]
+    gs = SpatialGeometry(anchors=corners, attachments=g.attachments, length_stddev=0.005,
+                         angle_stddev=0.02, swivels=swivels)
+    gs.exit_points(pose[0])
+    rho_s, ang_s = gs.inverse_kinematics(pose)
+    estimate_spatial(gs, lengths=rho_s[0], angles=ang_s[0])
     return (estimate_spatial(g, lengths=rho[0], angles=ang[0]),
             estimate_spatial(g, lengths=rho, angles=ang), pose.copy())
