@@ -20,7 +20,10 @@ noisy measurement set per pose (the robot file's noise), fused by
   (the machine may be shared).
 
 Prints a markdown report (written to ``--out`` only when given) and the numbers
-as JSON (``--json``).
+as JSON (``--json``).  The poses and the accuracy numbers come from
+:mod:`cdpm_fk.tools.spatial_study` (the study of ``make eval``, which also
+covers lengths only and angles only over a grid, the other minima and faults:
+docs/eval_spatial.md); this script adds the timing.
 """
 
 import argparse
@@ -36,65 +39,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from cdpm_fk import cramer_rao_bound, estimate, Geometry  # noqa: E402
-from cdpm_fk.core import integrity  # noqa: E402
+from cdpm_fk import estimate, Geometry  # noqa: E402
 from cdpm_fk.core import spatial_estimators as se  # noqa: E402
 from cdpm_fk.core.kernels import spatial as ks  # noqa: E402
-from cdpm_fk.core.spatial_geometry import (quat_multiply, rotation_error,  # noqa: E402
-                                           rotvec_to_quat)
+# the poses and the accuracy against the bound are the study's (make eval), not a copy
+from cdpm_fk.tools.spatial_study import accuracy, random_poses, ROBOTS  # noqa: E402
 
-ROBOTS = ('config/spatial_frame_8.yaml', 'config/spatial_crane_8.yaml')
 TILT_BINS = ((0, 15), (15, 30), (30, 45.01))
-
-
-def random_poses(g, rng, N, tilt_deg=45.0):
-    """Poses (N, 7) uniform over the workspace, tilts up to ``tilt_deg``, any yaw."""
-    ws = np.array(g.workspace)
-    t = rng.uniform(ws[:, 0], ws[:, 1], size=(N, 3))
-    tilt = rng.uniform(0.0, np.radians(tilt_deg), N)
-    az = rng.uniform(0.0, 2 * np.pi, N)
-    yaw = rng.uniform(-np.pi, np.pi, N)
-    axis = np.stack([np.cos(az), np.sin(az), np.zeros(N)], 1)
-    q = quat_multiply(rotvec_to_quat(axis * tilt[:, None]),
-                      rotvec_to_quat(np.stack([0 * yaw, 0 * yaw, yaw], 1)))
-    return np.concatenate([t, q], 1)
-
-
-def tilt_deg(poses):
-    """Tilt of the platform z axis from the base z axis [deg], (N,)."""
-    x, y = poses[:, 3], poses[:, 4]
-    return np.degrees(np.arccos(np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0)))
-
-
-def accuracy(g, poses, rho, ang, bins=None):
-    """RMS/bound ratios, NEES, coverage of one subset (None: not used); per tilt bin."""
-    e = estimate(g, lengths=rho, angles=ang, fault_exclusion=False)
-    ok = e.valid
-    err = np.concatenate([e.pose[ok, :3] - poses[ok, :3],
-                          rotation_error(e.pose[ok, 3:], poses[ok, 3:])], 1)
-    crb = cramer_rao_bound(g, poses[ok], use_lengths=None if rho is not None else np.zeros(g.n),
-                           use_angles=None if ang is not None else np.zeros(2 * g.n))
-    nees = np.einsum('ni,nij,nj->n', err, np.linalg.inv(e.covariance[ok]), err)
-    out = _summary(ok, err, crb, nees)
-    if bins is not None:
-        tilt = tilt_deg(poses[ok])
-        out['by_tilt'] = {f'{lo:g}-{min(hi, 45):g}': _summary(ok, err[sel], crb[sel], nees[sel])
-                          for lo, hi in bins
-                          for sel in [(tilt >= lo) & (tilt < hi)]}
-    return out
-
-
-def _summary(ok, err, crb, nees):
-    return dict(
-        valid=float(ok.mean()), poses=int(len(nees)),
-        rms_position_mm=1e3 * float(np.sqrt(np.mean(np.sum(err[:, :3] ** 2, 1)))),
-        bound_position_mm=1e3 * float(np.sqrt(np.mean(np.trace(crb[:, :3, :3], axis1=1,
-                                                               axis2=2)))),
-        rms_rotation_deg=float(np.degrees(np.sqrt(np.mean(np.sum(err[:, 3:] ** 2, 1))))),
-        bound_rotation_deg=float(np.degrees(np.sqrt(np.mean(np.trace(crb[:, 3:, 3:],
-                                                                     axis1=1, axis2=2))))),
-        nees=float(nees.mean()),
-        coverage95=float(np.mean(nees <= integrity.chi2_ppf(0.95, 6))))
 
 
 def timing(g, rng, rows):

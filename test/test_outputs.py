@@ -1,6 +1,7 @@
 """A quick run of the study or the benchmarks does not overwrite the committed results."""
 
 import importlib.util
+import json
 from pathlib import Path
 import subprocess
 
@@ -58,12 +59,45 @@ def test_bench_scripts_write_nothing_unless_told():
 
 
 def test_quick_evaluation_leaves_docs_alone(tmp_path, monkeypatch):
-    """End to end (the quick study takes seconds): results land in build/eval."""
-    committed = ROOT / 'docs' / 'eval_results.md'
-    before = committed.read_bytes(), committed.stat().st_mtime_ns
+    """
+    End to end (the quick study, planar and spatial, takes well under a minute).
+
+    Results land in build/eval; the spatial data are the study's, not placeholders:
+    the fusion on the bound with an honest covariance, the frame's lengths-only
+    twins, the fault rates beside their prediction.
+    """
+    committed = [ROOT / 'docs' / name for name in ('eval_results.md', 'eval_spatial.md')]
+    before = [(f.read_bytes(), f.stat().st_mtime_ns) for f in committed]
     monkeypatch.chdir(tmp_path)
     assert evaluate.main(['--quick', '--no-figures']) == 0
     out = tmp_path / 'build' / 'eval'
-    assert (out / 'eval_results.md').read_text().count('--quick --out build/eval') >= 1
+    md = (out / 'eval_results.md').read_text()
+    assert md.count('--quick --out build/eval') >= 1
     assert (out / 'eval_results.json').is_file()
-    assert (committed.read_bytes(), committed.stat().st_mtime_ns) == before
+    assert [(f.read_bytes(), f.stat().st_mtime_ns) for f in committed] == before
+    # the spatial study: its own page, linked and summarised from eval_results.md
+    assert '## Spatial robots (6 DOF)' in md and '(eval_spatial.md)' in md
+    spatial = (out / 'eval_spatial.md').read_text()
+    for heading in ('## 1. Accuracy against the bound', '## 2. Other minima',
+                    '## 3. Faults', '## Findings'):
+        assert heading in spatial
+    assert '| frame_8 | fusion |' in spatial and '| crane_8 | lengths only |' in spatial
+    data = json.loads((out / 'eval_spatial.json').read_text())
+    frame = data['robots']['config/spatial_frame_8.yaml']
+    for robot in data['robots'].values():
+        fusion = robot['accuracy']['fusion']
+        assert fusion['valid'] == 1.0 and fusion['rows'] >= 1000
+        # 1440 rows: RMS ratio sd ~ 2 %, NEES mean sd ~ 0.1, coverage sd ~ 0.6 %
+        assert 0.93 < fusion['ratio_position'] < 1.07
+        assert 0.93 < fusion['ratio_rotation'] < 1.07
+        assert abs(fusion['nees'] - 6.0) < 0.5
+        assert abs(fusion['coverage95'] - 0.95) < 0.03
+        assert robot['false_alarm']['rate'] < 0.01
+        for case in ('bias_5', 'bias_10', 'bias_20', 'stuck'):
+            c = robot['faults'][case]
+            assert abs(c['detected'] - c['predicted']) < 0.1, case
+        assert robot['faults']['bias_20']['detected'] > 0.95
+    # the known weakness is reported, not hidden: lengths only lands in twins on the frame
+    assert frame['minima']['lengths']['distant_rate'] > 0.03
+    assert frame['minima']['lengths']['track_distant_rate'] < \
+        0.5 * frame['minima']['lengths']['distant_rate']

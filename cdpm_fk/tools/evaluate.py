@@ -3,9 +3,12 @@ Reproduce the paper's simulation study (Garant et al. 2017, Sect. 6) and extend 
 
 Run ``python -m cdpm_fk.tools.evaluate [--quick] [--out DIR]``.  It writes
 ``<out>/eval_results.md``, ``<out>/eval_results.json`` and PNG figures under
-``<out>/figures/``, and prints the tables.  ``<out>`` is ``build/eval`` (ignored
-by git) unless given: a quick or trial run never overwrites the committed
-results; ``make eval`` runs the full study with ``--out docs``.
+``<out>/figures/``, and prints the tables; then the spatial (6-DOF) study of
+:mod:`cdpm_fk.tools.spatial_study`: ``<out>/eval_spatial.md``,
+``<out>/eval_spatial.json``, ``<out>/figures/spatial_*.png``, with a summary
+section in ``eval_results.md``.  ``<out>`` is ``build/eval`` (ignored by git)
+unless given: a quick or trial run never overwrites the committed results;
+``make eval`` runs the full study with ``--out docs``.
 
 Protocol (Sect. 6, Fig. 4-5, Tables 1-2)
 ----------------------------------------
@@ -48,6 +51,7 @@ from ..core.bounds import cramer_rao_bound
 from ..core.estimators import estimate, METHODS as CORE_METHODS
 from ..core.integrity import chi2_ppf
 from ..core.geometry import default_geometry_file, Geometry, wrap_angle
+from . import spatial_study
 
 __all__ = ['PAPER_TABLE1', 'PAPER_TABLE2', 'grid_positions', 'simulate', 'run_study',
            'summarise', 'orientation_sweep', 'fault_study', 'main']
@@ -774,8 +778,6 @@ def main(argv=None):
     md = _report(g, args, cfg, study, s0, s_other, per_orientation, red0, red0_paper, sweep,
                  {'default robot (3 cables)': fault, 'four_cable_robot.yaml': fault4}, maps,
                  cmd, elapsed)
-    print(md)
-    (out / 'eval_results.md').write_text(md + '\n')
     sweep_near = _sweep_extremes(sweep)
     results = {'command': cmd, 'elapsed_s': elapsed, 'config': cfg,
                'geometry_file': os.path.relpath(args.geometry_file),
@@ -793,10 +795,34 @@ def main(argv=None):
                'crlb_map_range': {k: [float(np.nanmin(v)), float(np.nanmax(v))]
                                   for k, v in maps.items() if k not in ('x', 'y')},
                'paper_table1': PAPER_TABLE1, 'paper_table2': PAPER_TABLE2}
+    t_spatial = time.perf_counter()
+    spatial = spatial_study.run(out, quick=args.quick, seed=args.seed,
+                                figures=not args.no_figures, cmd=cmd)
+    elapsed_spatial = time.perf_counter() - t_spatial
+    md += '\n\n' + _spatial_section(spatial, elapsed_spatial)
+    print(md)
+    (out / 'eval_results.md').write_text(md + '\n')
+    results['spatial'] = {
+        'details': 'eval_spatial.json', 'elapsed_s': elapsed_spatial,
+        'accuracy': {p: r['accuracy'] for p, (_, r) in spatial['results'].items()}}
     (out / 'eval_results.json').write_text(json.dumps(_jsonable(results), indent=1) + '\n')
-    print(f'wrote {out / "eval_results.md"}, {out / "eval_results.json"}'
+    print(f'wrote {out / "eval_results.md"}, {out / "eval_results.json"}, '
+          f'{out / "eval_spatial.md"}, {out / "eval_spatial.json"}'
           + ('' if args.no_figures else f' and {figs}/*.png'), file=sys.stderr)
     return 0
+
+
+def _spatial_section(spatial, elapsed):
+    """Write the section of eval_results.md that points to the spatial study."""
+    return '\n'.join([
+        '## Spatial robots (6 DOF)', '',
+        f'The same study for the two 8-cable example robots, in {elapsed:.0f} s of the run: '
+        'lengths only, angles only and the fusion against the Cramér-Rao bound over a grid of '
+        'positions and orientations (tilts to 45 deg, any yaw), the other minima (assembly '
+        'modes, mirror poses), and faults (a stuck gimbal joint, a length bias of 5, 10, 20 '
+        'sigma, a slack cable). Tables, findings and figures: '
+        '[eval_spatial.md](eval_spatial.md) (numbers: [eval_spatial.json](eval_spatial.json)).',
+        '', spatial['headline']])
 
 
 def _sweep_extremes(sweep):
