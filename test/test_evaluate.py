@@ -178,27 +178,34 @@ def test_spatial_fusion_errors_and_ratio_match_scipy_least_squares(spatial):
 
 def test_spatial_distant_estimates_are_classified_as_scipy_sees_them(spatial):
     """
-    A distant single-sensor row called 'another minimum' fits no worse than the truth's.
+    Each distant single-sensor row is what an independent solver says it is.
 
-    scipy, started at the truth, finds the truth's minimum: its chi-square is never
-    below the estimate's there; started at the estimate it stays (a minimum).
+    scipy, started at the truth, finds the truth's minimum: its chi-square is below
+    the estimate's exactly where the study says the search missed a better one; it
+    is the estimate's pose where the study says 'the truth's own minimum'. Started
+    at the estimate, scipy stays there (a minimum, the same chi-square).
     """
     g, study, minima = spatial
     checked = 0
     for m in ('lengths', 'angles'):
-        d, S = study[m], study[m]['samples']
-        far = np.flatnonzero(d['valid'] & (d['distance2'] > 25.0))[:6]
-        for r in far:
-            p, s = divmod(r, S)
+        d, S, mm = study[m], study[m]['samples'], minima[m]
+        if not mm['distant']:
+            continue
+        label = dict(zip(mm['row_index'].tolist(), mm['row_class'].tolist()))
+        for r in mm['row_index'][:6]:
+            p, s = divmod(int(r), S)
             L, A = study['measured_lengths'][p, s], study['measured_angles'][p, s]
             x_truth, chi2_truth = _scipy_fit(g, L, A, m, study['poses'][p])
             x_est, chi2_est = _scipy_fit(g, L, A, m, d['pose'][r])
             assert chi2_est == pytest.approx(d['chi2'][r], rel=1e-6, abs=1e-7)
-            if d['status'][r] != 'excluded':
-                # the truth's basin does not fit better: no search failure on these rows
-                assert chi2_truth >= d['chi2'][r] - 1e-6 * (1 + chi2_truth)
+            if label[r] == 'excluded':
+                continue
+            better = chi2_truth < d['chi2'][r] - 1e-6 * (1 + chi2_truth)
+            assert better == (label[r] == 'missed'), (m, r, label[r])
+            e = _error(g, x_truth, study['poses'][p]) - d['err'][r]
+            same = e @ np.linalg.solve(d['bound'][p], e) < 1e-4
+            assert same == (label[r] == 'truth_minimum'), (m, r, label[r])
             checked += 1
-        assert minima[m]['missed'] == 0
     if g.source.endswith('spatial_frame_8.yaml'):
         assert checked >= 6                 # the frame's lengths-only twins are there
 

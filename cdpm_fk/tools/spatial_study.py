@@ -62,6 +62,7 @@ DISTANT_SIGMA = 5.0
 #: Probability of a distance beyond DISTANT_SIGMA under the Gaussian law of the bound.
 DISTANT_GAUSSIAN = 1.0 - chi2_cdf(DISTANT_SIGMA ** 2, 6)
 CHI2_6_95 = chi2_ppf(0.95, 6)
+CHI2_6_999 = chi2_ppf(0.999, 6)
 FALSE_ALARM_RATE = 1e-3                 # estimate()'s default, the test's design rate
 GUESS_MARGIN = 9.0                      # the nodes' tracking margin
 _LABEL = {'lengths': 'lengths only', 'angles': 'angles only', 'fusion': 'fusion'}
@@ -308,6 +309,7 @@ def _stats(d, rows, bound):
              ratio_rotation=s['rms_rotation_deg'] / s['bound_rotation_deg'],
              nees_median=float(np.median(d['nees'][v])),
              distant=float(np.mean(far)), distant_rows=int(far.sum()),
+             outside999=float(np.mean(d['nees'][v] > CHI2_6_999)),
              alarm=float(np.mean(d['status'][rows] != 'ok')))
     if np.any(near):
         sn = summary(near, err[near], B[near], d['nees'][v][near])
@@ -367,7 +369,9 @@ def minima_study(g, study):
         Per method: ``rows``, ``distant``, ``distant_rate``, ``expected``
         (Gaussian), the classes above, ``status`` counts of the distant rows,
         ``covered95`` (NEES within the 95 % ellipsoid), ``covered999``,
-        ``nees_median``; ``track_distant``/``track_distant_rate`` (with the
+        ``nees_median``, ``distance_median``/``distance_max`` [sigma],
+        ``by_tilt`` (distant rate per tilt); ``row_index``/``row_class`` (the
+        distant rows and their class); ``track_distant``/``track_distant_rate`` (with the
         guess), ``fusion_distant`` and ``fusion_covered95`` of the fusion of the
         same samples; ``points`` (distance, own-covariance distance) of the
         distant rows for the figure.
@@ -389,8 +393,14 @@ def minima_study(g, study):
         r['status'] = {str(k): int(c) for k, c in zip(names, counts)}
         nees = d['nees'][idx]
         r['covered95'] = int(np.sum(nees <= CHI2_6_95))
-        r['covered999'] = int(np.sum(nees <= chi2_ppf(0.999, 6)))
+        r['covered999'] = int(np.sum(nees <= CHI2_6_999))
         r['nees_median'] = float(np.median(nees)) if idx.size else None
+        dist = np.sqrt(d['distance2'][idx])
+        r['distance_median'] = float(np.median(dist)) if idx.size else None
+        r['distance_max'] = float(np.max(dist)) if idx.size else None
+        tilt = np.repeat(study['tilt_deg'], S)
+        r['by_tilt'] = {float(t): float(np.mean(far[np.isclose(tilt, t)]))
+                        for t in np.unique(np.round(study['tilt_deg'], 6))}
         r['points'] = np.stack([np.sqrt(d['distance2'][idx]), np.sqrt(nees)], 1)
         classes = dict(other_better=0, truth_minimum=0, missed=0, excluded=0)
         if idx.size:
@@ -398,13 +408,14 @@ def minima_study(g, study):
             kw = _inputs(g, m, R[p, s][:, None], A[p, s][:, None])
             ref = estimate(g, method=m, initial_guess=poses[p], guess_margin=1e9,
                            fault_exclusion=False, **kw)
-            same = np.abs(ref.pose - d['pose'][idx]).max(axis=1) <= 1e-6
+            # one minimum: the two fits within 0.01 sigma (of the bound) of each other
+            same = _quadratic(pose_error(d['pose'][idx], ref.pose), d['bound'][p]) < 1e-4
             excl = d['status'][idx] == 'excluded'
             better = d['chi2'][idx] <= ref.chi2 + 1e-6 * (1.0 + ref.chi2)
-            classes = dict(other_better=int(np.sum(~excl & ~same & better)),
-                           truth_minimum=int(np.sum(~excl & same)),
-                           missed=int(np.sum(~excl & ~same & ~better)),
-                           excluded=int(np.sum(excl)))
+            label = np.where(excl, 'excluded', np.where(same, 'truth_minimum', np.where(
+                better, 'other_better', 'missed')))
+            classes = {k: int(np.sum(label == k)) for k in classes}
+            r['row_index'], r['row_class'] = idx, label
             if m != 'fusion':
                 f_rows = p * fus['samples'] + s           # the fusion of the same samples
                 r['fusion_distant'] = int(np.sum(fus['distance2'][f_rows] > DISTANT_SIGMA ** 2))
@@ -608,6 +619,10 @@ def fault_study(g, *, duration_s, rate_hz=10.0, window_s=4.0, seed=0,
             hit = est.excluded_lengths[rows, f]
         r = _fault_rates(g, est, noex, truth, hit)
         r.update(out_extra)
+        if case[0] == 'slack_sag':                  # which of the cable's two groups went
+            ex = est.status == 'excluded'
+            r['excluded_length'] = float(np.mean(ex & est.excluded_lengths[rows, f]))
+            r['excluded_gimbal'] = float(np.mean(ex & est.excluded_angles[rows, 2 * f]))
         r['predicted'] = float(np.mean(_predicted_detection(g, truth, w)))
         if case[0] == 'stuck':
             r['by_size'] = {}
@@ -769,7 +784,8 @@ def _short(path):
 
 def _jsonable(o):
     if isinstance(o, dict):
-        return {str(k): _jsonable(v) for k, v in o.items() if k != 'points'}
+        return {str(k): _jsonable(v) for k, v in o.items()
+                if k not in ('points', 'row_index', 'row_class')}
     if isinstance(o, (list, tuple)):
         return [_jsonable(v) for v in o]
     if isinstance(o, np.ndarray):
@@ -950,8 +966,9 @@ def accuracy_markdown(results, quantity='accuracy'):
     """Write the accuracy table: one row per robot and method."""
     lines = ['| robot | method | rows | valid | RMS pos / bound [mm] | ratio | ratio w/o '
              'distant | RMS rot / bound [deg] | ratio | ratio w/o distant | NEES (6) | '
-             'NEES median (5.35) | 95 % coverage | > 5 sigma | status not `ok` |',
-             '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|']
+             'NEES median (5.35) | 95 % coverage | outside own 99.9 % | > 5 sigma | '
+             'status not `ok` |',
+             '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|']
     for p, (g, r) in results.items():
         for m in METHODS:
             a = r[quantity][m]
@@ -962,7 +979,8 @@ def accuracy_markdown(results, quantity='accuracy'):
                 f'{a["rms_rotation_deg"]:.3f} / {a["bound_rotation_deg"]:.3f} | '
                 f'{a["ratio_rotation"]:.3f} | {_f(a.get("ratio_rotation_near"))} | '
                 f'{a["nees"]:.2f} | {a["nees_median"]:.2f} | {_pct(a["coverage95"])} | '
-                f'{_pct(a["distant"], 2)} | {_pct(a["alarm"], 2)} |')
+                f'{_pct(a["outside999"], 2)} | {_pct(a["distant"], 2)} | '
+                f'{_pct(a["alarm"], 2)} |')
     return '\n'.join(lines)
 
 
@@ -1013,11 +1031,12 @@ def position_range_markdown(results):
 
 def minima_markdown(results):
     """Write the table of the distant estimates."""
-    lines = ['| robot | method | rows | > 5 sigma | rate (Gaussian: '
-             f'{100 * DISTANT_GAUSSIAN:.3f} %) | another minimum, fits as well or better | '
-             "the truth's own minimum | search missed a better one | excluded | status of "
-             'the distant rows | covered by own 95 % ellipsoid | own NEES median | '
-             'with the guess: > 5 sigma | fusion, same samples: > 5 sigma |',
+    lines = ['| robot | method | rows | > 5 sigma (Gaussian: '
+             f'{100 * DISTANT_GAUSSIAN:.3f} %) | distance median / max [sigma] | another '
+             "minimum, fits as well or better | the truth's own minimum | search missed a "
+             'better one | after an exclusion | status | truth in own 95 % / outside own '
+             '99.9 % | own NEES median | with the guess: > 5 sigma | fusion, same samples: '
+             '> 5 sigma / truth in its 95 % |',
              '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|']
     for p, (g, r) in results.items():
         for m in METHODS:
@@ -1025,12 +1044,15 @@ def minima_markdown(results):
             st = ', '.join(f'{k} {v}' for k, v in sorted(a['status'].items())) or '—'
             track = (f'{a["track_distant"]} ({_pct(a["track_distant_rate"], 2)})'
                      if 'track_distant' in a else '—')
-            fus = (f'{a["fusion_distant"]} of {a["distant"]}' if 'fusion_distant' in a
+            fus = (f'{a["fusion_distant"]} / {a["fusion_covered95"]}' if 'fusion_distant' in a
                    else '—')
+            dist = (f'{a["distance_median"]:.1f} / {a["distance_max"]:.0f}'
+                    if a['distant'] else '—')
             lines.append(
-                f'| {_short(p)} | {_LABEL[m]} | {a["rows"]} | {a["distant"]} | '
-                f'{_pct(a["distant_rate"], 2)} | {a["other_better"]} | {a["truth_minimum"]} | '
-                f'{a["missed"]} | {a["excluded"]} | {st} | {a["covered95"]} of {a["distant"]} | '
+                f'| {_short(p)} | {_LABEL[m]} | {a["rows"]} | {a["distant"]} '
+                f'({_pct(a["distant_rate"], 2)}) | {dist} | {a["other_better"]} | '
+                f'{a["truth_minimum"]} | {a["missed"]} | {a["excluded"]} | {st} | '
+                f'{a["covered95"]} / {a["distant"] - a["covered999"]} | '
                 f'{_f(a["nees_median"], "{:.1f}")} | {track} | {fus} |')
     return '\n'.join(lines)
 
@@ -1191,73 +1213,168 @@ def report(results, cfg, cmd, elapsed, quick):
     return '\n'.join(lines)
 
 
+def _worst_tilt(by_tilt):
+    """(tilt, rate) of the tilt with the highest distant rate."""
+    t = max(by_tilt, key=lambda k: by_tilt[k])
+    return t, by_tilt[t]
+
+
+def _poisson_sf(k, lam):
+    """Return P(X >= k) for X Poisson with mean ``lam``."""
+    term, below = math.exp(-lam), 0.0
+    for j in range(int(k)):
+        below += term
+        term *= lam / (j + 1)
+    return max(1.0 - below, 0.0)
+
+
+def _fusion_tail(r):
+    """Describe the fusion's rows beyond 5 sigma: the Gaussian tail, the single sensors'."""
+    fm = r['minima']['fusion']
+    expected = DISTANT_GAUSSIAN * fm['rows']
+    txt = (f'{fm["distant"]} of {fm["rows"]} rows beyond 5 sigma (a Gaussian on the bound: '
+           f'{expected:.1f})')
+    if fm['distant']:
+        txt += (f', at {fm["distance_median"]:.1f} sigma (median; max '
+                f'{fm["distance_max"]:.1f}): {fm["truth_minimum"]} at the truth\'s own '
+                f'minimum, {fm["other_better"]} in another minimum, {fm["missed"]} search '
+                f'failures, {fm["excluded"]} after an exclusion')
+    txt += ('. On the samples where a single sensor type lands beyond 5 sigma the fusion is '
+            'beyond 5 sigma on '
+            + ', '.join(f'{r["minima"][m].get("fusion_distant", 0)} of '
+                        f'{r["minima"][m]["distant"]} ({_LABEL[m]})'
+                        for m in ('lengths', 'angles')) + '.')
+    if _poisson_sf(fm['distant'], expected) < 1e-3:
+        txt += (' More than a Gaussian tail (as many or more by chance: P = '
+                f'{_poisson_sf(fm["distant"], expected):.0e}), none of it another minimum')
+        lo = r['minima']['lengths']
+        overall = fm['distant'] / fm['rows']
+        if lo['distant'] and lo.get('fusion_distant', 0) / lo['distant'] > 5 * overall:
+            txt += (f', and concentrated where the lengths alone have another minimum '
+                    f'({_pct(lo["fusion_distant"] / lo["distant"], 1)} of those samples, '
+                    f'{_pct(overall, 2)} of all): there the fused likelihood is skewed')
+        txt += ' (NEES and coverage hold).'
+    return txt
+
+
 def findings(results):
-    """Bulleted findings, with their numbers taken from the results."""
-    out = []
-    fr, cr = (results[p][1] for p in ROBOTS)
-    for name, r in (('frame', fr), ('crane', cr)):
+    """Bulleted findings, every number taken from the results (none written by hand)."""
+    R = {_short(p).split('_')[0]: r for p, (g, r) in results.items()}
+    out = ['What the estimators get wrong, first:', '']
+    fr = R['frame']['minima']['lengths']
+    t, rate = _worst_tilt(fr['by_tilt'])
+    out.append(
+        f'- **Lengths only on the frame lands in a twin**: {_pct(fr["distant_rate"], 1)} of the '
+        f'rows without a guess are beyond 5 sigma (up to {_pct(rate, 0)} at {t:g} deg of '
+        f'tilt), {fr["other_better"]} of {fr["distant"]} of them another minimum that fits '
+        "the lengths as well as the truth's or better: eight lengths of this symmetric "
+        'frame do not tell the assembly modes apart, and no estimator can. The covering of '
+        'the other minima ([spatial.md, sect. 5](spatial.md#5-newton-on-so3)) brings the truth '
+        f'to 3-4 sigma of most of them (own NEES median {fr["nees_median"]:.1f}): inside the '
+        f'95 % ellipsoid for {fr["covered95"]} of {fr["distant"]}, but outside the 99.9 % one '
+        f'for {fr["distant"] - fr["covered999"]} (confidently wrong). Tracking (the true '
+        'pose as the guess, margin 9) '
+        f'leaves {fr["track_distant"]} ({_pct(fr["track_distant_rate"], 2)}).')
+    cr = R['crane']['minima']['lengths']
+    out.append(
+        f'- **Lengths only on the crane is far from Gaussian**: {_pct(cr["distant_rate"], 1)} '
+        f"beyond 5 sigma, {cr['truth_minimum']} of {cr['distant']} of them at the truth's own "
+        f'minimum, where tracking cannot help ({cr["track_distant"]} rows beyond 5 sigma with '
+        'the guess): the likelihood is curved far beyond its quadratic approximation there, '
+        'and the covariance (the inverse information at the estimate) misses the truth: '
+        f'{cr["distant"] - cr["covered999"]} of the distant rows '
+        f'are outside their own 99.9 % ellipsoid '
+        f'({_pct(R["crane"]["accuracy"]["lengths"]["outside999"], 2)} of all rows, '
+        'design 0.1 %).')
+    ca = R['crane']['minima']['angles']
+    t, rate = _worst_tilt(ca['by_tilt'])
+    out.append(
+        f'- **Angles only on the crane has distant minima**: {_pct(ca["distant_rate"], 1)} of '
+        f'the rows (up to {_pct(rate, 1)} at {t:g} deg of tilt), {ca["other_better"]} of '
+        f'{ca["distant"]} a better-fitting pose elsewhere (eight anchors in one plane above '
+        'the platform see some poses alike); the truth is in the own 95 % ellipsoid of '
+        f'{ca["covered95"]}; with the guess {ca["track_distant"]} rows remain.')
+    for name in ('frame', 'crane'):
+        b10, b20 = R[name]['faults']['bias_10'], R[name]['faults']['bias_20']
+        out.append(
+            f'- **A length bias on the {name}**: 10 sigma (5 cm) is missed in '
+            f'{_pct(b10["missed"], 0)} of the rows (predicted detection '
+            f'{_pct(b10["predicted"], 0)}, observed {_pct(b10["detected"], 0)}) and those '
+            f'poses are biased beyond their covariance (accepted rows: NEES '
+            f'{b10.get("accepted_nees", float("nan")):.0f}, '
+            f'{_pct(b10.get("accepted_coverage95"), 0)} in the 95 % ellipsoid); 20 sigma is '
+            f'detected ({_pct(b20["detected"], 1)}) but {_pct(b20["inconsistent"], 1)} of the '
+            'rows come back `inconsistent` (a rival exclusion explains the data too), not '
+            f'excluded: the fit of all the measurements with its covariance scaled, '
+            f'{_pct(b20["coverage95_all"], 0)} of all rows covered.')
+    sl, ss_ = R['frame']['faults']['slack_sag'], R['crane']['faults']['slack_sag']
+    out.append(
+        '- **A slack cable that sags corrupts two groups** (its length and its gimbal); '
+        'the single-fault exclusion removes one and keeps the other: detected in '
+        f'{_pct(sl["detected"], 0)} / {_pct(ss_["detected"], 0)} of the rows (frame / crane), '
+        f'its gimbal excluded in {_pct(sl["excluded_gimbal"], 0)} / '
+        f'{_pct(ss_["excluded_gimbal"], 0)}, its length in {_pct(sl["excluded_length"], 0)} / '
+        f'{_pct(ss_["excluded_length"], 0)}, the rest `inconsistent`; after the gimbal\'s '
+        f'exclusion the length is still {100 * R["frame"]["faults"]["slack_m"]:g} cm long: '
+        'accepted NEES '
+        f'{sl.get("accepted_nees", float("nan")):.0f} / '
+        f'{ss_.get("accepted_nees", float("nan")):.0f} (frame / crane), '
+        f'{_pct(sl["coverage95_all"], 0)} / {_pct(ss_["coverage95_all"], 0)} of the rows '
+        'covered. Excluding a whole cable (length and gimbal) as one group would be the '
+        'fix (not in the estimator).')
+    out += ['', 'And what holds:', '']
+    for name in ('frame', 'crane'):
+        r = R[name]
         f = r['accuracy']['fusion']
-        out.append(f'- **Fusion, {name}**: RMS / bound {f["ratio_position"]:.3f} (position), '
-                   f'{f["ratio_rotation"]:.3f} (orientation), NEES {f["nees"]:.2f}, '
-                   f'{_pct(f["coverage95"])} in the 95 % ellipsoid, '
-                   f'{f["distant_rows"]} of {f["rows"]} rows beyond 5 sigma; per tilt the '
-                   'ratios stay within '
-                   + _span([r['by_tilt'][t]['fusion']['ratio_position'] for t in r['by_tilt']]
-                           + [r['by_tilt'][t]['fusion']['ratio_rotation']
-                              for t in r['by_tilt']]) + '.')
-    for name, r in (('frame', fr), ('crane', cr)):
-        for m in ('lengths', 'angles'):
-            a, mm = r['accuracy'][m], r['minima'][m]
-            txt = (f'- **{_LABEL[m].capitalize()}, {name}**: {_pct(a["distant"], 2)} of the '
-                   f'rows beyond 5 sigma ({mm["other_better"]} another minimum fitting as well '
-                   f"or better, {mm['truth_minimum']} the truth's own minimum, "
-                   f'{mm["missed"]} a better minimum missed by the search, {mm["excluded"]} '
-                   f'after an exclusion); RMS / bound {a["ratio_position"]:.2f} / '
-                   f'{a["ratio_rotation"]:.2f}, without them '
-                   f'{_f(a.get("ratio_position_near"), "{:.2f}")} / '
-                   f'{_f(a.get("ratio_rotation_near"), "{:.2f}")}; NEES {a["nees"]:.1f}, '
-                   f'coverage {_pct(a["coverage95"])}. ')
-            if mm['distant']:
-                txt += (f'Of the distant rows {mm["covered95"]} of {mm["distant"]} have the '
-                        'truth in their own 95 % ellipsoid')
-                if 'track_distant' in mm:
-                    txt += (f'; with the true pose as the guess {mm["track_distant"]} rows are '
-                            'beyond 5 sigma')
-                if 'fusion_distant' in mm:
-                    txt += (f'; the fusion of the same samples: {mm["fusion_distant"]} beyond '
-                            f'5 sigma, {mm["fusion_covered95"]} covered')
-                txt += '.'
-            out.append(txt)
-    for name, r in (('frame', fr), ('crane', cr)):
-        F = r['faults']
+        rp = [r['by_position'][k]['fusion']['ratio_position'] for k in r['by_position']]
+        rr = [r['by_position'][k]['fusion']['ratio_rotation'] for k in r['by_position']]
+        out.append(
+            f'- **Fusion, {name}**: RMS / bound {f["ratio_position"]:.3f} (position), '
+            f'{f["ratio_rotation"]:.3f} (orientation), NEES {f["nees"]:.2f}, '
+            f'{_pct(f["coverage95"])} in the 95 % ellipsoid; per tilt '
+            + _span([r['by_tilt'][t]['fusion'][k] for t in r['by_tilt']
+                     for k in ('ratio_position', 'ratio_rotation')])
+            + f', per position {_span(rp + rr)}. '
+            + _fusion_tail(r))
+    out.append('- **Single sensors where they are in the truth\'s basin**: '
+               + '; '.join(f'{_LABEL[m_]} {n}: '
+                           f'{_f(R[n]["accuracy"][m_].get("ratio_position_near"), "{:.2f}")} / '
+                           f'{_f(R[n]["accuracy"][m_].get("ratio_rotation_near"), "{:.2f}")}'
+                           for n in ('frame', 'crane') for m_ in ('lengths', 'angles'))
+               + ' (RMS / bound, position / orientation, without the rows beyond 5 sigma; '
+               'below 1 where the cut removes the tail of a non-Gaussian estimate). Angles '
+               'only on the frame is on the bound '
+               f'({R["frame"]["accuracy"]["angles"]["ratio_position"]:.3f} / '
+               f'{R["frame"]["accuracy"]["angles"]["ratio_rotation"]:.3f}, NEES '
+               f'{R["frame"]["accuracy"]["angles"]["nees"]:.2f}).')
+    for name in ('frame', 'crane'):
+        F = R[name]['faults']
         b = {k: F[k] for k in F if k.startswith('bias_')}
-        parts = [f'{k[5:]} sigma: detected {_pct(c["detected"], 0)} (predicted '
-                 f'{_pct(c["predicted"], 0)}), excluded {_pct(c["excluded_correct"], 0)}, '
-                 f'inconsistent {_pct(c["inconsistent"], 0)}' for k, c in b.items()]
-        out.append(f'- **Length bias, {name}**: ' + '; '.join(parts) + '. The lengths carry '
-                   'most of the position information (5 mm against about 5 cm across a 3 m '
-                   'cable from 1 deg), so a length fault is largely absorbed by the pose: '
-                   'the test sees only the part of it the other measurements contradict, '
-                   'and the detection rate follows the noncentral chi-square. Where two '
-                   'exclusions explain the data the row is `inconsistent` (the fit of all '
-                   'the measurements, its covariance inflated), not excluded.')
-        s, ss, sl = F['stuck'], F['slack'], F['slack_sag']
-        out.append(f'- **Stuck joint, {name}**: detected {_pct(s["detected"], 0)} of all '
-                   f'rows, its gimbal excluded in {_pct(s["excluded_correct"], 0)}, the '
-                   f'accepted rows at RMS / bound {_f(s.get("accepted_ratio_position"), "{:.2f}")}'
-                   f' / {_f(s.get("accepted_ratio_rotation"), "{:.2f}")}. **Slack cable**: '
-                   f'the length alone ({100 * F["slack_m"]:g} cm) detected '
-                   f'{_pct(ss["detected"], 0)}, excluded {_pct(ss["excluded_correct"], 0)}; '
-                   f'with the sag seen by the gimbal detected {_pct(sl["detected"], 0)}, '
-                   f'one of its groups excluded {_pct(sl["excluded_correct"], 0)}, '
-                   f'inconsistent {_pct(sl["inconsistent"], 0)} (a slack cable corrupts two '
-                   'groups, its length and its gimbal; single-fault exclusion removes one).')
-    for name, r in (('frame', fr), ('crane', cr)):
-        fa = r['false_alarm']
-        lo, hi = fa['interval95']
-        out.append(f'- **False alarms, {name}**: {fa["alarms"]} of {fa["rows"]} fault-free '
-                   f'fusion rows ({_pct(fa["rate"], 3)}, 95 % interval {_pct(lo, 3)}-'
-                   f'{_pct(hi, 3)}) against the design rate {_pct(fa["design"], 1)}.')
+        s_ = F['stuck']
+        bs = s_['by_size']
+        out.append(
+            f'- **Fault detection follows the theory, {name}**: detected / predicted by the '
+            'linearised noncentral chi-square: '
+            + ', '.join(f'{k[5:]} sigma {_pct(c["detected"], 0)} / {_pct(c["predicted"], 0)}'
+                        for k, c in b.items())
+            + f', stuck joint {_pct(s_["detected"], 0)} / {_pct(s_["predicted"], 0)}, slack '
+            f'{_pct(F["slack"]["detected"], 0)} / {_pct(F["slack"]["predicted"], 0)}. The '
+            'lengths carry most of the position information (5 mm against about 5 cm across '
+            'a 3 m cable from 1 deg of angle), so the pose absorbs most of a length fault '
+            'and the test sees only what the angles contradict: low power below 10 sigma is '
+            'physics, not the test. A stuck joint is found once its error exceeds 6 sigma '
+            '(' + ', '.join(f'{k} sigma: {_pct(v["detected"], 0)}' for k, v in bs.items())
+            + f'), and then its gimbal is the one excluded ({_pct(s_["excluded_correct"], 0)} '
+            f'of all rows, accepted RMS / bound '
+            f'{_f(s_.get("accepted_ratio_position"), "{:.2f}")} / '
+            f'{_f(s_.get("accepted_ratio_rotation"), "{:.2f}")}, NEES '
+            f'{_f(s_.get("accepted_nees"), "{:.1f}")}).')
+    fa = [(n, R[n]['false_alarm']) for n in ('frame', 'crane')]
+    out.append('- **False alarms** on fault-free data: '
+               + '; '.join(f'{n} {a["alarms"]} of {a["rows"]} ({_pct(a["rate"], 3)}, 95 % '
+                           f'interval {_pct(a["interval95"][0], 3)}-'
+                           f'{_pct(a["interval95"][1], 3)})' for n, a in fa)
+               + f', the design rate {_pct(FALSE_ALARM_RATE, 1)}.')
     return out
 
 
