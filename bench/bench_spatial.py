@@ -30,7 +30,10 @@ radius 0 (point anchors on the swivel axes), then the timing against the
 gimbal robot.
 
 Prints a markdown report (written to ``--out`` only when given) and the numbers
-as JSON (``--json``).
+as JSON (``--json``).  The poses and the accuracy numbers come from
+:mod:`cdpm_fk.tools.spatial_study` (the study of ``make eval``, which also
+covers lengths only and angles only over a grid, the other minima and faults:
+docs/eval_spatial.md); this script adds the timing.
 """
 
 import argparse
@@ -51,63 +54,16 @@ from cdpm_fk import cramer_rao_bound, estimate, Geometry  # noqa: E402
 from cdpm_fk.core import integrity  # noqa: E402
 from cdpm_fk.core import spatial_estimators as se  # noqa: E402
 from cdpm_fk.core.kernels import spatial as ks  # noqa: E402
-from cdpm_fk.core.spatial_geometry import (quat_multiply, rotation_error,  # noqa: E402
-                                           rotvec_to_quat, SpatialGeometry)
+from cdpm_fk.core.spatial_geometry import SpatialGeometry  # noqa: E402
+# the poses and the accuracy against the bound are the study's (make eval), not a copy
+from cdpm_fk.tools.spatial_study import accuracy, pose_error  # noqa: E402
+from cdpm_fk.tools.spatial_study import random_poses, summary  # noqa: E402
 
 ROBOTS = ('config/spatial_frame_8.yaml', 'config/spatial_crane_8.yaml',
           'config/spatial_swivel_8.yaml')
 GIMBAL, SWIVEL = 'config/spatial_frame_8.yaml', 'config/spatial_swivel_8.yaml'
+
 TILT_BINS = ((0, 15), (15, 30), (30, 45.01))
-
-
-def random_poses(g, rng, N, tilt_deg=45.0):
-    """Poses (N, 7) uniform over the workspace, tilts up to ``tilt_deg``, any yaw."""
-    ws = np.array(g.workspace)
-    t = rng.uniform(ws[:, 0], ws[:, 1], size=(N, 3))
-    tilt = rng.uniform(0.0, np.radians(tilt_deg), N)
-    az = rng.uniform(0.0, 2 * np.pi, N)
-    yaw = rng.uniform(-np.pi, np.pi, N)
-    axis = np.stack([np.cos(az), np.sin(az), np.zeros(N)], 1)
-    q = quat_multiply(rotvec_to_quat(axis * tilt[:, None]),
-                      rotvec_to_quat(np.stack([0 * yaw, 0 * yaw, yaw], 1)))
-    return np.concatenate([t, q], 1)
-
-
-def tilt_deg(poses):
-    """Tilt of the platform z axis from the base z axis [deg], (N,)."""
-    x, y = poses[:, 3], poses[:, 4]
-    return np.degrees(np.arccos(np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0)))
-
-
-def accuracy(g, poses, rho, ang, bins=None):
-    """RMS/bound ratios, NEES, coverage of one subset (None: not used); per tilt bin."""
-    e = estimate(g, lengths=rho, angles=ang, fault_exclusion=False)
-    ok = e.valid
-    err = np.concatenate([e.pose[ok, :3] - poses[ok, :3],
-                          rotation_error(e.pose[ok, 3:], poses[ok, 3:])], 1)
-    crb = cramer_rao_bound(g, poses[ok], use_lengths=None if rho is not None else np.zeros(g.n),
-                           use_angles=None if ang is not None else np.zeros(2 * g.n))
-    nees = np.einsum('ni,nij,nj->n', err, np.linalg.inv(e.covariance[ok]), err)
-    out = _summary(ok, err, crb, nees)
-    if bins is not None:
-        tilt = tilt_deg(poses[ok])
-        out['by_tilt'] = {f'{lo:g}-{min(hi, 45):g}': _summary(ok, err[sel], crb[sel], nees[sel])
-                          for lo, hi in bins
-                          for sel in [(tilt >= lo) & (tilt < hi)]}
-    return out
-
-
-def _summary(ok, err, crb, nees):
-    return dict(
-        valid=float(ok.mean()), poses=int(len(nees)),
-        rms_position_mm=1e3 * float(np.sqrt(np.mean(np.sum(err[:, :3] ** 2, 1)))),
-        bound_position_mm=1e3 * float(np.sqrt(np.mean(np.trace(crb[:, :3, :3], axis1=1,
-                                                               axis2=2)))),
-        rms_rotation_deg=float(np.degrees(np.sqrt(np.mean(np.sum(err[:, 3:] ** 2, 1))))),
-        bound_rotation_deg=float(np.degrees(np.sqrt(np.mean(np.trace(crb[:, 3:, 3:],
-                                                                     axis1=1, axis2=2))))),
-        nees=float(nees.mean()),
-        coverage95=float(np.mean(nees <= integrity.chi2_ppf(0.95, 6))))
 
 
 def timing(g, rng, rows):
@@ -225,10 +181,9 @@ def swivel_monte_carlo(seed, N):
             d - np.einsum('pnk,nk->pn', d, axis)[..., None] * axis, axis=-1).min()))}
     for key, model in (('swivel model', g), ('radius 0', point)):
         e = estimate(model, lengths=rho, angles=ang, fault_exclusion=False)
-        err = np.concatenate([e.pose[:, :3] - poses[:, :3],
-                              rotation_error(e.pose[:, 3:], poses[:, 3:])], 1)
+        err = pose_error(e.pose, poses)
         nees = np.einsum('ni,nij,nj->n', err, np.linalg.inv(e.covariance), err)
-        out[key] = dict(_summary(e.valid, err, crb, nees), chi2_mean=float(e.chi2.mean()),
+        out[key] = dict(summary(e.valid, err, crb, nees), chi2_mean=float(e.chi2.mean()),
                         rejected=float(np.mean(e.chi2 > integrity.chi2_threshold(
                             e.dof[0], 1e-3))))
     return out
