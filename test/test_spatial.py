@@ -446,3 +446,55 @@ def test_the_loop_closure_start_is_exact_on_noise_free_data(robot):
             assert found
             assert np.allclose(start[:3], pose[:3], atol=1e-8)
             assert np.max(np.abs(rotation_error(start[3:], pose[3:]))) < 1e-8
+
+
+def test_exclusion_decision_agrees_with_every_single_exclusion_solved_apart():
+    """
+    A rival explanation is judged against the final best, whichever order they came in.
+
+    A 20-sigma bias on one length of the frame robot: often a second exclusion
+    (another cable's length) also passes its test with the platform elsewhere,
+    which must make the row ``inconsistent``, not ``excluded``.  Each single
+    exclusion is solved here on its own (the group set to NaN, no fault
+    exclusion) and the rule applied in Python: the best passing one is the
+    exclusion unless another passing one fits within 9 in chi-square and lies
+    beyond the 99.9 % ellipsoid of the best's information.
+    """
+    g = Geometry.from_yaml(ROOT / 'config/spatial_frame_8.yaml')
+    rng = np.random.default_rng(20)
+    poses = random_poses(g, rng, 40, tilt_deg=20.0)
+    rho, ang = g.inverse_kinematics(poses)
+    rho = rho + g.length_stddev * rng.standard_normal(rho.shape)
+    ang = ang + g.angle_stddev * rng.standard_normal(ang.shape)
+    rho[:, 2] += 20.0 * g.length_stddev[2]
+    est = estimate(g, lengths=rho, angles=ang)
+    same_pose = integrity.chi2_ppf(0.999, 6)
+    agree = 0
+    statuses = set()
+    for r in range(len(poses)):
+        trials = []
+        for grp in range(2 * g.n):
+            L, A = rho[r].copy(), ang[r].copy()
+            if grp < g.n:
+                L[grp] = np.nan
+            else:
+                A[2 * (grp - g.n):2 * (grp - g.n) + 2] = np.nan
+            t = estimate(g, lengths=L, angles=A, fault_exclusion=False)
+            if t.valid and t.chi2 <= integrity.chi2_threshold(t.dof, 1e-3):
+                trials.append((float(t.chi2), grp, t))
+        if not trials:
+            expected = 'inconsistent'
+        else:
+            chi2_best, grp_best, best = min(trials, key=lambda x: x[0])
+            info = np.linalg.inv(best.covariance)
+            rival = False
+            for chi2, grp, t in trials:
+                d = np.concatenate([t.pose[:3] - best.pose[:3],
+                                    rotation_error(t.pose[3:], best.pose[3:])])
+                if chi2 <= chi2_best + 9.0 and d @ info @ d > same_pose:
+                    rival = True
+            expected = 'inconsistent' if rival else 'excluded'
+        statuses.add(expected)
+        agree += est.status[r] == expected
+    assert statuses == {'excluded', 'inconsistent'}      # both cases occur in these rows
+    assert agree >= 38, (agree, len(poses))               # the kernel's starts may differ

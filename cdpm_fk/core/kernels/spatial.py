@@ -979,8 +979,9 @@ def fuse_row(G, W, L, A, ml, ma, guess, has_guess, P, thr, fit, cand, best, tria
         return INCONSISTENT, -1
     best[:] = math.nan
     best_g = -1
-    rival = False
     d6 = np.empty(6)
+    passed = np.empty((2 * n, FIT_SIZE))          # every exclusion that passes its test
+    n_passed = 0
     for grp in range(2 * n):
         for i in range(n):
             ml2[i] = ml[i]
@@ -1006,17 +1007,17 @@ def fuse_row(G, W, L, A, ml, ma, guess, has_guess, P, thr, fit, cand, best, tria
             continue
         if trial_fit[F_CHI2] > thr[dof - size]:
             continue
-        if best_g < 0:
+        passed[n_passed, :] = trial_fit
+        n_passed += 1
+        if best_g < 0 or trial_fit[F_CHI2] < best[F_CHI2]:
             best[:] = trial_fit
             best_g = grp
-        elif trial_fit[F_CHI2] < best[F_CHI2]:
-            # the old best becomes a rival where it fits nearly as well elsewhere
-            rival = (best[F_CHI2] <= trial_fit[F_CHI2] + P[P_EXPLAIN_MARGIN]
-                     and _pose_distance2(trial_fit, best, d6) > P[P_SAME_POSE])
-            best[:] = trial_fit
-            best_g = grp
-        elif (trial_fit[F_CHI2] <= best[F_CHI2] + P[P_EXPLAIN_MARGIN]
-              and _pose_distance2(best, trial_fit, d6) > P[P_SAME_POSE]):
+    # a rival: another exclusion that passes, fits nearly as well as the best and puts
+    # the platform elsewhere (checked against the final best, every candidate)
+    rival = False
+    for j in range(n_passed):
+        if (passed[j, F_CHI2] <= best[F_CHI2] + P[P_EXPLAIN_MARGIN]
+                and _pose_distance2(best, passed[j], d6) > P[P_SAME_POSE]):
             rival = True
     if best_g < 0 or rival:
         return INCONSISTENT, -1
