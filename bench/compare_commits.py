@@ -20,7 +20,9 @@ orientations, the robots' own noise, the truth as ``initial_guess`` where noted)
   set (single-fault exclusion runs), with the guess, 300 sets;
 - ``missing length``: one length joint NaN, 4-cable robot, with the guess;
 - ``lengths only``: every angle NaN (the angle topic silent), 4-cable robot, with
-  the guess, 300 sets;
+  the guess, 300 sets; the library default ``guess_margin=0`` (the assembly modes of
+  every length triple are searched) and the nodes' ``guess_margin=9`` (the fit from
+  the guess is kept where it passes the test);
 - the paper's methods ``'lengths'``, ``'angles'``, ``'three_components'``, ``'paper'``:
   300 random sets each, single calls;
 - ``scipy trf``: ``scipy.optimize.least_squares`` on the ``single`` problem, analytic
@@ -47,6 +49,8 @@ FIGURES = (('batch_us', 'batch, 4 cables, N = 100 000 [us/row]'),
            ('slack_4_us', 'slack cable (10 cm), 4 cables [us]'),
            ('missing_length_4_us', 'missing length joint, 4 cables [us]'),
            ('lengths_only_4_us', 'lengths only, 4 cables, guess [us]'),
+           ('lengths_only_4_node_us', 'lengths only, 4 cables, guess, guess_margin 9 (the '
+            "nodes' call) [us]"),
            ('method_lengths_us', "'lengths' single, 4 cables [us]"),
            ('method_angles_us', "'angles' single, 4 cables [us]"),
            ('method_three_components_us', "'three_components' single, 4 cables [us]"),
@@ -75,12 +79,13 @@ def measure(config_dir):
                                 rng.uniform(*g.workspace[1], N),
                                 rng.uniform(-np.pi, np.pi, N)])
 
-    def per_call(g, Ls, Ts, guesses=None, reps=3):
+    def per_call(g, Ls, Ts, guesses=None, reps=3, **kw):
         best = np.inf
         for _ in range(reps):
             t0 = time.perf_counter()
             for k in range(len(Ls)):
-                estimate(g, Ls[k], Ts[k], initial_guess=None if guesses is None else guesses[k])
+                estimate(g, Ls[k], Ts[k], initial_guess=None if guesses is None else guesses[k],
+                         **kw)
             best = min(best, (time.perf_counter() - t0) / len(Ls))
         return 1e6 * best
 
@@ -115,6 +120,11 @@ def measure(config_dir):
     Lf[:, 0] = np.nan
     out['missing_length_4_us'] = per_call(g4, Lf, T, P)
     out['lengths_only_4_us'] = per_call(g4, L, np.full_like(T, np.nan), P)
+    try:                                 # a tree before guess_margin: not measured (NaN)
+        out['lengths_only_4_node_us'] = per_call(g4, L, np.full_like(T, np.nan), P,
+                                                 guess_margin=9.0)
+    except TypeError:
+        out['lengths_only_4_node_us'] = float('nan')
     L, T = noisy(g4, poses(g4, 300))
     for method in ('lengths', 'angles', 'three_components', 'paper'):
         best = np.inf
@@ -205,7 +215,8 @@ def main(argv=None):
     scipy_new = min(r['scipy_trf_us'] for r in new)
     for key, label in FIGURES:
         a, b = min(r[key] for r in old), min(r[key] for r in new)
-        lines.append(f'| {label} | {a:.2f} | {b:.2f} | {a / b:.2f}x |')
+        old_s, ratio = (f'{a:.2f}', f'{a / b:.2f}x') if a == a else ('-', '-')   # NaN: none
+        lines.append(f'| {label} | {old_s} | {b:.2f} | {ratio} |')
     single_new = min(r['single_us'] for r in new)
     lines += ['', f'scipy trf / this tree\'s single fusion call: {scipy_new / single_new:.0f}x '
               '(the same 4-cable problem; scipy started at the truth).']

@@ -151,8 +151,10 @@ def _aberth(coef, z, radius, offset):
             if not (math.isfinite(w.real) and math.isfinite(w.imag)):
                 return False
             z[k] = zk - w
-            worst = max(worst, abs(w) / max(abs(zk), 1.0))
-        if worst <= ABERTH_TOL:
+            # |w| / max(|z_k|, 1) in squares: no hypot (a quarter of a lengths-only solve)
+            worst = max(worst, (w.real * w.real + w.imag * w.imag)
+                        / max(zk.real * zk.real + zk.imag * zk.imag, 1.0))
+        if worst <= ABERTH_TOL * ABERTH_TOL:
             break
     return True
 
