@@ -10,6 +10,7 @@ from cdpm_fk import cramer_rao_bound, estimate, Geometry
 from cdpm_fk.core import integrity
 from cdpm_fk.core.spatial_geometry import (matrix_to_quat, quat_multiply, quat_to_matrix,
                                            rotation_error, rotvec_to_quat, SpatialGeometry)
+from cdpm_fk.tools.spatial_study import random_poses
 
 ROOT = Path(__file__).resolve().parent.parent
 ROBOTS = ['config/spatial_frame_8.yaml', 'config/spatial_crane_8.yaml']
@@ -18,19 +19,6 @@ ROBOTS = ['config/spatial_frame_8.yaml', 'config/spatial_crane_8.yaml']
 @pytest.fixture(scope='module', params=ROBOTS, ids=lambda p: Path(p).stem)
 def robot(request):
     return Geometry.from_yaml(ROOT / request.param)
-
-
-def random_poses(g, rng, N, tilt_deg=45.0):
-    """Poses over the workspace, tilts up to ``tilt_deg``, any yaw; (N, 7)."""
-    ws = np.array(g.workspace)
-    t = rng.uniform(ws[:, 0], ws[:, 1], size=(N, 3))
-    tilt = rng.uniform(0.0, np.radians(tilt_deg), N)
-    az = rng.uniform(0.0, 2 * np.pi, N)
-    yaw = rng.uniform(-np.pi, np.pi, N)
-    axis = np.stack([np.cos(az), np.sin(az), np.zeros(N)], 1)
-    q = quat_multiply(rotvec_to_quat(axis * tilt[:, None]),
-                      rotvec_to_quat(np.stack([0 * yaw, 0 * yaw, yaw], 1)))
-    return np.concatenate([t, q], 1)
 
 
 def noisy(g, pose, rng):

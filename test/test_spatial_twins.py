@@ -7,23 +7,11 @@ import pytest
 
 from cdpm_fk import estimate, Geometry
 from cdpm_fk.core import integrity
-from cdpm_fk.core.spatial_geometry import quat_multiply, rotation_error, rotvec_to_quat
+from cdpm_fk.core.spatial_geometry import rotation_error
+from cdpm_fk.tools.spatial_study import random_poses
 
 ROOT = Path(__file__).resolve().parent.parent
 N = 300
-
-
-def random_poses(g, rng, n, tilt_deg=45.0):
-    """Poses over the workspace, tilts up to ``tilt_deg``, any yaw; (n, 7)."""
-    ws = np.array(g.workspace)
-    t = rng.uniform(ws[:, 0], ws[:, 1], size=(n, 3))
-    tilt = rng.uniform(0.0, np.radians(tilt_deg), n)
-    az = rng.uniform(0.0, 2 * np.pi, n)
-    yaw = rng.uniform(-np.pi, np.pi, n)
-    axis = np.stack([np.cos(az), np.sin(az), np.zeros(n)], 1)
-    q = quat_multiply(rotvec_to_quat(axis * tilt[:, None]),
-                      rotvec_to_quat(np.stack([0 * yaw, 0 * yaw, yaw], 1)))
-    return np.concatenate([t, q], 1)
 
 
 @pytest.fixture(scope='module')
