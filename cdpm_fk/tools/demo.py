@@ -162,12 +162,17 @@ class Probe:
         from diagnostic_msgs.msg import DiagnosticArray
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
 
         from ..ros.qos import DIAGNOSTICS_QOS
         self._rclpy = rclpy
         self.namespace = namespace
         self.context = rclpy.context.Context()
-        rclpy.init(context=self.context, domain_id=int(env['ROS_DOMAIN_ID']))
+        # no rclpy signal handlers: the demo takes SIGINT itself (KeyboardInterrupt) and
+        # stops its children; rclpy's handler, installed here and left behind after the
+        # probe's context shut down, swallowed a SIGINT once (the demo ran on)
+        rclpy.init(context=self.context, domain_id=int(env['ROS_DOMAIN_ID']),
+                   signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node('cdpm_demo_probe', namespace=namespace,
                                       context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
