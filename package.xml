@@ -24,11 +24,18 @@
   <!-- filterpy has no rosdep key in rosdistro; the pip key installs it from PyPI
        (rosdep install uses pip for *-pip keys). See README "On a robot PC". -->
   <exec_depend>python3-filterpy-pip</exec_depend>
+  <!-- The bag reader/writer (cdpm_fk.io) uses the `mcap` library, which has neither a
+       Debian package nor a rosdep key of its own; rosdistro's pip key
+       mcap-ros2-support installs mcap-ros2-support from PyPI, which requires `mcap`
+       and so installs it (and its lz4 / zstandard). See README "On a robot PC". -->
+  <exec_depend>mcap-ros2-support</exec_depend>
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-scipy</test_depend>
+  <!-- an independent rosbag2 implementation the bag tests read and write with (pip key) -->
+  <test_depend>python3-rosbags-pip</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -5,7 +5,9 @@ Run every benchmark and combine the reports into <out>/benchmarks.md.
 Runs ``bench/bench_solvers.py --out <out>/bench_solvers.md``,
 ``bench/bench_node.py --out <out>/bench_node.md``, the randomized check against an
 independent ML solver (``bench/harness.py --problems 3000``, 300 with
-``--quick``) and the compile benchmark (``bench/bench_compile.py --rounds 1``),
+``--quick``), the bag replay throughput (``bench/bench_replay.py``: 100 000
+samples, 5 rounds; 10 000 samples, 2 rounds with ``--quick``) and the compile
+benchmark (``bench/bench_compile.py --rounds 1``),
 each as a subprocess with this interpreter, then writes ``<out>/benchmarks.md``
 with their reports and the commands, and appends the committed soak report
 (``docs/soak.md``, made by ``bench/soak.py --duration-s 600 --out docs/soak.md``:
@@ -64,12 +66,15 @@ def main(argv=None):
     for script, name, title in (('bench_solvers.py', 'bench_solvers.md', 'Solvers'),
                                 ('bench_node.py', 'bench_node.md', 'Node'),
                                 ('harness.py', 'harness.md', 'Never confidently wrong'),
+                                ('bench_replay.py', 'bench_replay.md', 'Bag replay'),
                                 ('bench_compile.py', 'bench_compile.md', 'Compilation')):
         if not (ROOT / 'bench' / script).is_file():
             sections.append((title, None, f'`bench/{script}` is not in the repository yet.'))
             continue
         out = docs / name
         args = {'harness.py': ['--problems', '300' if args_quick(extra) else '3000'],
+                'bench_replay.py': (['--samples', '10000', '--rounds', '2']
+                                    if args_quick(extra) else []),
                 'bench_compile.py': ['--rounds', '1']}.get(script, extra)
         shown, rc, dt = run(script, out, args)
         if rc != 0:

@@ -50,7 +50,8 @@ def test_make_targets_write_the_committed_results():
 
 def test_bench_scripts_write_nothing_unless_told():
     """The single benchmarks write a report only where --out says (no default)."""
-    for script in ('bench_solvers.py', 'bench_node.py', 'soak.py', 'compare_commits.py'):
+    for script in ('bench_solvers.py', 'bench_node.py', 'soak.py', 'compare_commits.py',
+                   'bench_replay.py'):
         lines = [ln for ln in (ROOT / 'bench' / script).read_text().splitlines()
                  if "add_argument('--out'" in ln]
         assert len(lines) == 1, script
