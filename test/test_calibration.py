@@ -145,6 +145,15 @@ def test_reduced_normal_equations_match_dense_finite_differences(known):
     scale = np.abs(S_dense).max()
     np.testing.assert_allclose(S, S_dense, atol=1e-6 * scale)
     np.testing.assert_allclose(b, b_dense, atol=1e-6 * np.abs(b_dense).max())
+    # each sample's own term of b: the Schur complement of its block of the dense Jacobian
+    _S, b2, _c, _u, U = prob.normal(cal._values(G, rows), Xs, per_sample=True)
+    np.testing.assert_array_equal(b2, b)
+    m = 2 * g.n + 3
+    for k in range(N):
+        Jk, ek = J[k * m:(k + 1) * m], e[k * m:(k + 1) * m]
+        Jx, Jt = Jk[:, 3 * k:3 * k + 3], Jk[:, 3 * N:]
+        bk = -Jt.T @ ek + Jt.T @ Jx @ np.linalg.solve(Jx.T @ Jx, Jx.T @ ek)
+        np.testing.assert_allclose(U[k], bk, atol=1e-6 * np.abs(b_dense).max())
     # the full dense Gauss-Newton step on the gauge section == the reduced one
     Ss = tol[:, None] * S * tol[None, :]
     names, _res, C = cal._gauge(Ss, cal._generators(G, rows) / tol[None, :])
@@ -320,6 +329,55 @@ def test_coverage_of_the_95_percent_intervals():
     # ~280 parameters (correlated within a trial): binomial sd ~1.3 %, x2 for correlation;
     # the measured coverage of this robot is 93 % over 200 trials (docs/calibration.md)
     assert 0.84 < inside / total < 0.99, inside / total
+
+
+def test_even_score_variance_predicts_the_spread_of_the_even_part():
+    """
+    ``S^-1 V S^-1`` (V by successive differences of one pair) == Monte Carlo of ``S^-1 sum w``.
+
+    ``w_k`` is a sample's reduced score even in the noise, at the simulation's
+    parameters; its sum mapped by ``S^-1`` is the one-step (leading) part of the
+    even error of an antithetic pair's mean, whose covariance ``even_covariance``
+    reports (docs/calibration.md, section 5).
+    """
+    rng = np.random.default_rng(10)
+    g = _nominal()
+    true = _perturbed(g, rng)
+    N = 1000
+    X = _poses(N)
+    G = cal.table(true)
+    rows, tol = cal._candidates(true, cal.DEFAULT_PARAMETERS, None)
+    theta = cal._values(G, rows)
+    Lp, Ap = np.empty((N, g.n)), np.empty((N, g.n))
+    kc.predict(G, X, Lp, Ap)
+    K = np.full((N, 3), np.nan)
+    clean = cal._Problem(G, rows, Lp, Ap, K, np.zeros(3))
+    S, _b, _c, _u = clean.normal(theta, X)
+    Ss = tol[:, None] * S * tol[None, :]
+    _names, _res, C = cal._gauge(Ss, cal._generators(G, rows) / tol[None, :])
+    Q = cal._section(C, np.zeros(len(rows), dtype=bool))
+    Tq = tol[:, None] * Q
+    P = Tq @ np.linalg.solve(Q.T @ Ss @ Q, Tq.T)            # S^-1 on the gauge section
+    sums, pred = [], []
+    for _draw in range(150):
+        zL, zA = rng.standard_normal(Lp.shape), rng.standard_normal(Ap.shape)
+        scores = []
+        for sgn in (1.0, -1.0):
+            L = Lp + sgn * zL * true.length_stddev
+            A = wrap_angle(Ap + sgn * zA * true.angle_stddev * true.angle_sign)
+            sim = cal._Problem(G, rows, L, A, K, np.zeros(3))
+            Xh, _chi2, _cov, _st = sim.refine(theta, X)
+            _S, _b, _c, used, U = sim.normal(theta, Xh, per_sample=True)
+            scores.append((U, used))
+        sums.append(P @ (0.5 * (scores[0][0] + scores[1][0])).sum(axis=0))
+        pred.append(np.diag(P @ cal._even_score_variance(scores) @ P))
+    ratio = np.var(sums, axis=0, ddof=1) / np.mean(pred, axis=0)
+    # 149 dof: each ratio +-0.12 (1 sd), a kind's mean (correlated parameters) about
+    # +-0.1; measured 0.95-1.12 (a missing factor 1/2 or a sum over the pair instead of
+    # its mean gives 0.5 or 2)
+    kinds = np.array([r[1] for r in rows])
+    for kind in cal.DEFAULT_PARAMETERS:
+        assert 0.75 < np.mean(ratio[kinds == kind]) < 1.33, (kind, ratio)
 
 
 def test_bad_input_raises():

@@ -117,7 +117,7 @@ class CalibrationResult:
         Of the candidates (units of each); zero rows and columns where not
         identified.  Relative to the gauge fixed (see ``gauge``); it includes
         the effect of the parameters kept at nominal, each uncertain by its
-        tolerance (as 1 sigma).
+        tolerance (as 1 sigma), and ``even_covariance``.
     information : ndarray, shape (M, M)
         The reduced (poses eliminated) Fisher information of the candidates at
         the estimate, before the gauge is removed.
@@ -152,6 +152,11 @@ class CalibrationResult:
     bias : ndarray, shape (M,)
         The bias correction subtracted from the joint ML estimate (parameter
         units; zero without ``bias_correction``).
+    even_covariance : ndarray, shape (M, M)
+        The part of ``covariance`` from the error's part even in the noise
+        (second order, not in the inverse information): the recording's own
+        and the bias correction's, ``(1 + 1/bias_pairs) S^-1 V S^-1``
+        (docs/calibration.md, section 5); zero without ``bias_correction``.
     iterations : int
     converged : bool
 
@@ -175,6 +180,7 @@ class CalibrationResult:
     dof: int
     used: np.ndarray
     bias: np.ndarray
+    even_covariance: np.ndarray
     iterations: int
     converged: bool
     _gauge_fix: dict = field(default=None, repr=False)
@@ -470,33 +476,53 @@ class _Problem:
         kc.refine_poses(G, self.L, self.A, self.K, self.kw, max_iter, X, chi2, cov, status)
         return X, chi2, cov, status
 
-    def normal(self, theta, X):
+    def normal(self, theta, X, per_sample=False):
+        """
+        Reduced normal equations ``(S, b, chi2, used)`` at (theta, X).
+
+        With ``per_sample`` a fifth item: each sample's own term of ``b``, (N, M).
+        """
         G = _set_values(self.G0, self.rows, theta)
         P = _index_map(self.n, self.rows, np.ones(self.M, dtype=bool))
         S_parts = np.empty((self.blocks, self.M, self.M))
         b_parts = np.empty((self.blocks, self.M))
         chi2 = np.empty(self.N)
         used = np.empty(self.N, dtype=np.bool_)
+        scores = np.empty((self.N if per_sample else 0, self.M))
         kc.accumulate(G, P, self.L, self.A, self.X_or(X), self.K, self.kw, S_parts, b_parts,
-                      chi2, used)
+                      chi2, used, scores)
         T = S_parts.sum(axis=0)
-        return T + T.T - np.diag(np.diag(T)), b_parts.sum(axis=0), chi2, used
+        out = (T + T.T - np.diag(np.diag(T)), b_parts.sum(axis=0), chi2, used)
+        return out + (scores,) if per_sample else out
 
     @staticmethod
     def X_or(X):
         return np.ascontiguousarray(X, dtype=float)
 
 
-def _solve(prob, theta0, X0, tol, Q, mask, max_iterations):
-    """Levenberg-Marquardt over the section ``theta = theta0 + T Q z``; poses re-solved."""
+def _solve(prob, theta0, X0, tol, Q, mask, max_iterations, start_scores=False):
+    """
+    Levenberg-Marquardt over the section ``theta = theta0 + T Q z``; poses re-solved.
+
+    Returns ``(theta, X, cost, iterations, converged, scores)``: with
+    ``start_scores`` ``scores`` is every sample's reduced score at the start
+    (``theta0``, its poses solved) and whether the sample is used, ``(U, used)``;
+    else None.
+    """
     theta = theta0.copy()
     X, chi2, _cov, _st = prob.refine(theta, X0)
     cost = float(np.sum(chi2[mask]))
     mu = 1e-4
     converged = False
     it = 0
+    scores = None
+    prev = None
     for it in range(1, max_iterations + 1):
-        S, b, _c, used = prob.normal(theta, X)
+        if start_scores and scores is None:
+            S, b, _c, used, U = prob.normal(theta, X, per_sample=True)
+            scores = (U, used & mask)
+        else:
+            S, b, _c, used = prob.normal(theta, X)
         Fs = Q.T @ (tol[:, None] * S * tol[None, :]) @ Q
         h = Q.T @ (tol * b)
         accepted = False
@@ -521,10 +547,15 @@ def _solve(prob, theta0, X0, tol, Q, mask, max_iterations):
         if not accepted:
             converged = True          # no step lowers the cost: at the minimum
             break
-        if step < _STEP_TOL:          # |z|_F^2: every direction moved < 0.01 sigma
+        # |z|_F^2: every direction moved < 0.01 sigma, or the next step would move it
+        # < 0.003 sigma: the iteration converges linearly (the information leaves out
+        # the poses' curvature), the next step about this one times its ratio to the last
+        if step < _STEP_TOL or (prev is not None and step < prev
+                                and step * step / prev < 0.1 * _STEP_TOL):
             converged = True
             break
-    return theta, X, cost, it, converged
+        prev = step
+    return theta, X, cost, it, converged, scores
 
 
 _WINDOWS = (3, 5, 9, 15, 25, 41)
@@ -569,7 +600,7 @@ def _smoothed(X, cov6):
 def _bootstrap_bias(prob, theta, X, pose_cov, tol, Q, mask, max_iterations, seed, pairs,
                     rounds):
     """
-    Parametric-bootstrap bias correction of the ML estimate; (corrected, poses, iterations).
+    Parametric-bootstrap bias correction of the ML estimate.
 
     Recordings are simulated from a candidate ``theta_c`` (at the ML poses
     smoothed along the recording, :func:`_smoothed`: a pose's own noise would
@@ -579,17 +610,31 @@ def _bootstrap_bias(prob, theta, X, pose_cov, tol, Q, mask, max_iterations, seed
     the estimate and is moved by the difference between the estimate and that
     mean (``rounds`` times): the parameters whose ML estimate would, on
     average, be the one observed.
+
+    Returns ``(corrected, poses, iterations, V)``.  ``V`` (M, M, parameter
+    units) is the sum over the samples of the variance of a sample's reduced
+    score even in the noise, ``w_k = (U_k(+e) + U_k(-e)) / 2`` at ``theta_c``
+    (the last round; a mean over the pairs): ``S^-1 V S^-1`` is the covariance
+    of the estimate's part even in the noise, in the recording (its own) and
+    in each pair's mean (the correction's).  Estimated by successive
+    differences along the recording, ``V = 1/2 sum (w_k+1 - w_k)(..)^T``,
+    which leaves out how the mean of ``w_k`` changes along the motion
+    (docs/calibration.md, section 5).
     """
-    X_sim, _window = _smoothed(X, pose_cov)
     rng = np.random.default_rng(seed)
     known = np.all(np.isfinite(prob.K), axis=1)
     ks = np.where(prob.kw > 0, 1.0 / np.sqrt(np.where(prob.kw > 0, prob.kw, 1.0)), 0.0)
     n_pairs = max(int(pairs), 1)
     noise = [(rng.standard_normal(prob.L.shape), rng.standard_normal(prob.A.shape),
               rng.standard_normal(prob.K.shape)) for _p in range(n_pairs)]
-    theta_c, X_c = theta.copy(), X
+    theta_c, X_c, cov_c = theta.copy(), X, pose_cov
     iterations = 0
-    for _r in range(max(int(rounds), 1)):
+    n_rounds = max(int(rounds), 1)
+    V = np.zeros((theta.size, theta.size))
+    for _r in range(n_rounds):
+        last = _r == n_rounds - 1
+        # the recording's poses for theta_c (its ML poses), smoothed: consistent with it
+        X_sim, _window = _smoothed(X_c, cov_c)
         G = _set_values(prob.G0, prob.rows, theta_c)
         Xc = np.ascontiguousarray(np.where(np.isfinite(X_sim), X_sim, 0.0))
         Lp, Ap = np.empty_like(prob.L), np.empty_like(prob.A)
@@ -600,6 +645,7 @@ def _bootstrap_bias(prob, theta, X, pose_cov, tol, Q, mask, max_iterations, seed
         sl, st, sign = G[:, kc.T_SL], G[:, kc.T_ST], G[:, kc.T_SIGN]
         mean = np.zeros_like(theta)
         for zL, zA, zK in noise:
+            scores = []
             for sgn in (1.0, -1.0):
                 Kb = np.where(known[:, None], Xc + sgn * zK * ks, np.nan)
                 Kb[:, 2] = wrap_angle(Kb[:, 2])
@@ -607,13 +653,33 @@ def _bootstrap_bias(prob, theta, X, pose_cov, tol, Q, mask, max_iterations, seed
                                np.ascontiguousarray(Lp + sgn * zL * sl),
                                np.ascontiguousarray(wrap_angle(Ap + sgn * zA * st * sign)),
                                np.ascontiguousarray(Kb), prob.kw)
-                theta_b, _X, _cost, it, _conv = _solve(sim, theta_c, X_c, tol, Q, mask,
-                                                       max_iterations)
+                theta_b, _X, _cost, it, _conv, sc = _solve(sim, theta_c, X_c, tol, Q, mask,
+                                                           max_iterations, start_scores=last)
                 mean += theta_b / (2 * n_pairs)
                 iterations += it
+                scores.append(sc)
+            if last:
+                V += _even_score_variance(scores) / n_pairs
         theta_c = theta_c + (theta - mean)
-        X_c, _chi2, _cov, _st = prob.refine(theta_c, X_c)
-    return theta_c, X_c, iterations
+        X_c, _chi2, cov_c, _st = prob.refine(theta_c, X_c)
+    return theta_c, X_c, iterations, V
+
+
+def _even_score_variance(scores):
+    """
+    Sum over the samples of the variance of the even score, by successive differences.
+
+    ``scores`` holds ``(U, used)`` of the ``+e`` and the ``-e`` recording; with
+    ``w_k = (U_k(+) + U_k(-)) / 2`` over the samples used in both, in recording
+    order, ``n / (n - 1) * 1/2 sum_k (w_k+1 - w_k)(w_k+1 - w_k)^T`` (M, M).
+    """
+    (Up, usedp), (Um, usedm) = scores
+    idx = np.flatnonzero(usedp & usedm)
+    if idx.size < 2:
+        return np.zeros((Up.shape[1], Up.shape[1]))
+    w = 0.5 * (Up[idx] + Um[idx])
+    d = np.diff(w, axis=0)
+    return (0.5 * idx.size / (idx.size - 1)) * (d.T @ d)
 
 
 def _known(known_poses, known_pose_stddev, N):
@@ -734,8 +800,8 @@ def calibrate(geometry, *, lengths, arm_angles, known_poses=None, known_pose_std
         if Q.shape[1]:
             start = theta0 + tol * (Q @ (Q.T @ ((theta - theta0) / tol)))   # on the section
             X_start = X_nom if _round == 0 else X
-            theta, X, _cost, it, converged = _solve(prob, start, X_start, tol, Q, mask,
-                                                    max_iterations)
+            theta, X, _cost, it, converged, _u = _solve(prob, start, X_start, tol, Q, mask,
+                                                        max_iterations)
             iterations += it
         else:
             theta, X = theta0, X_nom
@@ -744,10 +810,11 @@ def calibrate(geometry, *, lengths, arm_angles, known_poses=None, known_pose_std
         Ss = tol[:, None] * S * tol[None, :]
     Q = _section(C, fixed)
     bias = np.zeros(M)
+    V_even = np.zeros((M, M))
     if bias_correction and Q.shape[1]:
         theta_ml = theta
-        theta, X, it = _bootstrap_bias(prob, theta, X, pcov, tol, Q, mask, max_iterations,
-                                       seed, bias_pairs, bias_rounds)
+        theta, X, it, V_even = _bootstrap_bias(prob, theta, X, pcov, tol, Q, mask,
+                                               max_iterations, seed, bias_pairs, bias_rounds)
         iterations += it
         bias = theta_ml - theta
         X, chi2_after, pcov, status = prob.refine(theta, X)
@@ -756,11 +823,16 @@ def calibrate(geometry, *, lengths, arm_angles, known_poses=None, known_pose_std
     theta = np.where(fixed, theta0, theta)       # exactly nominal (not to rounding)
     cov_s, var_s, spec, _F = _section_covariance(Ss, Q) if Q.shape[1] else \
         (np.zeros((M, M)), np.zeros(M), np.zeros(0), None)
+    # the part of the error even in the noise (second order): the recording's own
+    # and, independent of it, each antithetic pair's (the correction's), 1/pairs of it
+    pairs = max(int(bias_pairs), 1)
+    even_s = (1.0 + 1.0 / pairs) * (cov_s @ (tol[:, None] * V_even * tol[None, :]) @ cov_s)
     if fixed.any() and Q.shape[1]:
         # a parameter kept at nominal is uncertain by its tolerance (taken as 1 sigma):
         # its effect on the estimated ones, u = -P S e_f u_f, joins their covariance
         K_f = -cov_s @ Ss[:, fixed]
         cov_s = cov_s + K_f @ K_f.T
+    cov_s = cov_s + even_s
     cov = tol[:, None] * cov_s * tol[None, :]
     std = np.sqrt(np.maximum(np.diag(cov), 0.0))
     params = []
@@ -794,7 +866,9 @@ def calibrate(geometry, *, lengths, arm_angles, known_poses=None, known_pose_std
         gauge=names, gauge_residual=res, poses=poses, pose_covariance=pc,
         chi2_before=chi2_before, chi2_after=chi2_after, dof_samples=dof_samples,
         dof=int(dof_samples[used_final].sum() - rank), used=used_final,
-        bias=np.where(fixed, 0.0, bias), iterations=iterations, converged=converged,
+        bias=np.where(fixed, 0.0, bias),
+        even_covariance=tol[:, None] * even_s * tol[None, :],
+        iterations=iterations, converged=converged,
         _gauge_fix=dict(gauges=names, rows=rows, tol=tol, theta0=theta0,
                         generators=gs_all, G0=G0))
 

@@ -138,7 +138,7 @@ def _normal3(e, jx, use):
 
 
 @njit(cache=True, error_model='numpy')
-def _accumulate_block(G, P, L, A, X, K, kw, k0, k1, S, b, chi2, used):
+def _accumulate_block(G, P, L, A, X, K, kw, k0, k1, S, b, chi2, used, scores):
     n = G.shape[0]
     m_rows = 2 * n + 3
     pred = np.empty(OUT_SIZE)
@@ -152,7 +152,10 @@ def _accumulate_block(G, P, L, A, X, K, kw, k0, k1, S, b, chi2, used):
     B = np.empty((3, n * N_LOCAL))                     # H_x theta (compact columns)
     C = np.empty((3, n * N_LOCAL))                     # H_xx^-1 H_x theta
     gp = np.empty(n * N_LOCAL)
+    per_sample = scores.shape[0] > 0
     for k in range(k0, k1):
+        if per_sample:
+            scores[k, :] = 0.0
         chi2[k] = _rows(G, L, A, K, kw, k, X[k, 0], X[k, 1], X[k, 2], pred, e, jx, jp, use)
         h00, h01, h02, h11, h12, h22, g0, g1, g2 = _normal3(e, jx, use)
         ok, l11, l21, l31, l22, l32, l33 = chol3(h00, h01, h02, h11, h12, h22)
@@ -175,7 +178,10 @@ def _accumulate_block(G, P, L, A, X, K, kw, k0, k1, S, b, chi2, used):
         d0, d1, d2 = solve3(l11, l21, l31, l22, l32, l33, g0, g1, g2)
         for p in range(m):
             ip = cols[p]
-            b[ip] += gp[p] - (B[0, p] * d0 + B[1, p] * d1 + B[2, p] * d2)
+            bk = gp[p] - (B[0, p] * d0 + B[1, p] * d1 + B[2, p] * d2)
+            b[ip] += bk
+            if per_sample:
+                scores[k, ip] += bk
             for q in range(p, m):              # one triangle; the caller adds the mirror
                 iq = cols[q]
                 v = -(B[0, p] * C[0, q] + B[1, p] * C[1, q] + B[2, p] * C[2, q])
@@ -187,7 +193,7 @@ def _accumulate_block(G, P, L, A, X, K, kw, k0, k1, S, b, chi2, used):
 
 
 @njit(parallel=True, cache=True, error_model='numpy')
-def accumulate(G, P, L, A, X, K, kw, S_parts, b_parts, chi2, used):
+def accumulate(G, P, L, A, X, K, kw, S_parts, b_parts, chi2, used, scores):
     """
     Reduced normal equations over the parameters, every pose eliminated.
 
@@ -215,6 +221,10 @@ def accumulate(G, P, L, A, X, K, kw, S_parts, b_parts, chi2, used):
         Whitened residual chi-square of each sample at (X, parameters).
     used : ndarray of bool, shape (N,)
         False where the sample's pose is not determined (``H_xx`` singular).
+    scores : ndarray, shape (N, M) or (0, M)
+        With N rows: each sample's own term of ``b`` (its reduced score; zero
+        where not used), whose sum over the samples is ``b``; with none: not
+        written.
 
     """
     N = L.shape[0]
@@ -223,7 +233,7 @@ def accumulate(G, P, L, A, X, K, kw, S_parts, b_parts, chi2, used):
         b_parts[blk, :] = 0.0
         k0 = blk * BLOCK
         _accumulate_block(G, P, L, A, X, K, kw, k0, min(k0 + BLOCK, N),
-                          S_parts[blk], b_parts[blk], chi2, used)
+                          S_parts[blk], b_parts[blk], chi2, used, scores)
 
 
 @njit(cache=True, error_model='numpy')
