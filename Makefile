@@ -3,8 +3,8 @@
 #   make demo-calibration  an imperfect simulated robot recorded, self-calibrated from
 #                the bag, and run again on the calibrated file (docs/calibration.md)
 #   make test    unit, node/topic, lint and colcon tests
-#   make bench   solver, node, harness and compile benchmarks (docs/benchmarks.md), and the
-#                core beside the commit before the kernels (docs/compare_91a032f.md)
+#   make bench   solver, node, harness, bag replay and compile benchmarks (docs/benchmarks.md),
+#                and the core beside the commit before the kernels (docs/compare_91a032f.md)
 #   make eval    the paper's simulation study (tables + figures under docs/)
 #   (run by hand without --out docs, both write under build/ instead: a quick run
 #   never overwrites the committed results)
