@@ -486,3 +486,24 @@ def test_exclusion_decision_agrees_with_every_single_exclusion_solved_apart():
         agree += est.status[r] == expected
     assert statuses == {'excluded', 'inconsistent'}      # both cases occur in these rows
     assert agree >= 38, (agree, len(poses))               # the kernel's starts may differ
+
+
+def test_single_lane_with_a_guess_equals_the_general_path(robot):
+    """The lean single call (plain vectors, a guess as the nodes pass it) == a batch of one."""
+    rng = np.random.default_rng(31)
+    poses = random_poses(robot, rng, 20)
+    rho, ang = robot.inverse_kinematics(poses)
+    rho = rho + robot.length_stddev * rng.standard_normal(rho.shape)
+    ang = ang + robot.angle_stddev * rng.standard_normal(ang.shape)
+    rho[3, 1] += 0.5                                   # one row with a gross fault
+    for k in range(len(poses)):
+        guess = poses[k] + np.r_[0.01, -0.01, 0.0, 0.0, 0.0, 0.0, 0.0]
+        one = estimate(robot, lengths=rho[k], angles=ang[k], initial_guess=guess,
+                       guess_margin=9.0)
+        ref = estimate(robot, lengths=rho[k:k + 1], angles=ang[k:k + 1],
+                       initial_guess=guess[None], guess_margin=9.0)
+        assert one.status == ref.status[0] and one.dof == ref.dof[0]
+        assert np.array_equal(one.pose, ref.pose[0], equal_nan=True)
+        assert np.array_equal(one.covariance, ref.covariance[0], equal_nan=True)
+        for f in ('excluded_lengths', 'excluded_angles', 'used_lengths', 'used_angles'):
+            assert np.array_equal(getattr(one, f), getattr(ref, f)[0]), f

@@ -440,6 +440,7 @@ def warmup():
                  attachments=[[-0.1, -0.1], [0.1, -0.1], [0.1, 0.1], [-0.1, 0.1]])
     rho, theta = g.inverse_kinematics(np.array([[1.0, 1.0, 0.1], [0.9, 1.1, -0.2]]))
     estimate(g, lengths=rho[0], angles=theta[0])
+    estimate(g, lengths=rho[0], angles=theta[0])     # the lean lane (packed kernel entry)
     estimate(g, lengths=rho, angles=theta)
     p = Geometry(anchors=g.anchors, attachments=g.attachments, pulley_radius=0.03,
                  pulley_side=[-1, 1, -1, 1], pulley_entry_angle=[-1.6, -1.6, 1.6, 1.6])

@@ -151,9 +151,9 @@ def estimate_spatial(geometry, lengths=None, angles=None, *, length_stddev=None,
     g = geometry
     guess_margin = guess_margin_value(guess_margin)
     if (method == 'fusion' and length_stddev is None and angle_stddev is None
-            and initial_guess is None and type(fault_exclusion) is bool
-            and type(false_alarm_rate) is float):
-        est = _single_fusion(g, lengths, angles, fault_exclusion, false_alarm_rate)
+            and type(fault_exclusion) is bool and type(false_alarm_rate) is float):
+        est = _single_fusion(g, lengths, angles, initial_guess, fault_exclusion,
+                             false_alarm_rate, guess_margin)
         if est is not None:
             return est
     if not isinstance(g, SpatialGeometry):
@@ -190,46 +190,71 @@ def estimate_spatial(geometry, lengths=None, angles=None, *, length_stddev=None,
     return _unpack(out, n, method, single)
 
 
-def _single_fusion(g, lengths, angles, fault_exclusion, false_alarm_rate):
+def _plain(values, size):
+    """Whether ``values`` is a float64 vector of ``size`` (the lean lane takes it as is)."""
+    return (type(values) is np.ndarray and values.shape == (size,)
+            and values.dtype == np.float64)
+
+
+_NAN7 = np.full(7, np.nan)
+_NAN7.setflags(write=False)
+_FLAGS = {}        # read-only flag arrays of single estimates, by their kernel output
+
+
+def _single_fusion(g, lengths, angles, initial_guess, fault_exclusion, false_alarm_rate,
+                   guess_margin):
     """
     One ``'fusion'`` estimate of plain float vectors (the node's call), or None.
 
-    The same kernel as the general path; only the input checks and the
-    output packing are leaner (views of one output row).
+    The same kernel as the general path (:func:`.kernels.spatial.fuse_one`, one
+    packed table per parameter set, cached on the geometry); only the input
+    checks and the output packing are leaner (views of one output row, the
+    flag arrays shared between estimates with the same output flags).
     """
     n = g.n
-    if not (type(lengths) is np.ndarray and lengths.shape == (n,) and lengths.dtype == float
-            and type(angles) is np.ndarray and angles.shape == (2 * n,)
-            and angles.dtype == float):
+    if not (_plain(lengths, n) and _plain(angles, 2 * n)
+            and (initial_guess is None or _plain(initial_guess, 7))):
         return None
-    C = _CONSTANTS.get((n, fault_exclusion, false_alarm_rate, 0.0))
-    T = g.__dict__.get('_kernel_table')
-    if C is None or T is None:
-        return None
-    Z = np.empty((1, 3 * n + 7))
-    z = Z[0]
-    z[:n] = lengths
-    z[n:3 * n] = angles
-    z[3 * n:] = np.nan
-    out = np.empty((1, ks.out_columns(n)))
-    ks.fuse_serial(T, _workspace(g), Z, C, out)
-    o = out[0]
+    key = (fault_exclusion, false_alarm_rate, guess_margin)
+    K = g.__dict__.get('_kernel_packed', _NO_PACKED).get(key)
+    if K is None:
+        C = _CONSTANTS.get((n, fault_exclusion, false_alarm_rate, guess_margin))
+        T = g.__dict__.get('_kernel_table')
+        if C is None or T is None:
+            return None
+        K = ks.pack(C, _workspace(g), T)
+        K.setflags(write=False)
+        packed = dict(g.__dict__.get('_kernel_packed', _NO_PACKED))
+        packed[key] = K
+        object.__setattr__(g, '_kernel_packed', packed)
+    z = np.concatenate((lengths, angles, _NAN7 if initial_guess is None else initial_guess))
+    o = np.empty(ks.out_columns(n))
+    ks.fuse_one(K, z, o)
     code = int(o[ks.O_STATUS])
-    ex = int(o[ks.O_EXCLUDED])
-    flags = np.zeros(6 * n, dtype=bool)             # used l, used a, excluded l, excluded a
-    flags[:3 * n] = o[ks.O_USED:ks.O_USED + 3 * n] > 0.0
-    if 0 <= ex < n:
-        flags[3 * n + ex] = True
-    elif ex >= n:
-        flags[4 * n + 2 * (ex - n):4 * n + 2 * (ex - n) + 2] = True
+    fkey = o[ks.O_EXCLUDED:].tobytes()
+    flags = _FLAGS.get(fkey)
+    if flags is None:
+        if len(_FLAGS) > 256:           # bounded
+            _FLAGS.clear()
+        ex = int(o[ks.O_EXCLUDED])
+        b = np.zeros(6 * n, dtype=bool)             # used l, used a, excluded l, excluded a
+        b[:3 * n] = o[ks.O_USED:ks.O_USED + 3 * n] > 0.0
+        if 0 <= ex < n:
+            b[3 * n + ex] = True
+        elif ex >= n:
+            b[4 * n + 2 * (ex - n):4 * n + 2 * (ex - n) + 2] = True
+        b.setflags(write=False)
+        flags = _FLAGS[fkey] = (b[3 * n:4 * n], b[4 * n:], b[:n], b[n:3 * n])
     est = object.__new__(Estimate)                  # the dataclass __init__ skipped: views
     est.__dict__.update(
         pose=o[ks.O_POSE:ks.O_POSE + 7], covariance=o[ks.O_COV:ks.O_COV + 36].reshape(6, 6),
         valid=code < ks.UNOBSERVABLE, status=_STATUS_NAMES[code], chi2=float(o[ks.O_CHI2]),
-        dof=int(o[ks.O_DOF]), excluded_lengths=flags[3 * n:4 * n],
-        excluded_angles=flags[4 * n:], used_lengths=flags[:n], used_angles=flags[n:3 * n],
-        method='fusion')
+        dof=int(o[ks.O_DOF]), excluded_lengths=flags[0], excluded_angles=flags[1],
+        used_lengths=flags[2], used_angles=flags[3], method='fusion')
     return est
+
+
+_NO_PACKED = {}
 
 
 def _unpack(out, n, method, single):
@@ -330,5 +355,10 @@ def warmup():
     gs.exit_points(pose[0])
     rho_s, ang_s = gs.inverse_kinematics(pose)
     estimate_spatial(gs, lengths=rho_s[0], angles=ang_s[0])
-    return (estimate_spatial(g, lengths=rho[0], angles=ang[0]),
-            estimate_spatial(g, lengths=rho, angles=ang), pose.copy())
+    single = estimate_spatial(g, lengths=rho[0], angles=ang[0])
+    # the lean single lane (its packed kernel entry), with a guess as the nodes call it
+    estimate_spatial(g, lengths=rho[0], angles=ang[0], initial_guess=pose[0],
+                     guess_margin=9.0)
+    estimate_spatial(g, lengths=rho[0], angles=ang[0], initial_guess=pose[0],
+                     guess_margin=9.0)
+    return single, estimate_spatial(g, lengths=rho, angles=ang), pose.copy()

@@ -1157,3 +1157,23 @@ def fuse_batch(G, W, Z, C, out):
 def fuse_serial(G, W, Z, C, out):
     """:func:`fuse_batch` on one thread (a single solve: no thread pool to wake)."""
     _block(0, Z.shape[0], G, W, Z, C, out)
+
+
+def pack(C, W, G):
+    """One vector ``[C, W, G]`` for :func:`fuse_one` (numpy, not compiled)."""
+    return np.concatenate((C, W, np.ascontiguousarray(G).reshape(-1)))
+
+
+@njit(cache=True, error_model='numpy', _nrt=True)
+def fuse_one(K, z, o):
+    """
+    One row of :func:`fuse_serial` with three arguments to unbox (the single call).
+
+    ``K`` is :func:`pack` of the constants, workspace and cable table, ``z`` the
+    row (3 n + 7,) and ``o`` its output (``out_columns(n)``,).
+    """
+    n = (z.shape[0] - 7) // 3
+    nc = N_PARAMS + 3 * n + 1
+    G = K[nc + 6:nc + 6 + G_COLUMNS * n].reshape((n, G_COLUMNS))
+    Z = z.reshape((1, z.shape[0]))
+    _block(0, Z.shape[0], G, K[nc:nc + 6], Z, K[:nc], o.reshape((1, o.shape[0])))
