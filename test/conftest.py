@@ -10,6 +10,7 @@ test's temporary folder, and uses a namespace no other test uses.
 import itertools
 import os
 from pathlib import Path
+import signal
 import subprocess
 import sys
 import time
@@ -32,6 +33,29 @@ def _domain_id():
     # pytest runs on one machine rarely share a domain (namespaces keep them
     # apart even when they do).
     return 100 + (os.getpid() * 13 + next(_counter)) % 120
+
+
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+@pytest.fixture(autouse=True)
+def _stop_signals_restored():
+    """
+    Leave SIGINT, SIGTERM and SIGHUP as the test found them: handlers and mask.
+
+    A node stopped in-process by a signal leaves its stop signals ignored (the
+    process is going down, cdpm_fk/ros/spinning.py), and a node runs with them
+    blocked in the main thread; in pytest's process either would leak into every
+    later child (both are inherited through exec): a demo that runs on through its
+    SIGINT (test_demo failed so, in the full suite only).
+    """
+    saved = {sig: signal.getsignal(sig) for sig in _STOP_SIGNALS}
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, [])         # the current mask
+    yield
+    for sig, handler in saved.items():
+        if handler is not None and signal.getsignal(sig) is not handler:
+            signal.signal(sig, handler)
+    signal.pthread_sigmask(signal.SIG_SETMASK, mask)
 
 
 @pytest.fixture

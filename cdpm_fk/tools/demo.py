@@ -168,9 +168,7 @@ class Probe:
         self._rclpy = rclpy
         self.namespace = namespace
         self.context = rclpy.context.Context()
-        # no rclpy signal handlers: the demo takes SIGINT itself (KeyboardInterrupt) and
-        # stops its children; rclpy's handler, installed here and left behind after the
-        # probe's context shut down, swallowed a SIGINT once (the demo ran on)
+        # no rclpy signal handlers: the demo takes its stop signals itself (run_demo)
         rclpy.init(context=self.context, domain_id=int(env['ROS_DOMAIN_ID']),
                    signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node('cdpm_demo_probe', namespace=namespace,
@@ -260,13 +258,18 @@ def run_demo(*, duration_s, geometry_file, rate_hz=200.0, seed=1, trajectory='li
     children = []
     summary = None
     interrupted = False
-    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGHUP)}
+    # SIGINT too, explicitly: a process started with SIGINT ignored (inherited, e.g. from
+    # a parent that stopped a node in-process) would otherwise run on through a Ctrl-C
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM,
+                                                       signal.SIGHUP)}
 
     def on_term(signum, frame):
         raise KeyboardInterrupt
 
     for sig in previous:
         signal.signal(sig, on_term)
+    # ... and not blocked (a blocked mask is inherited through exec as well)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, list(previous))
     with tempfile.TemporaryDirectory(prefix='cdpm_demo_') as tmp:
         summary_file = Path(tmp) / 'summary.json'
         ros_args = ['--ros-args', '-r', f'__ns:={namespace}',
