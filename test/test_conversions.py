@@ -131,3 +131,52 @@ def test_fill_pose_and_odometry():
     assert o.twist.twist.angular.z == 0.2
     tc = np.array(o.twist.covariance).reshape(6, 6)
     np.testing.assert_allclose(np.diag(tc)[[0, 1, 5]], [0.04, 0.01, 0.09], atol=1e-15)
+
+
+def test_pose_writer_reused_matches_fresh_messages():
+    """One reused message carries exactly what a fresh one would, whatever came before."""
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from cdpm_fk.ros.conversions import PoseMsgWriter
+    rng = np.random.default_rng(3)
+    writer = PoseMsgWriter(PoseWithCovarianceStamped(), frame_id='base', fixed_variance=2e-6)
+    for k, kind in enumerate(['planar', 'planar', 'spatial', 'planar', 'spatial', 'spatial']):
+        stamp_ns = 1_700_000_000_000_000_000 + 7919 * k
+        A = rng.normal(size=(6, 6))
+        if kind == 'planar':
+            pose = np.array([rng.normal(), rng.normal(), rng.uniform(-3.0, 3.0)])
+            cov = A[:3, :3] @ A[:3, :3].T
+            want_cov = covariance_6x6(cov, 2e-6)
+            want_pos = (pose[0], pose[1], 0.0)
+            want_q = yaw_to_quaternion(pose[2])
+        else:
+            q = rng.normal(size=4)
+            pose = np.concatenate([rng.normal(size=3), q / np.linalg.norm(q)])
+            cov = A @ A.T + 1e-9 * A               # slightly asymmetric: published symmetrised
+            want_cov = (0.5 * (cov + cov.T)).reshape(36)
+            want_pos, want_q = tuple(pose[:3]), tuple(pose[3:])
+        m = writer.write(stamp_ns, pose, cov)
+        assert m is writer.msg and m.header.frame_id == 'base'
+        assert stamp_to_ns(m.header.stamp) == stamp_ns
+        p, o = m.pose.pose.position, m.pose.pose.orientation
+        assert (p.x, p.y, p.z) == want_pos and (o.x, o.y, o.z, o.w) == want_q
+        np.testing.assert_array_equal(m.pose.covariance, want_cov)
+        fresh = fill_pose_msg(PoseWithCovarianceStamped(), stamp_ns=stamp_ns, frame_id='base',
+                              pose=pose, covariance=cov, fixed_variance=2e-6)
+        np.testing.assert_array_equal(fresh.pose.covariance, want_cov)
+        assert fresh.pose.pose == m.pose.pose and fresh.header == m.header
+
+
+def test_parser_values_cached_per_name_list(shared):
+    """The per-name-list plan follows a topic's names when they change."""
+    a = shared.values(['c1', 'c2', 'c3'], [1.0, 2.0, 3.0], LENGTHS)
+    np.testing.assert_array_equal(a[1], [1.0, 2.0, 3.0])
+    b = shared.values(['c3', 'c1'], [3.5, 1.5], LENGTHS)           # new order, one missing
+    np.testing.assert_array_equal(b[1], [1.5, np.nan, 3.5])
+    assert shared.values(['c3', 'c3'], [1.0, 1.0], LENGTHS)[0] == 'duplicate_name'
+    assert shared.values(['c3', 'c3'], [1.0], LENGTHS)[0] == 'size_mismatch'
+    c = shared.values(['c1', 'c2', 'c3'], [1.0, math.nan, 99.0], LENGTHS)
+    np.testing.assert_array_equal(c[1], [1.0, np.nan, np.nan])
+    assert c[3] == {'nonfinite': 1, 'length_out_of_range': 1}
+    d = shared.values(['c2'], [0.25], ANGLES)                       # the other topic: angles
+    assert d[1] is None
+    np.testing.assert_array_equal(d[2], [np.nan, 0.25, np.nan])

@@ -32,7 +32,7 @@ __all__ = [
     'LENGTHS', 'ANGLES', 'MESSAGE_REJECT_REASONS', 'VALUE_REJECT_REASONS',
     'ParsedJoints', 'JointStateParser', 'stamp_to_ns', 'ns_to_stamp',
     'covariance_6x6', 'yaw_to_quaternion', 'quaternion_to_yaw', 'fill_pose_msg',
-    'fill_odometry_msg', 'POSE_INDEX',
+    'fill_odometry_msg', 'POSE_INDEX', 'PoseMsgWriter',
 ]
 
 #: Measurement kinds (also the stream index used by :mod:`cdpm_fk.ros.pairing`).
@@ -156,6 +156,7 @@ class JointStateParser:
         on_angles = {name: self.n + i for name, i in aj.items()}
         on_angles.update({name: i for name, i in lj.items() if name not in aj})
         self._maps = {LENGTHS: on_lengths, ANGLES: on_angles}
+        self._plans = [None, None]     # per topic: (names, plan) of the last name list
 
     def parse(self, names, positions, topic) -> ParsedJoints:
         """
@@ -175,50 +176,97 @@ class JointStateParser:
         ParsedJoints
 
         """
+        reject, lengths, arm_angles, value_rejects = self.values(names, positions, topic)
+        return ParsedJoints(lengths=lengths, arm_angles=arm_angles, reject=reject,
+                            value_rejects=value_rejects)
+
+    def values(self, names, positions, topic):
+        """
+        :meth:`parse` as a tuple ``(reject, lengths, arm_angles, value_rejects)``.
+
+        The fields of :class:`ParsedJoints` in that order, without building one
+        (the node's per-message call).  What depends on the names alone (which
+        joint goes where, duplicate and unknown names) is worked out once per
+        name list and reused while a topic sends the same names.
+        """
         m = len(names)
         if m == 0:
-            return ParsedJoints(reject='empty')
+            return 'empty', None, None, None
         if len(positions) != m:
-            return ParsedJoints(reject='size_mismatch')
-        lookup = self._maps[topic]
+            return 'size_mismatch', None, None, None
+        cache = self._plans[topic]
+        if cache is not None and names == cache[0]:
+            plan = cache[1]
+        else:
+            plan = self._plan(names, topic)
+            self._plans[topic] = (list(names), plan)
+        if type(plan) is str:
+            return plan, None, None, None
+        items, width, kinds = plan
         n = self.n
-        values = [math.nan] * (n + self.m)
-        seen = [False] * (n + self.m)
-        any_known = False
-        has = [False, False]
+        values = [math.nan] * width
+        has_lengths = has_angles = False
         value_rejects = None
-        for k in range(m):
-            slot = lookup.get(names[k])
-            if slot is None:
-                continue
-            if seen[slot]:
-                return ParsedJoints(reject='duplicate_name')
-            seen[slot] = True
-            any_known = True
+        isfinite = math.isfinite
+        lo, hi, amax = self.min_length_m, self.max_length_m, self.max_abs_angle_rad
+        for k, slot in items:
             v = positions[k]
-            reason = None
-            if not math.isfinite(v):
+            if not isfinite(v):
                 reason = 'nonfinite'
             elif slot < n:
-                if not (self.min_length_m < v <= self.max_length_m):
-                    reason = 'length_out_of_range'
-            elif abs(v) > self.max_abs_angle_rad:
+                if lo < v <= hi:
+                    values[slot] = v
+                    has_lengths = True
+                    continue
+                reason = 'length_out_of_range'
+            elif abs(v) > amax:
                 reason = 'angle_out_of_range'
-            if reason is not None:
-                if value_rejects is None:
-                    value_rejects = {}
-                value_rejects[reason] = value_rejects.get(reason, 0) + 1
+            else:
+                values[slot] = v
+                has_angles = True
                 continue
-            values[slot] = v
-            has[slot >= n] = True
-        if not any_known:
-            return ParsedJoints(reject='no_known_joint')
-        if not (has[0] or has[1]):
-            return ParsedJoints(reject='no_valid_value', value_rejects=value_rejects)
+            if value_rejects is None:
+                value_rejects = {}
+            value_rejects[reason] = value_rejects.get(reason, 0) + 1
+        if not (has_lengths or has_angles):
+            return 'no_valid_value', None, None, value_rejects
+        if kinds == LENGTHS:             # lengths only: ``values`` holds the n lengths
+            return None, np.array(values, dtype=float), None, value_rejects
         arr = np.array(values, dtype=float)
-        return ParsedJoints(lengths=arr[:n] if has[0] else None,
-                            arm_angles=arr[n:] if has[1] else None,
-                            value_rejects=value_rejects)
+        if kinds == ANGLES:              # angles only: ``values`` holds angle slots n..
+            return None, None, arr[n:], value_rejects
+        return (None, arr[:n] if has_lengths else None, arr[n:] if has_angles else None,
+                value_rejects)
+
+    def _plan(self, names, topic):
+        """
+        Where each joint of a name list goes: a reject reason, or the plan.
+
+        The plan is ``(items, width, kinds)``: ``items`` the ``(index in the
+        message, slot)`` of every known joint in message order, slot ``i`` the
+        length of cable ``i`` and ``n + j`` angle joint ``j``; ``width`` how
+        many slots :meth:`values` fills (``n`` when only lengths occur);
+        ``kinds`` :data:`LENGTHS` or :data:`ANGLES` when only that kind occurs,
+        else None.
+        """
+        lookup = self._maps[topic]
+        seen = set()
+        items = []
+        for k, name in enumerate(names):
+            slot = lookup.get(name)
+            if slot is None:
+                continue
+            if slot in seen:
+                return 'duplicate_name'
+            seen.add(slot)
+            items.append((k, slot))
+        if not items:
+            return 'no_known_joint'
+        n = self.n
+        lengths = any(slot < n for _, slot in items)
+        angles = any(slot >= n for _, slot in items)
+        kinds = None if lengths and angles else LENGTHS if lengths else ANGLES
+        return tuple(items), (n if kinds == LENGTHS else n + self.m), kinds
 
 
 def covariance_6x6(cov3, fixed_variance):
@@ -289,7 +337,7 @@ def fill_pose_msg(msg, *, stamp_ns, frame_id, pose, covariance, fixed_variance):
     Parameters
     ----------
     msg : PoseWithCovarianceStamped
-        Message to fill (reused between calls).
+        Message to fill.
     stamp_ns : int [ns]
         Measurement time.
     frame_id : str
@@ -305,12 +353,84 @@ def fill_pose_msg(msg, *, stamp_ns, frame_id, pose, covariance, fixed_variance):
         Variance of z, roll and pitch of a planar pose (see
         :func:`covariance_6x6`); unused for a spatial pose.
 
+    The message gets a covariance array of its own; :class:`PoseMsgWriter`
+    fills one message again and again (the node's path).
+
     """
-    ns_to_stamp(stamp_ns, msg.header.stamp)
-    msg.header.frame_id = frame_id
-    _fill_pose(msg.pose.pose, pose)
-    msg.pose.covariance = _pose_covariance(pose, covariance, fixed_variance)
-    return msg
+    return PoseMsgWriter(msg, frame_id=frame_id, fixed_variance=fixed_variance).write(
+        stamp_ns, pose, covariance)
+
+
+class PoseMsgWriter:
+    """
+    Fill one ``PoseWithCovarianceStamped`` again and again (the node's 1 kHz path).
+
+    What :func:`fill_pose_msg` writes, in the same layout, into one message
+    that is published after each :meth:`write` (rclpy serialises a message
+    in ``publish``, so reusing it after that is safe): the frame, the planar
+    pose's z, roll and pitch and the fixed entries of its covariance are
+    written once; each :meth:`write` sets the stamp, the pose and the
+    estimated covariance entries in place, in the message's own covariance
+    array.
+
+    Parameters
+    ----------
+    msg : PoseWithCovarianceStamped
+        The message (owned by the writer from now on).
+    frame_id : str
+        Frame of the poses.
+    fixed_variance : float
+        Variance of z, roll and pitch of a planar pose.
+
+    """
+
+    def __init__(self, msg, *, frame_id, fixed_variance):
+        self.msg = msg
+        msg.header.frame_id = frame_id
+        self._stamp = msg.header.stamp
+        self._position = msg.pose.pose.position
+        self._orientation = msg.pose.pose.orientation
+        self._position.z = 0.0
+        self._orientation.x = self._orientation.y = 0.0
+        self._fixed_variance = float(fixed_variance)
+        self._spatial = None                 # the kind of the last pose written
+        msg.pose.covariance = np.zeros(36)
+        self._cov = msg.pose.covariance      # the message's own array (the setter copies)
+        self._cov_6x6 = self._cov.reshape(6, 6)
+
+    def write(self, stamp_ns, pose, covariance):
+        """
+        Write one pose and its covariance (see :func:`fill_pose_msg`); return the message.
+
+        ``pose`` (3,) ``(x, y, phi)`` with a (3, 3) covariance, or (7,)
+        ``[x, y, z, qx, qy, qz, qw]`` with a (6, 6) covariance.
+        """
+        self._stamp.sec, self._stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
+        values = pose.tolist() if type(pose) is np.ndarray else [float(v) for v in pose]
+        p, o = self._position, self._orientation
+        if len(values) == 7:
+            c = np.asarray(covariance, dtype=float)
+            if c.shape != (6, 6):
+                raise ValueError(f'covariance: a spatial pose needs a (6, 6) covariance over '
+                                 f'(x, y, z, rot X, rot Y, rot Z), got shape {c.shape}')
+            p.x, p.y, p.z, o.x, o.y, o.z, o.w = (float(v) for v in values)
+            cov = self._cov_6x6
+            np.add(c, c.T, out=cov)
+            cov *= 0.5
+            self._spatial = True
+            return self.msg
+        x, y, phi = values
+        p.x, p.y = float(x), float(y)
+        half = 0.5 * float(phi)
+        o.z, o.w = math.sin(half), math.cos(half)
+        cov = self._cov
+        if self._spatial is not False:         # first planar pose, or one after a spatial
+            cov.fill(0.0)
+            cov[_FLAT_FIXED] = self._fixed_variance
+            p.z = o.x = o.y = 0.0
+            self._spatial = False
+        cov[_FLAT_POSE] = np.reshape(covariance, 9)
+        return self.msg
 
 
 def _quat_matrix(q):

@@ -26,8 +26,8 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from .. import estimate as _core_estimate
-from .conversions import (ANGLES, fill_odometry_msg, fill_pose_msg, JointStateParser,
-                          LENGTHS, MESSAGE_REJECT_REASONS, VALUE_REJECT_REASONS)
+from .conversions import (ANGLES, fill_odometry_msg, JointStateParser, LENGTHS,
+                          MESSAGE_REJECT_REASONS, PoseMsgWriter, VALUE_REJECT_REASONS)
 from .fusion_params import declare_and_read, ParameterError, warn_unknown_parameters
 from .integrity_alarm import IntegrityAlarm
 from ..core import kernels
@@ -206,6 +206,16 @@ class FusionLogic:
                                f'{kernels.cache_dir() or "none: compiled every start"})')
         self._length_stddev = p.length_stddev if p.length_stddev > 0 else None
         self._angle_stddev = p.angle_stddev if p.angle_stddev > 0 else None
+        # the estimator's keyword arguments, the same for every message
+        self._estimate_kwargs = dict(length_stddev=self._length_stddev,
+                                     angle_stddev=self._angle_stddev, method=p.method)
+        if p.method == 'fusion':
+            self._estimate_kwargs['guess_margin'] = TRACKING_MARGIN
+        # a kind that is missing from an estimate: all NaN (read-only, shared)
+        self._missing = (_read_only_nan(g.n), _read_only_nan(2 * g.n if spatial else g.n))
+        self._pose_writer = PoseMsgWriter(self._pose_msg, frame_id=self.frame_id,
+                                          fixed_variance=p.fixed_axis_variance)
+        self._clock_handle = self.get_clock().handle
         span = max(float(np.linalg.norm(a - b)) for a in g.anchors for b in g.anchors)
         if spatial:             # point anchors, reels reporting the geometric length
             self.max_length_m = p.max_length_m if p.max_length_m > 0 else 10.0 * span
@@ -298,13 +308,19 @@ class FusionLogic:
             self._warn('internal_error', f'{_KIND_NAMES[topic]}: message dropped by an '
                                          f'internal error: {type(e).__name__}: {e}')
 
+    def _now_ns(self):
+        """Return the node clock's time [ns] (``get_clock().now().nanoseconds``)."""
+        handle = self._clock_handle          # Clock.now() without its Time object
+        with handle:
+            return handle.get_now().nanoseconds
+
     def _handle_joint_state(self, msg, topic):
         c = self.counters
         c.received[topic] += 1
         now_s = time.monotonic()
         stamp = msg.header.stamp
         stamp_ns = stamp.sec * _NS + stamp.nanosec
-        now_ns = self.get_clock().now().nanoseconds
+        now_ns = self._now_ns()
         if now_ns:
             if now_ns < self._last_now_ns - self._jump_ns:
                 self.reset(f'node clock jumped back by {(self._last_now_ns - now_ns) / _NS:.3f} s')
@@ -323,15 +339,16 @@ class FusionLogic:
                            f'{(last - stamp_ns) / _NS:.3f} s')
             else:
                 return self._reject(topic, 'out_of_order')
-        parsed = self._parser.parse(msg.name, msg.position, topic)
-        if parsed.value_rejects:
-            for reason, k in parsed.value_rejects.items():
+        reject, lengths, arms, value_rejects = self._parser.values(msg.name, msg.position,
+                                                                   topic)
+        if value_rejects:
+            for reason, k in value_rejects.items():
                 c.rejected_values[reason] += k
             self._warn(f'value.{topic}',
                        f'{_KIND_NAMES[topic]}: discarded invalid joint values '
-                       f'{dict(parsed.value_rejects)} (treated as missing)')
-        if parsed.reject is not None:
-            return self._reject(topic, parsed.reject)
+                       f'{dict(value_rejects)} (treated as missing)')
+        if reject is not None:
+            return self._reject(topic, reject)
         self._last_stamp_ns[topic] = stamp_ns
         c.accepted[topic] += 1
         # both kinds silent until now: a resuming stream's first message waits for its
@@ -340,7 +357,6 @@ class FusionLogic:
             self._stale(ANGLES, now_s)
         if self._first_rx_s is None:
             self._first_rx_s = now_s
-        lengths, arms = parsed.lengths, parsed.arm_angles
         if lengths is not None:
             self._last_valid_rx_s[LENGTHS] = now_s
         if arms is not None:
@@ -410,9 +426,9 @@ class FusionLogic:
             return
         g = self.geometry
         spatial = self.spatial
-        L = lengths if lengths is not None else np.full(g.n, np.nan)
+        L = lengths if lengths is not None else self._missing[LENGTHS]
         if arm_angles is None:
-            T = np.full(2 * g.n if spatial else g.n, np.nan)
+            T = self._missing[ANGLES]
         else:
             T = g.joints_to_angles(arm_angles) if spatial else g.arm_to_theta(arm_angles)
         guess = None
@@ -426,12 +442,8 @@ class FusionLogic:
         t0 = time.perf_counter()
         try:
             with np.errstate(all='ignore'):
-                est = self._estimate(g, lengths=L, angles=T, length_stddev=self._length_stddev,
-                                     angle_stddev=self._angle_stddev,
-                                     method=self.params.method, initial_guess=guess,
-                                     **({'guess_margin': TRACKING_MARGIN}
-                                        if self.params.method == 'fusion'
-                                        else {}))
+                est = self._estimate(g, lengths=L, angles=T, initial_guess=guess,
+                                     **self._estimate_kwargs)
         except Exception as e:  # noqa: BLE001 - the node must survive any core failure
             c.estimator_errors += 1
             self._warn('estimator_error', f'estimator failed: {type(e).__name__}: {e}')
@@ -468,13 +480,11 @@ class FusionLogic:
                 tr.reset()
                 return
             pose, cov = pose_f, P6[:k, :k]
-        fv = self.params.fixed_axis_variance
         self._last_out_ns = stamp_ns
-        self._pose_pub.publish(fill_pose_msg(self._pose_msg, stamp_ns=stamp_ns,
-                                             frame_id=self.frame_id, pose=pose,
-                                             covariance=cov, fixed_variance=fv))
+        self._pose_pub.publish(self._pose_writer.write(stamp_ns, pose, cov))
         c.published += 1
         if self._odom_pub is not None:
+            fv = self.params.fixed_axis_variance
             self._odom_pub.publish(fill_odometry_msg(
                 self._odom_msg, stamp_ns=stamp_ns, frame_id=self.frame_id,
                 child_frame_id=self.params.child_frame_id, pose=pose,
@@ -722,6 +732,13 @@ def _warm_spatial(geometry, estimate_fn):
             except Exception:  # noqa: BLE001 - a test's estimate_fn may refuse; not fatal
                 pass
     return time.perf_counter() - t0
+
+
+def _read_only_nan(n):
+    """Return a read-only array of ``n`` NaN."""
+    a = np.full(n, np.nan)
+    a.setflags(write=False)
+    return a
 
 
 def _finite_spd(pose, cov):
