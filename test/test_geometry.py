@@ -293,6 +293,23 @@ def test_arm_to_theta_inverse_and_formula():
                                atol=1e-12)
 
 
+def test_arm_to_theta_one_message_equals_the_batch_bit_for_bit():
+    """The one-vector lane (Python floats) gives exactly the batch (numpy) values."""
+    rng = np.random.default_rng(5)
+    arm = rng.uniform(-3 * np.pi, 3 * np.pi, (400, G4.n)) * rng.choice([1e-3, 1.0, 1e3],
+                                                                     (400, 1))
+    arm[::7, 1] = np.nan                                   # missing
+    arm[1::11, 2] = np.pi                                  # on the interval's edges
+    arm[2::11, 0] = -np.pi
+    batch = G4.arm_to_theta(arm)
+    for row, want in zip(arm, batch):
+        got = G4.arm_to_theta(row)
+        assert got.shape == (G4.n,) and got.dtype == np.float64
+        np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+        ok = ~np.isnan(want)
+        assert np.array_equal(got[ok].view(np.int64), want[ok].view(np.int64))
+
+
 def test_wrap_angle_interval():
     np.testing.assert_allclose(wrap_angle([np.pi, -np.pi, 3 * np.pi, 0.5, -7.0]),
                                [np.pi, np.pi, np.pi, 0.5, -7.0 + 2 * np.pi])

@@ -72,6 +72,10 @@ def _one_line(message):
     return text if len(text) <= MAX_MESSAGE else text[:MAX_MESSAGE - 3] + '...'
 
 
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+
+
 def wrap_angle(angle):
     """
     Wrap angles to (-pi, pi].
@@ -981,6 +985,16 @@ class Geometry:
     # ------------------------------------------------------------------ sensors
     def arm_to_theta(self, arm_angles):
         """Cable angles from sensor-arm angles, ``theta = sign * arm + offset`` [rad]."""
+        lane = self.__dict__.get('_arm_lane')
+        if lane is None:
+            lane = (self.angle_sign.tolist(), self.angle_offset.tolist())
+            object.__setattr__(self, '_arm_lane', lane)
+        if type(arm_angles) is np.ndarray and arm_angles.shape == (len(lane[0]),) \
+                and arm_angles.dtype == np.float64:
+            # one message (the nodes' call): the same IEEE operations as below on Python
+            # floats (Python's float % is numpy's remainder), one numpy call instead of seven
+            return np.array([_PI - (_PI - (s * a + o)) % _TWO_PI
+                             for s, a, o in zip(lane[0], arm_angles.tolist(), lane[1])])
         return wrap_angle(self.angle_sign * np.asarray(arm_angles, dtype=float)
                           + self.angle_offset)
 

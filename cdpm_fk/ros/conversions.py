@@ -232,9 +232,9 @@ class JointStateParser:
             return 'no_valid_value', None, None, value_rejects
         if kinds == LENGTHS:             # lengths only: ``values`` holds the n lengths
             return None, np.array(values, dtype=float), None, value_rejects
+        if kinds == ANGLES:              # angles only: in the slots from n on
+            return None, None, np.array(values[n:], dtype=float), value_rejects
         arr = np.array(values, dtype=float)
-        if kinds == ANGLES:              # angles only: ``values`` holds angle slots n..
-            return None, None, arr[n:], value_rejects
         return (None, arr[:n] if has_lengths else None, arr[n:] if has_angles else None,
                 value_rejects)
 
@@ -429,7 +429,11 @@ class PoseMsgWriter:
             cov[_FLAT_FIXED] = self._fixed_variance
             p.z = o.x = o.y = 0.0
             self._spatial = False
-        cov[_FLAT_POSE] = np.reshape(covariance, 9)
+        c = covariance if type(covariance) is np.ndarray else np.asarray(covariance, dtype=float)
+        if c.size != 9:
+            raise ValueError(f'covariance: a planar pose needs a (3, 3) covariance over '
+                             f'(x, y, phi), got shape {c.shape}')
+        cov.put(_FLAT_POSE, c)                 # the row-major (x, y, phi) block
         return self.msg
 
 

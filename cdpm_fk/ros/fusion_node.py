@@ -14,6 +14,7 @@ Run: ``ros2 run cdpm_fk fusion_node --ros-args -p geometry_file:=robot.yaml`` or
 ``python -m cdpm_fk.ros.fusion_node``.
 """
 
+from functools import partial
 import math
 import sys
 import time
@@ -22,7 +23,9 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 import numpy as np
+from rclpy.clock import ROSClock
 from rclpy.node import Node
+from rclpy.time_source import TimeSource
 from sensor_msgs.msg import JointState
 
 from .. import estimate as _core_estimate
@@ -131,9 +134,9 @@ class FusionLogic:
                   else sensor_in_qos(p.qos_depth))
         self._subs = [
             self.create_subscription(JointState, t['lengths'],
-                                     lambda m: self._on_joint_state(m, LENGTHS), qos_in),
+                                     partial(self._on_joint_state, topic=LENGTHS), qos_in),
             self.create_subscription(JointState, t['angles'],
-                                     lambda m: self._on_joint_state(m, ANGLES), qos_in),
+                                     partial(self._on_joint_state, topic=ANGLES), qos_in),
         ]
         self._diag_timer = self.create_timer(p.diagnostics_period_s, self._publish_diagnostics)
 
@@ -216,6 +219,12 @@ class FusionLogic:
         self._pose_writer = PoseMsgWriter(self._pose_msg, frame_id=self.frame_id,
                                           fixed_variance=p.fixed_axis_variance)
         self._clock_handle = self.get_clock().handle
+        # rclpy's TimeSource of the node, which switches its clock to simulated time
+        # (None: unknown, every read goes through the clock)
+        ts = getattr(self, '_time_source', None)
+        self._time_source_state = ts if (
+            isinstance(self.get_clock(), ROSClock) and isinstance(ts, TimeSource)
+            and self.get_clock() in getattr(ts, '_associated_clocks', ())) else None
         span = max(float(np.linalg.norm(a - b)) for a in g.anchors for b in g.anchors)
         if spatial:             # point anchors, reels reporting the geometric length
             self.max_length_m = p.max_length_m if p.max_length_m > 0 else 10.0 * span
@@ -309,8 +318,18 @@ class FusionLogic:
                                          f'internal error: {type(e).__name__}: {e}')
 
     def _now_ns(self):
-        """Return the node clock's time [ns] (``get_clock().now().nanoseconds``)."""
-        handle = self._clock_handle          # Clock.now() without its Time object
+        """
+        Return the node clock's time [ns]: ``get_clock().now().nanoseconds``, cheaper.
+
+        The node's clock is a ROS clock: the system clock (``time.time_ns()``,
+        both ``CLOCK_REALTIME``) unless the node's time source drives it
+        (``use_sim_time``: the ``/clock`` topic), then read through the clock's
+        handle (what ``Clock.now()`` does, without building a ``Time``).
+        """
+        ts = self._time_source_state
+        if ts is not None and not ts.ros_time_is_active:
+            return time.time_ns()
+        handle = self._clock_handle
         with handle:
             return handle.get_now().nanoseconds
 
