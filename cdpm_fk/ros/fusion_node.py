@@ -512,11 +512,11 @@ class FusionLogic:
     def _record_estimate(self, est):
         c = self.counters
         status = str(est.status)
-        names = self.geometry.names
         excluded = []
-        el = getattr(est, 'excluded_lengths', None)
-        ea = getattr(est, 'excluded_angles', None)
         if status == 'excluded':
+            names = self.geometry.names
+            el = getattr(est, 'excluded_lengths', None)
+            ea = getattr(est, 'excluded_angles', None)
             c.excluded += 1
             for i in np.flatnonzero(el) if el is not None else ():
                 c.excluded_lengths[i] += 1
@@ -774,9 +774,11 @@ def _finite_spd(pose, cov):
         return _finite_spd_spatial(pose, cov)
     p = pose.tolist()
     (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = cov.tolist()
-    for v in (*p, a00, a01, a02, a10, a11, a12, a20, a21, a22):
-        if not math.isfinite(v):
-            return False
+    values = (*p, a00, a01, a02, a10, a11, a12, a20, a21, a22)
+    # a finite sum has only finite terms (a NaN or an infinity makes it NaN or infinite);
+    # a sum that overflowed is decided term by term
+    if not math.isfinite(sum(values)) and not all(map(math.isfinite, values)):
+        return False
     tol = 1e-9 * (abs(a00) + abs(a11) + abs(a22))
     if abs(a01 - a10) > tol or abs(a02 - a20) > tol or abs(a12 - a21) > tol:
         return False

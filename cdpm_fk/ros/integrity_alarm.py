@@ -27,6 +27,9 @@ import math
 __all__ = ['IntegrityAlarm', 'binomial_tail']
 
 
+_NONE = frozenset()
+
+
 def binomial_tail(k, n, p):
     r"""
     :math:`P(X \ge k)` for :math:`X \sim \mathrm{B}(n, p)` (exact sum, log-space terms).
@@ -128,7 +131,7 @@ class IntegrityAlarm:
         self.events += flagged
         if len(self._flags) > self.window:
             self.events -= self._flags.popleft()
-        names = frozenset(excluded) if status == 'excluded' else frozenset()
+        names = frozenset(excluded) if status == 'excluded' else _NONE
         common = names & self._run_names if self._run else names
         self._run = self._run + 1 if common else (1 if names else 0)
         self._run_names = common if common else names
