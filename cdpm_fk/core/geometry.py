@@ -74,6 +74,7 @@ def _one_line(message):
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
+_FLOAT64 = np.dtype(np.float64)
 
 
 def wrap_angle(angle):
@@ -987,14 +988,14 @@ class Geometry:
         """Cable angles from sensor-arm angles, ``theta = sign * arm + offset`` [rad]."""
         lane = self.__dict__.get('_arm_lane')
         if lane is None:
-            lane = (self.angle_sign.tolist(), self.angle_offset.tolist())
+            lane = ((self.n,), self.angle_sign.tolist(), self.angle_offset.tolist())
             object.__setattr__(self, '_arm_lane', lane)
-        if type(arm_angles) is np.ndarray and arm_angles.shape == (len(lane[0]),) \
-                and arm_angles.dtype == np.float64:
+        if type(arm_angles) is np.ndarray and arm_angles.dtype is _FLOAT64 \
+                and arm_angles.shape == lane[0]:
             # one message (the nodes' call): the same IEEE operations as below on Python
             # floats (Python's float % is numpy's remainder), one numpy call instead of seven
             return np.array([_PI - (_PI - (s * a + o)) % _TWO_PI
-                             for s, a, o in zip(lane[0], arm_angles.tolist(), lane[1])])
+                             for s, a, o in zip(lane[1], arm_angles.tolist(), lane[2])])
         return wrap_angle(self.angle_sign * np.asarray(arm_angles, dtype=float)
                           + self.angle_offset)
 
