@@ -180,3 +180,78 @@ def test_parser_values_cached_per_name_list(shared):
     d = shared.values(['c2'], [0.25], ANGLES)                       # the other topic: angles
     assert d[1] is None
     np.testing.assert_array_equal(d[2], [np.nan, 0.25, np.nan])
+
+
+def _reference_parse(parser, names, positions, topic):
+    """The parser's rules joint by joint, as first written (the oracle of the fast paths)."""
+    m = len(names)
+    if m == 0:
+        return 'empty', None, None, None
+    if len(positions) != m:
+        return 'size_mismatch', None, None, None
+    lookup, n = parser._maps[topic], parser.n
+    values, seen = [math.nan] * (n + parser.m), set()
+    has, rejects = [False, False], {}
+    for name, v in zip(names, positions):
+        slot = lookup.get(name)
+        if slot is None:
+            continue
+        if slot in seen:
+            return 'duplicate_name', None, None, None
+        seen.add(slot)
+        if not math.isfinite(v):
+            reason = 'nonfinite'
+        elif slot < n:
+            reason = None if parser.min_length_m < v <= parser.max_length_m \
+                else 'length_out_of_range'
+        else:
+            reason = None if abs(v) <= parser.max_abs_angle_rad else 'angle_out_of_range'
+        if reason is None:
+            values[slot] = v
+            has[slot >= n] = True
+        else:
+            rejects[reason] = rejects.get(reason, 0) + 1
+    if not seen:
+        return 'no_known_joint', None, None, None
+    if not any(has):
+        return 'no_valid_value', None, None, rejects or None
+    arr = np.array(values)
+    return (None, arr[:n] if has[0] else None, arr[n:] if has[1] else None, rejects or None)
+
+
+@pytest.mark.parametrize('layout', ['shared', 'distinct', 'two_per_cable'])
+def test_parser_values_equal_the_joint_by_joint_rules(layout):
+    """Random messages (orders, subsets, extras, repeats, bad values) against the oracle."""
+    rng = np.random.default_rng(11)
+    lengths = ['c1', 'c2', 'c3', 'c4']
+    angles = {'shared': lengths, 'distinct': ['a1', 'a2', 'a3', 'a4'],
+              'two_per_cable': [f'{c}_{k}' for c in lengths for k in ('az', 'el')]}[layout]
+    parser = JointStateParser(lengths, angles, max_length_m=5.0)
+    pool = list(dict.fromkeys(lengths + angles)) + ['x', 'y']
+    special = [math.nan, math.inf, -math.inf, 0.0, -1.0, 5.0, 5.5, 7.0, -7.0, 1e308]
+    for trial in range(3000):
+        topic = trial % 2
+        kind = rng.integers(4)
+        if kind == 0:                       # the usual message: one kind, in cable order
+            names = list(lengths if topic == LENGTHS else angles)
+        elif kind == 1:                     # a permutation or a subset
+            src = lengths if rng.random() < 0.5 else angles
+            names = list(rng.permutation(src)[:rng.integers(1, len(src) + 1)])
+        else:                               # anything from the pool, repeats possible
+            names = list(rng.choice(pool, rng.integers(0, 9)))
+        values = rng.uniform(-3.0, 4.0, len(names))
+        if rng.random() < 0.3 and len(names):
+            values[rng.integers(len(names))] = special[rng.integers(len(special))]
+        positions = [float(v) for v in values]
+        if rng.random() < 0.05:
+            positions = positions[:-1] + [1.0, 2.0]          # size mismatch
+        got = parser.values(names, positions, topic)
+        want = _reference_parse(parser, names, positions, topic)
+        assert got[0] == want[0] and got[3] == want[3], (names, positions, got, want)
+        for g, w in zip(got[1:3], want[1:3]):
+            assert (g is None) == (w is None)
+            if g is not None:
+                np.testing.assert_array_equal(g, w)
+        # the same message again takes the cached plan: the same result
+        again = parser.values(list(names), positions, topic)
+        assert again[0] == got[0] and again[3] == got[3]

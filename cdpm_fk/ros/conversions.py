@@ -202,8 +202,16 @@ class JointStateParser:
             self._plans[topic] = (list(names), plan)
         if type(plan) is str:
             return plan, None, None, None
-        items, width, kinds = plan
+        items, width, kinds, in_order = plan
         n = self.n
+        if in_order and math.isfinite(sum(positions)):
+            # exactly one kind's joints in cable order, all finite (a finite sum has only
+            # finite terms): one range check of the extremes instead of one per joint
+            if kinds == LENGTHS:
+                if self.min_length_m < min(positions) and max(positions) <= self.max_length_m:
+                    return None, np.array(positions, dtype=float), None, None
+            elif max(map(abs, positions)) <= self.max_abs_angle_rad:
+                return None, None, np.array(positions, dtype=float), None
         values = [math.nan] * width
         has_lengths = has_angles = False
         value_rejects = None
@@ -242,12 +250,14 @@ class JointStateParser:
         """
         Where each joint of a name list goes: a reject reason, or the plan.
 
-        The plan is ``(items, width, kinds)``: ``items`` the ``(index in the
-        message, slot)`` of every known joint in message order, slot ``i`` the
-        length of cable ``i`` and ``n + j`` angle joint ``j``; ``width`` how
-        many slots :meth:`values` fills (``n`` when only lengths occur);
-        ``kinds`` :data:`LENGTHS` or :data:`ANGLES` when only that kind occurs,
-        else None.
+        The plan is ``(items, width, kinds, in_order)``: ``items`` the ``(index
+        in the message, slot)`` of every known joint in message order, slot
+        ``i`` the length of cable ``i`` and ``n + j`` angle joint ``j``;
+        ``width`` how many slots :meth:`values` fills (``n`` when only lengths
+        occur); ``kinds`` :data:`LENGTHS` or :data:`ANGLES` when only that
+        kind occurs, else None; ``in_order`` whether the message holds exactly
+        all joints of that kind in cable order (the usual message) and
+        nothing else.
         """
         lookup = self._maps[topic]
         seen = set()
@@ -266,7 +276,11 @@ class JointStateParser:
         lengths = any(slot < n for _, slot in items)
         angles = any(slot >= n for _, slot in items)
         kinds = None if lengths and angles else LENGTHS if lengths else ANGLES
-        return tuple(items), (n if kinds == LENGTHS else n + self.m), kinds
+        first = 0 if kinds == LENGTHS else n
+        in_order = kinds is not None and len(items) == len(names) == (
+            n if kinds == LENGTHS else self.m) and all(
+            slot == first + k for k, slot in items)
+        return tuple(items), (n if kinds == LENGTHS else n + self.m), kinds, in_order
 
 
 def covariance_6x6(cov3, fixed_variance):
