@@ -46,6 +46,7 @@ from ..core.tracking import ConstantVelocityTracker, SpatialConstantVelocityTrac
 __all__ = ['FusionNode', 'FusionLogic', 'make_executor', 'spin', 'main']
 
 _KIND_NAMES = ('cable_lengths', 'cable_angles')
+_monotonic, _perf_counter, _time_ns = time.monotonic, time.perf_counter, time.time_ns
 _NS = 1_000_000_000
 #: An initial guess older than this is not used to pick the assembly mode [s].
 _GUESS_MAX_AGE_S = 1.0
@@ -214,6 +215,9 @@ class FusionLogic:
                                      angle_stddev=self._angle_stddev, method=p.method)
         if p.method == 'fusion':
             self._estimate_kwargs['guess_margin'] = TRACKING_MARGIN
+        # the estimator with numpy's floating-point warnings off (errstate as a decorator:
+        # no context object per call)
+        self._estimate_quietly = np.errstate(all='ignore')(self._estimate)
         # a kind that is missing from an estimate: all NaN (read-only, shared)
         self._missing = (_read_only_nan(g.n), _read_only_nan(2 * g.n if spatial else g.n))
         self._pose_writer = PoseMsgWriter(self._pose_msg, frame_id=self.frame_id,
@@ -336,10 +340,12 @@ class FusionLogic:
     def _handle_joint_state(self, msg, topic):
         c = self.counters
         c.received[topic] += 1
-        now_s = time.monotonic()
+        now_s = _monotonic()
         stamp = msg.header.stamp
         stamp_ns = stamp.sec * _NS + stamp.nanosec
-        now_ns = self._now_ns()
+        ts = self._time_source_state                 # self._now_ns(), inlined
+        now_ns = _time_ns() if ts is not None and not ts.ros_time_is_active else \
+            self._now_ns()
         if now_ns:
             if now_ns < self._last_now_ns - self._jump_ns:
                 self.reset(f'node clock jumped back by {(self._last_now_ns - now_ns) / _NS:.3f} s')
@@ -372,14 +378,16 @@ class FusionLogic:
         c.accepted[topic] += 1
         # both kinds silent until now: a resuming stream's first message waits for its
         # partner instead of being estimated alone (issue 13, item 10)
-        resuming = self._first_rx_s is not None and self._stale(LENGTHS, now_s) and \
+        first = self._first_rx_s
+        last_rx = self._last_valid_rx_s
+        resuming = first is not None and self._stale(LENGTHS, now_s) and \
             self._stale(ANGLES, now_s)
-        if self._first_rx_s is None:
+        if first is None:
             self._first_rx_s = now_s
         if lengths is not None:
-            self._last_valid_rx_s[LENGTHS] = now_s
+            last_rx[LENGTHS] = now_s
         if arms is not None:
-            self._last_valid_rx_s[ANGLES] = now_s
+            last_rx[ANGLES] = now_s
         if lengths is not None and arms is not None:
             c.combined += 1
             return self._process(stamp_ns, lengths, arms)
@@ -393,7 +401,8 @@ class FusionLogic:
                 pair = {kind: values, held[0]: held[2]}
                 return self._process(max(stamp_ns, held[1]), pair[LENGTHS], pair[ANGLES])
             self._flush_held()           # not its partner: estimated alone first
-        if self._stale(1 - kind, now_s):
+        last = last_rx[1 - kind]                     # self._stale(1 - kind, now_s), inlined
+        if (now_s - self._first_rx_s if last is None else now_s - last) > self._stale_s:
             if resuming:
                 self._held = (kind, stamp_ns, values)
                 self._hold_timer = self.create_timer(
@@ -458,16 +467,15 @@ class FusionLogic:
                 not (spatial and arm_angles is not None
                      and np.count_nonzero(T == T) >= _SPATIAL_START_ANGLES):
             guess = self._last_pose
-        t0 = time.perf_counter()
+        t0 = _perf_counter()
         try:
-            with np.errstate(all='ignore'):
-                est = self._estimate(g, lengths=L, angles=T, initial_guess=guess,
-                                     **self._estimate_kwargs)
+            est = self._estimate_quietly(g, lengths=L, angles=T, initial_guess=guess,
+                                         **self._estimate_kwargs)
         except Exception as e:  # noqa: BLE001 - the node must survive any core failure
             c.estimator_errors += 1
             self._warn('estimator_error', f'estimator failed: {type(e).__name__}: {e}')
             return
-        dt = time.perf_counter() - t0
+        dt = _perf_counter() - t0
         c.solves += 1
         c.solve_time_s_sum += dt
         c.solve_time_s_max = max(c.solve_time_s_max, dt)

@@ -127,10 +127,14 @@ class IntegrityAlarm:
 
         """
         flagged = status in ('excluded', 'inconsistent')
-        self._flags.append(flagged)
+        flags = self._flags
+        flags.append(flagged)
         self.events += flagged
-        if len(self._flags) > self.window:
-            self.events -= self._flags.popleft()
+        if len(flags) > self.window:
+            self.events -= flags.popleft()
+        if not flagged and not self._run:    # the usual estimate: no run to keep or start
+            self._run_names = _NONE
+            return None
         names = frozenset(excluded) if status == 'excluded' else _NONE
         common = names & self._run_names if self._run else names
         self._run = self._run + 1 if common else (1 if names else 0)

@@ -100,27 +100,29 @@ class ApproximatePairer:
             If ``stamp_ns`` is not newer than the previous item of the stream.
 
         """
-        newest = self._newest[stream]
-        if newest is not None and stamp_ns <= newest:
+        newest = self._newest
+        previous = newest[stream]
+        if previous is not None and stamp_ns <= previous:
             raise ValueError(f'stream {stream}: stamp {stamp_ns} ns is not newer than '
-                             f'the previous one ({newest} ns)')
-        self._newest[stream] = stamp_ns
+                             f'the previous one ({previous} ns)')
+        newest[stream] = stamp_ns
         other = 1 - stream
         mine, theirs = self._queues[stream], self._queues[other]
-        slop = self.slop_ns
-        # the other stream's items older than stamp - slop can never pair any more
-        limit = stamp_ns - slop
-        while theirs and theirs[0][0] < limit:
-            theirs.popleft()
-            self.dropped[other] += 1
         best = None
-        best_dt = None
-        for j, (t, _) in enumerate(theirs):
-            dt = abs(t - stamp_ns)
-            if dt <= slop and (best_dt is None or dt < best_dt):
-                best, best_dt = j, dt
-            elif t > stamp_ns:
-                break   # sorted: later items are only farther away
+        if theirs:
+            slop = self.slop_ns
+            # the other stream's items older than stamp - slop can never pair any more
+            limit = stamp_ns - slop
+            while theirs and theirs[0][0] < limit:
+                theirs.popleft()
+                self.dropped[other] += 1
+            best_dt = None
+            for j, (t, _) in enumerate(theirs):
+                dt = abs(t - stamp_ns)
+                if dt <= slop and (best_dt is None or dt < best_dt):
+                    best, best_dt = j, dt
+                elif t > stamp_ns:
+                    break   # sorted: later items are only farther away
         if best is None:
             mine.append((stamp_ns, item))
             if len(mine) > self.queue_size:
@@ -131,10 +133,11 @@ class ApproximatePairer:
             theirs.popleft()
             self.dropped[other] += 1
         t_other, item_other = theirs.popleft()
-        self.dropped[stream] += len(mine)   # all older than this item
-        mine.clear()
+        if mine:
+            self.dropped[stream] += len(mine)   # all older than this item
+            mine.clear()
         self.pairs_formed += 1
-        stamp = max(stamp_ns, t_other)
+        stamp = stamp_ns if stamp_ns > t_other else t_other
         if stream == 0:
             return Pair((stamp, item, item_other, stamp_ns, t_other))
         return Pair((stamp, item_other, item, t_other, stamp_ns))
