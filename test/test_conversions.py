@@ -255,3 +255,45 @@ def test_parser_values_equal_the_joint_by_joint_rules(layout):
         # the same message again takes the cached plan: the same result
         again = parser.values(list(names), positions, topic)
         assert again[0] == got[0] and again[3] == got[3]
+
+
+@pytest.mark.parametrize('frame', ['cdpm_base', 'b', 'base_link_7', 'rahmen_ä'])
+def test_serialized_pose_writer_bytes_are_the_messages(frame):
+    """The bytes equal rclpy's serialisation of the same message, whatever came before."""
+    pytest.importorskip('rclpy')
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from rclpy.serialization import deserialize_message, serialize_message
+    from cdpm_fk.ros.conversions import SerializedPoseWriter
+    rng = np.random.default_rng(8)
+    raw = SerializedPoseWriter(frame_id=frame, fixed_variance=3e-6)
+    assert raw.ok
+    for k, kind in enumerate(['planar', 'spatial', 'planar', 'planar', 'spatial'] * 4):
+        stamp_ns = int(rng.integers(0, 2**31)) * 1_000_000_000 + int(rng.integers(0, 10**9))
+        A = rng.normal(size=(6, 6)) * 10.0 ** rng.integers(-6, 3)
+        if kind == 'planar':
+            pose, cov = rng.normal(size=3) * [10.0, 10.0, 3.0], A[:3, :3] @ A[:3, :3].T
+        else:
+            q = rng.normal(size=4)
+            pose, cov = np.concatenate([rng.normal(size=3), q / np.linalg.norm(q)]), A
+        got = raw.write(stamp_ns, pose, cov)
+        want = serialize_message(fill_pose_msg(PoseWithCovarianceStamped(), stamp_ns=stamp_ns,
+                                               frame_id=frame, pose=pose, covariance=cov,
+                                               fixed_variance=3e-6))
+        assert got == want, (k, kind)
+        back = deserialize_message(got, PoseWithCovarianceStamped)
+        assert back.header.frame_id == frame and stamp_to_ns(back.header.stamp) == stamp_ns
+    with pytest.raises(ValueError):
+        raw.write(1, np.zeros(3), np.eye(2))
+
+
+def test_serialized_pose_writer_refuses_a_layout_it_does_not_match():
+    """The construction-time check against serialize_message catches a wrong layout."""
+    pytest.importorskip('rclpy')
+    import struct
+    from cdpm_fk.ros.conversions import SerializedPoseWriter
+
+    class BigEndianStamp(SerializedPoseWriter):
+        _STAMP = struct.Struct('>iI')
+
+    assert SerializedPoseWriter(frame_id='b', fixed_variance=1e-6).ok
+    assert not BigEndianStamp(frame_id='b', fixed_variance=1e-6).ok
