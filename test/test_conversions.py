@@ -131,3 +131,169 @@ def test_fill_pose_and_odometry():
     assert o.twist.twist.angular.z == 0.2
     tc = np.array(o.twist.covariance).reshape(6, 6)
     np.testing.assert_allclose(np.diag(tc)[[0, 1, 5]], [0.04, 0.01, 0.09], atol=1e-15)
+
+
+def test_pose_writer_reused_matches_fresh_messages():
+    """One reused message carries exactly what a fresh one would, whatever came before."""
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from cdpm_fk.ros.conversions import PoseMsgWriter
+    rng = np.random.default_rng(3)
+    writer = PoseMsgWriter(PoseWithCovarianceStamped(), frame_id='base', fixed_variance=2e-6)
+    for k, kind in enumerate(['planar', 'planar', 'spatial', 'planar', 'spatial', 'spatial']):
+        stamp_ns = 1_700_000_000_000_000_000 + 7919 * k
+        A = rng.normal(size=(6, 6))
+        if kind == 'planar':
+            pose = np.array([rng.normal(), rng.normal(), rng.uniform(-3.0, 3.0)])
+            cov = A[:3, :3] @ A[:3, :3].T
+            want_cov = covariance_6x6(cov, 2e-6)
+            want_pos = (pose[0], pose[1], 0.0)
+            want_q = yaw_to_quaternion(pose[2])
+        else:
+            q = rng.normal(size=4)
+            pose = np.concatenate([rng.normal(size=3), q / np.linalg.norm(q)])
+            cov = A @ A.T + 1e-9 * A               # slightly asymmetric: published symmetrised
+            want_cov = (0.5 * (cov + cov.T)).reshape(36)
+            want_pos, want_q = tuple(pose[:3]), tuple(pose[3:])
+        m = writer.write(stamp_ns, pose, cov)
+        assert m is writer.msg and m.header.frame_id == 'base'
+        assert stamp_to_ns(m.header.stamp) == stamp_ns
+        p, o = m.pose.pose.position, m.pose.pose.orientation
+        assert (p.x, p.y, p.z) == want_pos and (o.x, o.y, o.z, o.w) == want_q
+        np.testing.assert_array_equal(m.pose.covariance, want_cov)
+        fresh = fill_pose_msg(PoseWithCovarianceStamped(), stamp_ns=stamp_ns, frame_id='base',
+                              pose=pose, covariance=cov, fixed_variance=2e-6)
+        np.testing.assert_array_equal(fresh.pose.covariance, want_cov)
+        assert fresh.pose.pose == m.pose.pose and fresh.header == m.header
+
+
+def test_parser_values_cached_per_name_list(shared):
+    """The per-name-list plan follows a topic's names when they change."""
+    a = shared.values(['c1', 'c2', 'c3'], [1.0, 2.0, 3.0], LENGTHS)
+    np.testing.assert_array_equal(a[1], [1.0, 2.0, 3.0])
+    b = shared.values(['c3', 'c1'], [3.5, 1.5], LENGTHS)           # new order, one missing
+    np.testing.assert_array_equal(b[1], [1.5, np.nan, 3.5])
+    assert shared.values(['c3', 'c3'], [1.0, 1.0], LENGTHS)[0] == 'duplicate_name'
+    assert shared.values(['c3', 'c3'], [1.0], LENGTHS)[0] == 'size_mismatch'
+    c = shared.values(['c1', 'c2', 'c3'], [1.0, math.nan, 99.0], LENGTHS)
+    np.testing.assert_array_equal(c[1], [1.0, np.nan, np.nan])
+    assert c[3] == {'nonfinite': 1, 'length_out_of_range': 1}
+    d = shared.values(['c2'], [0.25], ANGLES)                       # the other topic: angles
+    assert d[1] is None
+    np.testing.assert_array_equal(d[2], [np.nan, 0.25, np.nan])
+
+
+def _reference_parse(parser, names, positions, topic):
+    """The parser's rules joint by joint, as first written (the oracle of the fast paths)."""
+    m = len(names)
+    if m == 0:
+        return 'empty', None, None, None
+    if len(positions) != m:
+        return 'size_mismatch', None, None, None
+    lookup, n = parser._maps[topic], parser.n
+    values, seen = [math.nan] * (n + parser.m), set()
+    has, rejects = [False, False], {}
+    for name, v in zip(names, positions):
+        slot = lookup.get(name)
+        if slot is None:
+            continue
+        if slot in seen:
+            return 'duplicate_name', None, None, None
+        seen.add(slot)
+        if not math.isfinite(v):
+            reason = 'nonfinite'
+        elif slot < n:
+            reason = None if parser.min_length_m < v <= parser.max_length_m \
+                else 'length_out_of_range'
+        else:
+            reason = None if abs(v) <= parser.max_abs_angle_rad else 'angle_out_of_range'
+        if reason is None:
+            values[slot] = v
+            has[slot >= n] = True
+        else:
+            rejects[reason] = rejects.get(reason, 0) + 1
+    if not seen:
+        return 'no_known_joint', None, None, None
+    if not any(has):
+        return 'no_valid_value', None, None, rejects or None
+    arr = np.array(values)
+    return (None, arr[:n] if has[0] else None, arr[n:] if has[1] else None, rejects or None)
+
+
+@pytest.mark.parametrize('layout', ['shared', 'distinct', 'two_per_cable'])
+def test_parser_values_equal_the_joint_by_joint_rules(layout):
+    """Random messages (orders, subsets, extras, repeats, bad values) against the oracle."""
+    rng = np.random.default_rng(11)
+    lengths = ['c1', 'c2', 'c3', 'c4']
+    angles = {'shared': lengths, 'distinct': ['a1', 'a2', 'a3', 'a4'],
+              'two_per_cable': [f'{c}_{k}' for c in lengths for k in ('az', 'el')]}[layout]
+    parser = JointStateParser(lengths, angles, max_length_m=5.0)
+    pool = list(dict.fromkeys(lengths + angles)) + ['x', 'y']
+    special = [math.nan, math.inf, -math.inf, 0.0, -1.0, 5.0, 5.5, 7.0, -7.0, 1e308]
+    for trial in range(3000):
+        topic = trial % 2
+        kind = rng.integers(4)
+        if kind == 0:                       # the usual message: one kind, in cable order
+            names = list(lengths if topic == LENGTHS else angles)
+        elif kind == 1:                     # a permutation or a subset
+            src = lengths if rng.random() < 0.5 else angles
+            names = list(rng.permutation(src)[:rng.integers(1, len(src) + 1)])
+        else:                               # anything from the pool, repeats possible
+            names = list(rng.choice(pool, rng.integers(0, 9)))
+        values = rng.uniform(-3.0, 4.0, len(names))
+        if rng.random() < 0.3 and len(names):
+            values[rng.integers(len(names))] = special[rng.integers(len(special))]
+        positions = [float(v) for v in values]
+        if rng.random() < 0.05:
+            positions = positions[:-1] + [1.0, 2.0]          # size mismatch
+        got = parser.values(names, positions, topic)
+        want = _reference_parse(parser, names, positions, topic)
+        assert got[0] == want[0] and got[3] == want[3], (names, positions, got, want)
+        for g, w in zip(got[1:3], want[1:3]):
+            assert (g is None) == (w is None)
+            if g is not None:
+                np.testing.assert_array_equal(g, w)
+        # the same message again takes the cached plan: the same result
+        again = parser.values(list(names), positions, topic)
+        assert again[0] == got[0] and again[3] == got[3]
+
+
+@pytest.mark.parametrize('frame', ['cdpm_base', 'b', 'base_link_7', 'rahmen_ä'])
+def test_serialized_pose_writer_bytes_are_the_messages(frame):
+    """The bytes equal rclpy's serialisation of the same message, whatever came before."""
+    pytest.importorskip('rclpy')
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from rclpy.serialization import deserialize_message, serialize_message
+    from cdpm_fk.ros.conversions import SerializedPoseWriter
+    rng = np.random.default_rng(8)
+    raw = SerializedPoseWriter(frame_id=frame, fixed_variance=3e-6)
+    assert raw.ok
+    for k, kind in enumerate(['planar', 'spatial', 'planar', 'planar', 'spatial'] * 4):
+        stamp_ns = int(rng.integers(0, 2**31)) * 1_000_000_000 + int(rng.integers(0, 10**9))
+        A = rng.normal(size=(6, 6)) * 10.0 ** rng.integers(-6, 3)
+        if kind == 'planar':
+            pose, cov = rng.normal(size=3) * [10.0, 10.0, 3.0], A[:3, :3] @ A[:3, :3].T
+        else:
+            q = rng.normal(size=4)
+            pose, cov = np.concatenate([rng.normal(size=3), q / np.linalg.norm(q)]), A
+        got = raw.write(stamp_ns, pose, cov)
+        want = serialize_message(fill_pose_msg(PoseWithCovarianceStamped(), stamp_ns=stamp_ns,
+                                               frame_id=frame, pose=pose, covariance=cov,
+                                               fixed_variance=3e-6))
+        assert got == want, (k, kind)
+        back = deserialize_message(got, PoseWithCovarianceStamped)
+        assert back.header.frame_id == frame and stamp_to_ns(back.header.stamp) == stamp_ns
+    with pytest.raises(ValueError):
+        raw.write(1, np.zeros(3), np.eye(2))
+
+
+def test_serialized_pose_writer_refuses_a_layout_it_does_not_match():
+    """The construction-time check against serialize_message catches a wrong layout."""
+    pytest.importorskip('rclpy')
+    import struct
+    from cdpm_fk.ros.conversions import SerializedPoseWriter
+
+    class BigEndianStamp(SerializedPoseWriter):
+        _STAMP = struct.Struct('>iI')
+
+    assert SerializedPoseWriter(frame_id='b', fixed_variance=1e-6).ok
+    assert not BigEndianStamp(frame_id='b', fixed_variance=1e-6).ok

@@ -24,6 +24,7 @@ matched by its own name.
 
 from dataclasses import dataclass
 import math
+import struct
 from typing import Optional
 
 import numpy as np
@@ -32,7 +33,7 @@ __all__ = [
     'LENGTHS', 'ANGLES', 'MESSAGE_REJECT_REASONS', 'VALUE_REJECT_REASONS',
     'ParsedJoints', 'JointStateParser', 'stamp_to_ns', 'ns_to_stamp',
     'covariance_6x6', 'yaw_to_quaternion', 'quaternion_to_yaw', 'fill_pose_msg',
-    'fill_odometry_msg', 'POSE_INDEX',
+    'fill_odometry_msg', 'POSE_INDEX', 'PoseMsgWriter', 'SerializedPoseWriter',
 ]
 
 #: Measurement kinds (also the stream index used by :mod:`cdpm_fk.ros.pairing`).
@@ -156,6 +157,7 @@ class JointStateParser:
         on_angles = {name: self.n + i for name, i in aj.items()}
         on_angles.update({name: i for name, i in lj.items() if name not in aj})
         self._maps = {LENGTHS: on_lengths, ANGLES: on_angles}
+        self._plans = [None, None]     # per topic: (names, plan) of the last name list
 
     def parse(self, names, positions, topic) -> ParsedJoints:
         """
@@ -175,50 +177,111 @@ class JointStateParser:
         ParsedJoints
 
         """
+        reject, lengths, arm_angles, value_rejects = self.values(names, positions, topic)
+        return ParsedJoints(lengths=lengths, arm_angles=arm_angles, reject=reject,
+                            value_rejects=value_rejects)
+
+    def values(self, names, positions, topic):
+        """
+        :meth:`parse` as a tuple ``(reject, lengths, arm_angles, value_rejects)``.
+
+        The fields of :class:`ParsedJoints` in that order, without building one
+        (the node's per-message call).  What depends on the names alone (which
+        joint goes where, duplicate and unknown names) is worked out once per
+        name list and reused while a topic sends the same names.
+        """
         m = len(names)
         if m == 0:
-            return ParsedJoints(reject='empty')
+            return 'empty', None, None, None
         if len(positions) != m:
-            return ParsedJoints(reject='size_mismatch')
-        lookup = self._maps[topic]
+            return 'size_mismatch', None, None, None
+        cache = self._plans[topic]
+        if cache is not None and names == cache[0]:
+            plan = cache[1]
+        else:
+            plan = self._plan(names, topic)
+            self._plans[topic] = (list(names), plan)
+        if type(plan) is str:
+            return plan, None, None, None
+        items, width, kinds, in_order = plan
         n = self.n
-        values = [math.nan] * (n + self.m)
-        seen = [False] * (n + self.m)
-        any_known = False
-        has = [False, False]
+        if in_order and math.isfinite(sum(positions)):
+            # exactly one kind's joints in cable order, all finite (a finite sum has only
+            # finite terms): one range check of the extremes instead of one per joint
+            if kinds == LENGTHS:
+                if self.min_length_m < min(positions) and max(positions) <= self.max_length_m:
+                    return None, np.array(positions, dtype=float), None, None
+            elif max(map(abs, positions)) <= self.max_abs_angle_rad:
+                return None, None, np.array(positions, dtype=float), None
+        values = [math.nan] * width
+        has_lengths = has_angles = False
         value_rejects = None
-        for k in range(m):
-            slot = lookup.get(names[k])
-            if slot is None:
-                continue
-            if seen[slot]:
-                return ParsedJoints(reject='duplicate_name')
-            seen[slot] = True
-            any_known = True
+        isfinite = math.isfinite
+        lo, hi, amax = self.min_length_m, self.max_length_m, self.max_abs_angle_rad
+        for k, slot in items:
             v = positions[k]
-            reason = None
-            if not math.isfinite(v):
+            if not isfinite(v):
                 reason = 'nonfinite'
             elif slot < n:
-                if not (self.min_length_m < v <= self.max_length_m):
-                    reason = 'length_out_of_range'
-            elif abs(v) > self.max_abs_angle_rad:
+                if lo < v <= hi:
+                    values[slot] = v
+                    has_lengths = True
+                    continue
+                reason = 'length_out_of_range'
+            elif abs(v) > amax:
                 reason = 'angle_out_of_range'
-            if reason is not None:
-                if value_rejects is None:
-                    value_rejects = {}
-                value_rejects[reason] = value_rejects.get(reason, 0) + 1
+            else:
+                values[slot] = v
+                has_angles = True
                 continue
-            values[slot] = v
-            has[slot >= n] = True
-        if not any_known:
-            return ParsedJoints(reject='no_known_joint')
-        if not (has[0] or has[1]):
-            return ParsedJoints(reject='no_valid_value', value_rejects=value_rejects)
+            if value_rejects is None:
+                value_rejects = {}
+            value_rejects[reason] = value_rejects.get(reason, 0) + 1
+        if not (has_lengths or has_angles):
+            return 'no_valid_value', None, None, value_rejects
+        if kinds == LENGTHS:             # lengths only: ``values`` holds the n lengths
+            return None, np.array(values, dtype=float), None, value_rejects
+        if kinds == ANGLES:              # angles only: in the slots from n on
+            return None, None, np.array(values[n:], dtype=float), value_rejects
         arr = np.array(values, dtype=float)
-        return ParsedJoints(lengths=arr[:n] if has[0] else None,
-                            arm_angles=arr[n:] if has[1] else None,
-                            value_rejects=value_rejects)
+        return (None, arr[:n] if has_lengths else None, arr[n:] if has_angles else None,
+                value_rejects)
+
+    def _plan(self, names, topic):
+        """
+        Where each joint of a name list goes: a reject reason, or the plan.
+
+        The plan is ``(items, width, kinds, in_order)``: ``items`` the ``(index
+        in the message, slot)`` of every known joint in message order, slot
+        ``i`` the length of cable ``i`` and ``n + j`` angle joint ``j``;
+        ``width`` how many slots :meth:`values` fills (``n`` when only lengths
+        occur); ``kinds`` :data:`LENGTHS` or :data:`ANGLES` when only that
+        kind occurs, else None; ``in_order`` whether the message holds exactly
+        all joints of that kind in cable order (the usual message) and
+        nothing else.
+        """
+        lookup = self._maps[topic]
+        seen = set()
+        items = []
+        for k, name in enumerate(names):
+            slot = lookup.get(name)
+            if slot is None:
+                continue
+            if slot in seen:
+                return 'duplicate_name'
+            seen.add(slot)
+            items.append((k, slot))
+        if not items:
+            return 'no_known_joint'
+        n = self.n
+        lengths = any(slot < n for _, slot in items)
+        angles = any(slot >= n for _, slot in items)
+        kinds = None if lengths and angles else LENGTHS if lengths else ANGLES
+        first = 0 if kinds == LENGTHS else n
+        in_order = kinds is not None and len(items) == len(names) == (
+            n if kinds == LENGTHS else self.m) and all(
+            slot == first + k for k, slot in items)
+        return tuple(items), (n if kinds == LENGTHS else n + self.m), kinds, in_order
 
 
 def covariance_6x6(cov3, fixed_variance):
@@ -289,7 +352,7 @@ def fill_pose_msg(msg, *, stamp_ns, frame_id, pose, covariance, fixed_variance):
     Parameters
     ----------
     msg : PoseWithCovarianceStamped
-        Message to fill (reused between calls).
+        Message to fill.
     stamp_ns : int [ns]
         Measurement time.
     frame_id : str
@@ -305,12 +368,181 @@ def fill_pose_msg(msg, *, stamp_ns, frame_id, pose, covariance, fixed_variance):
         Variance of z, roll and pitch of a planar pose (see
         :func:`covariance_6x6`); unused for a spatial pose.
 
+    The message gets a covariance array of its own; :class:`PoseMsgWriter`
+    fills one message again and again (the node's path).
+
     """
-    ns_to_stamp(stamp_ns, msg.header.stamp)
-    msg.header.frame_id = frame_id
-    _fill_pose(msg.pose.pose, pose)
-    msg.pose.covariance = _pose_covariance(pose, covariance, fixed_variance)
-    return msg
+    return PoseMsgWriter(msg, frame_id=frame_id, fixed_variance=fixed_variance).write(
+        stamp_ns, pose, covariance)
+
+
+class PoseMsgWriter:
+    """
+    Fill one ``PoseWithCovarianceStamped`` again and again (the node's 1 kHz path).
+
+    What :func:`fill_pose_msg` writes, in the same layout, into one message
+    that is published after each :meth:`write` (rclpy serialises a message
+    in ``publish``, so reusing it after that is safe): the frame, the planar
+    pose's z, roll and pitch and the fixed entries of its covariance are
+    written once; each :meth:`write` sets the stamp, the pose and the
+    estimated covariance entries in place, in the message's own covariance
+    array.
+
+    Parameters
+    ----------
+    msg : PoseWithCovarianceStamped
+        The message (owned by the writer from now on).
+    frame_id : str
+        Frame of the poses.
+    fixed_variance : float
+        Variance of z, roll and pitch of a planar pose.
+
+    """
+
+    def __init__(self, msg, *, frame_id, fixed_variance):
+        self.msg = msg
+        msg.header.frame_id = frame_id
+        self._stamp = msg.header.stamp
+        self._position = msg.pose.pose.position
+        self._orientation = msg.pose.pose.orientation
+        self._position.z = 0.0
+        self._orientation.x = self._orientation.y = 0.0
+        self._fixed_variance = float(fixed_variance)
+        self._spatial = None                 # the kind of the last pose written
+        msg.pose.covariance = np.zeros(36)
+        self._cov = msg.pose.covariance      # the message's own array (the setter copies)
+        self._cov_6x6 = self._cov.reshape(6, 6)
+
+    def write(self, stamp_ns, pose, covariance):
+        """
+        Write one pose and its covariance (see :func:`fill_pose_msg`); return the message.
+
+        ``pose`` (3,) ``(x, y, phi)`` with a (3, 3) covariance, or (7,)
+        ``[x, y, z, qx, qy, qz, qw]`` with a (6, 6) covariance.
+        """
+        self._stamp.sec, self._stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
+        values = pose.tolist() if type(pose) is np.ndarray else [float(v) for v in pose]
+        p, o = self._position, self._orientation
+        if len(values) == 7:
+            c = np.asarray(covariance, dtype=float)
+            if c.shape != (6, 6):
+                raise ValueError(f'covariance: a spatial pose needs a (6, 6) covariance over '
+                                 f'(x, y, z, rot X, rot Y, rot Z), got shape {c.shape}')
+            p.x, p.y, p.z, o.x, o.y, o.z, o.w = (float(v) for v in values)
+            cov = self._cov_6x6
+            np.add(c, c.T, out=cov)
+            cov *= 0.5
+            self._spatial = True
+            return self.msg
+        x, y, phi = values
+        p.x, p.y = float(x), float(y)
+        half = 0.5 * float(phi)
+        o.z, o.w = math.sin(half), math.cos(half)
+        cov = self._cov
+        if self._spatial is not False:         # first planar pose, or one after a spatial
+            cov.fill(0.0)
+            cov[_FLAT_FIXED] = self._fixed_variance
+            p.z = o.x = o.y = 0.0
+            self._spatial = False
+        c = covariance if type(covariance) is np.ndarray else np.asarray(covariance, dtype=float)
+        if c.size != 9:
+            raise ValueError(f'covariance: a planar pose needs a (3, 3) covariance over '
+                             f'(x, y, phi), got shape {c.shape}')
+        cov.put(_FLAT_POSE, c)                 # the row-major (x, y, phi) block
+        return self.msg
+
+
+class SerializedPoseWriter:
+    """
+    What :class:`PoseMsgWriter` writes, as the serialised message (CDR bytes).
+
+    ``rclpy`` publishes ``bytes`` as an already serialised message; building
+    them here skips the conversion of the Python message (a Python property
+    read per field) that ``publish(msg)`` does.  The bytes are those
+    ``rclpy.serialization.serialize_message`` gives for the same
+    ``PoseWithCovarianceStamped``: the 4-byte encapsulation header, the stamp
+    (int32 sec, uint32 nanosec), the frame (uint32 length with the NUL, the
+    UTF-8 bytes, the NUL), padding to 8 (counted from after the
+    encapsulation header), then 43 little-endian doubles: position (3),
+    orientation (4), covariance (36).  That layout is checked at
+    construction against ``serialize_message`` of two probe messages;
+    :attr:`ok` is False where it does not hold (then publish the message of
+    :class:`PoseMsgWriter` instead).
+
+    Parameters
+    ----------
+    frame_id : str
+        Frame of the poses.
+    fixed_variance : float
+        Variance of z, roll and pitch of a planar pose.
+
+    """
+
+    _STAMP = struct.Struct('<iI')
+    _POSE = struct.Struct('<7d')
+
+    def __init__(self, *, frame_id, fixed_variance):
+        from geometry_msgs.msg import PoseWithCovarianceStamped
+        from rclpy.serialization import serialize_message
+        self._fixed_variance = float(fixed_variance)
+        frame = frame_id.encode('utf-8')
+        start = 4 + 8 + 4 + len(frame) + 1            # after the NUL ending the frame
+        self._doubles = 4 + (start - 4 + 7) // 8 * 8    # aligned to 8 after the header
+        self._writer = PoseMsgWriter(PoseWithCovarianceStamped(), frame_id=frame_id,
+                                     fixed_variance=fixed_variance)
+        template = serialize_message(self._writer.msg)
+        self._buf = bytearray(template)
+        self.ok = len(template) == self._doubles + 43 * 8
+        if self.ok:
+            view = np.frombuffer(self._buf, dtype='<f8', count=43, offset=self._doubles)
+            self._cov = view[7:]
+            self._cov_6x6 = self._cov.reshape(6, 6)
+            self._spatial = None
+            rng = np.random.default_rng(0)
+            for pose, cov in ((np.array([1.25, -2.5, 0.75]), np.diag([1e-4, 2e-4, 3e-3])),
+                              (rng.normal(size=7), rng.normal(size=(6, 6)))):
+                if len(pose) == 7:
+                    pose[3:] /= np.linalg.norm(pose[3:])
+                stamp_ns = 1_712_345_678_901_234_567
+                want = serialize_message(self._writer.write(stamp_ns, pose, cov))
+                self.ok = self.ok and self.write(stamp_ns, pose, cov) == want
+        self._writer = None
+
+    def write(self, stamp_ns, pose, covariance):
+        """
+        Return the serialised message of one pose and covariance (see :func:`fill_pose_msg`).
+
+        Raises ``struct.error`` for a stamp outside the message's int32 seconds.
+        """
+        buf = self._buf
+        self._STAMP.pack_into(buf, 4, *divmod(int(stamp_ns), 1_000_000_000))
+        values = pose.tolist() if type(pose) is np.ndarray else [float(v) for v in pose]
+        if len(values) == 7:
+            c = np.asarray(covariance, dtype=float)
+            if c.shape != (6, 6):
+                raise ValueError(f'covariance: a spatial pose needs a (6, 6) covariance over '
+                                 f'(x, y, z, rot X, rot Y, rot Z), got shape {c.shape}')
+            self._POSE.pack_into(buf, self._doubles, *(float(v) for v in values))
+            cov = self._cov_6x6
+            np.add(c, c.T, out=cov)
+            cov *= 0.5
+            self._spatial = True
+            return bytes(buf)
+        x, y, phi = values
+        half = 0.5 * float(phi)
+        self._POSE.pack_into(buf, self._doubles, float(x), float(y), 0.0, 0.0, 0.0,
+                             math.sin(half), math.cos(half))
+        cov = self._cov
+        if self._spatial is not False:         # first planar pose, or one after a spatial
+            cov.fill(0.0)
+            cov[_FLAT_FIXED] = self._fixed_variance
+            self._spatial = False
+        c = covariance if type(covariance) is np.ndarray else np.asarray(covariance, dtype=float)
+        if c.size != 9:
+            raise ValueError(f'covariance: a planar pose needs a (3, 3) covariance over '
+                             f'(x, y, phi), got shape {c.shape}')
+        cov.put(_FLAT_POSE, c)                 # the row-major (x, y, phi) block
+        return bytes(buf)
 
 
 def _quat_matrix(q):

@@ -14,7 +14,9 @@ Run: ``ros2 run cdpm_fk fusion_node --ros-args -p geometry_file:=robot.yaml`` or
 ``python -m cdpm_fk.ros.fusion_node``.
 """
 
+from functools import partial
 import math
+import struct
 import sys
 import time
 
@@ -22,12 +24,15 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 import numpy as np
+from rclpy.clock import ROSClock
 from rclpy.node import Node
+from rclpy.time_source import TimeSource
 from sensor_msgs.msg import JointState
 
 from .. import estimate as _core_estimate
-from .conversions import (ANGLES, fill_odometry_msg, fill_pose_msg, JointStateParser,
-                          LENGTHS, MESSAGE_REJECT_REASONS, VALUE_REJECT_REASONS)
+from .conversions import (ANGLES, fill_odometry_msg, JointStateParser, LENGTHS,
+                          MESSAGE_REJECT_REASONS, PoseMsgWriter, SerializedPoseWriter,
+                          VALUE_REJECT_REASONS)
 from .fusion_params import declare_and_read, ParameterError, warn_unknown_parameters
 from .integrity_alarm import IntegrityAlarm
 from ..core import kernels
@@ -43,6 +48,7 @@ from ..core.tracking import ConstantVelocityTracker, SpatialConstantVelocityTrac
 __all__ = ['FusionNode', 'FusionLogic', 'make_executor', 'spin', 'main']
 
 _KIND_NAMES = ('cable_lengths', 'cable_angles')
+_monotonic, _perf_counter, _time_ns = time.monotonic, time.perf_counter, time.time_ns
 _NS = 1_000_000_000
 #: An initial guess older than this is not used to pick the assembly mode [s].
 _GUESS_MAX_AGE_S = 1.0
@@ -131,9 +137,9 @@ class FusionLogic:
                   else sensor_in_qos(p.qos_depth))
         self._subs = [
             self.create_subscription(JointState, t['lengths'],
-                                     lambda m: self._on_joint_state(m, LENGTHS), qos_in),
+                                     partial(self._on_joint_state, topic=LENGTHS), qos_in),
             self.create_subscription(JointState, t['angles'],
-                                     lambda m: self._on_joint_state(m, ANGLES), qos_in),
+                                     partial(self._on_joint_state, topic=ANGLES), qos_in),
         ]
         self._diag_timer = self.create_timer(p.diagnostics_period_s, self._publish_diagnostics)
 
@@ -206,6 +212,33 @@ class FusionLogic:
                                f'{kernels.cache_dir() or "none: compiled every start"})')
         self._length_stddev = p.length_stddev if p.length_stddev > 0 else None
         self._angle_stddev = p.angle_stddev if p.angle_stddev > 0 else None
+        # the estimator's keyword arguments, the same for every message
+        self._estimate_kwargs = dict(length_stddev=self._length_stddev,
+                                     angle_stddev=self._angle_stddev, method=p.method)
+        if p.method == 'fusion':
+            self._estimate_kwargs['guess_margin'] = TRACKING_MARGIN
+        # the estimator with numpy's floating-point warnings off (errstate as a decorator:
+        # no context object per call)
+        self._estimate_quietly = np.errstate(all='ignore')(self._estimate)
+        # a kind that is missing from an estimate: all NaN (read-only, shared)
+        self._missing = (_read_only_nan(g.n), _read_only_nan(2 * g.n if spatial else g.n))
+        self._pose_writer = PoseMsgWriter(self._pose_msg, frame_id=self.frame_id,
+                                          fixed_variance=p.fixed_axis_variance)
+        # the same message as bytes, published as serialised (checked against rclpy's
+        # serialisation at construction; None: publish the message)
+        try:
+            raw = SerializedPoseWriter(frame_id=self.frame_id,
+                                       fixed_variance=p.fixed_axis_variance)
+        except Exception:  # noqa: BLE001 - any failure: the message path
+            raw = None
+        self._pose_bytes = raw if raw is not None and raw.ok else None
+        self._clock_handle = self.get_clock().handle
+        # rclpy's TimeSource of the node, which switches its clock to simulated time
+        # (None: unknown, every read goes through the clock)
+        ts = getattr(self, '_time_source', None)
+        self._time_source_state = ts if (
+            isinstance(self.get_clock(), ROSClock) and isinstance(ts, TimeSource)
+            and self.get_clock() in getattr(ts, '_associated_clocks', ())) else None
         span = max(float(np.linalg.norm(a - b)) for a in g.anchors for b in g.anchors)
         if spatial:             # point anchors, reels reporting the geometric length
             self.max_length_m = p.max_length_m if p.max_length_m > 0 else 10.0 * span
@@ -298,13 +331,31 @@ class FusionLogic:
             self._warn('internal_error', f'{_KIND_NAMES[topic]}: message dropped by an '
                                          f'internal error: {type(e).__name__}: {e}')
 
+    def _now_ns(self):
+        """
+        Return the node clock's time [ns]: ``get_clock().now().nanoseconds``, cheaper.
+
+        The node's clock is a ROS clock: the system clock (``time.time_ns()``,
+        both ``CLOCK_REALTIME``) unless the node's time source drives it
+        (``use_sim_time``: the ``/clock`` topic), then read through the clock's
+        handle (what ``Clock.now()`` does, without building a ``Time``).
+        """
+        ts = self._time_source_state
+        if ts is not None and not ts.ros_time_is_active:
+            return time.time_ns()
+        handle = self._clock_handle
+        with handle:
+            return handle.get_now().nanoseconds
+
     def _handle_joint_state(self, msg, topic):
         c = self.counters
         c.received[topic] += 1
-        now_s = time.monotonic()
+        now_s = _monotonic()
         stamp = msg.header.stamp
         stamp_ns = stamp.sec * _NS + stamp.nanosec
-        now_ns = self.get_clock().now().nanoseconds
+        ts = self._time_source_state                 # self._now_ns(), inlined
+        now_ns = _time_ns() if ts is not None and not ts.ros_time_is_active else \
+            self._now_ns()
         if now_ns:
             if now_ns < self._last_now_ns - self._jump_ns:
                 self.reset(f'node clock jumped back by {(self._last_now_ns - now_ns) / _NS:.3f} s')
@@ -323,28 +374,30 @@ class FusionLogic:
                            f'{(last - stamp_ns) / _NS:.3f} s')
             else:
                 return self._reject(topic, 'out_of_order')
-        parsed = self._parser.parse(msg.name, msg.position, topic)
-        if parsed.value_rejects:
-            for reason, k in parsed.value_rejects.items():
+        reject, lengths, arms, value_rejects = self._parser.values(msg.name, msg.position,
+                                                                   topic)
+        if value_rejects:
+            for reason, k in value_rejects.items():
                 c.rejected_values[reason] += k
             self._warn(f'value.{topic}',
                        f'{_KIND_NAMES[topic]}: discarded invalid joint values '
-                       f'{dict(parsed.value_rejects)} (treated as missing)')
-        if parsed.reject is not None:
-            return self._reject(topic, parsed.reject)
+                       f'{dict(value_rejects)} (treated as missing)')
+        if reject is not None:
+            return self._reject(topic, reject)
         self._last_stamp_ns[topic] = stamp_ns
         c.accepted[topic] += 1
         # both kinds silent until now: a resuming stream's first message waits for its
         # partner instead of being estimated alone (issue 13, item 10)
-        resuming = self._first_rx_s is not None and self._stale(LENGTHS, now_s) and \
+        first = self._first_rx_s
+        last_rx = self._last_valid_rx_s
+        resuming = first is not None and self._stale(LENGTHS, now_s) and \
             self._stale(ANGLES, now_s)
-        if self._first_rx_s is None:
+        if first is None:
             self._first_rx_s = now_s
-        lengths, arms = parsed.lengths, parsed.arm_angles
         if lengths is not None:
-            self._last_valid_rx_s[LENGTHS] = now_s
+            last_rx[LENGTHS] = now_s
         if arms is not None:
-            self._last_valid_rx_s[ANGLES] = now_s
+            last_rx[ANGLES] = now_s
         if lengths is not None and arms is not None:
             c.combined += 1
             return self._process(stamp_ns, lengths, arms)
@@ -358,7 +411,8 @@ class FusionLogic:
                 pair = {kind: values, held[0]: held[2]}
                 return self._process(max(stamp_ns, held[1]), pair[LENGTHS], pair[ANGLES])
             self._flush_held()           # not its partner: estimated alone first
-        if self._stale(1 - kind, now_s):
+        last = last_rx[1 - kind]                     # self._stale(1 - kind, now_s), inlined
+        if (now_s - self._first_rx_s if last is None else now_s - last) > self._stale_s:
             if resuming:
                 self._held = (kind, stamp_ns, values)
                 self._hold_timer = self.create_timer(
@@ -410,9 +464,9 @@ class FusionLogic:
             return
         g = self.geometry
         spatial = self.spatial
-        L = lengths if lengths is not None else np.full(g.n, np.nan)
+        L = lengths if lengths is not None else self._missing[LENGTHS]
         if arm_angles is None:
-            T = np.full(2 * g.n if spatial else g.n, np.nan)
+            T = self._missing[ANGLES]
         else:
             T = g.joints_to_angles(arm_angles) if spatial else g.arm_to_theta(arm_angles)
         guess = None
@@ -423,20 +477,15 @@ class FusionLogic:
                 not (spatial and arm_angles is not None
                      and np.count_nonzero(T == T) >= _SPATIAL_START_ANGLES):
             guess = self._last_pose
-        t0 = time.perf_counter()
+        t0 = _perf_counter()
         try:
-            with np.errstate(all='ignore'):
-                est = self._estimate(g, lengths=L, angles=T, length_stddev=self._length_stddev,
-                                     angle_stddev=self._angle_stddev,
-                                     method=self.params.method, initial_guess=guess,
-                                     **({'guess_margin': TRACKING_MARGIN}
-                                        if self.params.method == 'fusion'
-                                        else {}))
+            est = self._estimate_quietly(g, lengths=L, angles=T, initial_guess=guess,
+                                         **self._estimate_kwargs)
         except Exception as e:  # noqa: BLE001 - the node must survive any core failure
             c.estimator_errors += 1
             self._warn('estimator_error', f'estimator failed: {type(e).__name__}: {e}')
             return
-        dt = time.perf_counter() - t0
+        dt = _perf_counter() - t0
         c.solves += 1
         c.solve_time_s_sum += dt
         c.solve_time_s_max = max(c.solve_time_s_max, dt)
@@ -468,13 +517,17 @@ class FusionLogic:
                 tr.reset()
                 return
             pose, cov = pose_f, P6[:k, :k]
-        fv = self.params.fixed_axis_variance
         self._last_out_ns = stamp_ns
-        self._pose_pub.publish(fill_pose_msg(self._pose_msg, stamp_ns=stamp_ns,
-                                             frame_id=self.frame_id, pose=pose,
-                                             covariance=cov, fixed_variance=fv))
+        raw = self._pose_bytes
+        try:
+            out = raw.write(stamp_ns, pose, cov) if raw is not None else None
+        except struct.error:         # seconds beyond int32: the message path converts them
+            out = None
+        self._pose_pub.publish(out if out is not None else
+                               self._pose_writer.write(stamp_ns, pose, cov))
         c.published += 1
         if self._odom_pub is not None:
+            fv = self.params.fixed_axis_variance
             self._odom_pub.publish(fill_odometry_msg(
                 self._odom_msg, stamp_ns=stamp_ns, frame_id=self.frame_id,
                 child_frame_id=self.params.child_frame_id, pose=pose,
@@ -483,11 +536,11 @@ class FusionLogic:
     def _record_estimate(self, est):
         c = self.counters
         status = str(est.status)
-        names = self.geometry.names
         excluded = []
-        el = getattr(est, 'excluded_lengths', None)
-        ea = getattr(est, 'excluded_angles', None)
         if status == 'excluded':
+            names = self.geometry.names
+            el = getattr(est, 'excluded_lengths', None)
+            ea = getattr(est, 'excluded_angles', None)
             c.excluded += 1
             for i in np.flatnonzero(el) if el is not None else ():
                 c.excluded_lengths[i] += 1
@@ -724,6 +777,13 @@ def _warm_spatial(geometry, estimate_fn):
     return time.perf_counter() - t0
 
 
+def _read_only_nan(n):
+    """Return a read-only array of ``n`` NaN."""
+    a = np.full(n, np.nan)
+    a.setflags(write=False)
+    return a
+
+
 def _finite_spd(pose, cov):
     """
     Check that ``pose`` is finite and ``cov`` finite, symmetric and positive definite.
@@ -738,9 +798,11 @@ def _finite_spd(pose, cov):
         return _finite_spd_spatial(pose, cov)
     p = pose.tolist()
     (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = cov.tolist()
-    for v in (*p, a00, a01, a02, a10, a11, a12, a20, a21, a22):
-        if not math.isfinite(v):
-            return False
+    values = (*p, a00, a01, a02, a10, a11, a12, a20, a21, a22)
+    # a finite sum has only finite terms (a NaN or an infinity makes it NaN or infinite);
+    # a sum that overflowed is decided term by term
+    if not math.isfinite(sum(values)) and not all(map(math.isfinite, values)):
+        return False
     tol = 1e-9 * (abs(a00) + abs(a11) + abs(a22))
     if abs(a01 - a10) > tol or abs(a02 - a20) > tol or abs(a12 - a21) > tol:
         return False

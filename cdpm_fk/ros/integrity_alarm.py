@@ -27,6 +27,9 @@ import math
 __all__ = ['IntegrityAlarm', 'binomial_tail']
 
 
+_NONE = frozenset()
+
+
 def binomial_tail(k, n, p):
     r"""
     :math:`P(X \ge k)` for :math:`X \sim \mathrm{B}(n, p)` (exact sum, log-space terms).
@@ -124,11 +127,15 @@ class IntegrityAlarm:
 
         """
         flagged = status in ('excluded', 'inconsistent')
-        self._flags.append(flagged)
+        flags = self._flags
+        flags.append(flagged)
         self.events += flagged
-        if len(self._flags) > self.window:
-            self.events -= self._flags.popleft()
-        names = frozenset(excluded) if status == 'excluded' else frozenset()
+        if len(flags) > self.window:
+            self.events -= flags.popleft()
+        if not flagged and not self._run:    # the usual estimate: no run to keep or start
+            self._run_names = _NONE
+            return None
+        names = frozenset(excluded) if status == 'excluded' else _NONE
         common = names & self._run_names if self._run else names
         self._run = self._run + 1 if common else (1 if names else 0)
         self._run_names = common if common else names
