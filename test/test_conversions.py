@@ -183,7 +183,7 @@ def test_parser_values_cached_per_name_list(shared):
 
 
 def _reference_parse(parser, names, positions, topic):
-    """The parser's rules joint by joint, as first written (the oracle of the fast paths)."""
+    """Apply the parser's rules joint by joint, as first written (the fast paths' oracle)."""
     m = len(names)
     if m == 0:
         return 'empty', None, None, None

@@ -296,8 +296,8 @@ def test_arm_to_theta_inverse_and_formula():
 def test_arm_to_theta_one_message_equals_the_batch_bit_for_bit():
     """The one-vector lane (Python floats) gives exactly the batch (numpy) values."""
     rng = np.random.default_rng(5)
-    arm = rng.uniform(-3 * np.pi, 3 * np.pi, (400, G4.n)) * rng.choice([1e-3, 1.0, 1e3],
-                                                                     (400, 1))
+    arm = (rng.uniform(-3 * np.pi, 3 * np.pi, (400, G4.n))
+           * rng.choice([1e-3, 1.0, 1e3], (400, 1)))
     arm[::7, 1] = np.nan                                   # missing
     arm[1::11, 2] = np.pi                                  # on the interval's edges
     arm[2::11, 0] = -np.pi
