@@ -24,7 +24,6 @@ matched by its own name.
 
 from dataclasses import dataclass
 import math
-import struct
 from typing import Optional
 
 import numpy as np
@@ -33,7 +32,7 @@ __all__ = [
     'LENGTHS', 'ANGLES', 'MESSAGE_REJECT_REASONS', 'VALUE_REJECT_REASONS',
     'ParsedJoints', 'JointStateParser', 'stamp_to_ns', 'ns_to_stamp',
     'covariance_6x6', 'yaw_to_quaternion', 'quaternion_to_yaw', 'fill_pose_msg',
-    'fill_odometry_msg', 'POSE_INDEX', 'PoseMsgWriter', 'SerializedPoseWriter',
+    'fill_odometry_msg', 'POSE_INDEX', 'PoseMsgWriter',
 ]
 
 #: Measurement kinds (also the stream index used by :mod:`cdpm_fk.ros.pairing`).
@@ -450,99 +449,6 @@ class PoseMsgWriter:
                              f'(x, y, phi), got shape {c.shape}')
         cov.put(_FLAT_POSE, c)                 # the row-major (x, y, phi) block
         return self.msg
-
-
-class SerializedPoseWriter:
-    """
-    What :class:`PoseMsgWriter` writes, as the serialised message (CDR bytes).
-
-    ``rclpy`` publishes ``bytes`` as an already serialised message; building
-    them here skips the conversion of the Python message (a Python property
-    read per field) that ``publish(msg)`` does.  The bytes are those
-    ``rclpy.serialization.serialize_message`` gives for the same
-    ``PoseWithCovarianceStamped``: the 4-byte encapsulation header, the stamp
-    (int32 sec, uint32 nanosec), the frame (uint32 length with the NUL, the
-    UTF-8 bytes, the NUL), padding to 8 (counted from after the
-    encapsulation header), then 43 little-endian doubles: position (3),
-    orientation (4), covariance (36).  That layout is checked at
-    construction against ``serialize_message`` of two probe messages;
-    :attr:`ok` is False where it does not hold (then publish the message of
-    :class:`PoseMsgWriter` instead).
-
-    Parameters
-    ----------
-    frame_id : str
-        Frame of the poses.
-    fixed_variance : float
-        Variance of z, roll and pitch of a planar pose.
-
-    """
-
-    _STAMP = struct.Struct('<iI')
-    _POSE = struct.Struct('<7d')
-
-    def __init__(self, *, frame_id, fixed_variance):
-        from geometry_msgs.msg import PoseWithCovarianceStamped
-        from rclpy.serialization import serialize_message
-        self._fixed_variance = float(fixed_variance)
-        frame = frame_id.encode('utf-8')
-        start = 4 + 8 + 4 + len(frame) + 1            # after the NUL ending the frame
-        self._doubles = 4 + (start - 4 + 7) // 8 * 8    # aligned to 8 after the header
-        self._writer = PoseMsgWriter(PoseWithCovarianceStamped(), frame_id=frame_id,
-                                     fixed_variance=fixed_variance)
-        template = serialize_message(self._writer.msg)
-        self._buf = bytearray(template)
-        self.ok = len(template) == self._doubles + 43 * 8
-        if self.ok:
-            view = np.frombuffer(self._buf, dtype='<f8', count=43, offset=self._doubles)
-            self._cov = view[7:]
-            self._cov_6x6 = self._cov.reshape(6, 6)
-            self._spatial = None
-            rng = np.random.default_rng(0)
-            for pose, cov in ((np.array([1.25, -2.5, 0.75]), np.diag([1e-4, 2e-4, 3e-3])),
-                              (rng.normal(size=7), rng.normal(size=(6, 6)))):
-                if len(pose) == 7:
-                    pose[3:] /= np.linalg.norm(pose[3:])
-                stamp_ns = 1_712_345_678_901_234_567
-                want = serialize_message(self._writer.write(stamp_ns, pose, cov))
-                self.ok = self.ok and self.write(stamp_ns, pose, cov) == want
-        self._writer = None
-
-    def write(self, stamp_ns, pose, covariance):
-        """
-        Return the serialised message of one pose and covariance (see :func:`fill_pose_msg`).
-
-        Raises ``struct.error`` for a stamp outside the message's int32 seconds.
-        """
-        buf = self._buf
-        self._STAMP.pack_into(buf, 4, *divmod(int(stamp_ns), 1_000_000_000))
-        values = pose.tolist() if type(pose) is np.ndarray else [float(v) for v in pose]
-        if len(values) == 7:
-            c = np.asarray(covariance, dtype=float)
-            if c.shape != (6, 6):
-                raise ValueError(f'covariance: a spatial pose needs a (6, 6) covariance over '
-                                 f'(x, y, z, rot X, rot Y, rot Z), got shape {c.shape}')
-            self._POSE.pack_into(buf, self._doubles, *(float(v) for v in values))
-            cov = self._cov_6x6
-            np.add(c, c.T, out=cov)
-            cov *= 0.5
-            self._spatial = True
-            return bytes(buf)
-        x, y, phi = values
-        half = 0.5 * float(phi)
-        self._POSE.pack_into(buf, self._doubles, float(x), float(y), 0.0, 0.0, 0.0,
-                             math.sin(half), math.cos(half))
-        cov = self._cov
-        if self._spatial is not False:         # first planar pose, or one after a spatial
-            cov.fill(0.0)
-            cov[_FLAT_FIXED] = self._fixed_variance
-            self._spatial = False
-        c = covariance if type(covariance) is np.ndarray else np.asarray(covariance, dtype=float)
-        if c.size != 9:
-            raise ValueError(f'covariance: a planar pose needs a (3, 3) covariance over '
-                             f'(x, y, phi), got shape {c.shape}')
-        cov.put(_FLAT_POSE, c)                 # the row-major (x, y, phi) block
-        return bytes(buf)
 
 
 def _quat_matrix(q):

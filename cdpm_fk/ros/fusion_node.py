@@ -16,7 +16,6 @@ Run: ``ros2 run cdpm_fk fusion_node --ros-args -p geometry_file:=robot.yaml`` or
 
 from functools import partial
 import math
-import struct
 import sys
 import time
 
@@ -31,8 +30,7 @@ from sensor_msgs.msg import JointState
 
 from .. import estimate as _core_estimate
 from .conversions import (ANGLES, fill_odometry_msg, JointStateParser, LENGTHS,
-                          MESSAGE_REJECT_REASONS, PoseMsgWriter, SerializedPoseWriter,
-                          VALUE_REJECT_REASONS)
+                          MESSAGE_REJECT_REASONS, PoseMsgWriter, VALUE_REJECT_REASONS)
 from .fusion_params import declare_and_read, ParameterError, warn_unknown_parameters
 from .integrity_alarm import IntegrityAlarm
 from ..core import kernels
@@ -224,14 +222,6 @@ class FusionLogic:
         self._missing = (_read_only_nan(g.n), _read_only_nan(2 * g.n if spatial else g.n))
         self._pose_writer = PoseMsgWriter(self._pose_msg, frame_id=self.frame_id,
                                           fixed_variance=p.fixed_axis_variance)
-        # the same message as bytes, published as serialised (checked against rclpy's
-        # serialisation at construction; None: publish the message)
-        try:
-            raw = SerializedPoseWriter(frame_id=self.frame_id,
-                                       fixed_variance=p.fixed_axis_variance)
-        except Exception:  # noqa: BLE001 - any failure: the message path
-            raw = None
-        self._pose_bytes = raw if raw is not None and raw.ok else None
         self._clock_handle = self.get_clock().handle
         # rclpy's TimeSource of the node, which switches its clock to simulated time
         # (None: unknown, every read goes through the clock)
@@ -518,13 +508,7 @@ class FusionLogic:
                 return
             pose, cov = pose_f, P6[:k, :k]
         self._last_out_ns = stamp_ns
-        raw = self._pose_bytes
-        try:
-            out = raw.write(stamp_ns, pose, cov) if raw is not None else None
-        except struct.error:         # seconds beyond int32: the message path converts them
-            out = None
-        self._pose_pub.publish(out if out is not None else
-                               self._pose_writer.write(stamp_ns, pose, cov))
+        self._pose_pub.publish(self._pose_writer.write(stamp_ns, pose, cov))
         c.published += 1
         if self._odom_pub is not None:
             fv = self.params.fixed_axis_variance
