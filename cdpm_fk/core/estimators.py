@@ -129,7 +129,7 @@ class Estimate:
                 + [f'{nm}/angle' for nm, e in zip(geometry.names, self.excluded_angles) if e])
 
 
-_FLAGS = {}        # read-only flag arrays of single estimates, by their kernel output
+_FLAGS = {}        # read-only flag arrays of single estimates, by (n, kernel key)
 
 
 # ------------------------------------------------------------------- entry point
@@ -349,24 +349,40 @@ def _workspace(geometry):
     return W
 
 
-def _plain_vector(values, n):
-    """Whether ``values`` is None or a plain float vector (n,) the single lane takes as is."""
+_F64 = np.dtype(np.float64)
+
+
+def _lane_vector(values, n, nan):
+    """
+    ``values`` as the lean lane passes it to the kernel, or None (the general path).
+
+    None gives ``nan`` (missing); a float64 vector (n,), C-contiguous and
+    writeable, is passed as it is (any other array type would compile a new
+    kernel specialisation at run time); another float vector (n,) or a list of
+    floats is copied into one.
+    """
     if values is None:
-        return True
+        return nan
     if type(values) is np.ndarray:
-        return values.shape == (n,) and values.dtype.kind == 'f'
-    if type(values) in (list, tuple) and len(values) == n:
-        return all(type(v) is float for v in values)
-    return False
+        if values.shape != (n,) or values.dtype.kind != 'f':
+            return None
+        if values.dtype is _F64 and values.flags.carray:
+            return values
+        return np.array(values, dtype=_F64)
+    if type(values) in (list, tuple) and len(values) == n and \
+            all(type(v) is float for v in values):
+        return np.array(values, dtype=_F64)
+    return None
 
 
 _NO_PACKED = {}
-_NAN_VECTORS = {}
+_NAN_VECTORS = {}      # private, never handed out: writeable (one kernel specialisation)
 _NAN3 = np.full(3, np.nan)
-_NAN3.setflags(write=False)
-_O_STATUS = kf.O_STATUS
 _out_columns = kf.out_columns
 _fuse_one = kf.fuse_one
+_new_estimate = object.__new__
+_POSE, _COV = slice(kf.O_POSE, kf.O_POSE + 3), slice(kf.O_COV, kf.O_COV + 9)
+_UNOBSERVABLE = kf.UNOBSERVABLE
 
 
 def _packed_constants(geometry, fault_exclusion, false_alarm_rate, guess_margin):
@@ -382,17 +398,33 @@ def _packed_constants(geometry, fault_exclusion, false_alarm_rate, guess_margin)
     return K
 
 
+def _flags(o, n):
+    """The four read-only flag vectors (excluded and used lengths and angles) of ``o``."""
+    b = np.zeros(4 * n, dtype=bool)
+    b[:2 * n] = o[kf.O_USED:kf.O_USED + 2 * n] > 0.0
+    ex = int(o[kf.O_EXCLUDED])
+    if ex >= 0:
+        b[2 * n + ex] = True
+    b.setflags(write=False)
+    return (b[2 * n:3 * n], b[3 * n:], b[:n], b[n:2 * n])
+
+
 def _single_fusion(geometry, lengths, angles, initial_guess, fault_exclusion,
                    false_alarm_rate, guess_margin):
     """
     One ``'fusion'`` estimate on the lean lane (the 1 kHz node's call), or None.
 
-    Takes plain float vectors and the geometry's own standard deviations; any
+    Takes float vectors and the geometry's own standard deviations; any
     other input goes through the general path (None), which validates it.
     """
     n = geometry.n
-    if not (_plain_vector(lengths, n) and _plain_vector(angles, n)
-            and _plain_vector(initial_guess, 3)):
+    nan = _NAN_VECTORS.get(n)
+    if nan is None:
+        nan = _NAN_VECTORS[n] = np.full(n, np.nan)
+    lengths = _lane_vector(lengths, n, nan)
+    angles = _lane_vector(angles, n, nan)
+    initial_guess = _lane_vector(initial_guess, 3, _NAN3)
+    if lengths is None or angles is None or initial_guess is None:
         return None
     K = geometry.__dict__.get('_kernel_packed', _NO_PACKED).get(
         (fault_exclusion, false_alarm_rate, guess_margin))
@@ -400,33 +432,26 @@ def _single_fusion(geometry, lengths, angles, initial_guess, fault_exclusion,
         K = _packed_constants(geometry, fault_exclusion, false_alarm_rate, guess_margin)
         if K is None:
             return None
-    nan = _NAN_VECTORS.get(n)
-    if nan is None:
-        nan = _NAN_VECTORS[n] = np.full(n, np.nan)
-    z = np.concatenate((nan if lengths is None else lengths, nan if angles is None else angles,
-                        _NAN3 if initial_guess is None else initial_guess))
     o = np.empty(_out_columns(n))
-    _fuse_one(K, z, o)
-    code = int(o[_O_STATUS])
-    key = o[kf.O_EXCLUDED:].tobytes()
-    flags = _FLAGS.get(key)
+    code, chi2, dof, key = _fuse_one(K, lengths, angles, initial_guess, o)
+    flags = _FLAGS.get((n, key)) if key >= 0 else None
     if flags is None:
-        if len(_FLAGS) > 256:           # bounded: flags of n <= 16 cables are few
-            _FLAGS.clear()
-        b = np.zeros(4 * n, dtype=bool)
-        b[:2 * n] = o[kf.O_USED:kf.O_USED + 2 * n] > 0.0
-        ex = int(o[kf.O_EXCLUDED])
-        if ex >= 0:
-            b[2 * n + ex] = True
-        b.setflags(write=False)
-        flags = _FLAGS[key] = (b[2 * n:3 * n], b[3 * n:], b[:n], b[n:2 * n])
+        flags = _flags(o, n)
+        if key >= 0:
+            if len(_FLAGS) > 256:       # bounded: flags of n <= 16 cables are few
+                _FLAGS.clear()
+            _FLAGS[(n, key)] = flags
     # built without the dataclass __init__ (this is the 1 kHz path): views of one array
-    est = object.__new__(Estimate)
-    est.__dict__.update(
-        pose=o[kf.O_POSE:kf.O_POSE + 3], covariance=o[kf.O_COV:kf.O_COV + 9].reshape(3, 3),
-        valid=code < kf.UNOBSERVABLE, status=_STATUS_NAMES[code], chi2=float(o[kf.O_CHI2]),
-        dof=int(o[kf.O_DOF]), excluded_lengths=flags[0], excluded_angles=flags[1],
-        used_lengths=flags[2], used_angles=flags[3], method='fusion')
+    est = _new_estimate(Estimate)
+    d = est.__dict__
+    d['pose'] = o[_POSE]
+    d['covariance'] = o[_COV].reshape(3, 3)
+    d['valid'] = code < _UNOBSERVABLE
+    d['status'] = _STATUS_NAMES[code]
+    d['chi2'] = chi2
+    d['dof'] = dof
+    d['excluded_lengths'], d['excluded_angles'], d['used_lengths'], d['used_angles'] = flags
+    d['method'] = 'fusion'
     return est
 
 

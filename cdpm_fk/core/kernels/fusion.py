@@ -595,31 +595,56 @@ def _block(lo, hi, G, W, Z, C, out):
     n = G.shape[0]
     P = C[:N_PARAMS]
     thr = C[N_PARAMS:N_PARAMS + 2 * n + 1]
-    anchors = np.empty((n, 5))
-    anchors[:, 0:2] = G[:, 0:2]
-    anchors[:, 2:5] = G[:, 6:9]
-    attachments = np.ascontiguousarray(G[:, 2:4])
-    sl = np.empty(n)
+    # the scratch in two allocations (one float, one bool) carved into views: a single
+    # solve allocates anew each call, and seventeen allocations were a third of its cost
+    sizes = (5 * n, 2 * n, n, n, FIT_SIZE, FIT_SIZE, FIT_SIZE, FIT_SIZE, 6 * n,
+             SCAN_STARTS * 4, (2 * n + 1) * FIT_SIZE, n, n, n, 3, 9, 9)
+    total = 0
+    for k in sizes:
+        total += k
+    buf = np.zeros(total)
+    at = 0
+    anchors = buf[at:at + 5 * n].reshape((n, 5))
+    at += 5 * n
+    attachments = buf[at:at + 2 * n].reshape((n, 2))
+    at += 2 * n
+    sl = buf[at:at + n]
+    at += n
+    st = buf[at:at + n]
+    at += n
+    fit = buf[at:at + FIT_SIZE]
+    at += FIT_SIZE
+    alt = buf[at:at + FIT_SIZE]
+    at += FIT_SIZE
+    target = buf[at:at + FIT_SIZE]
+    at += FIT_SIZE
+    runner = buf[at:at + FIT_SIZE]
+    at += FIT_SIZE
+    work = buf[at:at + 6 * n].reshape((6, n))
+    at += 6 * n
+    scan = buf[at:at + SCAN_STARTS * 4].reshape((SCAN_STARTS, 4))
+    at += SCAN_STARTS * 4
+    cands = buf[at:at + (2 * n + 1) * FIT_SIZE].reshape((2 * n + 1, FIT_SIZE))
+    at += (2 * n + 1) * FIT_SIZE
+    L = buf[at:at + n]
+    at += n
+    cos_t = buf[at:at + n]
+    at += n
+    sin_t = buf[at:at + n]
+    at += n
+    guess = buf[at:at + 3]
+    at += 3
+    cov = buf[at:at + 9].reshape((3, 3))
+    at += 9
+    grow = buf[at:at + 9].reshape((3, 3))
+    flags = np.zeros(4 * n, dtype=np.bool_)
+    ml, ma, ml2, ma2 = flags[:n], flags[n:2 * n], flags[2 * n:3 * n], flags[3 * n:]
     for i in range(n):
+        anchors[i, 0], anchors[i, 1] = G[i, 0], G[i, 1]
+        anchors[i, 2], anchors[i, 3], anchors[i, 4] = G[i, 6], G[i, 7], G[i, 8]
+        attachments[i, 0], attachments[i, 1] = G[i, 2], G[i, 3]
         sl[i] = G[i, 4] / G[i, 10]
-    st = np.ascontiguousarray(G[:, 5])
-    fit = np.zeros(FIT_SIZE)
-    alt = np.zeros(FIT_SIZE)
-    target = np.zeros(FIT_SIZE)
-    runner = np.zeros(FIT_SIZE)
-    work = np.zeros((6, n))
-    scan = np.zeros((SCAN_STARTS, 4))
-    cands = np.zeros((2 * n + 1, FIT_SIZE))
-    ml = np.zeros(n, dtype=np.bool_)
-    ma = np.zeros(n, dtype=np.bool_)
-    ml2 = np.zeros(n, dtype=np.bool_)
-    ma2 = np.zeros(n, dtype=np.bool_)
-    L = np.zeros(n)
-    cos_t = np.zeros(n)
-    sin_t = np.zeros(n)
-    guess = np.zeros(3)
-    cov = np.zeros((3, 3))
-    grow = np.zeros((3, 3))
+        st[i] = G[i, 5]
     for r in range(lo, hi):
         for i in range(n):
             rho, th = (Z[r, i] - G[i, 9]) / G[i, 10], Z[r, n + i]     # geometric length
@@ -700,15 +725,29 @@ def pack(C, W, G):
 
 
 @njit(cache=True, error_model='numpy')
-def fuse_one(K, z, o):
+def fuse_one(K, lengths, angles, guess, o):
     """
-    One row of :func:`fuse_serial` with three arguments to unbox (the 1 kHz single call).
+    One row of :func:`fuse_serial` with few arguments to unbox (the 1 kHz single call).
 
-    ``K`` is :func:`pack` of the constants, workspace and cable table, ``z`` the
-    row (2 n + 3,) and ``o`` its output (``out_columns(n)``,).
+    ``K`` is :func:`pack` of the constants, workspace and cable table;
+    ``lengths``, ``angles`` (n,) and ``guess`` (3,) the row's measurements and
+    guess (NaN: missing, none); ``o`` its output (``out_columns(n)``,).  Returns
+    ``(status, chi2, dof, flags)`` as Python scalars, ``flags`` a key of the
+    used and excluded measurements, equal for equal flags (-1 where
+    ``2 n > 48``: read them from ``o``).
     """
-    n = (z.shape[0] - 3) // 2
+    n = lengths.shape[0]
     nc = N_PARAMS + 2 * n + 1
     G = K[nc + 4:nc + 4 + 11 * n].reshape((n, 11))
-    Z = z.reshape((1, z.shape[0]))
-    _block(0, Z.shape[0], G, K[nc:nc + 4], Z, K[:nc], o.reshape((1, o.shape[0])))
+    Z = np.empty((1, 2 * n + 3))
+    for i in range(n):
+        Z[0, i], Z[0, n + i] = lengths[i], angles[i]
+    Z[0, 2 * n], Z[0, 2 * n + 1], Z[0, 2 * n + 2] = guess[0], guess[1], guess[2]
+    _block(0, 1, G, K[nc:nc + 4], Z, K[:nc], o.reshape((1, o.shape[0])))
+    key = -1
+    if 2 * n <= 48:
+        key = 0
+        for k in range(2 * n):
+            key = 2 * key + (o[O_USED + k] > 0.0)
+        key = key * (2 * n + 1) + int(o[O_EXCLUDED]) + 1
+    return int(o[O_STATUS]), o[O_CHI2], int(o[O_DOF]), key
