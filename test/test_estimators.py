@@ -881,9 +881,10 @@ def test_three_lengths_beyond_a_fold_single_equals_the_batch(robot):
     np.testing.assert_allclose(one.pose, two.pose[0], atol=1e-10, rtol=0)
 
 
-def test_single_call_input_forms_agree_and_compile_nothing_new():
+@pytest.mark.parametrize('method', METHODS)
+def test_single_call_input_forms_agree_and_compile_nothing_new(method):
     """
-    The single lane takes any float vector form without a new kernel specialisation.
+    The single lanes take any float vector form without a new kernel specialisation.
 
     A float64 C-contiguous writeable vector goes to the kernel as it is; float32,
     read-only, strided vectors and lists are copied first (another array type
@@ -893,6 +894,8 @@ def test_single_call_input_forms_agree_and_compile_nothing_new():
     wraps the angles into (-pi, pi] first.
     """
     import cdpm_fk.core.kernels.fusion as kf
+    import cdpm_fk.core.kernels.methods as km
+    lane = kf.fuse_one if method == 'fusion' else km.solve_one
     g, poses, L, T = _noisy_rows('4cables', 3, 41)
     T[2, 1] += np.radians(10)                              # one row with an exclusion
 
@@ -900,8 +903,8 @@ def test_single_call_input_forms_agree_and_compile_nothing_new():
         return None if v is None else np.array(v, dtype=np.float64)
 
     for _ in range(2):                # the first call packs the constants (general path)
-        estimate(g, L[0], T[0], initial_guess=poses[0])
-    signatures = kf.fuse_one.signatures
+        estimate(g, L[0], T[0], initial_guess=poses[0], method=method)
+    signatures = lane.signatures
     assert len(signatures) == 1
     for k in range(3):
         wide = np.zeros((2 * g.n, 2))
@@ -918,20 +921,23 @@ def test_single_call_input_forms_agree_and_compile_nothing_new():
                  'no guess': (L[k], T[k], None),
                  'lengths only': (L[k], None, poses[k])}
         for name, (lengths, angles, guess) in forms.items():
-            one = estimate(g, lengths, angles, initial_guess=guess)
-            same = estimate(g, plain(lengths), plain(angles), initial_guess=plain(guess))
-            ref = estimate(g, lengths, angles, initial_guess=guess,
+            one = estimate(g, lengths, angles, initial_guess=guess, method=method)
+            same = estimate(g, plain(lengths), plain(angles), initial_guess=plain(guess),
+                            method=method)
+            ref = estimate(g, lengths, angles, initial_guess=guess, method=method,
                            length_stddev=g.length_stddev, angle_stddev=g.angle_stddev)
             assert one.status == same.status == ref.status, name
             assert one.valid == same.valid == ref.valid, name
             assert type(one.chi2) is float and type(one.dof) is int, name
-            assert one.dof == ref.dof and one.chi2 == same.chi2, name
-            assert one.chi2 == pytest.approx(ref.chi2, rel=1e-9, abs=1e-9), name
+            assert one.method == method and one.dof == ref.dof, name
+            assert one.chi2 == same.chi2 or not one.valid, name
+            assert one.chi2 == pytest.approx(ref.chi2, rel=1e-9, abs=1e-9, nan_ok=True), name
             for field in ('pose', 'covariance', 'excluded_lengths', 'excluded_angles',
                           'used_lengths', 'used_angles'):
                 np.testing.assert_array_equal(getattr(one, field), getattr(same, field),
                                               err_msg=f'{name}: {field}')
                 np.testing.assert_allclose(getattr(one, field), getattr(ref, field),
                                            rtol=0, atol=1e-12, err_msg=f'{name}: {field}')
+    if method == 'fusion':
         assert estimate(g, L[2], T[2], initial_guess=poses[2]).status == 'excluded'
-    assert kf.fuse_one.signatures == signatures
+    assert lane.signatures == signatures

@@ -205,6 +205,13 @@ def estimate(geometry, lengths=None, angles=None, *, length_stddev=None, angle_s
                              false_alarm_rate, guess_margin)
         if est is not None:
             return est
+    elif (method in km.METHOD_CODES and length_stddev is None and angle_stddev is None
+            and type(fault_exclusion) is bool and type(false_alarm_rate) is float
+            and 0.0 < false_alarm_rate < 1.0 and type(guess_margin) is float
+            and 0.0 <= guess_margin < np.inf):
+        est = _single_method(geometry, method, lengths, angles, initial_guess)
+        if est is not None:
+            return est
     # Missing rows carry NaN through the vectorised arithmetic by design (they are
     # masked at the end): keep numpy's floating-point warnings out of callers' logs.
     with np.errstate(invalid='ignore', divide='ignore', over='ignore'):
@@ -399,7 +406,7 @@ def _packed_constants(geometry, fault_exclusion, false_alarm_rate, guess_margin)
 
 
 def _flags(o, n):
-    """The four read-only flag vectors (excluded and used lengths and angles) of ``o``."""
+    """Return the read-only flag vectors (excluded, used lengths and angles) of ``o``."""
     b = np.zeros(4 * n, dtype=bool)
     b[:2 * n] = o[kf.O_USED:kf.O_USED + 2 * n] > 0.0
     ex = int(o[kf.O_EXCLUDED])
@@ -455,6 +462,61 @@ def _single_fusion(geometry, lengths, angles, initial_guess, fault_exclusion,
     return est
 
 
+def _single_method(geometry, method, lengths, angles, initial_guess):
+    """
+    One estimate of a paper's method on the lean lane (as :func:`_single_fusion`), or None.
+
+    Float vectors and the geometry's own standard deviations only, on a robot
+    without pulleys (the general path refuses one with them).
+    """
+    n = geometry.n
+    K = geometry.__dict__.get('_kernel_methods_packed')
+    if K is None:
+        if geometry.has_pulleys:
+            return None
+        K = km.pack(geometry.anchors, geometry.attachments, geometry.length_stddev,
+                    geometry.angle_stddev, geometry.length_offset, geometry.length_scale,
+                    _workspace(geometry))
+        K.setflags(write=False)
+        object.__setattr__(geometry, '_kernel_methods_packed', K)
+    nan = _NAN_VECTORS.get(n)
+    if nan is None:
+        nan = _NAN_VECTORS[n] = np.full(n, np.nan)
+    lengths = _lane_vector(lengths, n, nan)
+    angles = _lane_vector(angles, n, nan)
+    initial_guess = _lane_vector(initial_guess, 3, _NAN3)
+    if lengths is None or angles is None or initial_guess is None:
+        return None
+    o = np.empty(15 + 2 * n)
+    valid, chi2, dof, key = _solve_one(km.METHOD_CODES[method], K, lengths, angles,
+                                       initial_guess, o)
+    flags = _METHOD_FLAGS.get((n, key)) if key >= 0 else None
+    if flags is None:
+        b = np.zeros(4 * n, dtype=bool)
+        b[:2 * n] = o[15:15 + 2 * n] > 0.0
+        b.setflags(write=False)
+        flags = (b[2 * n:3 * n], b[3 * n:], b[:n], b[n:2 * n])
+        if key >= 0:
+            if len(_METHOD_FLAGS) > 256:
+                _METHOD_FLAGS.clear()
+            _METHOD_FLAGS[(n, key)] = flags
+    est = _new_estimate(Estimate)
+    d = est.__dict__
+    d['pose'] = o[0:3]
+    d['covariance'] = o[3:12].reshape(3, 3)
+    d['valid'] = valid
+    d['status'] = 'ok' if valid else 'unobservable'
+    d['chi2'] = chi2
+    d['dof'] = dof
+    d['excluded_lengths'], d['excluded_angles'], d['used_lengths'], d['used_angles'] = flags
+    d['method'] = method
+    return est
+
+
+_METHOD_FLAGS = {}
+_solve_one = km.solve_one
+
+
 _STATUS_NAMES = tuple(str(s) for s in _KERNEL_STATUS)
 
 
@@ -466,6 +528,7 @@ def warmup():
     rho, theta = g.inverse_kinematics(np.array([[1.0, 1.0, 0.1], [0.9, 1.1, -0.2]]))
     estimate(g, lengths=rho[0], angles=theta[0])
     estimate(g, lengths=rho[0], angles=theta[0])     # the lean lane (packed kernel entry)
+    estimate(g, lengths=rho[0], angles=theta[0], method='paper')    # the methods' lane
     estimate(g, lengths=rho, angles=theta)
     p = Geometry(anchors=g.anchors, attachments=g.attachments, pulley_radius=0.03,
                  pulley_side=[-1, 1, -1, 1], pulley_entry_angle=[-1.6, -1.6, 1.6, 1.6])

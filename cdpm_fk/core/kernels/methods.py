@@ -36,7 +36,8 @@ from .loop_closure import minimise_on_circle, pose_from_v, reduce_weighted
 from .newton import evaluate
 
 __all__ = ['ANGLES', 'THREE_COMPONENTS', 'PAPER', 'LENGTHS', 'METHOD_CODES', 'solve', 'solve_row',
-           'solve_serial', 'solve_parallel', 'finish_row', 'half_angle_minimiser', 'warmup']
+           'solve_serial', 'solve_parallel', 'solve_one', 'pack', 'finish_row',
+           'half_angle_minimiser', 'warmup']
 
 ANGLES, THREE_COMPONENTS, PAPER, LENGTHS = 0, 1, 2, 3
 #: method name -> code of :func:`solve_serial` / :func:`solve_parallel`
@@ -610,6 +611,70 @@ def solve_parallel(method, anchors, attachments, L, T, ml, ma, sl, st, guess, ha
             valid[k], chi2[k], dof[k] = solve_row(
                 method, anchors, attachments, L[k], T[k], ml[k], ma[k], sl, st, guess[k],
                 has_guess[k], workspace, pose[k], cov[k], used_l[k], used_a[k], work)
+
+
+def pack(anchors, attachments, sl, st, offset, scale, workspace):
+    """
+    One read-only-to-be vector for :func:`solve_one` (numpy, not compiled).
+
+    ``[workspace (4,), anchors (2 n,), attachments (2 n,), sl / scale (n,), st (n,),
+    offset (n,), scale (n,)]``: ``sl`` the reported lengths' standard
+    deviations, ``offset``, ``scale`` map reported lengths to geometric ones.
+    """
+    n = len(sl)
+    W = np.full(4, np.nan) if workspace is None else np.asarray(workspace, float).reshape(4)
+    return np.concatenate((W, np.ascontiguousarray(anchors, float).reshape(2 * n),
+                           np.ascontiguousarray(attachments, float).reshape(2 * n),
+                           np.asarray(sl, float) / scale, np.asarray(st, float),
+                           np.broadcast_to(np.asarray(offset, float), (n,)),
+                           np.broadcast_to(np.asarray(scale, float), (n,))))
+
+
+@njit(cache=True, error_model='numpy')
+def solve_one(method, K, lengths, angles, guess, o):
+    """
+    One row of :func:`solve_serial` from the reported measurements (the single call).
+
+    ``K`` is :func:`pack` (read-only); ``lengths``, ``angles`` (n,) reported
+    lengths and cable angles (NaN, or a geometric length <= 0: missing),
+    ``guess`` (3,) (NaN: none); ``o`` (15 + 2 n,) receives the pose, the
+    covariance (row-major), valid, chi2, dof and the used lengths and angles
+    (1.0 / 0.0).  Returns ``(valid, chi2, dof, flags)``, ``flags`` a key of the
+    used measurements (-1 where ``2 n > 48``).
+    """
+    n = lengths.shape[0]
+    W = K[0:4]
+    anchors = K[4:4 + 2 * n].reshape((n, 2))
+    attachments = K[4 + 2 * n:4 + 4 * n].reshape((n, 2))
+    sl = K[4 + 4 * n:4 + 5 * n]
+    st = K[4 + 5 * n:4 + 6 * n]
+    L = np.empty(n)
+    T = np.empty(n)
+    flags = np.zeros(4 * n, dtype=np.bool_)
+    ml, ma, used_l, used_a = flags[:n], flags[n:2 * n], flags[2 * n:3 * n], flags[3 * n:]
+    for i in range(n):
+        rho = (lengths[i] - K[4 + 6 * n + i]) / K[4 + 7 * n + i]
+        ml[i] = math.isfinite(rho) and rho > 0.0
+        L[i] = rho if ml[i] else 0.0
+        ma[i] = math.isfinite(angles[i])
+        T[i] = angles[i] if ma[i] else 0.0
+    g = np.empty(3)
+    g[0], g[1], g[2] = guess[0], guess[1], guess[2]
+    has_guess = math.isfinite(g[0]) and math.isfinite(g[1]) and math.isfinite(g[2])
+    pose = o[0:3]
+    cov = o[3:12].reshape((3, 3))
+    work = np.empty((4, n))
+    valid, chi2, dof = solve_row(method, anchors, attachments, L, T, ml, ma, sl, st, g,
+                                 has_guess, W, pose, cov, used_l, used_a, work)
+    o[12], o[13], o[14] = 1.0 if valid else 0.0, chi2, dof
+    key = -1 if 2 * n > 48 else 0
+    for k in range(n):
+        o[15 + k] = 1.0 if used_l[k] else 0.0
+        o[15 + n + k] = 1.0 if used_a[k] else 0.0
+    if key == 0:
+        for k in range(n):
+            key = 4 * key + 2 * used_l[k] + used_a[k]
+    return valid, chi2, dof, key
 
 
 def _frozen(a):
