@@ -60,7 +60,7 @@ from .linalg import copy_into, inverse3, mahalanobis2, quad3, TWO_PI, wrap
 from .lengths import solve_lengths_row
 from .profile import profile_growth_row
 from .loop_closure import minimise_on_circle, pose_from_v, reduce_weighted
-from .newton import (chi2_at, F_A, F_CHI2, F_CONV, F_JOINED, F_L, F_M, F_PD, F_X, FIT_SIZE,
+from .newton import (chi2_cs, F_A, F_CHI2, F_CONV, F_JOINED, F_L, F_M, F_PD, F_X, FIT_SIZE,
                      refine)
 
 # parameter vector (one float64 array: a stable kernel signature)
@@ -77,6 +77,10 @@ SCAN_STEPS = 72                  # orientations of the global scan (every 5 deg)
 SCAN_STARTS = 4                  # ... and its best local minima refined
 COVER_SIGMA = 3.0                # a runner-up minimum is covered within 3 sigma
 TIE = 1e-6                       # fits this close in chi2 (relative to 1 + chi2) are equal
+# the scan's orientations and their cosines and sines (libm's, as math.cos in a kernel gives)
+_SCAN_PHI = np.array([-math.pi + TWO_PI * k / SCAN_STEPS for k in range(SCAN_STEPS)])
+_SCAN_COS = np.array([math.cos(p) for p in _SCAN_PHI])
+_SCAN_SIN = np.array([math.sin(p) for p in _SCAN_PHI])
 
 
 @njit(cache=True, error_model='numpy', _nrt=False)
@@ -184,12 +188,16 @@ def phi_scan(anchors, attachments, L, cos_t, sin_t, ml, ma, wl, wa, rho_w, cands
     prof = np.empty(SCAN_STEPS)
     tx = np.empty(SCAN_STEPS)
     ty = np.empty(SCAN_STEPS)
+    exits = np.empty((3, n))                        # the exit points and arcs: phi-free
     n_len = 0
     for i in range(n):
         n_len += ml[i]
+        if ma[i]:
+            exits[0, i], exits[1, i], exits[2, i] = exit_point(
+                anchors[i, 0], anchors[i, 1], anchors[i, 2], anchors[i, 3], anchors[i, 4],
+                cos_t[i], sin_t[i])
     for k in range(SCAN_STEPS):
-        phi = -math.pi + TWO_PI * k / SCAN_STEPS
-        c, s = math.cos(phi), math.sin(phi)
+        c, s = _SCAN_COS[k], _SCAN_SIN[k]
         cx_m = cy_m = e_m = 0.0
         if n_len >= 2:
             for i in range(n):
@@ -204,8 +212,7 @@ def phi_scan(anchors, attachments, L, cos_t, sin_t, ml, ma, wl, wa, rho_w, cands
             cx = anchors[i, 0] - (c * attachments[i, 0] - s * attachments[i, 1])
             cy = anchors[i, 1] - (s * attachments[i, 0] + c * attachments[i, 1])
             if ma[i]:                               # u_perp^T (t - c_i) = 0
-                bx, by, arc = exit_point(anchors[i, 0], anchors[i, 1], anchors[i, 2],
-                                         anchors[i, 3], anchors[i, 4], cos_t[i], sin_t[i])
+                bx, by, arc = exits[0, i], exits[1, i], exits[2, i]
                 ex, ey = cx + (bx - anchors[i, 0]), cy + (by - anchors[i, 1])
                 w = wa[i] / max(rho_w[i], 1e-3)
                 w *= w
@@ -241,7 +248,7 @@ def phi_scan(anchors, attachments, L, cos_t, sin_t, ml, ma, wl, wa, rho_w, cands
             continue
         tx[k] = (a11 * r0 - a01 * r1) / det
         ty[k] = (a00 * r1 - a01 * r0) / det
-        prof[k] = chi2_at(anchors, attachments, tx[k], ty[k], phi, L, cos_t, sin_t, wl, wa)
+        prof[k] = chi2_cs(anchors, attachments, tx[k], ty[k], c, s, L, cos_t, sin_t, wl, wa)
         if not math.isfinite(prof[k]):
             prof[k] = math.inf
     m = 0
@@ -260,7 +267,7 @@ def phi_scan(anchors, attachments, L, cos_t, sin_t, ml, ma, wl, wa, rho_w, cands
             cands[j, :] = cands[j - 1, :]
             j -= 1
         cands[j, 0], cands[j, 1] = tx[k], ty[k]
-        cands[j, 2], cands[j, 3] = -math.pi + TWO_PI * k / SCAN_STEPS, p
+        cands[j, 2], cands[j, 3] = _SCAN_PHI[k], p
     return m
 
 

@@ -119,7 +119,13 @@ def evaluate(anchors, attachments, x, y, phi, L, cos_t, sin_t, wl, wa):
 @njit(cache=True, error_model='numpy', _nrt=False)
 def chi2_at(anchors, attachments, x, y, phi, L, cos_t, sin_t, wl, wa):
     """Chi-square of the whitened residuals at a pose (no derivatives)."""
-    c, s = math.cos(phi), math.sin(phi)
+    return chi2_cs(anchors, attachments, x, y, math.cos(phi), math.sin(phi), L, cos_t, sin_t,
+                   wl, wa)
+
+
+@njit(cache=True, error_model='numpy', _nrt=False)
+def chi2_cs(anchors, attachments, x, y, c, s, L, cos_t, sin_t, wl, wa):
+    """:func:`chi2_at` with the orientation given by its cosine and sine."""
     chi2 = 0.0
     pulleys = anchors.shape[1] > 2
     for i in range(anchors.shape[0]):

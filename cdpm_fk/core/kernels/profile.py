@@ -110,10 +110,10 @@ def _refit_t(anchors, attachments, L, wl, phi, tx, ty):
                 continue
             dx = tx - anchors[i, 0] + c * attachments[i, 0] - s * attachments[i, 1]
             dy = ty - anchors[i, 1] + s * attachments[i, 0] + c * attachments[i, 1]
-            if pulleys:
+            if pulleys and anchors[i, 2] != 0.0:
                 ux, uy, _, rho, _ = free_segment(anchors[i, 2], anchors[i, 3], anchors[i, 4],
                                                  dx, dy)
-            else:
+            else:                                   # a point anchor: no hypot, no atan2
                 rho = math.sqrt(dx * dx + dy * dy)
                 ux, uy = dx / rho, dy / rho
             a00 += w2 * ux * ux
@@ -133,9 +133,10 @@ def _refit_t(anchors, attachments, L, wl, phi, tx, ty):
         if wl[i] != 0.0:
             dx = tx - anchors[i, 0] + c * attachments[i, 0] - s * attachments[i, 1]
             dy = ty - anchors[i, 1] + s * attachments[i, 0] + c * attachments[i, 1]
-            length = math.sqrt(dx * dx + dy * dy)
-            if pulleys:
+            if pulleys and anchors[i, 2] != 0.0:
                 length = free_segment(anchors[i, 2], anchors[i, 3], anchors[i, 4], dx, dy)[3]
+            else:
+                length = math.sqrt(dx * dx + dy * dy)
             e = (L[i] - length) * wl[i]
             chi2 += e * e
     return tx, ty, chi2
