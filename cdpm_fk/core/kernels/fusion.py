@@ -188,7 +188,10 @@ def phi_scan(anchors, attachments, L, cos_t, sin_t, ml, ma, wl, wa, rho_w, cands
     prof = np.empty(SCAN_STEPS)
     tx = np.empty(SCAN_STEPS)
     ty = np.empty(SCAN_STEPS)
-    exits = np.empty((3, n))                        # the exit points and arcs: phi-free
+    # per cable, what does not depend on phi: the exit point and arc an angle fixes,
+    # the rows' weights; per orientation c_i (twice read)
+    pre = np.empty((8, n))
+    exits, w_perp, w_along, w_circle, ccx, ccy = pre[0:3], pre[3], pre[4], pre[5], pre[6], pre[7]
     n_len = 0
     for i in range(n):
         n_len += ml[i]
@@ -196,26 +199,30 @@ def phi_scan(anchors, attachments, L, cos_t, sin_t, ml, ma, wl, wa, rho_w, cands
             exits[0, i], exits[1, i], exits[2, i] = exit_point(
                 anchors[i, 0], anchors[i, 1], anchors[i, 2], anchors[i, 3], anchors[i, 4],
                 cos_t[i], sin_t[i])
+            w = wa[i] / max(rho_w[i], 1e-3)
+            w_perp[i] = w * w
+            w_along[i] = wl[i] * wl[i]
+        if ml[i]:
+            w = wl[i] / (2.0 * max(L[i], 1e-3))
+            w_circle[i] = w * w
     for k in range(SCAN_STEPS):
         c, s = _SCAN_COS[k], _SCAN_SIN[k]
         cx_m = cy_m = e_m = 0.0
+        for i in range(n):
+            cx = ccx[i] = anchors[i, 0] - (c * attachments[i, 0] - s * attachments[i, 1])
+            cy = ccy[i] = anchors[i, 1] - (s * attachments[i, 0] + c * attachments[i, 1])
+            if ml[i] and n_len >= 2:
+                cx_m += cx
+                cy_m += cy
+                e_m += cx * cx + cy * cy - L[i] * L[i]
         if n_len >= 2:
-            for i in range(n):
-                if ml[i]:
-                    cx = anchors[i, 0] - (c * attachments[i, 0] - s * attachments[i, 1])
-                    cy = anchors[i, 1] - (s * attachments[i, 0] + c * attachments[i, 1])
-                    cx_m += cx / n_len
-                    cy_m += cy / n_len
-                    e_m += (cx * cx + cy * cy - L[i] * L[i]) / n_len
+            cx_m, cy_m, e_m = cx_m / n_len, cy_m / n_len, e_m / n_len
         a00 = a01 = a11 = r0 = r1 = 0.0
         for i in range(n):
-            cx = anchors[i, 0] - (c * attachments[i, 0] - s * attachments[i, 1])
-            cy = anchors[i, 1] - (s * attachments[i, 0] + c * attachments[i, 1])
+            cx, cy = ccx[i], ccy[i]
             if ma[i]:                               # u_perp^T (t - c_i) = 0
-                bx, by, arc = exits[0, i], exits[1, i], exits[2, i]
-                ex, ey = cx + (bx - anchors[i, 0]), cy + (by - anchors[i, 1])
-                w = wa[i] / max(rho_w[i], 1e-3)
-                w *= w
+                ex, ey = cx + (exits[0, i] - anchors[i, 0]), cy + (exits[1, i] - anchors[i, 1])
+                w = w_perp[i]
                 ax, ay = -sin_t[i], cos_t[i]
                 rhs = ax * ex + ay * ey
                 a00 += w * ax * ax
@@ -224,17 +231,16 @@ def phi_scan(anchors, attachments, L, cos_t, sin_t, ml, ma, wl, wa, rho_w, cands
                 r0 += w * ax * rhs
                 r1 += w * ay * rhs
                 if ml[i]:                           # u^T (t - c_i) = rho_i
-                    w = wl[i] * wl[i]
+                    w = w_along[i]
                     ax, ay = cos_t[i], sin_t[i]
-                    rhs = ax * ex + ay * ey + L[i] - arc
+                    rhs = ax * ex + ay * ey + L[i] - exits[2, i]
                     a00 += w * ax * ax
                     a01 += w * ax * ay
                     a11 += w * ay * ay
                     r0 += w * ax * rhs
                     r1 += w * ay * rhs
             if ml[i] and n_len >= 2:                # circles, differenced
-                w = wl[i] / (2.0 * max(L[i], 1e-3))
-                w *= w
+                w = w_circle[i]
                 ax, ay = 2.0 * (cx - cx_m), 2.0 * (cy - cy_m)
                 rhs = (cx * cx + cy * cy - L[i] * L[i]) - e_m
                 a00 += w * ax * ax
