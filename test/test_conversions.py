@@ -1,6 +1,7 @@
 """Tests of cdpm_fk.ros.conversions: JointState <-> arrays, pose/odometry messages."""
 
 import math
+import struct
 
 import numpy as np
 import pytest
@@ -255,3 +256,78 @@ def test_parser_values_equal_the_joint_by_joint_rules(layout):
         # the same message again takes the cached plan: the same result
         again = parser.values(list(names), positions, topic)
         assert again[0] == got[0] and again[3] == got[3]
+
+
+def test_serialized_joint_state_reader_reads_what_rclpy_deserialises():
+    """Stamp, names and positions of random JointState bytes equal rclpy's message."""
+    pytest.importorskip('rclpy')
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+    from cdpm_fk.ros.conversions import SerializedJointStateReader
+    rng = np.random.default_rng(21)
+    reader = SerializedJointStateReader()
+    alphabet = list('abcxyz_0129') + ['ä', 'é', '√']
+    pool = [''.join(rng.choice(alphabet, rng.integers(0, 12))) for _ in range(8)]
+    names = list(pool[:3])
+    for trial in range(600):
+        if rng.random() < 0.2:                      # the name list changes now and then
+            names = list(rng.choice(pool, rng.integers(0, 7)))
+        m = JointState()
+        m.header.stamp.sec = int(rng.integers(-2**31, 2**31))
+        m.header.stamp.nanosec = int(rng.integers(0, 2**32))
+        m.header.frame_id = ''.join(rng.choice(alphabet, rng.integers(0, 9)))
+        m.name = names
+        count = len(names) if rng.random() < 0.8 else int(rng.integers(0, 9))
+        m.position = [float(v) for v in rng.normal(size=count) * 10.0 ** rng.integers(-3, 4)]
+        if count and rng.random() < 0.2:
+            m.position[int(rng.integers(count))] = float(rng.choice([np.nan, np.inf, -np.inf]))
+        m.velocity = [float(v) for v in rng.normal(size=rng.integers(0, 4))]
+        m.effort = [float(v) for v in rng.normal(size=rng.integers(0, 4))]
+        sec, nanosec, got_names, positions = reader.read(serialize_message(m))
+        assert (sec, nanosec) == (m.header.stamp.sec, m.header.stamp.nanosec)
+        assert got_names == list(m.name)
+        np.testing.assert_array_equal(np.array(positions), np.array(m.position))
+    assert reader.read(b'\x00\x00\x00\x00' + bytes(40)) is None      # big-endian: not read
+    with pytest.raises((ValueError, struct.error)):
+        reader.read(serialize_message(m)[:30])                      # cut short
+
+
+def test_serialized_joint_state_reader_on_cut_and_corrupted_bytes():
+    """Cut or corrupted bytes: the reader raises a parse error or reads what rclpy reads."""
+    pytest.importorskip('rclpy')
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import JointState
+    from cdpm_fk.ros.conversions import SerializedJointStateReader
+    rng = np.random.default_rng(22)
+    parse_errors = (ValueError, struct.error, UnicodeDecodeError)
+    refused = agreed = 0
+    for trial in range(60):
+        m = JointState()
+        m.header.stamp.sec, m.header.stamp.nanosec = int(rng.integers(0, 2**31)), 7
+        m.header.frame_id = 'base'[:int(rng.integers(0, 5))]
+        m.name = [f'j{k}' * int(rng.integers(1, 4)) for k in range(int(rng.integers(0, 6)))]
+        m.position = [float(v) for v in rng.normal(size=len(m.name))]
+        data = serialize_message(m)
+        variants = [data[:cut] for cut in range(len(data))]
+        for _ in range(30):                        # one to four bytes overwritten
+            b = bytearray(data)
+            for at in rng.integers(4, len(b), int(rng.integers(1, 5))):
+                b[at] = int(rng.integers(0, 256))
+            variants.append(bytes(b))
+        for v in variants:
+            reader = SerializedJointStateReader()   # no name cache from the good message
+            try:
+                got = reader.read(v)
+            except parse_errors:
+                refused += 1
+                continue
+            # what the reader reads, rclpy reads alike (fields it skips may still fail there)
+            try:
+                ref = deserialize_message(v, JointState)
+            except Exception:  # noqa: BLE001 - rclpy refuses what the node then drops too
+                continue
+            agreed += 1
+            assert got[:2] == (ref.header.stamp.sec, ref.header.stamp.nanosec)
+            assert got[2] == list(ref.name)
+            np.testing.assert_array_equal(np.array(got[3]), np.array(ref.position))
+    assert refused > 1000 and agreed > 100         # both branches exercised

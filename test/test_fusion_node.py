@@ -386,9 +386,17 @@ def test_bad_parameters_raise_one_clear_error(ros_context, ros_namespace, params
 
 
 @pytest.mark.timeout(60)
-def test_seeded_garbage_never_crashes_or_publishes_non_finite(harness):
-    """1000 random malformed messages straight into the callback, then good data."""
+@pytest.mark.parametrize('path', ['message', 'bytes'])
+def test_seeded_garbage_never_crashes_or_publishes_non_finite(harness, path):
+    """
+    1000 random malformed messages straight into the callback, then good data.
+
+    ``bytes``: serialised, into the raw subscription's callback (what DDS hands over).
+    """
+    from rclpy.serialization import serialize_message
     h = harness(yaml=FOUR_YAML)
+    take = (h.node._on_joint_state if path == 'message' else
+            lambda m, topic: h.node._on_serialized(serialize_message(m), topic))
     g = h.geometry
     rng = np.random.default_rng(1234)
     known = list(g.length_joints) + list(g.angle_joints)
@@ -407,7 +415,7 @@ def test_seeded_garbage_never_crashes_or_publishes_non_finite(harness):
         stamp = int(rng.choice([0, now, now + k * MS, now - 10 ** 10, now + 10 ** 11,
                                 h.now_ns()]))
         ns_to_stamp(max(stamp, 0), m.header.stamp)
-        h.node._on_joint_state(m, int(rng.integers(0, 2)))
+        take(m, int(rng.integers(0, 2)))
     c = h.node.counters
     assert c.internal_errors == 0 and c.estimator_errors == 0
     assert sum(c.rejected.values()) > 500
@@ -450,3 +458,64 @@ def test_a_pose_publish_failing_during_shutdown_is_not_an_internal_error(harness
     h.node._on_joint_state(msgs[1], 1)
     assert c.pairs_formed >= 2 and c.published == published
     assert c.internal_errors == 0
+
+
+def test_same_counters_from_messages_and_from_their_bytes(harness):
+    """The raw path and the message path take the same decisions on the same messages."""
+    from rclpy.serialization import serialize_message
+    rng = np.random.default_rng(77)
+    a, b = harness(yaml=FOUR_YAML), harness(yaml=FOUR_YAML)
+    g = a.geometry
+    known = list(g.length_joints) + list(g.angle_joints)
+    now = a.now_ns()
+    truth = np.array([1.5, 1.0, 0.1])
+    L, T = g.inverse_kinematics(truth)
+    good = {0: (g.length_joints, L), 1: (g.angle_joints, g.theta_to_arm(T))}
+    for k in range(600):
+        topic = k % 2
+        m = JointState()
+        if rng.random() < 0.6:                         # a good pair member
+            names, values = good[topic]
+            m.name, m.position = list(names), [float(v) for v in values]
+            ns_to_stamp(now + (k // 2) * MS, m.header.stamp)
+        else:                                          # garbage
+            n = int(rng.integers(0, 9))
+            m.name = [known[i] if i < len(known) else f'junk{i}'
+                      for i in rng.integers(0, len(known) + 3, n)]
+            m.position = [float(rng.choice([math.nan, 1.0, 2.0, -7.0]))
+                          for _ in range(n if rng.random() < 0.8 else int(rng.integers(0, 9)))]
+            ns_to_stamp(int(rng.choice([0, now + (k // 2) * MS, now + 10 ** 11])),
+                        m.header.stamp)
+        a.node._on_joint_state(m, topic)
+        b.node._on_serialized(serialize_message(m), topic)
+    ca, cb = vars(a.node.counters), vars(b.node.counters)
+    for key in ('solve_time_s_sum', 'solve_time_s_max'):
+        ca.pop(key), cb.pop(key)
+    assert ca == cb
+    assert ca['published'] > 50 and sum(ca['rejected'].values()) > 50
+
+
+def test_unreadable_bytes_are_dropped_with_a_warning(harness):
+    """Cut or junk bytes on a raw subscription: one WARN, no pose, no exception."""
+    from rclpy.serialization import serialize_message
+    h = harness()
+    warned = []
+    original = h.node._warn
+    h.node._warn = lambda key, text: (warned.append(text), original(key, text))
+    m = JointState()
+    ns_to_stamp(h.now_ns(), m.header.stamp)
+    m.name, m.position = list(h.geometry.length_joints), [1.0, 1.0, 1.0]
+    data = serialize_message(m)
+    rng = np.random.default_rng(5)
+    junk = [data[:cut] for cut in (0, 3, 4, 9, 15, 21, 30)]
+    junk += [b'\x00\x01\x00\x00' + bytes(rng.integers(0, 256, 40, dtype=np.uint8))
+             for _ in range(20)]
+    for v in junk:
+        h.node._on_serialized(v, 0)
+    c = h.node.counters
+    assert c.internal_errors >= 7 and c.published == 0 and c.estimates == 0
+    assert any('not readable as sensor_msgs/JointState' in t and 'cable_lengths' in t
+               for t in warned), warned
+    truth = np.array([1.5, 1.0, 0.1])                  # the node goes on
+    h.publish_pose(truth, h.now_ns())
+    assert h.wait_poses(1)

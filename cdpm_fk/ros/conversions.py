@@ -24,6 +24,7 @@ matched by its own name.
 
 from dataclasses import dataclass
 import math
+import struct
 from typing import Optional
 
 import numpy as np
@@ -32,7 +33,7 @@ __all__ = [
     'LENGTHS', 'ANGLES', 'MESSAGE_REJECT_REASONS', 'VALUE_REJECT_REASONS',
     'ParsedJoints', 'JointStateParser', 'stamp_to_ns', 'ns_to_stamp',
     'covariance_6x6', 'yaw_to_quaternion', 'quaternion_to_yaw', 'fill_pose_msg',
-    'fill_odometry_msg', 'POSE_INDEX', 'PoseMsgWriter',
+    'fill_odometry_msg', 'POSE_INDEX', 'PoseMsgWriter', 'SerializedJointStateReader',
 ]
 
 #: Measurement kinds (also the stream index used by :mod:`cdpm_fk.ros.pairing`).
@@ -281,6 +282,88 @@ class JointStateParser:
             n if kinds == LENGTHS else self.m) and all(
             slot == first + k for k, slot in items)
         return tuple(items), (n if kinds == LENGTHS else n + self.m), kinds, in_order
+
+
+#: Encapsulation header of little-endian plain CDR (what ROS 2 serialises).
+_CDR_LE = b'\x00\x01\x00\x00'
+
+
+class SerializedJointStateReader:
+    """
+    Stamp, joint names and positions of a serialised ``sensor_msgs/JointState``.
+
+    The fields the node needs, read from the CDR bytes a raw subscription
+    hands over, instead of the full Python message that rclpy builds: the
+    4-byte encapsulation header, ``header.stamp`` (int32 sec, uint32
+    nanosec), ``header.frame_id`` (skipped), ``name`` (uint32 count, then
+    each string as uint32 length with the NUL, the UTF-8 bytes, the NUL,
+    aligned to 4) and ``position`` (uint32 count, then the doubles aligned to
+    8; alignment counted from after the encapsulation header).  The bytes of
+    the last name sequence are kept: a message whose name sequence is the
+    same bytes gets the same names list without decoding.
+
+    :meth:`read` returns None for what it does not read (another
+    encapsulation); it raises ``struct.error``, ``ValueError`` or
+    ``UnicodeDecodeError`` on bytes that do not parse.  Either way the caller
+    deserialises the message with rclpy instead.
+    """
+
+    _HEAD = struct.Struct('<iII')          # stamp sec, nanosec, frame_id length
+    _U32 = struct.Struct('<I')
+
+    def __init__(self):
+        self._block = None                 # bytes of the last name sequence
+        self._names = None                 # its names
+        self._doubles = {}                 # count -> Struct of that many doubles
+
+    def read(self, data):
+        """Return ``(sec, nanosec, names, positions)`` of one message, or None."""
+        if not data.startswith(_CDR_LE):
+            return None
+        sec, nanosec, frame_len = self._HEAD.unpack_from(data, 4)
+        start = (16 + frame_len + 3) & ~3    # the name count, aligned to 4
+        block = self._block
+        if block is not None and data.startswith(block, start):
+            names = self._names
+            end = start + len(block)
+        else:
+            names, end = self._read_names(data, start)
+            if names != self._names:
+                self._names = names
+            else:
+                names = self._names
+            self._block = data[start:end]
+        at = (end + 3) & ~3                  # the position count
+        (count,) = self._U32.unpack_from(data, at)
+        if not count:
+            return sec, nanosec, names, ()
+        unpack = self._doubles.get(count)
+        if unpack is None:
+            if count > (len(data) - at) // 8:
+                raise ValueError('position count beyond the message')
+            unpack = self._doubles[count] = struct.Struct(f'<{count}d').unpack_from
+        return sec, nanosec, names, unpack(data, 4 + ((at + 7) & ~7))
+
+    def _read_names(self, data, at):
+        """Decode the name sequence at ``at``; return the names and the end offset."""
+        u32 = self._U32.unpack_from
+        (count,) = u32(data, at)
+        if count > (len(data) - at) // 5:     # each string takes at least 5 bytes
+            raise ValueError('name count beyond the message')
+        at += 4
+        names = []
+        for _ in range(count):
+            at = (at + 3) & ~3
+            (size,) = u32(data, at)
+            at += 4
+            if size < 1 or at + size > len(data) or data[at + size - 1] != 0:
+                raise ValueError('malformed string')
+            text = data[at:at + size - 1]
+            if 0 in text:                   # rclpy's string ends at its first NUL
+                text = text[:text.index(0)]
+            names.append(text.decode('utf-8'))
+            at += size
+        return names, at
 
 
 def covariance_6x6(cov3, fixed_variance):

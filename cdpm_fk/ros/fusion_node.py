@@ -16,6 +16,7 @@ Run: ``ros2 run cdpm_fk fusion_node --ros-args -p geometry_file:=robot.yaml`` or
 
 from functools import partial
 import math
+import struct
 import sys
 import time
 
@@ -25,12 +26,14 @@ from nav_msgs.msg import Odometry
 import numpy as np
 from rclpy.clock import ROSClock
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from rclpy.time_source import TimeSource
 from sensor_msgs.msg import JointState
 
 from .. import estimate as _core_estimate
 from .conversions import (ANGLES, fill_odometry_msg, JointStateParser, LENGTHS,
-                          MESSAGE_REJECT_REASONS, PoseMsgWriter, VALUE_REJECT_REASONS)
+                          MESSAGE_REJECT_REASONS, PoseMsgWriter, SerializedJointStateReader,
+                          VALUE_REJECT_REASONS)
 from .fusion_params import declare_and_read, ParameterError, warn_unknown_parameters
 from .integrity_alarm import IntegrityAlarm
 from ..core import kernels
@@ -46,6 +49,7 @@ from ..core.tracking import ConstantVelocityTracker, SpatialConstantVelocityTrac
 __all__ = ['FusionNode', 'FusionLogic', 'make_executor', 'spin', 'main']
 
 _KIND_NAMES = ('cable_lengths', 'cable_angles')
+_SINGLE_KEYS = ('single.0', 'single.1')          # _warn keys of the one-kind estimates
 _monotonic, _perf_counter, _time_ns = time.monotonic, time.perf_counter, time.time_ns
 _NS = 1_000_000_000
 #: An initial guess older than this is not used to pick the assembly mode [s].
@@ -133,11 +137,16 @@ class FusionLogic:
         p, t = self.params, self._topics
         qos_in = (self._sensor_qos_arg if self._sensor_qos_arg is not None
                   else sensor_in_qos(p.qos_depth))
+        # raw subscriptions: the serialised JointState, of which the node reads the stamp,
+        # names and positions itself (rclpy's message where it does not; _on_serialized)
+        self._readers = (SerializedJointStateReader(), SerializedJointStateReader())
         self._subs = [
             self.create_subscription(JointState, t['lengths'],
-                                     partial(self._on_joint_state, topic=LENGTHS), qos_in),
+                                     partial(self._on_serialized, topic=LENGTHS), qos_in,
+                                     raw=True),
             self.create_subscription(JointState, t['angles'],
-                                     partial(self._on_joint_state, topic=ANGLES), qos_in),
+                                     partial(self._on_serialized, topic=ANGLES), qos_in,
+                                     raw=True),
         ]
         self._diag_timer = self.create_timer(p.diagnostics_period_s, self._publish_diagnostics)
 
@@ -285,6 +294,11 @@ class FusionLogic:
             self._warned_at[key] = now
             self.get_logger().warning(text)
 
+    def _warn_due(self, key):
+        """Whether :meth:`_warn` would log ``key`` now."""
+        last = self._warned_at.get(key)
+        return last is None or time.monotonic() - last >= self.params.warn_period_s
+
     def _reject(self, topic, reason):
         self.counters.rejected[reason] += 1
         self._warn('reject.' + reason, f'{_KIND_NAMES[topic]}: rejected message ({reason}); '
@@ -311,9 +325,41 @@ class FusionLogic:
         return now_s - last > self._stale_s
 
     # ------------------------------------------------------------------ input
-    def _on_joint_state(self, msg, topic):
+    def _on_serialized(self, data, topic):
+        """Take one serialised JointState of ``topic`` (what the subscriptions deliver)."""
         try:
-            self._handle_joint_state(msg, topic)
+            try:
+                fields = self._readers[topic].read(data)
+            except (struct.error, ValueError, UnicodeDecodeError):
+                fields = None
+            if fields is None:          # what the reader does not read: rclpy's message
+                try:
+                    msg = deserialize_message(data, JointState)
+                except Exception as e:  # noqa: BLE001 - rclpy's error on unreadable bytes
+                    return self._unreadable(topic, data, e)
+                fields = (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.name,
+                          msg.position)
+            self._handle_fields(topic, *fields)
+        except Exception as e:  # noqa: BLE001 - a bug must not take the node down
+            if not self.context.ok():      # shutting down: the publisher is already gone
+                return
+            self.counters.internal_errors += 1
+            self._warn('internal_error', f'{_KIND_NAMES[topic]}: message dropped by an '
+                                         f'internal error: {type(e).__name__}: {e}')
+
+    def _unreadable(self, topic, data, error):
+        """Drop bytes that neither the reader nor rclpy read as a JointState (WARN)."""
+        self.counters.internal_errors += 1
+        why = (str(error).splitlines() or [''])[0]
+        self._warn('unreadable', f'{_KIND_NAMES[topic]}: message dropped: {len(data)} bytes '
+                                 f'not readable as sensor_msgs/JointState '
+                                 f'({type(error).__name__}: {why})')
+
+    def _on_joint_state(self, msg, topic):
+        """Take one ``JointState`` message of ``topic``."""
+        try:
+            stamp = msg.header.stamp
+            self._handle_fields(topic, stamp.sec, stamp.nanosec, msg.name, msg.position)
         except Exception as e:  # noqa: BLE001 - a bug must not take the node down
             if not self.context.ok():      # shutting down: the publisher is already gone
                 return
@@ -337,12 +383,12 @@ class FusionLogic:
         with handle:
             return handle.get_now().nanoseconds
 
-    def _handle_joint_state(self, msg, topic):
+    def _handle_fields(self, topic, sec, nanosec, names, positions):
+        """Handle one JointState of ``topic``: its stamp, joint names and positions."""
         c = self.counters
         c.received[topic] += 1
         now_s = _monotonic()
-        stamp = msg.header.stamp
-        stamp_ns = stamp.sec * _NS + stamp.nanosec
+        stamp_ns = sec * _NS + nanosec
         ts = self._time_source_state                 # self._now_ns(), inlined
         now_ns = _time_ns() if ts is not None and not ts.ros_time_is_active else \
             self._now_ns()
@@ -364,8 +410,7 @@ class FusionLogic:
                            f'{(last - stamp_ns) / _NS:.3f} s')
             else:
                 return self._reject(topic, 'out_of_order')
-        reject, lengths, arms, value_rejects = self._parser.values(msg.name, msg.position,
-                                                                   topic)
+        reject, lengths, arms, value_rejects = self._parser.values(names, positions, topic)
         if value_rejects:
             for reason, k in value_rejects.items():
                 c.rejected_values[reason] += k
@@ -419,9 +464,10 @@ class FusionLogic:
 
     def _process_single(self, kind, stamp_ns, lengths, arms):
         self.counters.single_kind += 1
-        self._warn('single.' + str(kind),
-                   f'{_KIND_NAMES[1 - kind]}: no valid data for more than '
-                   f'{self._stale_s:g} s; estimating from {_KIND_NAMES[kind]} only')
+        key = _SINGLE_KEYS[kind]
+        if self._warn_due(key):         # the text is built only when it is logged
+            self._warn(key, f'{_KIND_NAMES[1 - kind]}: no valid data for more than '
+                            f'{self._stale_s:g} s; estimating from {_KIND_NAMES[kind]} only')
         return self._process(stamp_ns, lengths, arms)
 
     def _release_held(self):
