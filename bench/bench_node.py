@@ -163,9 +163,10 @@ def run_relay(pose_topic='pose'):
 
 
 # --------------------------------------------------------------------- measurement
-#: What each subject runs: the node on both topics, the relay, or the node with its
-#: angle topic remapped to one nobody publishes (the angle sensors silent).
-SUBJECTS = ('fusion_node', 'relay', 'fusion_node_silent')
+#: What each subject runs: the node on both topics, the relay, the node with its
+#: angle topic remapped to one nobody publishes (the angle sensors silent), or the node
+#: of another checkout (``--base``) on both topics.
+SUBJECTS = ('fusion_node', 'relay', 'fusion_node_silent', 'fusion_node_base')
 
 
 def _subject_argv(subject, geometry_file):
@@ -202,7 +203,7 @@ def _stamp_reader():
     return stamp_ns
 
 
-def measure_group(subjects, rate_hz, duration_s, tmp, *, geometry_file=None):
+def measure_group(subjects, rate_hz, duration_s, tmp, *, geometry_file=None, base=None):
     """
     Run ``subjects`` at once on one stream of pairs at ``rate_hz``; return their figures.
 
@@ -212,7 +213,8 @@ def measure_group(subjects, rate_hz, duration_s, tmp, *, geometry_file=None):
     poses are taken as bytes and only their stamp is read (a cheap subscriber that
     keeps up with several streams).  A silent-angle subject counts the pairs sent
     from its first pose on (it estimates from lengths alone once
-    ``stale_timeout_s`` has passed without angles).
+    ``stale_timeout_s`` has passed without angles).  ``base``: the checkout whose
+    node ``fusion_node_base`` runs (its kernels compiled).
     """
     import numpy as np
     import psutil
@@ -227,8 +229,14 @@ def measure_group(subjects, rate_hz, duration_s, tmp, *, geometry_file=None):
     tag = f'{"+".join(subjects)}_{rate_hz:g}_{time.monotonic_ns()}'
     stamps_file = Path(tmp) / f'{tag}_sent.npy'
     log = open(Path(tmp) / f'{tag}.log', 'w')
-    procs = {s: subprocess.Popen(_subject_argv(s, geometry_file), stdout=log,
-                                 stderr=subprocess.STDOUT) for s in subjects}
+
+    def start(s):
+        tree = Path(base) if s == 'fusion_node_base' else REPO
+        env = dict(os.environ, PYTHONPATH=str(tree))
+        return subprocess.Popen(_subject_argv(s, geometry_file), stdout=log,
+                                stderr=subprocess.STDOUT, cwd=str(tree), env=env)
+
+    procs = {s: start(s) for s in subjects}
     ctx = rclpy.context.Context()
     rclpy.init(context=ctx)
     node = Node('bench_subscriber', context=ctx)
@@ -311,7 +319,7 @@ def measure_group(subjects, rate_hz, duration_s, tmp, *, geometry_file=None):
             p99_ms=float(np.percentile(lat_ms, 99)) if lat_ms.size else float('nan'),
             cpu_pct=(100.0 * (cpu1[s] - cpu0[s]) / (wall1 - wall0)) if cpu0 is not None
             else float('nan'),
-            load=os.getloadavg()[0])
+            load=os.getloadavg()[0], base=str(base) if s == 'fusion_node_base' else None)
     return results
 
 
@@ -386,6 +394,27 @@ def report(base, sweep, duration_s, silent=()):
         f"| max sustained rate [Hz] | {max_rate['fusion_node']} | {max_rate['relay']} | "
         f"{_ratio(max_rate['fusion_node'], max_rate['relay']):.2f} | >= 5000 |",
     ]
+    if base and 'fusion_node_base' in base[0]:
+        lines += [
+            '',
+            f'The node of another checkout (`--base`) on the same stream in each run: '
+            f'{base[0]["fusion_node_base"]["base"]}',
+            '',
+            '| run | p99 base / this / relay [ms] | p99 this / base | '
+            'CPU base / this / relay [%] | CPU this / base | lost base / this / relay |',
+            '|---|---|---|---|---|---|',
+        ]
+        for k, b in enumerate(base):
+            o, f, r = b['fusion_node_base'], b['fusion_node'], b['relay']
+            lines.append(f"| {k + 1} | {o['p99_ms']:.3f} / {f['p99_ms']:.3f} / "
+                         f"{r['p99_ms']:.3f} | {_ratio(f['p99_ms'], o['p99_ms']):.2f} | "
+                         f"{o['cpu_pct']:.1f} / {f['cpu_pct']:.1f} / {r['cpu_pct']:.1f} | "
+                         f"{_ratio(f['cpu_pct'], o['cpu_pct']):.2f} | "
+                         f"{o['lost']} / {f['lost']} / {r['lost']} |")
+        this_base = {key: _median([_ratio(b['fusion_node'][key], b['fusion_node_base'][key])
+                                   for b in base]) for key in ('cpu_pct', 'p99_ms')}
+        lines += ['', f"Median CPU this / base: {this_base['cpu_pct']:.2f}, median p99 "
+                      f"this / base: {this_base['p99_ms']:.2f}."]
     if sweep:
         lines += [
             '',
@@ -508,6 +537,10 @@ def main(argv=None):
     parser.add_argument('--repeat', type=int, default=3,
                         help='runs of the node beside the relay and of the silent-angle pairs '
                              '(with --spatial: alternate the two robots this many times)')
+    parser.add_argument('--base', help='another checkout (its kernels compiled) whose node '
+                                       'runs beside this one and the relay at 1 kHz')
+    parser.add_argument('--only-base', action='store_true',
+                        help='with --base: only the 1 kHz runs (no sweep, no silent angles)')
     parser.add_argument('--geometry-file', help=argparse.SUPPRESS)     # publisher role
     parser.add_argument('--stamps-file', help=argparse.SUPPRESS)
     parser.add_argument('--pose-topic', default='pose', help=argparse.SUPPRESS)  # relay
@@ -524,13 +557,16 @@ def main(argv=None):
     with tempfile.TemporaryDirectory(prefix='bench_node_') as tmp:
         _isolate(args.domain_id, tmp)
         base, silent = [], []
+        if args.base:
+            args.base = str(Path(args.base).resolve())
+        group = ('fusion_node', 'relay') + (('fusion_node_base',) if args.base else ())
         for _ in range(args.repeat):
-            base.append(measure_group(('fusion_node', 'relay'), 1000, args.duration_s, tmp))
+            base.append(measure_group(group, 1000, args.duration_s, tmp, base=args.base))
         sweep = []
-        for rate in [int(r) for r in args.rates.split(',') if r]:
+        for rate in [int(r) for r in args.rates.split(',') if r and not args.only_base]:
             for s in ('fusion_node', 'relay'):
                 sweep.append(measure(s, rate, max(args.duration_s / 3.0, 2.0), tmp))
-        for _ in range(args.repeat):
+        for _ in range(0 if args.only_base else args.repeat):
             for yaml in ('four_cable_robot.yaml', 'default_robot.yaml'):
                 silent.append(measure_group(('fusion_node', 'fusion_node_silent'), 1000,
                                             args.duration_s, tmp,
@@ -541,7 +577,9 @@ def main(argv=None):
         opts = (' --quick' if args.quick else
                 (f' --duration-s {args.duration_s:g}' if args.duration_s != 10 else '')
                 + (f' --repeat {args.repeat}' if args.repeat != 3 else '')
-                + (f' --rates {args.rates}' if args.rates != '2000,5000' else ''))
+                + (f' --rates {args.rates}' if args.rates != '2000,5000' else '')
+                + (f' --base {args.base}' if args.base else '')
+                + (' --only-base' if args.only_base else ''))
         Path(args.out).write_text('# fusion_node benchmark\n\nCommand: `.venv/bin/python '
                                   f'bench/bench_node.py{opts} --out {args.out}`\n\n' + text)
     return 0
