@@ -123,7 +123,7 @@ def run_publisher(rate_hz, duration_s, geometry_file=None, stamps_file=None):
     rclpy.try_shutdown()
 
 
-def run_relay(pose_topic='pose'):
+def run_relay(pose_topic='pose', depth=None):
     """Bare rclpy relay: both JointState topics in, one pose per angles message out."""
     from geometry_msgs.msg import PoseWithCovarianceStamped
     import rclpy
@@ -148,7 +148,7 @@ def run_relay(pose_topic='pose'):
     # the input history of the node (its qos_depth default): a subscriber that falls
     # behind keeps as many messages queued, so both see the same backlog (with depth 10
     # against the node's 50 the relay's latency was capped at ~10 ms, the node's at ~50)
-    qos = sensor_in_qos(NODE_QOS_DEPTH)
+    qos = sensor_in_qos(NODE_QOS_DEPTH if depth is None else depth)
     node.create_subscription(JointState, 'cable_lengths', lambda m: None, qos)
     node.create_subscription(JointState, 'cable_angles', on_angles, qos)
     executor = make_executor()
@@ -203,7 +203,8 @@ def _stamp_reader():
     return stamp_ns
 
 
-def measure_group(subjects, rate_hz, duration_s, tmp, *, geometry_file=None, base=None):
+def measure_group(subjects, rate_hz, duration_s, tmp, *, geometry_file=None, base=None,
+                  argv=None, samples=False):
     """
     Run ``subjects`` at once on one stream of pairs at ``rate_hz``; return their figures.
 
@@ -214,7 +215,9 @@ def measure_group(subjects, rate_hz, duration_s, tmp, *, geometry_file=None, bas
     keeps up with several streams).  A silent-angle subject counts the pairs sent
     from its first pose on (it estimates from lengths alone once
     ``stale_timeout_s`` has passed without angles).  ``base``: the checkout whose
-    node ``fusion_node_base`` runs (its kernels compiled).
+    node ``fusion_node_base`` runs (its kernels compiled).  ``argv``: the command
+    of a subject of another name (``{name: argv}``; it publishes ``pose_<name>``).
+    ``samples``: also return the stamps and receipt times of the poses [ns].
     """
     import numpy as np
     import psutil
@@ -233,8 +236,9 @@ def measure_group(subjects, rate_hz, duration_s, tmp, *, geometry_file=None, bas
     def start(s):
         tree = Path(base) if s == 'fusion_node_base' else REPO
         env = dict(os.environ, PYTHONPATH=str(tree))
-        return subprocess.Popen(_subject_argv(s, geometry_file), stdout=log,
-                                stderr=subprocess.STDOUT, cwd=str(tree), env=env)
+        cmd = (argv or {}).get(s) or _subject_argv(s, geometry_file)
+        return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=str(tree),
+                                env=env)
 
     procs = {s: start(s) for s in subjects}
     ctx = rclpy.context.Context()
@@ -320,6 +324,8 @@ def measure_group(subjects, rate_hz, duration_s, tmp, *, geometry_file=None, bas
             cpu_pct=(100.0 * (cpu1[s] - cpu0[s]) / (wall1 - wall0)) if cpu0 is not None
             else float('nan'),
             load=os.getloadavg()[0], base=str(base) if s == 'fusion_node_base' else None)
+        if samples:
+            results[s].update(stamps_ns=stamps, received_ns=np.array(rx[s][1], dtype=np.int64))
     return results
 
 
@@ -544,12 +550,13 @@ def main(argv=None):
     parser.add_argument('--geometry-file', help=argparse.SUPPRESS)     # publisher role
     parser.add_argument('--stamps-file', help=argparse.SUPPRESS)
     parser.add_argument('--pose-topic', default='pose', help=argparse.SUPPRESS)  # relay
+    parser.add_argument('--depth', type=int, help=argparse.SUPPRESS)             # relay
     args = parser.parse_args(argv)
     if args.role == 'publisher':
         return run_publisher(args.rate_hz, args.duration_s, args.geometry_file,
                              args.stamps_file)
     if args.role == 'relay':
-        return run_relay(args.pose_topic)
+        return run_relay(args.pose_topic, args.depth)
     if args.spatial:
         return main_spatial(args)
     if args.quick:
