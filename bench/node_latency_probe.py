@@ -124,6 +124,19 @@ def analyse(results, probe_file):
         pauses.append(f'gen {gen}: {d.size} in the stream (longest '
                       f'{d.max() if d.size else 0.0:.2f} ms), {b.size} before it '
                       f'(longest {b.max() if b.size else 0.0:.1f} ms)')
+    # per second of the stream: pairs lost and median latency of each subject (episodes
+    # that hit every subject at once are the machine's)
+    t0 = min(int(r['stamps_ns'].min()) for r in results.values() if r['stamps_ns'].size)
+    seconds = range(int(max(r['duration_s'] for r in results.values()) + 0.5))
+    split += ['', '| per second of the stream | ' + ' | '.join(str(k + 1) for k in seconds)
+              + ' |', '|---|' + '---|' * len(seconds)]
+    for s, r in results.items():
+        t = (r['stamps_ns'] - t0) // 1_000_000_000
+        lat = (r['received_ns'] - r['stamps_ns']) / 1e6
+        got = [int(np.count_nonzero(t == k)) for k in seconds]
+        med = [f'{np.median(lat[t == k]):.0f}' if n else '-' for k, n in zip(seconds, got)]
+        split.append(f'| {s}: lost / p50 [ms] | '
+                     + ' | '.join(f'{max(1000 - n, 0)} / {m}' for n, m in zip(got, med)) + ' |')
     dd = (diag[:, 1] - diag[:, 0]) / 1e6
     split += ['', 'Garbage collections of the node: ' + '; '.join(pauses) + '.',
               f'Diagnostics timer callbacks: {dd.size}, mean {dd.mean() if dd.size else 0:.2f} '
@@ -164,6 +177,8 @@ def main(argv=None):
             results = bench_node.measure_group(
                 ('fusion_node_probed', 'relay', 'relay_depth10'), 1000, args.duration_s, tmp,
                 argv=commands, samples=True)
+            for r in results.values():
+                r['duration_s'] = args.duration_s
             lines, split = analyse(results, probe_file)
             text = [f'Run {run + 1}:', '',
                     '| subject | load average | lost | p50 [ms] | p99 [ms] | max [ms] | '
