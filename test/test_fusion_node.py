@@ -460,18 +460,29 @@ def test_a_pose_publish_failing_during_shutdown_is_not_an_internal_error(harness
     assert c.internal_errors == 0
 
 
-def test_same_counters_from_messages_and_from_their_bytes(harness):
-    """The raw path and the message path take the same decisions on the same messages."""
+def test_same_counters_from_messages_and_from_their_bytes(harness, monkeypatch):
+    """
+    The raw path and the message path take the same decisions on the same messages.
+
+    Both nodes read one stepped clock (the system and the steady time they stamp
+    arrivals with), so that a pause of the machine between the two calls of a
+    message cannot make one of them see it stale, too old or from the future.
+    """
     from rclpy.serialization import serialize_message
+    import cdpm_fk.ros.fusion_node as fusion_node
     rng = np.random.default_rng(77)
     a, b = harness(yaml=FOUR_YAML), harness(yaml=FOUR_YAML)
     g = a.geometry
     known = list(g.length_joints) + list(g.angle_joints)
     now = a.now_ns()
+    clock = [now]
+    monkeypatch.setattr(fusion_node, '_time_ns', lambda: clock[0])
+    monkeypatch.setattr(fusion_node, '_monotonic', lambda: clock[0] / 1e9)
     truth = np.array([1.5, 1.0, 0.1])
     L, T = g.inverse_kinematics(truth)
     good = {0: (g.length_joints, L), 1: (g.angle_joints, g.theta_to_arm(T))}
     for k in range(600):
+        clock[0] = now + (k // 2) * MS + MS // 2       # half a period after the stamp
         topic = k % 2
         m = JointState()
         if rng.random() < 0.6:                         # a good pair member
