@@ -389,6 +389,7 @@ _out_columns = kf.out_columns
 _fuse_one = kf.fuse_one
 _new_estimate = object.__new__
 _POSE, _COV = slice(kf.O_POSE, kf.O_POSE + 3), slice(kf.O_COV, kf.O_COV + 9)
+_USED, _EXCLUDED = kf.O_USED, kf.O_EXCLUDED
 _UNOBSERVABLE = kf.UNOBSERVABLE
 
 
@@ -405,15 +406,58 @@ def _packed_constants(geometry, fault_exclusion, false_alarm_rate, guess_margin)
     return K
 
 
-def _flags(o, n):
-    """Return the read-only flag vectors (excluded, used lengths and angles) of ``o``."""
-    b = np.zeros(4 * n, dtype=bool)
-    b[:2 * n] = o[kf.O_USED:kf.O_USED + 2 * n] > 0.0
-    ex = int(o[kf.O_EXCLUDED])
-    if ex >= 0:
-        b[2 * n + ex] = True
-    b.setflags(write=False)
-    return (b[2 * n:3 * n], b[3 * n:], b[:n], b[n:2 * n])
+def _lane_inputs(n, lengths, angles, initial_guess):
+    """The three vectors as the lean lanes pass them to a kernel, or None (general path)."""
+    nan = _NAN_VECTORS.get(n)
+    if nan is None:
+        nan = _NAN_VECTORS[n] = np.full(n, np.nan)
+    lengths = _lane_vector(lengths, n, nan)
+    angles = _lane_vector(angles, n, nan)
+    initial_guess = _lane_vector(initial_guess, 3, _NAN3)
+    if lengths is None or angles is None or initial_guess is None:
+        return None
+    return lengths, angles, initial_guess
+
+
+def _lane_flags(cache, key, o, used, excluded):
+    """
+    Return the read-only flag vectors (excluded, used lengths and angles) of one estimate.
+
+    ``o[used:used + 2 n]`` > 0 where a length, then an angle, is used;
+    ``o[excluded]`` the excluded measurement's index (-1: none; ``excluded``
+    None: none).  Shared between estimates with the same kernel ``key``
+    ``(n, k)`` (k -1: none), in a bounded ``cache``.
+    """
+    flags = cache.get(key)
+    if flags is None:
+        n = key[0]
+        b = np.zeros(4 * n, dtype=bool)
+        b[:2 * n] = o[used:used + 2 * n] > 0.0
+        ex = -1 if excluded is None else int(o[excluded])
+        if ex >= 0:
+            b[2 * n + ex] = True
+        b.setflags(write=False)
+        flags = (b[2 * n:3 * n], b[3 * n:], b[:n], b[n:2 * n])
+        if key[1] >= 0:
+            if len(cache) > 256:        # bounded: flags of n <= 16 cables are few
+                cache.clear()
+            cache[key] = flags
+    return flags
+
+
+def _lane_estimate(o, valid, status, chi2, dof, flags, method):
+    """Build an ``Estimate`` without the dataclass ``__init__``: views of one output ``o``."""
+    est = _new_estimate(Estimate)
+    d = est.__dict__
+    d['pose'] = o[_POSE]
+    d['covariance'] = o[_COV].reshape(3, 3)
+    d['valid'] = valid
+    d['status'] = status
+    d['chi2'] = chi2
+    d['dof'] = dof
+    d['excluded_lengths'], d['excluded_angles'], d['used_lengths'], d['used_angles'] = flags
+    d['method'] = method
+    return est
 
 
 def _single_fusion(geometry, lengths, angles, initial_guess, fault_exclusion,
@@ -425,13 +469,8 @@ def _single_fusion(geometry, lengths, angles, initial_guess, fault_exclusion,
     other input goes through the general path (None), which validates it.
     """
     n = geometry.n
-    nan = _NAN_VECTORS.get(n)
-    if nan is None:
-        nan = _NAN_VECTORS[n] = np.full(n, np.nan)
-    lengths = _lane_vector(lengths, n, nan)
-    angles = _lane_vector(angles, n, nan)
-    initial_guess = _lane_vector(initial_guess, 3, _NAN3)
-    if lengths is None or angles is None or initial_guess is None:
+    inputs = _lane_inputs(n, lengths, angles, initial_guess)
+    if inputs is None:
         return None
     K = geometry.__dict__.get('_kernel_packed', _NO_PACKED).get(
         (fault_exclusion, false_alarm_rate, guess_margin))
@@ -440,26 +479,10 @@ def _single_fusion(geometry, lengths, angles, initial_guess, fault_exclusion,
         if K is None:
             return None
     o = np.empty(_out_columns(n))
-    code, chi2, dof, key = _fuse_one(K, lengths, angles, initial_guess, o)
-    flags = _FLAGS.get((n, key)) if key >= 0 else None
-    if flags is None:
-        flags = _flags(o, n)
-        if key >= 0:
-            if len(_FLAGS) > 256:       # bounded: flags of n <= 16 cables are few
-                _FLAGS.clear()
-            _FLAGS[(n, key)] = flags
-    # built without the dataclass __init__ (this is the 1 kHz path): views of one array
-    est = _new_estimate(Estimate)
-    d = est.__dict__
-    d['pose'] = o[_POSE]
-    d['covariance'] = o[_COV].reshape(3, 3)
-    d['valid'] = code < _UNOBSERVABLE
-    d['status'] = _STATUS_NAMES[code]
-    d['chi2'] = chi2
-    d['dof'] = dof
-    d['excluded_lengths'], d['excluded_angles'], d['used_lengths'], d['used_angles'] = flags
-    d['method'] = 'fusion'
-    return est
+    code, chi2, dof, key = _fuse_one(K, *inputs, o)
+    flags = _lane_flags(_FLAGS, (n, key), o, _USED, _EXCLUDED)
+    return _lane_estimate(o, code < _UNOBSERVABLE, _STATUS_NAMES[code], chi2, dof, flags,
+                          'fusion')
 
 
 def _single_method(geometry, method, lengths, angles, initial_guess):
@@ -479,38 +502,14 @@ def _single_method(geometry, method, lengths, angles, initial_guess):
                     _workspace(geometry))
         K.setflags(write=False)
         object.__setattr__(geometry, '_kernel_methods_packed', K)
-    nan = _NAN_VECTORS.get(n)
-    if nan is None:
-        nan = _NAN_VECTORS[n] = np.full(n, np.nan)
-    lengths = _lane_vector(lengths, n, nan)
-    angles = _lane_vector(angles, n, nan)
-    initial_guess = _lane_vector(initial_guess, 3, _NAN3)
-    if lengths is None or angles is None or initial_guess is None:
+    inputs = _lane_inputs(n, lengths, angles, initial_guess)
+    if inputs is None:
         return None
-    o = np.empty(15 + 2 * n)
-    valid, chi2, dof, key = _solve_one(km.METHOD_CODES[method], K, lengths, angles,
-                                       initial_guess, o)
-    flags = _METHOD_FLAGS.get((n, key)) if key >= 0 else None
-    if flags is None:
-        b = np.zeros(4 * n, dtype=bool)
-        b[:2 * n] = o[15:15 + 2 * n] > 0.0
-        b.setflags(write=False)
-        flags = (b[2 * n:3 * n], b[3 * n:], b[:n], b[n:2 * n])
-        if key >= 0:
-            if len(_METHOD_FLAGS) > 256:
-                _METHOD_FLAGS.clear()
-            _METHOD_FLAGS[(n, key)] = flags
-    est = _new_estimate(Estimate)
-    d = est.__dict__
-    d['pose'] = o[0:3]
-    d['covariance'] = o[3:12].reshape(3, 3)
-    d['valid'] = valid
-    d['status'] = 'ok' if valid else 'unobservable'
-    d['chi2'] = chi2
-    d['dof'] = dof
-    d['excluded_lengths'], d['excluded_angles'], d['used_lengths'], d['used_angles'] = flags
-    d['method'] = method
-    return est
+    o = np.empty(15 + 2 * n)            # methods.solve_one's output
+    valid, chi2, dof, key = _solve_one(km.METHOD_CODES[method], K, *inputs, o)
+    flags = _lane_flags(_METHOD_FLAGS, (n, key), o, 15, None)
+    return _lane_estimate(o, valid, 'ok' if valid else 'unobservable', chi2, dof, flags,
+                          method)
 
 
 _METHOD_FLAGS = {}
