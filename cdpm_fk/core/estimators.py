@@ -407,7 +407,7 @@ def _packed_constants(geometry, fault_exclusion, false_alarm_rate, guess_margin)
 
 
 def _lane_inputs(n, lengths, angles, initial_guess):
-    """The three vectors as the lean lanes pass them to a kernel, or None (general path)."""
+    """Return the three vectors as the lean lanes pass them to a kernel, or None."""
     nan = _NAN_VECTORS.get(n)
     if nan is None:
         nan = _NAN_VECTORS[n] = np.full(n, np.nan)
