@@ -610,46 +610,19 @@ def _block(lo, hi, G, W, Z, C, out):
     thr = C[N_PARAMS:N_PARAMS + 2 * n + 1]
     # the scratch in two allocations (one float, one bool) carved into views: a single
     # solve allocates anew each call, and seventeen allocations were a third of its cost
-    sizes = (5 * n, 2 * n, n, n, FIT_SIZE, FIT_SIZE, FIT_SIZE, FIT_SIZE, 6 * n,
-             SCAN_STARTS * 4, (2 * n + 1) * FIT_SIZE, n, n, n, 3, 9, 9)
-    total = 0
-    for k in sizes:
-        total += k
-    buf = np.zeros(total)
-    at = 0
-    anchors = buf[at:at + 5 * n].reshape((n, 5))
-    at += 5 * n
-    attachments = buf[at:at + 2 * n].reshape((n, 2))
-    at += 2 * n
-    sl = buf[at:at + n]
-    at += n
-    st = buf[at:at + n]
-    at += n
-    fit = buf[at:at + FIT_SIZE]
-    at += FIT_SIZE
-    alt = buf[at:at + FIT_SIZE]
-    at += FIT_SIZE
-    target = buf[at:at + FIT_SIZE]
-    at += FIT_SIZE
-    runner = buf[at:at + FIT_SIZE]
-    at += FIT_SIZE
-    work = buf[at:at + 6 * n].reshape((6, n))
-    at += 6 * n
-    scan = buf[at:at + SCAN_STARTS * 4].reshape((SCAN_STARTS, 4))
-    at += SCAN_STARTS * 4
-    cands = buf[at:at + (2 * n + 1) * FIT_SIZE].reshape((2 * n + 1, FIT_SIZE))
-    at += (2 * n + 1) * FIT_SIZE
-    L = buf[at:at + n]
-    at += n
-    cos_t = buf[at:at + n]
-    at += n
-    sin_t = buf[at:at + n]
-    at += n
-    guess = buf[at:at + 3]
-    at += 3
-    cov = buf[at:at + 9].reshape((3, 3))
-    at += 9
-    grow = buf[at:at + 9].reshape((3, 3))
+    nf = 4 * FIT_SIZE + SCAN_STARTS * 4 + (2 * n + 1) * FIT_SIZE
+    buf = np.zeros(nf + 18 * n + 21)
+    fits = buf[:4 * FIT_SIZE].reshape((4, FIT_SIZE))
+    fit, alt, target, runner = fits[0], fits[1], fits[2], fits[3]
+    scan = buf[4 * FIT_SIZE:4 * FIT_SIZE + SCAN_STARTS * 4].reshape((SCAN_STARTS, 4))
+    cands = buf[4 * FIT_SIZE + SCAN_STARTS * 4:nf].reshape((2 * n + 1, FIT_SIZE))
+    anchors = buf[nf:nf + 5 * n].reshape((n, 5))
+    attachments = buf[nf + 5 * n:nf + 7 * n].reshape((n, 2))
+    work = buf[nf + 7 * n:nf + 13 * n].reshape((6, n))
+    vec = buf[nf + 13 * n:nf + 18 * n].reshape((5, n))
+    sl, st, L, cos_t, sin_t = vec[0], vec[1], vec[2], vec[3], vec[4]
+    small = buf[nf + 18 * n:nf + 18 * n + 21]
+    guess, cov, grow = small[:3], small[3:12].reshape((3, 3)), small[12:21].reshape((3, 3))
     flags = np.zeros(4 * n, dtype=np.bool_)
     ml, ma, ml2, ma2 = flags[:n], flags[n:2 * n], flags[2 * n:3 * n], flags[3 * n:]
     for i in range(n):
