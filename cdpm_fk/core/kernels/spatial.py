@@ -62,6 +62,9 @@ MIN_COS_ELEVATION = 0.05       # azimuth weight of the start: cos(beta) clamped 
 COVER_SIGMA = 3.0              # another minimum is covered within 3 sigma
 MAX_MINIMA = 6                 # distinct minima of a row's multi-start remembered
 QUADRATIC_TOL = 1e-6           # Newton stops at steps this small (delta^T H delta / chi2)
+# scratch of :func:`_scratch` beyond the model's and the loop closure's: a pose (7,), a
+# pose difference (9,: 6, then 3 for a rotation), a position (3,), a 6-vector
+WS_POSE, WS_D, WS_C, WS_U = 21, 22, 23, 24
 
 
 def out_columns(n):
@@ -195,6 +198,40 @@ def cholesky_solve(Lf, b, x, k):
 
 
 @njit(cache=True, error_model='numpy', _nrt=False)
+def cholesky6(A, Lf, pivot):
+    """:func:`cholesky` of a 6 x 6 matrix: the same operations, the loops' bounds fixed."""
+    for j in range(6):
+        s = A[j, j]
+        for m in range(j):
+            s -= Lf[j, m] * Lf[j, m]
+        if not s > pivot * A[j, j] or not A[j, j] > 0.0:
+            return False
+        d = math.sqrt(s)
+        Lf[j, j] = d
+        for i in range(j + 1, 6):
+            s = A[i, j]
+            for m in range(j):
+                s -= Lf[i, m] * Lf[j, m]
+            Lf[i, j] = s / d
+    return True
+
+
+@njit(cache=True, error_model='numpy', _nrt=False)
+def cholesky_solve6(Lf, b, x):
+    """:func:`cholesky_solve` of a 6 x 6 factor: the same operations, the bounds fixed."""
+    for i in range(6):
+        s = b[i]
+        for m in range(i):
+            s -= Lf[i, m] * x[m]
+        x[i] = s / Lf[i, i]
+    for i in range(5, -1, -1):
+        s = x[i]
+        for m in range(i + 1, 6):
+            s -= Lf[m, i] * x[m]
+        x[i] = s / Lf[i, i]
+
+
+@njit(cache=True, error_model='numpy', _nrt=False)
 def cholesky_inverse(Lf, C, e, x, k):
     """``C = (Lf Lf^T)^-1`` (k x k), column by column; ``e``, ``x``: scratch (k,)."""
     for j in range(k):
@@ -219,6 +256,15 @@ def _det3(M):
 
 
 @njit(cache=True, error_model='numpy', _nrt=True)
+def _nearest_rotation_svd(M, R):
+    """``R``: the nearest rotation to ``M`` (``det M < 0``) by the SVD (allocates)."""
+    U, _, Vt = np.linalg.svd(M)
+    D = np.eye(3)
+    D[2, 2] = 1.0 if _det3(U) * _det3(Vt) > 0.0 else -1.0
+    R[:, :] = U @ D @ Vt
+
+
+@njit(cache=True, error_model='numpy', _nrt=False)
 def nearest_rotation(M, R, X):
     """
     ``R = argmin |R - M|_F`` over SO(3) (orthogonal Procrustes); success.
@@ -231,10 +277,7 @@ def nearest_rotation(M, R, X):
     if not math.isfinite(det) or det == 0.0:
         return False
     if det < 0.0:
-        U, _, Vt = np.linalg.svd(M)
-        D = np.eye(3)
-        D[2, 2] = 1.0 if _det3(U) * _det3(Vt) > 0.0 else -1.0
-        R[:, :] = U @ D @ Vt
+        _nearest_rotation_svd(M, R)
         return True
     for i in range(3):
         for j in range(3):
@@ -274,7 +317,7 @@ def nearest_rotation(M, R, X):
 
 # ------------------------------------------------------------ measurement model
 @njit(cache=True, error_model='numpy', _nrt=False)
-def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T):
+def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T, curvature):
     """
     Whitened chi-square, information ``H = J^T J``, ``g = J^T e`` and the curvature term.
 
@@ -296,6 +339,9 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T):
         Measurements in use.
     H, g, row, S, K, T : scratch (6, 6), (6,), (6,), (6, 6), (3, 3), (3, 3)
         ``H``, ``g`` and ``S`` filled.
+    curvature : bool
+        False: ``S`` is left zero (the second derivatives are not computed);
+        chi2, ``H`` and ``g`` are the same, bit for bit.
 
     Returns
     -------
@@ -328,10 +374,11 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T):
         if not rho > 0.0:
             return math.nan
         cx = cy = cz = 0.0                       # sum of (e/s) * gradient over d
-        for a in range(3):
-            for b in range(3):
-                K[a, b] = 0.0                    # sum of (e/s) * Hessian over d (base)
-                T[a, b] = 0.0                    # ... of the angles, mount frame
+        if curvature:
+            for a in range(3):
+                for b in range(3):
+                    K[a, b] = 0.0                # sum of (e/s) * Hessian over d (base)
+                    T[a, b] = 0.0                # ... of the angles, mount frame
         swivel = G[i, G_SWIVEL] > 0.0
         if swivel:                               # length, swivel and wrap angle (.swivel)
             st = swivel_state(G[i, G_MOUNT:G_MOUNT + 9], G[i, G_RADIUS], dx, dy, dz)
@@ -354,7 +401,8 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T):
                 h_k, wx, wy, wz = swivel_measurement(st, k)
                 e = (L[i] - h_k if k == 0 else wrap(A[2 * i + k - 1] - h_k)) / s
                 c = e / s
-                add_swivel_hessian(K, st, k, c)
+                if curvature:
+                    add_swivel_hessian(K, st, k, c)
             elif k == 0:
                 if not use_l:
                     continue
@@ -363,11 +411,12 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T):
                 wx, wy, wz = dx * inv_rho, dy * inv_rho, dz * inv_rho
                 e = (L[i] - rho) / s
                 c = e / s
-                u = (wx, wy, wz)
-                cr = c * inv_rho
-                for a in range(3):
-                    for b in range(3):
-                        K[a, b] += cr * ((1.0 if a == b else 0.0) - u[a] * u[b])
+                if curvature:
+                    u = (wx, wy, wz)
+                    cr = c * inv_rho
+                    for a in range(3):
+                        for b in range(3):
+                            K[a, b] += cr * ((1.0 if a == b else 0.0) - u[a] * u[b])
             else:
                 if not ma[2 * i + k - 1]:
                     continue
@@ -377,10 +426,11 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T):
                     gx, gy, gz = -vy * inv_h2, vx * inv_h2, 0.0
                     e = wrap(A[2 * i] - math.atan2(vy, vx)) / s
                     c = e / s
-                    ch4 = c * inv_h2 * inv_h2                        # Hess_v atan2(vy, vx)
-                    T[0, 0] += ch4 * 2.0 * vx * vy
-                    T[1, 1] -= ch4 * 2.0 * vx * vy
-                    T[0, 1] += ch4 * (vy * vy - vx * vx)
+                    if curvature:
+                        ch4 = c * inv_h2 * inv_h2                    # Hess_v atan2(vy, vx)
+                        T[0, 0] += ch4 * 2.0 * vx * vy
+                        T[1, 1] -= ch4 * 2.0 * vx * vy
+                        T[0, 1] += ch4 * (vy * vy - vx * vx)
                 else:
                     s = G[i, G_SEL]
                     r2 = rho * rho
@@ -389,15 +439,16 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T):
                     gx, gy, gz = -vx * vz * inv_hr2, -vy * vz * inv_hr2, h * inv_r2
                     e = wrap(A[2 * i + 1] - math.atan2(vz, h)) / s
                     c = e / s
-                    cc3 = c * inv_hr2 * inv_r2 / h2                  # Hess_v atan2(vz, h)
-                    f = r2 + 2.0 * h2
-                    m = r2 - 2.0 * vz * vz
-                    T[0, 0] -= cc3 * vz * (h2 * r2 - vx * vx * f)
-                    T[1, 1] -= cc3 * vz * (h2 * r2 - vy * vy * f)
-                    T[0, 1] += cc3 * vx * vy * vz * f
-                    T[2, 2] -= c * 2.0 * h * vz * inv_r2 * inv_r2
-                    T[0, 2] -= c * vx * m * inv_hr2 * inv_r2
-                    T[1, 2] -= c * vy * m * inv_hr2 * inv_r2
+                    if curvature:
+                        cc3 = c * inv_hr2 * inv_r2 / h2              # Hess_v atan2(vz, h)
+                        f = r2 + 2.0 * h2
+                        m = r2 - 2.0 * vz * vz
+                        T[0, 0] -= cc3 * vz * (h2 * r2 - vx * vx * f)
+                        T[1, 1] -= cc3 * vz * (h2 * r2 - vy * vy * f)
+                        T[0, 1] += cc3 * vx * vy * vz * f
+                        T[2, 2] -= c * 2.0 * h * vz * inv_r2 * inv_r2
+                        T[0, 2] -= c * vx * m * inv_hr2 * inv_r2
+                        T[1, 2] -= c * vy * m * inv_hr2 * inv_r2
                 wx = M[0] * gx + M[1] * gy + M[2] * gz               # w = M g
                 wy = M[3] * gx + M[4] * gy + M[5] * gz
                 wz = M[6] * gx + M[7] * gy + M[8] * gz
@@ -414,6 +465,8 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T):
             cx += c * wx
             cy += c * wy
             cz += c * wz
+        if not curvature:
+            continue
         if (use_az or use_el) and not swivel:
             T[1, 0], T[2, 0], T[2, 1] = T[0, 1], T[0, 2], T[1, 2]
             _add_mount_curvature(K, T, M)
@@ -506,7 +559,7 @@ def newton(G, L, A, ml, ma, pose, fit, ws, P):
     S, St, K, T = ws[17], ws[18], ws[19], ws[20]
     for k in range(7):
         trial[k] = pose[k]
-    chi2 = evaluate(G, trial[0:3], trial[3:7], R, L, A, ml, ma, H, g, row, S, K, T)
+    chi2 = evaluate(G, trial[0:3], trial[3:7], R, L, A, ml, ma, H, g, row, S, K, T, True)
     fit[F_CONV] = 0.0
     fit[F_OK] = 0.0
     if not math.isfinite(chi2):
@@ -525,18 +578,18 @@ def newton(G, L, A, ml, ma, pose, fit, ws, P):
             for a in range(6):
                 for b in range(6):
                     Ht[a, b] = H[a, b] - S[a, b]
-            full = cholesky(Ht, Lf, 6, pivot)
+            full = cholesky6(Ht, Lf, pivot)
         if not full:
             for a in range(6):
                 for b in range(6):
                     Ht[a, b] = H[a, b]
                 Ht[a, a] = H[a, a] * (1.0 + mu)
-            if not cholesky(Ht, Lf, 6, pivot):
+            if not cholesky6(Ht, Lf, pivot):
                 mu = 1e-3 if mu == 0.0 else 10.0 * mu
                 if mu > 1e10:
                     break
                 continue
-        cholesky_solve(Lf, g, delta, 6)
+        cholesky_solve6(Lf, g, delta)
         dHd = 0.0
         for a in range(6):
             for b in range(6):
@@ -548,7 +601,11 @@ def newton(G, L, A, ml, ma, pose, fit, ws, P):
         for k in range(3):
             trial[k] = fit[F_T + k] + delta[k]
         rotate_left(fit[F_Q:F_Q + 4], delta[3], delta[4], delta[5], trial[3:7])
-        chi2_t = evaluate(G, trial[0:3], trial[3:7], R, L, A, ml, ma, Ht, gt, row, St, K, T)
+        # a step that ends the iteration once taken (small or quadratic) and, refused,
+        # either ends it too or is followed by damped steps (which use no curvature):
+        # the curvature at its pose is never used
+        chi2_t = evaluate(G, trial[0:3], trial[3:7], R, L, A, ml, ma, Ht, gt, row, St, K, T,
+                          not (small or quadratic))
         if chi2_t <= chi2:
             chi2 = chi2_t
             for k in range(7):
@@ -572,7 +629,7 @@ def newton(G, L, A, ml, ma, pose, fit, ws, P):
                 break
     fit[F_CHI2] = chi2
     fit[F_CONV] = 1.0 if conv else 0.0
-    fit[F_OK] = 1.0 if cholesky(H, Lf, 6, pivot) else 0.0
+    fit[F_OK] = 1.0 if cholesky6(H, Lf, pivot) else 0.0
     for a in range(6):
         for b in range(6):
             fit[F_H + 6 * a + b] = H[a, b]
@@ -584,7 +641,7 @@ def model_matrices(G, pose, L, A, ml, ma):
     H, S = np.empty((6, 6)), np.empty((6, 6))
     g = np.empty(6)
     chi2 = evaluate(G, pose[0:3].copy(), pose[3:7].copy(), np.empty((3, 3)), L, A, ml, ma,
-                    H, g, np.empty(6), S, np.empty((3, 3)), np.empty((3, 3)))
+                    H, g, np.empty(6), S, np.empty((3, 3)), np.empty((3, 3)), True)
     return chi2, H, g, S
 
 
@@ -689,15 +746,28 @@ def _loop_closure_pass(G, L, A, ml, ma, rho, pose, ws, pivot):
     return True
 
 
-@njit(cache=True, error_model='numpy', _nrt=True)
+@njit(cache=True, error_model='numpy', _nrt=False)
 def loop_closure_start(G, W, L, A, ml, ma, guess, has_guess, pose, ws, pivot):
     """
     Global start (docs/spatial.md, sect. 4) into ``pose`` (7,); success.
 
     An angle-only cable's ``rho`` in its weights comes from the guess, else
     from the distance of its anchor to the workspace (or anchors') centre,
-    then from a first pass's pose.
+    then from a first pass's pose.  Where every cable with both angles has a
+    length (the usual row) the pass reads ``rho`` only at cables with a
+    length: the lengths serve as ``rho`` and nothing is allocated.
     """
+    n = G.shape[0]
+    for i in range(n):
+        if not ml[i] and ma[2 * i] and ma[2 * i + 1]:
+            return _loop_closure_start_distances(G, W, L, A, ml, ma, guess, has_guess, pose,
+                                                 ws, pivot)
+    return _loop_closure_pass(G, L, A, ml, ma, L, pose, ws, pivot)
+
+
+@njit(cache=True, error_model='numpy', _nrt=True)
+def _loop_closure_start_distances(G, W, L, A, ml, ma, guess, has_guess, pose, ws, pivot):
+    """:func:`loop_closure_start` where a cable has both angles and no length (allocates)."""
     n = G.shape[0]
     rho = np.empty(n)
     need = False
@@ -772,21 +842,26 @@ def _keep_better(fit, cand):
         copy_into(fit, cand)
 
 
-@njit(cache=True, error_model='numpy', _nrt=True)
+@njit(cache=True, error_model='numpy', _nrt=False)
 def start_pose(k, c, pose):
     """Write the k-th of the :data:`N_STARTS` fixed starts (position ``c``) into ``pose``."""
     yaw = (k // 5) * (math.pi / 4.0)
     axis = k % 5                          # 0: none, 1: +X, 2: -X, 3: +Y, 4: -Y
-    qy = np.array([0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)])
-    d = np.zeros(3)
+    d0 = d1 = 0.0
     if axis > 0:
-        d[(axis - 1) // 2] = START_TILT if axis % 2 == 1 else -START_TILT
+        tilt = START_TILT if axis % 2 == 1 else -START_TILT
+        if axis <= 2:
+            d0 = tilt
+        else:
+            d1 = tilt
     for j in range(3):
         pose[j] = c[j]
-    rotate_left(qy, d[0], d[1], d[2], pose[3:7])
+    q = pose[3:7]                         # the yaw, then tilted (rotate_left reads q first)
+    q[0], q[1], q[2], q[3] = 0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)
+    rotate_left(q, d0, d1, 0.0, q)
 
 
-@njit(cache=True, error_model='numpy', _nrt=True)
+@njit(cache=True, error_model='numpy', _nrt=False)
 def solve(G, W, L, A, ml, ma, guess, has_guess, fit, cand, ws, P, thr, rescue, mins,
           gfit):
     """
@@ -812,7 +887,7 @@ def solve(G, W, L, A, ml, ma, guess, has_guess, fit, cand, ws, P, thr, rescue, m
     for i in range(n):
         m += ml[i] + ma[2 * i] + ma[2 * i + 1]
         n_lengths += ml[i]
-    pose = np.empty(7)
+    pose, d6, c = ws[WS_POSE], ws[WS_D], ws[WS_C]
     fit[:] = math.nan
     fit[F_CONV] = 0.0
     fit[F_M] = m
@@ -820,7 +895,6 @@ def solve(G, W, L, A, ml, ma, guess, has_guess, fit, cand, ws, P, thr, rescue, m
         for j in range(mins.shape[0]):
             mins[j, F_CONV] = 0.0
         gfit[F_CONV] = 0.0
-    d6 = np.empty(6)
     if loop_closure_start(G, W, L, A, ml, ma, guess, has_guess, pose, ws, P[P_PIVOT]):
         newton(G, L, A, ml, ma, pose, fit, ws, P)
         if rescue:
@@ -836,12 +910,11 @@ def solve(G, W, L, A, ml, ma, guess, has_guess, fit, cand, ws, P, thr, rescue, m
         newton(G, L, A, ml, ma, pose, cand, ws, P)
         _keep_better(fit, cand)
         if rescue:
-            gfit[:] = cand
+            copy_into(gfit, cand)
             _add_minimum(mins, cand, d6, P)
     if not rescue:
         fit[F_M] = m
         return
-    c = np.empty(3)
     _centre(G, W, c)
     if fit[F_CONV] > 0.0:
         for k in range(3):
@@ -853,7 +926,7 @@ def solve(G, W, L, A, ml, ma, guess, has_guess, fit, cand, ws, P, thr, rescue, m
         _add_minimum(mins, cand, d6, P)
     if (has_guess and P[P_GUESS_MARGIN] > 0.0 and _usable(gfit) and fit[F_CONV] > 0.0
             and not gfit[F_CHI2] > fit[F_CHI2] + P[P_GUESS_MARGIN]):
-        fit[:] = gfit     # tracking: the guess's minimum unless another is better by the margin
+        copy_into(fit, gfit)    # tracking: the guess's minimum unless another is better by it
     fit[F_M] = m
 
 
@@ -890,8 +963,8 @@ def _add_minimum(mins, cand, d6, P):
         copy_into(mins[worst], cand)
 
 
-@njit(cache=True, error_model='numpy', _nrt=True)
-def cover_minima(fit, mins, cov, Hc, d6, P):
+@njit(cache=True, error_model='numpy', _nrt=False)
+def cover_minima(fit, mins, cov, Hc, d6, u, P):
     r"""
     Grow ``cov`` (6, 6) to cover the other minima that explain the data almost as well.
 
@@ -901,13 +974,13 @@ def cover_minima(fit, mins, cov, Hc, d6, P):
     ``C <- C + kappa d d^T`` with the least ``kappa`` that puts the minimum
     within ``COVER_SIGMA`` standard deviations: for ``q = d^T C^{-1} d``,
     ``d^T (C + kappa d d^T)^{-1} d = q / (1 + kappa q)``; ``C^{-1}`` (``Hc``,
-    scratch (6, 6)) follows by Sherman-Morrison.  Returns how many grew it.
+    scratch (6, 6)) follows by Sherman-Morrison; ``d6`` (9,), ``u`` (6,): scratch.
+    Returns how many grew it.
     """
     for a in range(6):
         for b in range(6):
             Hc[a, b] = fit[F_H + 6 * a + b]
     grown = 0
-    u = np.empty(6)
     for j in range(mins.shape[0]):
         m = mins[j]
         if not _usable(m) or m[F_CHI2] > fit[F_CHI2] + P[P_AMBIGUITY]:
@@ -932,10 +1005,10 @@ def cover_minima(fit, mins, cov, Hc, d6, P):
     return grown
 
 
-@njit(cache=True, error_model='numpy', _nrt=True)
+@njit(cache=True, error_model='numpy', _nrt=False)
 def _pose_distance2(a, b, d):
-    """``d^T H_a d`` of the pose difference ``d = (t_b - t_a, log(R_b R_a^T))``."""
-    e = np.empty(3)
+    """``d^T H_a d`` of the pose difference ``d[:6] = (t_b - t_a, log(R_b R_a^T))``; d (9,)."""
+    e = d[6:9]
     rotation_difference(b[F_Q:F_Q + 4], a[F_Q:F_Q + 4], e)
     for k in range(3):
         d[k] = b[F_T + k] - a[F_T + k]
@@ -947,15 +1020,16 @@ def _pose_distance2(a, b, d):
     return s
 
 
-@njit(cache=True, error_model='numpy', _nrt=True)
+@njit(cache=True, error_model='numpy', _nrt=False)
 def fuse_row(G, W, L, A, ml, ma, guess, has_guess, P, thr, fit, cand, best, trial_fit, ml2,
-             ma2, ws, mins):
+             ma2, ws, mins, passed):
     """
     One row: fit, chi-square test and single-fault exclusion; ``(status, excluded)``.
 
     ``excluded``: -1 none, ``i`` the length of cable i, ``n + i`` its angle pair.
     On return ``fit`` holds the reported fit and ``ml``, ``ma`` the measurements
     it uses, ``mins`` the distinct minima of the row's multi-start (:func:`solve`).
+    ``passed`` (2 n, FIT_SIZE): scratch, the exclusions that pass their test.
     """
     n = G.shape[0]
     m = 0
@@ -979,9 +1053,8 @@ def fuse_row(G, W, L, A, ml, ma, guess, has_guess, P, thr, fit, cand, best, tria
         return INCONSISTENT, -1
     best[:] = math.nan
     best_g = -1
-    d6 = np.empty(6)
-    passed = np.empty((2 * n, FIT_SIZE))          # every exclusion that passes its test
-    n_passed = 0
+    d6 = ws[WS_D]
+    n_passed = 0                                  # every exclusion that passes its test
     for grp in range(2 * n):
         for i in range(n):
             ml2[i] = ml[i]
@@ -1007,10 +1080,10 @@ def fuse_row(G, W, L, A, ml, ma, guess, has_guess, P, thr, fit, cand, best, tria
             continue
         if trial_fit[F_CHI2] > thr[dof - size]:
             continue
-        passed[n_passed, :] = trial_fit
+        copy_into(passed[n_passed], trial_fit)
         n_passed += 1
         if best_g < 0 or trial_fit[F_CHI2] < best[F_CHI2]:
-            best[:] = trial_fit
+            copy_into(best, trial_fit)
             best_g = grp
     # a rival: another exclusion that passes, fits nearly as well as the best and puts
     # the platform elsewhere (checked against the final best, every candidate)
@@ -1021,7 +1094,7 @@ def fuse_row(G, W, L, A, ml, ma, guess, has_guess, P, thr, fit, cand, best, tria
             rival = True
     if best_g < 0 or rival:
         return INCONSISTENT, -1
-    fit[:] = best
+    copy_into(fit, best)
     if best_g < n:
         ml[best_g] = False
     else:
@@ -1037,7 +1110,8 @@ def _scratch():
             np.zeros((12, 12)), np.empty(6), np.empty(7), np.empty((12, 12)), np.empty(12),
             np.zeros((12, 12)), np.empty(12), np.empty(12), np.empty((3, 3)),
             np.empty((3, 3)), np.empty(6), np.empty((3, 3)), np.empty((6, 6)),
-            np.empty((6, 6)), np.empty((3, 3)), np.zeros((3, 3)))
+            np.empty((6, 6)), np.empty((3, 3)), np.zeros((3, 3)), np.empty(7), np.empty(9),
+            np.empty(3), np.empty(6))
 
 
 @njit(cache=True, error_model='numpy', _nrt=True)
@@ -1047,6 +1121,7 @@ def _block(lo, hi, G, W, Z, C, out):
     P = C[:N_PARAMS]
     thr = C[N_PARAMS:N_PARAMS + 3 * n + 1]
     ws = _scratch()
+    passed = np.empty((2 * n, FIT_SIZE))
     fit = np.empty(FIT_SIZE)
     cand = np.empty(FIT_SIZE)
     best = np.empty(FIT_SIZE)
@@ -1065,6 +1140,7 @@ def _block(lo, hi, G, W, Z, C, out):
     Hm = np.empty((6, 6))
     e6 = np.empty(6)
     x6 = np.empty(6)
+    d9 = np.empty(9)
     for r in range(lo, hi):
         for i in range(n):
             rho = Z[r, i]
@@ -1082,7 +1158,7 @@ def _block(lo, hi, G, W, Z, C, out):
             s = math.sqrt(guess[3] ** 2 + guess[4] ** 2 + guess[5] ** 2 + guess[6] ** 2)
             has_guess = s > 0.0
         st, ex = fuse_row(G, W, L, A, ml, ma, guess, has_guess, P, thr, fit, cand, best,
-                          trial_fit, ml2, ma2, ws, mins)
+                          trial_fit, ml2, ma2, ws, mins, passed)
         o = out[r]
         valid = st < UNOBSERVABLE
         if valid:
@@ -1096,7 +1172,7 @@ def _block(lo, hi, G, W, Z, C, out):
         if valid:
             cholesky_inverse(Lf, cov, e6, x6, 6)
             if st == OK:
-                cover_minima(fit, mins, cov, Hc, e6, P)
+                cover_minima(fit, mins, cov, Hc, d9, e6, P)
             scale = fit[F_CHI2] / dof if (st == INCONSISTENT and dof > 0) else 1.0
             for k in range(7):
                 o[O_POSE + k] = fit[k]
