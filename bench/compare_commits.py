@@ -28,6 +28,13 @@ orientations, the robots' own noise, the truth as ``initial_guess`` where noted)
 - ``scipy trf``: ``scipy.optimize.least_squares`` on the ``single`` problem, analytic
   Jacobian, started at the truth (the same in both trees: the ratio to this tree's
   single fusion call is printed below the table).
+
+``--spatial``: the spatial (6-DOF) ``'fusion'`` instead, for each 8-cable example robot
+(``spatial_frame_8``, ``spatial_crane_8``, ``spatial_swivel_8``; seeded random poses
+and the robot's noise): a single ``estimate()`` call and the kernel alone
+(``fuse_serial`` of one row), per pose the best of 7 loops of 300 calls, the median
+over 5 poses [us]; a batch of N = 100 000 rows, wall time and CPU time (every thread,
+``time.process_time``) per row [us].
 """
 
 import argparse
@@ -139,6 +146,63 @@ def measure(config_dir):
     return out
 
 
+SPATIAL_ROBOTS = ('spatial_frame_8', 'spatial_crane_8', 'spatial_swivel_8')
+SPATIAL_FIGURES = tuple(
+    (f'{r}_{k}', f'{r}: {label}') for r in SPATIAL_ROBOTS
+    for k, label in (('estimate_us', 'single estimate() [us]'),
+                     ('kernel_us', 'kernel alone, one row [us]'),
+                     ('batch_us', 'batch N = 100 000, wall [us/row]'),
+                     ('batch_cpu_us', 'batch N = 100 000, CPU [us/row]')))
+
+
+def measure_spatial(config_dir):
+    """Run the spatial figures once in this process (the tree on ``sys.path``); return a dict."""
+    import time
+
+    import numpy as np
+
+    from cdpm_fk import estimate, Geometry
+    from cdpm_fk.core import spatial_estimators as se
+    from cdpm_fk.core.kernels import spatial as ks
+    from cdpm_fk.tools.spatial_study import random_poses
+
+    def best_us(fn, calls=300, rounds=7):
+        best = np.inf
+        for _ in range(rounds):
+            t0 = time.perf_counter()
+            for _ in range(calls):
+                fn()
+            best = min(best, (time.perf_counter() - t0) / calls)
+        return 1e6 * best
+
+    out = {}
+    for name in SPATIAL_ROBOTS:
+        g = Geometry.from_yaml(Path(config_dir) / f'{name}.yaml')
+        rng = np.random.default_rng(5)
+        P = random_poses(g, rng, 100000)
+        R, A = g.inverse_kinematics(P)
+        R = R + g.length_stddev * rng.standard_normal(R.shape)
+        A = A + g.angle_stddev * rng.standard_normal(A.shape)
+        C = se._constants(g.n, True, 1e-3)
+        G, W = se._table(g, None, None), se._workspace(g)
+        single, kernel = [], []
+        for k in range(5):
+            estimate(g, lengths=R[k], angles=A[k])
+            Z = np.full((1, 3 * g.n + 7), np.nan)
+            Z[0, :g.n], Z[0, g.n:3 * g.n] = R[k], A[k]
+            o = np.empty((1, ks.out_columns(g.n)))
+            single.append(best_us(lambda: estimate(g, lengths=R[k], angles=A[k])))
+            kernel.append(best_us(lambda: ks.fuse_serial(G, W, Z, C, o)))
+        out[f'{name}_estimate_us'] = float(np.median(single))
+        out[f'{name}_kernel_us'] = float(np.median(kernel))
+        estimate(g, lengths=R[:1000], angles=A[:1000])
+        t0, c0 = time.perf_counter(), time.process_time()
+        estimate(g, lengths=R, angles=A)
+        out[f'{name}_batch_us'] = 1e6 * (time.perf_counter() - t0) / len(R)
+        out[f'{name}_batch_cpu_us'] = 1e6 * (time.process_time() - c0) / len(R)
+    return out
+
+
 def _scipy_trf_us(g, L, T, x0, reps=200):
     """Seconds [us] of ``scipy.optimize.least_squares`` (trf, analytic Jacobian) per solve."""
     import time
@@ -175,10 +239,11 @@ def _scipy_trf_us(g, L, T, x0, reps=200):
     return 1e6 * (time.perf_counter() - t0) / reps
 
 
-def _run(tree):
+def _run(tree, spatial=False):
+    fn = 'measure_spatial' if spatial else 'measure'
     code = (f'import sys, json; sys.path.insert(0, {str(tree)!r}); '
             f'sys.path.insert(0, {str(ROOT / "bench")!r}); import compare_commits as c; '
-            f'print(json.dumps(c.measure({str(ROOT / "config")!r})))')
+            f'print(json.dumps(c.{fn}({str(ROOT / "config")!r})))')
     env = dict(os.environ, PYTHONDONTWRITEBYTECODE='1')
     res = subprocess.run([sys.executable, '-c', code], cwd=tree, env=env, check=True,
                          capture_output=True, text=True)
@@ -191,6 +256,8 @@ def main(argv=None):
     ap.add_argument('rev', help='the other commit (e.g. a tag or a hash)')
     ap.add_argument('--rounds', type=int, default=3)
     ap.add_argument('--out', default=None, help='also write the markdown table here')
+    ap.add_argument('--spatial', action='store_true',
+                    help="the spatial 'fusion' figures (8-cable robots) instead")
     args = ap.parse_args(argv)
     rev = subprocess.run(['git', 'rev-parse', '--short', args.rev], cwd=ROOT, check=True,
                          capture_output=True, text=True).stdout.strip()
@@ -202,16 +269,29 @@ def main(argv=None):
                        cwd=ROOT, check=True)
         try:
             old, new = [], []
+            if args.spatial:          # compile (or load) each tree's kernels before timing
+                for tree in (old_tree, ROOT):
+                    subprocess.run([sys.executable, '-c', 'from cdpm_fk.core import kernels; '
+                                    "kernels.warmup(('spatial',))"], cwd=tree, check=True,
+                                   capture_output=True)
             for _ in range(args.rounds):
-                old.append(_run(old_tree))
-                new.append(_run(ROOT))
+                old.append(_run(old_tree, args.spatial))
+                new.append(_run(ROOT, args.spatial))
         finally:
             subprocess.run(['git', 'worktree', 'remove', '--force', str(old_tree)], cwd=ROOT,
                            check=False)
     lines = [f'Command: `python bench/compare_commits.py {args.rev} --rounds {args.rounds}'
+             + (' --spatial' if args.spatial else '')
              + (f' --out {args.out}' if args.out else '') + '` '
              f'({rev} beside the working tree at {head}; best of {args.rounds} alternating '
-             'rounds)', '', f'| figure | {rev} | this tree | ratio |', '|---|---|---|---|']
+             'rounds; load average ' + ' / '.join(f'{v:.1f}' for v in os.getloadavg())
+             + ')', '', f'| figure | {rev} | this tree | ratio |', '|---|---|---|---|']
+    if args.spatial:
+        for key, label in SPATIAL_FIGURES:
+            a, b = min(r[key] for r in old), min(r[key] for r in new)
+            lines.append(f'| {label} | {a:.2f} | {b:.2f} | {a / b:.2f}x |')
+        _emit(lines, args.out)
+        return
     scipy_new = min(r['scipy_trf_us'] for r in new)
     for key, label in FIGURES:
         a, b = min(r[key] for r in old), min(r[key] for r in new)
@@ -220,10 +300,14 @@ def main(argv=None):
     single_new = min(r['single_us'] for r in new)
     lines += ['', f'scipy trf / this tree\'s single fusion call: {scipy_new / single_new:.0f}x '
               '(the same 4-cable problem; scipy started at the truth).']
+    _emit(lines, args.out)
+
+
+def _emit(lines, out):
     md = '\n'.join(lines)
     print(md)
-    if args.out:
-        Path(args.out).write_text(md + '\n')
+    if out:
+        Path(out).write_text(md + '\n')
 
 
 if __name__ == '__main__':

@@ -38,6 +38,7 @@ NaN = missing.  No rclpy here.
 """
 
 from dataclasses import dataclass
+import math
 
 import numpy as np
 
@@ -130,6 +131,7 @@ class Estimate:
 
 
 _FLAGS = {}        # read-only flag arrays of single estimates, by (n, kernel key)
+_SPATIAL = []      # the spatial estimators' module, imported at the first spatial call
 
 
 # ------------------------------------------------------------------- entry point
@@ -192,12 +194,22 @@ def estimate(geometry, lengths=None, angles=None, *, length_stddev=None, angle_s
 
     """
     if type(geometry) is SpatialGeometry:          # 6-DOF: docs/spatial.md
-        from .spatial_estimators import estimate_spatial
-        return estimate_spatial(geometry, lengths, angles, length_stddev=length_stddev,
-                                angle_stddev=angle_stddev, method=method,
-                                initial_guess=initial_guess, fault_exclusion=fault_exclusion,
-                                false_alarm_rate=false_alarm_rate,
-                                guess_margin=guess_margin)
+        if not _SPATIAL:
+            from . import spatial_estimators
+            _SPATIAL.append(spatial_estimators)
+        se = _SPATIAL[0]
+        if (method == 'fusion' and length_stddev is None and angle_stddev is None
+                and type(fault_exclusion) is bool and type(false_alarm_rate) is float
+                and type(guess_margin) is float and 0.0 <= guess_margin < math.inf):
+            est = se._single_fusion(geometry, lengths, angles, initial_guess, fault_exclusion,
+                                    false_alarm_rate, guess_margin)      # the node's call
+            if est is not None:
+                return est
+        return se.estimate_spatial(geometry, lengths, angles, length_stddev=length_stddev,
+                                   angle_stddev=angle_stddev, method=method,
+                                   initial_guess=initial_guess, fault_exclusion=fault_exclusion,
+                                   false_alarm_rate=false_alarm_rate,
+                                   guess_margin=guess_margin)
     if (method == 'fusion' and length_stddev is None and angle_stddev is None
             and type(fault_exclusion) is bool and type(false_alarm_rate) is float
             and type(guess_margin) is float):

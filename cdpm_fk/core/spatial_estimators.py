@@ -191,13 +191,22 @@ def estimate_spatial(geometry, lengths=None, angles=None, *, length_stddev=None,
 
 
 def _plain(values, size):
-    """Whether ``values`` is a float64 vector of ``size`` (the lean lane takes it as is)."""
+    """
+    Whether ``values`` is a float64 vector of ``size`` the lean lane passes to its kernel.
+
+    Native byte order, C-contiguous, aligned and writeable (``flags.carray``):
+    the one array type the kernel is compiled (and cached) for, so that no
+    input makes numba compile at run time; any other goes the general path.
+    """
     return (type(values) is np.ndarray and values.shape == (size,)
-            and values.dtype == np.float64)
+            and values.dtype == np.float64 and values.flags.carray)
 
 
 _NAN7 = np.full(7, np.nan)
 _NAN7.setflags(write=False)
+# the lean lane's "no guess": writeable like a caller's guess (one kernel signature for
+# both); the kernel only reads it
+_NO_GUESS = np.full(7, np.nan)
 _FLAGS = {}        # read-only flag arrays of single estimates, by their kernel output
 
 
@@ -206,10 +215,11 @@ def _single_fusion(g, lengths, angles, initial_guess, fault_exclusion, false_ala
     """
     One ``'fusion'`` estimate of plain float vectors (the node's call), or None.
 
-    The same kernel as the general path (:func:`.kernels.spatial.fuse_one`, one
-    packed table per parameter set, cached on the geometry); only the input
-    checks and the output packing are leaner (views of one output row, the
-    flag arrays shared between estimates with the same output flags).
+    The same kernel as the general path (:func:`.kernels.spatial.fuse_parts`:
+    the row assembled in the kernel, one packed table per parameter set,
+    cached on the geometry); only the input checks and the output packing are
+    leaner (views of one output row, the flag arrays shared between estimates
+    with the same output flags).
     """
     n = g.n
     if not (_plain(lengths, n) and _plain(angles, 2 * n)
@@ -227,10 +237,10 @@ def _single_fusion(g, lengths, angles, initial_guess, fault_exclusion, false_ala
         packed = dict(g.__dict__.get('_kernel_packed', _NO_PACKED))
         packed[key] = K
         object.__setattr__(g, '_kernel_packed', packed)
-    z = np.concatenate((lengths, angles, _NAN7 if initial_guess is None else initial_guess))
-    o = np.empty(ks.out_columns(n))
-    ks.fuse_one(K, z, o)
-    code = int(o[ks.O_STATUS])
+    o = np.empty(ks.O_USED + 3 * n)
+    ks.fuse_parts(K, lengths, angles, _NO_GUESS if initial_guess is None else initial_guess, o)
+    code, chi2, dof = o[ks.O_STATUS:ks.O_EXCLUDED].tolist()     # O_STATUS, O_CHI2, O_DOF
+    code = int(code)
     fkey = o[ks.O_EXCLUDED:].tobytes()
     flags = _FLAGS.get(fkey)
     if flags is None:
@@ -248,8 +258,8 @@ def _single_fusion(g, lengths, angles, initial_guess, fault_exclusion, false_ala
     est = object.__new__(Estimate)                  # the dataclass __init__ skipped: views
     est.__dict__.update(
         pose=o[ks.O_POSE:ks.O_POSE + 7], covariance=o[ks.O_COV:ks.O_COV + 36].reshape(6, 6),
-        valid=code < ks.UNOBSERVABLE, status=_STATUS_NAMES[code], chi2=float(o[ks.O_CHI2]),
-        dof=int(o[ks.O_DOF]), excluded_lengths=flags[0], excluded_angles=flags[1],
+        valid=code < ks.UNOBSERVABLE, status=_STATUS_NAMES[code], chi2=chi2,
+        dof=int(dof), excluded_lengths=flags[0], excluded_angles=flags[1],
         used_lengths=flags[2], used_angles=flags[3], method='fusion')
     return est
 
@@ -361,4 +371,5 @@ def warmup():
                      guess_margin=9.0)
     estimate_spatial(g, lengths=rho[0], angles=ang[0], initial_guess=pose[0],
                      guess_margin=9.0)
+    estimate_spatial(g, lengths=rho[0], angles=ang[0])          # ... and without a guess
     return single, estimate_spatial(g, lengths=rho, angles=ang), pose.copy()

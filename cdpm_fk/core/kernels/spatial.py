@@ -338,7 +338,7 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T, curvature):
     ml, ma : ndarray of bool, shape (n,), (2n,)
         Measurements in use.
     H, g, row, S, K, T : scratch (6, 6), (6,), (6,), (6, 6), (3, 3), (3, 3)
-        ``H``, ``g`` and ``S`` filled.
+        ``H``, ``g`` and ``S`` filled (``row`` unused).
     curvature : bool
         False: ``S`` is left zero (the second derivatives are not computed);
         chi2, ``H`` and ``g`` are the same, bit for bit.
@@ -359,6 +359,11 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T, curvature):
             H[a, b] = 0.0
             S[a, b] = 0.0
     chi2 = 0.0
+    # g and the upper triangle of H accumulate in locals (registers; the arrays could
+    # alias for the compiler, so each += on them was a load and a store): the same sums
+    g0 = g1 = g2 = g3 = g4 = g5 = 0.0
+    h00 = h01 = h02 = h03 = h04 = h05 = h11 = h12 = h13 = h14 = h15 = 0.0
+    h22 = h23 = h24 = h25 = h33 = h34 = h35 = h44 = h45 = h55 = 0.0
     for i in range(n):
         use_l, use_az, use_el = ml[i], ma[2 * i], ma[2 * i + 1]
         if not (use_l or use_az or use_el):
@@ -453,15 +458,38 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T, curvature):
                 wy = M[3] * gx + M[4] * gy + M[5] * gz
                 wz = M[6] * gx + M[7] * gy + M[8] * gz
             inv_s = 1.0 / s
-            row[0], row[1], row[2] = wx * inv_s, wy * inv_s, wz * inv_s
-            row[3] = (qy * wz - qz * wy) * inv_s                     # (R p) x w
-            row[4] = (qz * wx - qx * wz) * inv_s
-            row[5] = (qx * wy - qy * wx) * inv_s
+            r0, r1, r2 = wx * inv_s, wy * inv_s, wz * inv_s          # the row of J
+            r3 = (qy * wz - qz * wy) * inv_s                         # (R p) x w
+            r4 = (qz * wx - qx * wz) * inv_s
+            r5 = (qx * wy - qy * wx) * inv_s
             chi2 += e * e
-            for a in range(6):
-                g[a] += row[a] * e
-                for b in range(a, 6):
-                    H[a, b] += row[a] * row[b]
+            g0 += r0 * e
+            g1 += r1 * e
+            g2 += r2 * e
+            g3 += r3 * e
+            g4 += r4 * e
+            g5 += r5 * e
+            h00 += r0 * r0
+            h01 += r0 * r1
+            h02 += r0 * r2
+            h03 += r0 * r3
+            h04 += r0 * r4
+            h05 += r0 * r5
+            h11 += r1 * r1
+            h12 += r1 * r2
+            h13 += r1 * r3
+            h14 += r1 * r4
+            h15 += r1 * r5
+            h22 += r2 * r2
+            h23 += r2 * r3
+            h24 += r2 * r4
+            h25 += r2 * r5
+            h33 += r3 * r3
+            h34 += r3 * r4
+            h35 += r3 * r5
+            h44 += r4 * r4
+            h45 += r4 * r5
+            h55 += r5 * r5
             cx += c * wx
             cy += c * wy
             cz += c * wz
@@ -471,6 +499,13 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T, curvature):
             T[1, 0], T[2, 0], T[2, 1] = T[0, 1], T[0, 2], T[1, 2]
             _add_mount_curvature(K, T, M)
         _add_curvature(S, K, cx, cy, cz, qx, qy, qz)
+    g[0], g[1], g[2], g[3], g[4], g[5] = g0, g1, g2, g3, g4, g5
+    H[0, 0], H[0, 1], H[0, 2], H[0, 3], H[0, 4], H[0, 5] = h00, h01, h02, h03, h04, h05
+    H[1, 1], H[1, 2], H[1, 3], H[1, 4], H[1, 5] = h11, h12, h13, h14, h15
+    H[2, 2], H[2, 3], H[2, 4], H[2, 5] = h22, h23, h24, h25
+    H[3, 3], H[3, 4], H[3, 5] = h33, h34, h35
+    H[4, 4], H[4, 5] = h44, h45
+    H[5, 5] = h55
     for a in range(6):
         for b in range(a):
             H[a, b] = H[b, a]
@@ -1253,3 +1288,22 @@ def fuse_one(K, z, o):
     G = K[nc + 6:nc + 6 + G_COLUMNS * n].reshape((n, G_COLUMNS))
     Z = z.reshape((1, z.shape[0]))
     _block(0, Z.shape[0], G, K[nc:nc + 6], Z, K[:nc], o.reshape((1, o.shape[0])))
+
+
+@njit(cache=True, error_model='numpy', _nrt=True)
+def fuse_parts(K, lengths, angles, guess, o):
+    """
+    :func:`fuse_one` of the row ``[lengths, angles, guess]``, assembled here (the single call).
+
+    ``lengths`` (n,), ``angles`` (2 n,) and ``guess`` (7,) as :func:`fuse_batch`
+    reads a row of ``Z``; ``K`` is :func:`pack` of the same robot.
+    """
+    n = lengths.shape[0]
+    z = np.empty(3 * n + 7)
+    for i in range(n):
+        z[i] = lengths[i]
+    for k in range(2 * n):
+        z[n + k] = angles[k]
+    for k in range(7):
+        z[3 * n + k] = guess[k]
+    fuse_one(K, z, o)
