@@ -683,21 +683,16 @@ def model_matrices(G, pose, L, A, ml, ma):
 # --------------------------------------------------------------- global start
 @njit(cache=True, error_model='numpy', _nrt=False)
 def _add_row(N12, r12, a, c0, c1, c2, p, b, rhs, w):
-    """
-    Add ``w (a^T z - rhs')^2`` of ``c^T (t + R p - b) = rhs`` to the normal system.
-
-    ``a`` (12,) is unused: the row is a tuple (no array the compiler must take
-    for an alias of ``N12``, so it stays in registers), the same products.
-    """
-    p0, p1, p2 = p[0], p[1], p[2]
-    v = (c0, c1, c2, c0 * p0, c0 * p1, c0 * p2, c1 * p0, c1 * p1, c1 * p2, c2 * p0, c2 * p1,
-         c2 * p2)
+    """Add ``w (a^T z - rhs')^2`` of ``c^T (t + R p - b) = rhs`` to the normal system."""
+    a[0], a[1], a[2] = c0, c1, c2
+    for i in range(3):
+        for j in range(3):
+            a[3 + 3 * i + j] = a[i] * p[j]
     rhs_ = rhs + c0 * b[0] + c1 * b[1] + c2 * b[2]
     for i in range(12):
-        wa = w * v[i]
-        r12[i] += wa * rhs_
+        r12[i] += w * a[i] * rhs_
         for j in range(i, 12):
-            N12[i, j] += wa * v[j]
+            N12[i, j] += w * a[i] * a[j]
 
 
 @njit(cache=True, error_model='numpy', _nrt=False)
