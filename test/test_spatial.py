@@ -507,3 +507,48 @@ def test_single_lane_with_a_guess_equals_the_general_path(robot):
         assert np.array_equal(one.covariance, ref.covariance[0], equal_nan=True)
         for f in ('excluded_lengths', 'excluded_angles', 'used_lengths', 'used_angles'):
             assert np.array_equal(getattr(one, f), getattr(ref, f)[0]), f
+
+
+def test_single_lane_input_forms_agree_and_compile_nothing_new(robot):
+    """
+    Any float vector form gives the batch's row, and none compiles the kernel anew.
+
+    Plain float64 C-contiguous writeable vectors go to the lean lane's kernel as
+    they are; float32, read-only and strided vectors and lists take the general
+    path (another array type would compile a kernel specialisation in the middle
+    of a 1 kHz node).  Each is bit for bit the batch of one of its float64 values.
+    """
+    from cdpm_fk.core.kernels import spatial as ks
+    rng = np.random.default_rng(47)
+    poses = random_poses(robot, rng, 3)
+    rho, ang = noisy(robot, poses, rng)
+    ang[2, 4] += 0.3                                   # one row with a gimbal fault
+    for _ in range(2):                # the first call packs the constants (general path)
+        estimate(robot, lengths=rho[0], angles=ang[0], initial_guess=poses[0])
+        estimate(robot, lengths=rho[0], angles=ang[0])
+    signatures = list(ks.fuse_parts.signatures)
+    assert len(signatures) == 1
+    for k in range(3):
+        wide = np.zeros((robot.n, 2))
+        wide[:, 0] = rho[k]
+        ro = ang[k].copy()
+        ro.setflags(write=False)
+        forms = {'float64': (rho[k], ang[k], poses[k]), 'no guess': (rho[k], ang[k], None),
+                 'float32': (rho[k].astype(np.float32), ang[k].astype(np.float32),
+                             poses[k].astype(np.float32)),
+                 'read-only': (rho[k], ro, poses[k]), 'strided': (wide[:, 0], ang[k], poses[k]),
+                 'lists': (list(rho[k]), list(ang[k]), tuple(poses[k]))}
+        for name, (lengths, angles, guess) in forms.items():
+            one = estimate(robot, lengths=lengths, angles=angles, initial_guess=guess)
+            as64 = [None if v is None else np.array(v, dtype=np.float64)[None]
+                    for v in (lengths, angles, guess)]
+            ref = estimate(robot, lengths=as64[0], angles=as64[1], initial_guess=as64[2])
+            assert one.status == ref.status[0] and one.valid == ref.valid[0], name
+            assert type(one.chi2) is float and type(one.dof) is int, name
+            assert one.dof == ref.dof[0] and one.chi2 == ref.chi2[0], name
+            for f in ('pose', 'covariance', 'excluded_lengths', 'excluded_angles',
+                      'used_lengths', 'used_angles'):
+                assert np.array_equal(getattr(one, f), getattr(ref, f)[0]), (name, f)
+                assert getattr(one, f).shape == getattr(ref, f)[0].shape, (name, f)
+    assert estimate(robot, lengths=rho[2], angles=ang[2]).status == 'excluded'
+    assert list(ks.fuse_parts.signatures) == signatures
