@@ -341,11 +341,15 @@ class FusionLogic:
                           msg.position)
             self._handle_fields(topic, *fields)
         except Exception as e:  # noqa: BLE001 - a bug must not take the node down
-            if not self.context.ok():      # shutting down: the publisher is already gone
-                return
-            self.counters.internal_errors += 1
-            self._warn('internal_error', f'{_KIND_NAMES[topic]}: message dropped by an '
-                                         f'internal error: {type(e).__name__}: {e}')
+            self._internal_error(topic, e)
+
+    def _internal_error(self, topic, error):
+        """Count and WARN a message dropped by an exception (not while shutting down)."""
+        if not self.context.ok():          # shutting down: the publisher is already gone
+            return
+        self.counters.internal_errors += 1
+        self._warn('internal_error', f'{_KIND_NAMES[topic]}: message dropped by an '
+                                     f'internal error: {type(error).__name__}: {error}')
 
     def _unreadable(self, topic, data, error):
         """Drop bytes that neither the reader nor rclpy read as a JointState (WARN)."""
@@ -361,11 +365,7 @@ class FusionLogic:
             stamp = msg.header.stamp
             self._handle_fields(topic, stamp.sec, stamp.nanosec, msg.name, msg.position)
         except Exception as e:  # noqa: BLE001 - a bug must not take the node down
-            if not self.context.ok():      # shutting down: the publisher is already gone
-                return
-            self.counters.internal_errors += 1
-            self._warn('internal_error', f'{_KIND_NAMES[topic]}: message dropped by an '
-                                         f'internal error: {type(e).__name__}: {e}')
+            self._internal_error(topic, e)
 
     def _now_ns(self):
         """

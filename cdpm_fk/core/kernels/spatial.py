@@ -199,36 +199,14 @@ def cholesky_solve(Lf, b, x, k):
 
 @njit(cache=True, error_model='numpy', _nrt=False)
 def cholesky6(A, Lf, pivot):
-    """:func:`cholesky` of a 6 x 6 matrix: the same operations, the loops' bounds fixed."""
-    for j in range(6):
-        s = A[j, j]
-        for m in range(j):
-            s -= Lf[j, m] * Lf[j, m]
-        if not s > pivot * A[j, j] or not A[j, j] > 0.0:
-            return False
-        d = math.sqrt(s)
-        Lf[j, j] = d
-        for i in range(j + 1, 6):
-            s = A[i, j]
-            for m in range(j):
-                s -= Lf[i, m] * Lf[j, m]
-            Lf[i, j] = s / d
-    return True
+    """:func:`cholesky` of a 6 x 6 matrix (the bound a constant the compiler unrolls by)."""
+    return cholesky(A, Lf, 6, pivot)
 
 
 @njit(cache=True, error_model='numpy', _nrt=False)
 def cholesky_solve6(Lf, b, x):
-    """:func:`cholesky_solve` of a 6 x 6 factor: the same operations, the bounds fixed."""
-    for i in range(6):
-        s = b[i]
-        for m in range(i):
-            s -= Lf[i, m] * x[m]
-        x[i] = s / Lf[i, i]
-    for i in range(5, -1, -1):
-        s = x[i]
-        for m in range(i + 1, 6):
-            s -= Lf[m, i] * x[m]
-        x[i] = s / Lf[i, i]
+    """:func:`cholesky_solve` of a 6 x 6 factor (the bound a constant)."""
+    cholesky_solve(Lf, b, x, 6)
 
 
 @njit(cache=True, error_model='numpy', _nrt=False)
