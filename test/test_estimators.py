@@ -881,6 +881,45 @@ def test_three_lengths_beyond_a_fold_single_equals_the_batch(robot):
     np.testing.assert_allclose(one.pose, two.pose[0], atol=1e-10, rtol=0)
 
 
+def test_output_key_is_equal_exactly_where_the_fields_it_stands_for_are():
+    """
+    The single lanes share an estimate's flag arrays, status and dof by the kernel's key.
+
+    Checked against the tuple it stands for (used flags, excluded index, status,
+    dof) on random outputs with repeats: one key, one tuple, and back (among
+    outputs of one size, as a robot's are); -1 outside the ranges it encodes.
+    """
+    from cdpm_fk.core.kernels.lane import MAX_FLAGS, output_key
+    rng = np.random.default_rng(5)
+    for n_used in (1, 2, 6, 8, 24, MAX_FLAGS):
+        by_key, by_fields, drawn = {}, {}, []
+        for _ in range(1500):
+            if drawn and rng.random() < 0.3:          # a repeat, other positive flag values
+                used, ex, status, dof = drawn[rng.integers(len(drawn))]
+            else:
+                used = tuple(bool(b) for b in rng.random(n_used) < rng.random())
+                ex, status, dof = int(rng.integers(-1, n_used)), int(rng.integers(8)), \
+                    int(rng.integers(64))
+                drawn.append((used, ex, status, dof))
+            o = np.zeros(3 + n_used)
+            o[3:] = np.where(used, rng.uniform(0.5, 2.0, n_used), 0.0)
+            o[1] = ex
+            key = output_key(o, 3, n_used, 1, status, dof)
+            assert 0 <= key < 2 ** 63
+            fields = (used, ex, status, dof)
+            assert by_key.setdefault(key, fields) == fields
+            assert by_fields.setdefault(fields, key) == key
+        assert len(by_key) == len(set(drawn))
+    o = np.zeros(3 + MAX_FLAGS + 1)
+    assert output_key(o, 3, MAX_FLAGS + 1, 1, 0, 0) == -1
+    assert output_key(o, 3, 4, 1, 8, 0) == output_key(o, 3, 4, 1, 0, 64) == -1
+    o[1] = 5.0                                        # an excluded index beyond the flags
+    assert output_key(o, 3, 4, 1, 0, 0) == -1
+    none = np.zeros(7)
+    none[1] = -1.0                                    # "none excluded" as the fusion writes it
+    assert output_key(o, 3, 4, -1, 0, 0) == output_key(none, 3, 4, 1, 0, 0) >= 0
+
+
 @pytest.mark.parametrize('method', METHODS)
 def test_single_call_input_forms_agree_and_compile_nothing_new(method):
     """

@@ -130,7 +130,6 @@ class Estimate:
                 + [f'{nm}/angle' for nm, e in zip(geometry.names, self.excluded_angles) if e])
 
 
-_FLAGS = {}        # read-only flag arrays of single estimates, by (n, kernel key)
 _SPATIAL = []      # the spatial estimators' module, imported at the first spatial call
 
 
@@ -400,22 +399,30 @@ _NAN3 = np.full(3, np.nan)
 _out_columns = kf.out_columns
 _fuse_one = kf.fuse_one
 _new_estimate = object.__new__
-_POSE, _COV = slice(kf.O_POSE, kf.O_POSE + 3), slice(kf.O_COV, kf.O_COV + 9)
-_USED, _EXCLUDED = kf.O_USED, kf.O_EXCLUDED
+_set_attribute = object.__setattr__
+_USED = kf.O_USED
 _UNOBSERVABLE = kf.UNOBSERVABLE
+assert kf.O_POSE == 0 and kf.O_COV == 3      # the lean lane's (rows, 3) output views
 
 
 def _packed_constants(geometry, fault_exclusion, false_alarm_rate, guess_margin):
-    """:func:`.kernels.fusion.pack` of the geometry's table, cached on it per parameter set."""
+    """
+    The lean lane of a parameter set: ``(K, templates, n, shape)``, cached on the geometry.
+
+    ``K`` is :func:`.kernels.fusion.pack` of the geometry's table, ``templates``
+    :func:`_lane_estimate`'s fields by output key, ``shape`` the output's
+    (:func:`.kernels.fusion.fuse_one`).
+    """
     C = _PARAMS.get((fault_exclusion, false_alarm_rate, geometry.n, guess_margin))
     if C is None:
         return None
     K = kf.pack(C, _workspace(geometry), _geometry_table(geometry, None, None))
     K.setflags(write=False)
     packed = dict(geometry.__dict__.get('_kernel_packed', _NO_PACKED))
-    packed[(fault_exclusion, false_alarm_rate, guess_margin)] = K
+    lane = packed[(fault_exclusion, false_alarm_rate, guess_margin)] = (
+        K, {}, geometry.n, (-(-_out_columns(geometry.n) // 3), 3))
     object.__setattr__(geometry, '_kernel_packed', packed)
-    return K
+    return lane
 
 
 def _lane_inputs(n, lengths, angles, initial_guess):
@@ -431,45 +438,59 @@ def _lane_inputs(n, lengths, angles, initial_guess):
     return lengths, angles, initial_guess
 
 
-def _lane_flags(cache, key, o, used, excluded):
+def _lane_estimate(o, pose, covariance, chi2, key, templates, fields, n, method):
     """
-    Return the read-only flag vectors (excluded, used lengths and angles) of one estimate.
+    Build the ``Estimate`` of one single-call output ``o`` (a lean lane's last step).
 
-    ``o[used:used + 2 n]`` > 0 where a length, then an angle, is used;
-    ``o[excluded]`` the excluded measurement's index (-1: none; ``excluded``
-    None: none).  Shared between estimates with the same kernel ``key``
-    ``(n, k)`` (k -1: none), in a bounded ``cache``.
+    ``pose`` and ``covariance`` are views of ``o``, ``chi2`` a float and
+    ``key`` the kernel's :func:`.kernels.lane.output_key`.  The other fields
+    (valid, status, dof, the read-only flag arrays, the method) are fixed by
+    the key: ``fields(o, n, method)`` builds them into a dict once per key,
+    kept in ``templates`` (bounded), and each estimate gets a copy; key -1
+    builds them anew.  The dataclass ``__init__`` is skipped: the fields are
+    set as one dict.
     """
-    flags = cache.get(key)
-    if flags is None:
-        n = key[0]
-        b = np.zeros(4 * n, dtype=bool)
-        b[:2 * n] = o[used:used + 2 * n] > 0.0
-        ex = -1 if excluded is None else int(o[excluded])
-        if ex >= 0:
-            b[2 * n + ex] = True
-        b.setflags(write=False)
-        flags = (b[2 * n:3 * n], b[3 * n:], b[:n], b[n:2 * n])
-        if key[1] >= 0:
-            if len(cache) > 256:        # bounded: flags of n <= 16 cables are few
-                cache.clear()
-            cache[key] = flags
-    return flags
-
-
-def _lane_estimate(o, valid, status, chi2, dof, flags, method):
-    """Build an ``Estimate`` without the dataclass ``__init__``: views of one output ``o``."""
-    est = _new_estimate(Estimate)
-    d = est.__dict__
-    d['pose'] = o[_POSE]
-    d['covariance'] = o[_COV].reshape(3, 3)
-    d['valid'] = valid
-    d['status'] = status
+    t = templates.get(key)
+    if t is None:
+        t = fields(o, n, method)
+        if key >= 0:
+            if len(templates) > 256:        # bounded: a robot's flag patterns are few
+                templates.clear()
+            templates[key] = t
+    d = t.copy()
+    d['pose'] = pose
+    d['covariance'] = covariance
     d['chi2'] = chi2
-    d['dof'] = dof
-    d['excluded_lengths'], d['excluded_angles'], d['used_lengths'], d['used_angles'] = flags
-    d['method'] = method
+    est = _new_estimate(Estimate)
+    _set_attribute(est, '__dict__', d)
     return est
+
+
+def _fusion_fields(o, n, method):
+    """:func:`_lane_estimate`'s fields of a planar ``'fusion'`` output (:mod:`.kernels.fusion`)."""
+    o = o.reshape(-1)
+    code, ex = int(o[kf.O_STATUS]), int(o[kf.O_EXCLUDED])
+    b = np.zeros(4 * n, dtype=bool)
+    b[:2 * n] = o[_USED:_USED + 2 * n] > 0.0
+    if ex >= 0:
+        b[2 * n + ex] = True
+    b.setflags(write=False)
+    return {'valid': code < _UNOBSERVABLE, 'status': _STATUS_NAMES[code],
+            'dof': int(o[kf.O_DOF]), 'excluded_lengths': b[2 * n:3 * n],
+            'excluded_angles': b[3 * n:], 'used_lengths': b[:n], 'used_angles': b[n:2 * n],
+            'method': method}
+
+
+def _method_fields(o, n, method):
+    """:func:`_lane_estimate`'s fields of a paper's method (:func:`.kernels.methods.solve_one`)."""
+    o = o.reshape(-1)
+    valid = bool(o[12] > 0.0)
+    b = np.zeros(4 * n, dtype=bool)
+    b[:2 * n] = o[15:15 + 2 * n] > 0.0
+    b.setflags(write=False)
+    return {'valid': valid, 'status': 'ok' if valid else 'unobservable', 'dof': int(o[14]),
+            'excluded_lengths': b[2 * n:3 * n], 'excluded_angles': b[3 * n:],
+            'used_lengths': b[:n], 'used_angles': b[n:2 * n], 'method': method}
 
 
 def _single_fusion(geometry, lengths, angles, initial_guess, fault_exclusion,
@@ -479,21 +500,21 @@ def _single_fusion(geometry, lengths, angles, initial_guess, fault_exclusion,
 
     Takes float vectors and the geometry's own standard deviations; any
     other input goes through the general path (None), which validates it.
+    The output is a ``(rows, 3)`` array: the pose its row 0 and the
+    covariance its rows 1 to 3, views without a reshape.
     """
-    n = geometry.n
-    inputs = _lane_inputs(n, lengths, angles, initial_guess)
+    lane = geometry.__dict__.get('_kernel_packed', _NO_PACKED).get(
+        (fault_exclusion, false_alarm_rate, guess_margin))
+    if lane is None:
+        lane = _packed_constants(geometry, fault_exclusion, false_alarm_rate, guess_margin)
+        if lane is None:
+            return None
+    inputs = _lane_inputs(lane[2], lengths, angles, initial_guess)
     if inputs is None:
         return None
-    K = geometry.__dict__.get('_kernel_packed', _NO_PACKED).get(
-        (fault_exclusion, false_alarm_rate, guess_margin))
-    if K is None:
-        K = _packed_constants(geometry, fault_exclusion, false_alarm_rate, guess_margin)
-        if K is None:
-            return None
-    o = np.empty(_out_columns(n))
-    code, chi2, dof, key = _fuse_one(K, *inputs, o)
-    flags = _lane_flags(_FLAGS, (n, key), o, _USED, _EXCLUDED)
-    return _lane_estimate(o, code < _UNOBSERVABLE, _STATUS_NAMES[code], chi2, dof, flags,
+    o = np.empty(lane[3])
+    chi2, key = _fuse_one(lane[0], *inputs, o)
+    return _lane_estimate(o, o[0], o[1:4], chi2, key, lane[1], _fusion_fields, lane[2],
                           'fusion')
 
 
@@ -505,26 +526,26 @@ def _single_method(geometry, method, lengths, angles, initial_guess):
     without pulleys (the general path refuses one with them).
     """
     n = geometry.n
-    K = geometry.__dict__.get('_kernel_methods_packed')
-    if K is None:
+    lane = geometry.__dict__.get('_kernel_methods_packed')
+    if lane is None:
         if geometry.has_pulleys:
             return None
         K = km.pack(geometry.anchors, geometry.attachments, geometry.length_stddev,
                     geometry.angle_stddev, geometry.length_offset, geometry.length_scale,
                     _workspace(geometry))
         K.setflags(write=False)
-        object.__setattr__(geometry, '_kernel_methods_packed', K)
+        lane = (K, {})
+        object.__setattr__(geometry, '_kernel_methods_packed', lane)
     inputs = _lane_inputs(n, lengths, angles, initial_guess)
     if inputs is None:
         return None
-    o = np.empty(15 + 2 * n)            # methods.solve_one's output
-    valid, chi2, dof, key = _solve_one(km.METHOD_CODES[method], K, *inputs, o)
-    flags = _lane_flags(_METHOD_FLAGS, (n, key), o, 15, None)
-    return _lane_estimate(o, valid, 'ok' if valid else 'unobservable', chi2, dof, flags,
+    o = np.empty((-(-(15 + 2 * n) // 3), 3))    # methods.solve_one's output
+    code = km.METHOD_CODES[method]
+    chi2, key = _solve_one(code, lane[0], *inputs, o)
+    return _lane_estimate(o, o[0], o[1:4], chi2, key * 8 + code, lane[1], _method_fields, n,
                           method)
 
 
-_METHOD_FLAGS = {}
 _solve_one = km.solve_one
 
 

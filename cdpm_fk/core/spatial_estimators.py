@@ -12,7 +12,7 @@ only the angles; each is the maximum-likelihood estimate of that subset
 import numpy as np
 
 from . import integrity
-from .estimators import Estimate
+from .estimators import _lane_estimate, Estimate
 from .inputs import guess_margin_value
 from .kernels import spatial as ks
 from .spatial_geometry import SpatialGeometry
@@ -199,7 +199,10 @@ def _plain(values, size):
     input makes numba compile at run time; any other goes the general path.
     """
     return (type(values) is np.ndarray and values.shape == (size,)
-            and values.dtype == np.float64 and values.flags.carray)
+            and values.dtype is _F64 and values.flags.carray)
+
+
+_F64 = np.dtype(np.float64)       # native float64 (a byte-swapped one is another dtype)
 
 
 _NAN7 = np.full(7, np.nan)
@@ -207,7 +210,6 @@ _NAN7.setflags(write=False)
 # the lean lane's "no guess": writeable like a caller's guess (one kernel signature for
 # both); the kernel only reads it
 _NO_GUESS = np.full(7, np.nan)
-_FLAGS = {}        # read-only flag arrays of single estimates, by their kernel output
 
 
 def _single_fusion(g, lengths, angles, initial_guess, fault_exclusion, false_alarm_rate,
@@ -226,8 +228,8 @@ def _single_fusion(g, lengths, angles, initial_guess, fault_exclusion, false_ala
             and (initial_guess is None or _plain(initial_guess, 7))):
         return None
     key = (fault_exclusion, false_alarm_rate, guess_margin)
-    K = g.__dict__.get('_kernel_packed', _NO_PACKED).get(key)
-    if K is None:
+    lane = g.__dict__.get('_kernel_packed', _NO_PACKED).get(key)
+    if lane is None:                                # (K, the output fields by key)
         C = _CONSTANTS.get((n, fault_exclusion, false_alarm_rate, guess_margin))
         T = g.__dict__.get('_kernel_table')
         if C is None or T is None:
@@ -235,35 +237,32 @@ def _single_fusion(g, lengths, angles, initial_guess, fault_exclusion, false_ala
         K = ks.pack(C, _workspace(g), T)
         K.setflags(write=False)
         packed = dict(g.__dict__.get('_kernel_packed', _NO_PACKED))
-        packed[key] = K
+        lane = packed[key] = (K, {})
         object.__setattr__(g, '_kernel_packed', packed)
     o = np.empty(ks.O_USED + 3 * n)
-    ks.fuse_parts(K, lengths, angles, _NO_GUESS if initial_guess is None else initial_guess, o)
-    code, chi2, dof = o[ks.O_STATUS:ks.O_EXCLUDED].tolist()     # O_STATUS, O_CHI2, O_DOF
-    code = int(code)
-    fkey = o[ks.O_EXCLUDED:].tobytes()
-    flags = _FLAGS.get(fkey)
-    if flags is None:
-        if len(_FLAGS) > 256:           # bounded
-            _FLAGS.clear()
-        ex = int(o[ks.O_EXCLUDED])
-        b = np.zeros(6 * n, dtype=bool)             # used l, used a, excluded l, excluded a
-        b[:3 * n] = o[ks.O_USED:ks.O_USED + 3 * n] > 0.0
-        if 0 <= ex < n:
-            b[3 * n + ex] = True
-        elif ex >= n:
-            b[4 * n + 2 * (ex - n):4 * n + 2 * (ex - n) + 2] = True
-        b.setflags(write=False)
-        flags = _FLAGS[fkey] = (b[3 * n:4 * n], b[4 * n:], b[:n], b[n:3 * n])
-    est = object.__new__(Estimate)                  # the dataclass __init__ skipped: views
-    est.__dict__.update(
-        pose=o[ks.O_POSE:ks.O_POSE + 7], covariance=o[ks.O_COV:ks.O_COV + 36].reshape(6, 6),
-        valid=code < ks.UNOBSERVABLE, status=_STATUS_NAMES[code], chi2=chi2,
-        dof=int(dof), excluded_lengths=flags[0], excluded_angles=flags[1],
-        used_lengths=flags[2], used_angles=flags[3], method='fusion')
-    return est
+    chi2, fkey = ks.fuse_parts(lane[0], lengths, angles,
+                               _NO_GUESS if initial_guess is None else initial_guess, o)
+    return _lane_estimate(o, o[_POSE], o[_COV].reshape(6, 6), chi2, fkey, lane[1], _fields,
+                          n, 'fusion')
 
 
+def _fields(o, n, method):
+    """The lean lane's key-fixed fields of one output (:func:`.estimators._lane_estimate`)."""
+    code, ex = int(o[ks.O_STATUS]), int(o[ks.O_EXCLUDED])
+    b = np.zeros(6 * n, dtype=bool)             # used l, used a, excluded l, excluded a
+    b[:3 * n] = o[ks.O_USED:ks.O_USED + 3 * n] > 0.0
+    if 0 <= ex < n:
+        b[3 * n + ex] = True
+    elif ex >= n:                                   # a cable's angle pair
+        b[4 * n + 2 * (ex - n):4 * n + 2 * (ex - n) + 2] = True
+    b.setflags(write=False)
+    return {'valid': code < ks.UNOBSERVABLE, 'status': _STATUS_NAMES[code],
+            'dof': int(o[ks.O_DOF]), 'excluded_lengths': b[3 * n:4 * n],
+            'excluded_angles': b[4 * n:], 'used_lengths': b[:n], 'used_angles': b[n:3 * n],
+            'method': method}
+
+
+_POSE, _COV = slice(ks.O_POSE, ks.O_POSE + 7), slice(ks.O_COV, ks.O_COV + 36)
 _NO_PACKED = {}
 
 

@@ -56,6 +56,7 @@ from numba import njit, prange
 import numpy as np
 
 from .cable_model import exit_point, free_segment
+from .lane import output_key
 from .linalg import copy_into, inverse3, mahalanobis2, quad3, TWO_PI, wrap
 from .lengths import solve_lengths_row
 from .profile import profile_growth_row
@@ -717,10 +718,11 @@ def fuse_one(K, lengths, angles, guess, o):
 
     ``K`` is :func:`pack` of the constants, workspace and cable table;
     ``lengths``, ``angles`` (n,) and ``guess`` (3,) the row's measurements and
-    guess (NaN: missing, none); ``o`` its output (``out_columns(n)``,).  Returns
-    ``(status, chi2, dof, flags)`` as Python scalars, ``flags`` a key of the
-    used and excluded measurements, equal for equal flags (-1 where
-    ``2 n > 48``: read them from ``o``).
+    guess (NaN: missing, none); ``o`` its output, ``(rows, 3)`` with ``3 rows
+    >= out_columns(n)`` (the pose row 0, the covariance rows 1 to 3; the
+    columns ``O_*`` of the flat array).  Returns ``(chi2, key)`` as Python
+    scalars, ``key`` the :func:`.lane.output_key` of the used and excluded
+    measurements, the status and the dof.
     """
     n = lengths.shape[0]
     nc = N_PARAMS + 2 * n + 1
@@ -729,11 +731,7 @@ def fuse_one(K, lengths, angles, guess, o):
     for i in range(n):
         Z[0, i], Z[0, n + i] = lengths[i], angles[i]
     Z[0, 2 * n], Z[0, 2 * n + 1], Z[0, 2 * n + 2] = guess[0], guess[1], guess[2]
-    _block(0, 1, G, K[nc:nc + 4], Z, K[:nc], o.reshape((1, o.shape[0])))
-    key = -1
-    if 2 * n <= 48:
-        key = 0
-        for k in range(2 * n):
-            key = 2 * key + (o[O_USED + k] > 0.0)
-        key = key * (2 * n + 1) + int(o[O_EXCLUDED]) + 1
-    return int(o[O_STATUS]), o[O_CHI2], int(o[O_DOF]), key
+    out = o.reshape((1, o.size))
+    _block(0, 1, G, K[nc:nc + 4], Z, K[:nc], out)
+    f = out[0]
+    return f[O_CHI2], output_key(f, O_USED, 2 * n, O_EXCLUDED, int(f[O_STATUS]), int(f[O_DOF]))

@@ -30,6 +30,7 @@ import math
 from numba import njit, prange
 import numpy as np
 
+from .lane import output_key
 from .lengths import solve_lengths_row
 from .linalg import chol3, inverse3, wrap
 from .loop_closure import minimise_on_circle, pose_from_v, reduce_weighted
@@ -637,10 +638,10 @@ def solve_one(method, K, lengths, angles, guess, o):
 
     ``K`` is :func:`pack` (read-only); ``lengths``, ``angles`` (n,) reported
     lengths and cable angles (NaN, or a geometric length <= 0: missing),
-    ``guess`` (3,) (NaN: none); ``o`` (15 + 2 n,) receives the pose, the
-    covariance (row-major), valid, chi2, dof and the used lengths and angles
-    (1.0 / 0.0).  Returns ``(valid, chi2, dof, flags)``, ``flags`` a key of the
-    used measurements (-1 where ``2 n > 48``).
+    ``guess`` (3,) (NaN: none); ``o``, ``(rows, 3)`` with ``3 rows >= 15 +
+    2 n``, receives the pose (row 0), the covariance (rows 1 to 3), then
+    (flat) valid, chi2, dof and the used lengths and angles (1.0 / 0.0).  Returns ``(chi2, key)``, ``key`` the :func:`.lane.output_key`
+    of the used measurements, valid (status 1) and the dof.
     """
     n = lengths.shape[0]
     W = K[0:4]
@@ -661,20 +662,15 @@ def solve_one(method, K, lengths, angles, guess, o):
     g = np.empty(3)
     g[0], g[1], g[2] = guess[0], guess[1], guess[2]
     has_guess = math.isfinite(g[0]) and math.isfinite(g[1]) and math.isfinite(g[2])
-    pose = o[0:3]
-    cov = o[3:12].reshape((3, 3))
+    f = o.reshape(o.size)
     work = np.empty((4, n))
     valid, chi2, dof = solve_row(method, anchors, attachments, L, T, ml, ma, sl, st, g,
-                                 has_guess, W, pose, cov, used_l, used_a, work)
-    o[12], o[13], o[14] = 1.0 if valid else 0.0, chi2, dof
-    key = -1 if 2 * n > 48 else 0
+                                 has_guess, W, o[0], o[1:4], used_l, used_a, work)
+    f[12], f[13], f[14] = 1.0 if valid else 0.0, chi2, dof
     for k in range(n):
-        o[15 + k] = 1.0 if used_l[k] else 0.0
-        o[15 + n + k] = 1.0 if used_a[k] else 0.0
-    if key == 0:
-        for k in range(n):
-            key = 4 * key + 2 * used_l[k] + used_a[k]
-    return valid, chi2, dof, key
+        f[15 + k] = 1.0 if used_l[k] else 0.0
+        f[15 + n + k] = 1.0 if used_a[k] else 0.0
+    return chi2, output_key(f, 15, 2 * n, -1, 1 if valid else 0, dof)
 
 
 def _frozen(a):

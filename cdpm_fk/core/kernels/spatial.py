@@ -31,6 +31,7 @@ import math
 from numba import njit, prange
 import numpy as np
 
+from .lane import output_key
 from .linalg import copy_into, wrap
 from .swivel import add_swivel_hessian, exit_point, S_LAM, swivel_measurement, swivel_state
 
@@ -1274,7 +1275,9 @@ def fuse_parts(K, lengths, angles, guess, o):
     :func:`fuse_one` of the row ``[lengths, angles, guess]``, assembled here (the single call).
 
     ``lengths`` (n,), ``angles`` (2 n,) and ``guess`` (7,) as :func:`fuse_batch`
-    reads a row of ``Z``; ``K`` is :func:`pack` of the same robot.
+    reads a row of ``Z``; ``K`` is :func:`pack` of the same robot.  Returns
+    ``(chi2, key)``, ``key`` the :func:`.lane.output_key` of the used and
+    excluded measurements, the status and the dof.
     """
     n = lengths.shape[0]
     z = np.empty(3 * n + 7)
@@ -1285,3 +1288,4 @@ def fuse_parts(K, lengths, angles, guess, o):
     for k in range(7):
         z[3 * n + k] = guess[k]
     fuse_one(K, z, o)
+    return o[O_CHI2], output_key(o, O_USED, 3 * n, O_EXCLUDED, int(o[O_STATUS]), int(o[O_DOF]))
