@@ -276,6 +276,35 @@ def test_fusion_common_stddev_scaling_exact():
     np.testing.assert_allclose(b.covariance, 9 * a.covariance, rtol=1e-6)
 
 
+def test_atan2_small_is_libm_atan2_to_an_ulp():
+    """
+    The kernels' residual angle is libm's atan2 within 1 ulp (2 at its branch's edge).
+
+    On the fast branch (``|y| <= x / 8``) over many scales, at its boundary, and
+    the fallback (large angles, every quadrant, zeros, infinities, NaN) exactly.
+    """
+    import math
+
+    from cdpm_fk.core.kernels.linalg import atan2_small
+    rng = np.random.default_rng(11)
+    e = np.concatenate([rng.normal(0.0, s, 4000) for s in (1e-9, 1e-5, 1e-3, 3e-2)]
+                       + [rng.uniform(-0.1244, 0.1244, 4000)])
+    scale = 10.0 ** rng.uniform(-3, 3, e.size)
+    y, x = np.sin(e) * scale, np.cos(e) * scale
+    got = np.array([atan2_small(a, b) for a, b in zip(y, x)])
+    ref = np.array([math.atan2(a, b) for a, b in zip(y, x)])
+    assert np.all(np.abs(got - ref) <= np.spacing(np.abs(ref)))
+    edge = np.nextafter(0.125, 0.0) * 1.0                 # y just inside |y| <= x / 8
+    for yy, xx in ((edge, 1.0), (-edge, 1.0), (0.125, 1.0), (0.125 * 3.7, 3.7)):
+        assert abs(atan2_small(yy, xx) - math.atan2(yy, xx)) <= 2 * np.spacing(0.125)
+    for yy, xx in ((0.2, 1.0), (1.0, -1.0), (-1.0, -1e-3), (3.0, 0.0), (-2.0, 0.0),
+                   (0.0, -1.0), (-0.0, -1.0), (0.0, 0.0), (-0.0, 0.0), (1.0, math.inf),
+                   (math.inf, 1.0), (math.inf, math.inf), (-math.inf, -math.inf)):
+        assert atan2_small(yy, xx) == math.atan2(yy, xx), (yy, xx)
+    assert math.copysign(1.0, atan2_small(-0.0, 2.0)) == -1.0
+    assert math.isnan(atan2_small(math.nan, 1.0)) and math.isnan(atan2_small(0.1, math.nan))
+
+
 # ------------------------------------------------------------- Newton kernel
 @pytest.mark.parametrize('robot', ROBOTS)
 def test_newton_terms_match_finite_differences(robot):

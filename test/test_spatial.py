@@ -425,7 +425,7 @@ def test_the_loop_closure_start_is_exact_on_noise_free_data(robot):
         for ml in (np.ones(8, bool), np.zeros(8, bool)):      # with lengths, angles only
             start = np.empty(7)
             found = ks.loop_closure_start(G, W, rho, ang, ml, np.ones(16, bool), np.zeros(7),
-                                          False, start, ks._scratch(), 1e-10)
+                                          False, start, ks._scratch(robot.n), 1e-10)
             if not ml.any() and 'frame' in str(robot.source):
                 # the frame's symmetric layout leaves one direction of the angles-only
                 # relaxation free (docs/spatial.md, sect. 4): no start, the fixed starts

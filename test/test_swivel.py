@@ -357,7 +357,7 @@ def test_noise_free_poses_and_the_loop_closure_start_are_exact(robot):
         start = np.empty(7)
         assert ks.loop_closure_start(Gt, W, rho[k], ang[k], np.ones(8, bool),
                                      np.ones(16, bool), np.zeros(7), False, start,
-                                     ks._scratch(), 1e-10)
+                                     ks._scratch(robot.n), 1e-10)
         assert np.allclose(start[:3], poses[k, :3], atol=1e-9)
         assert np.max(np.abs(rotation_error(start[3:], poses[k, 3:]))) < 1e-9
     # angles only and lengths only

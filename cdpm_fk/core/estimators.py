@@ -407,7 +407,7 @@ assert kf.O_POSE == 0 and kf.O_COV == 3      # the lean lane's (rows, 3) output 
 
 def _packed_constants(geometry, fault_exclusion, false_alarm_rate, guess_margin):
     """
-    The lean lane of a parameter set: ``(K, templates, n, shape)``, cached on the geometry.
+    Return the lean lane of a parameter set, ``(K, templates, n, shape)``, cached on it.
 
     ``K`` is :func:`.kernels.fusion.pack` of the geometry's table, ``templates``
     :func:`_lane_estimate`'s fields by output key, ``shape`` the output's

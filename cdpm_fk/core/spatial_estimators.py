@@ -247,7 +247,7 @@ def _single_fusion(g, lengths, angles, initial_guess, fault_exclusion, false_ala
 
 
 def _fields(o, n, method):
-    """The lean lane's key-fixed fields of one output (:func:`.estimators._lane_estimate`)."""
+    """Return the lean lane's key-fixed fields of one output (``_lane_estimate``)."""
     code, ex = int(o[ks.O_STATUS]), int(o[ks.O_EXCLUDED])
     b = np.zeros(6 * n, dtype=bool)             # used l, used a, excluded l, excluded a
     b[:3 * n] = o[ks.O_USED:ks.O_USED + 3 * n] > 0.0

@@ -16,7 +16,7 @@ MAX_FLAGS = 40
 @njit(cache=True, error_model='numpy', _nrt=False)
 def output_key(o, used, n_used, excluded, status, dof):
     """
-    An integer equal for two outputs exactly where their flags, status and dof are equal.
+    Return an integer equal for two outputs exactly where flags, status and dof are equal.
 
     ``o[used:used + n_used] > 0`` are the used flags, ``o[excluded]`` the
     excluded measurement's index (-1: none; ``excluded`` < 0: the output has

@@ -24,6 +24,30 @@ def wrap(a):
     return math.pi - (math.pi - a) % TWO_PI
 
 
+# odd Taylor coefficients of atan, t^3 to t^19 (atan2_small)
+_AT3, _AT5, _AT7, _AT9, _AT11 = -1.0 / 3.0, 1.0 / 5.0, -1.0 / 7.0, 1.0 / 9.0, -1.0 / 11.0
+_AT13, _AT15, _AT17, _AT19 = 1.0 / 13.0, -1.0 / 15.0, 1.0 / 17.0, -1.0 / 19.0
+
+
+@njit(cache=True, error_model='numpy', _nrt=False)
+def atan2_small(y, x):
+    """
+    ``atan2(y, x)``, fast where the angle is small: an angle residual.
+
+    A residual is the angle of the measured direction seen from the predicted
+    one, ``atan2(sin e, cos e)`` with ``|e|`` ~ the noise.  Where ``|y| <= x /
+    8`` it is ``atan(t)``, ``t = y / x``, by its odd series to ``t^19`` (the
+    rest is below ``2^-60 |t|``; the result within ~1 ulp of libm's, in 1/5
+    of the time); elsewhere (a fault, NaN, a signed zero) libm's ``atan2``.
+    """
+    if 0.0 < x < math.inf and 0.0 < abs(y) <= 0.125 * x:
+        t = y / x
+        t2 = t * t
+        return t + t * t2 * (_AT3 + t2 * (_AT5 + t2 * (_AT7 + t2 * (_AT9 + t2 * (
+            _AT11 + t2 * (_AT13 + t2 * (_AT15 + t2 * (_AT17 + t2 * _AT19))))))))
+    return math.atan2(y, x)
+
+
 @njit(cache=True, error_model='numpy', _nrt=False)
 def chol3(a00, a01, a02, a11, a12, a22):
     """

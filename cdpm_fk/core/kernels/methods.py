@@ -640,8 +640,9 @@ def solve_one(method, K, lengths, angles, guess, o):
     lengths and cable angles (NaN, or a geometric length <= 0: missing),
     ``guess`` (3,) (NaN: none); ``o``, ``(rows, 3)`` with ``3 rows >= 15 +
     2 n``, receives the pose (row 0), the covariance (rows 1 to 3), then
-    (flat) valid, chi2, dof and the used lengths and angles (1.0 / 0.0).  Returns ``(chi2, key)``, ``key`` the :func:`.lane.output_key`
-    of the used measurements, valid (status 1) and the dof.
+    (flat) valid, chi2, dof and the used lengths and angles (1.0 / 0.0).
+    Returns ``(chi2, key)``, ``key`` the :func:`.lane.output_key` of the used
+    measurements, valid (status 1) and the dof.
     """
     n = lengths.shape[0]
     W = K[0:4]

@@ -35,7 +35,7 @@ from numba import njit, prange
 import numpy as np
 
 from .cable_model import free_segment
-from .linalg import chol3, mahalanobis2, quad3, solve3, wrap
+from .linalg import atan2_small, chol3, mahalanobis2, quad3, solve3, wrap
 
 # fit record: one float64 array per fit, so that a fit is copied in one slice
 F_X, F_CHI2, F_A, F_L, F_PD, F_JOINED, F_CONV, F_M = 0, 3, 4, 10, 16, 17, 18, 19
@@ -81,7 +81,7 @@ def evaluate(anchors, attachments, x, y, phi, L, cos_t, sin_t, wl, wa):
         el = (L[i] - rho) * wli if wli != 0.0 else 0.0
         ea = 0.0
         if wai != 0.0:                              # wrap(theta_meas - theta): u to u_meas
-            ea = math.atan2(sin_t[i] * ux - cos_t[i] * uy, cos_t[i] * ux + sin_t[i] * uy) * wai
+            ea = atan2_small(sin_t[i] * ux - cos_t[i] * uy, cos_t[i] * ux + sin_t[i] * uy) * wai
         chi2 += el * el + ea * ea
         fl = el * wli
         fa = ea * wai * ir
@@ -144,7 +144,7 @@ def chi2_cs(anchors, attachments, x, y, c, s, L, cos_t, sin_t, wl, wa):
             el = (L[i] - length) * wli
             chi2 += el * el
         if wai != 0.0:
-            ea = math.atan2(sin_t[i] * dx - cos_t[i] * dy, cos_t[i] * dx + sin_t[i] * dy) * wai
+            ea = atan2_small(sin_t[i] * dx - cos_t[i] * dy, cos_t[i] * dx + sin_t[i] * dy) * wai
             chi2 += ea * ea
     return chi2
 

@@ -32,7 +32,7 @@ from numba import njit, prange
 import numpy as np
 
 from .lane import output_key
-from .linalg import copy_into, wrap
+from .linalg import atan2_small, copy_into, wrap
 from .swivel import add_swivel_hessian, exit_point, S_LAM, swivel_measurement, swivel_state
 
 # geometry table columns (one row per cable); a swivel cable (G_SWIVEL 1) keeps its
@@ -296,7 +296,7 @@ def nearest_rotation(M, R, X):
 
 # ------------------------------------------------------------ measurement model
 @njit(cache=True, error_model='numpy', _nrt=False)
-def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T, curvature):
+def evaluate(G, t, q, R, L, A, CS, ml, ma, H, g, row, S, K, T, curvature):
     """
     Whitened chi-square, information ``H = J^T J``, ``g = J^T e`` and the curvature term.
 
@@ -314,6 +314,10 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T, curvature):
         :mod:`.swivel`).
     t : ndarray, shape (3,) [m]; q : ndarray, shape (4,); R : scratch (3, 3)
     L : ndarray, shape (n,) [m]; A : ndarray, shape (2n,) [rad]
+    CS : ndarray, shape (4n,)
+        ``cos A[k], sin A[k]`` at ``2 k, 2 k + 1`` where ``ma[k]``
+        (:func:`angle_cosines`): a gimbal angle's residual is the angle of the
+        predicted direction seen from the measured one (:func:`.linalg.atan2_small`).
     ml, ma : ndarray of bool, shape (n,), (2n,)
         Measurements in use.
     H, g, row, S, K, T : scratch (6, 6), (6,), (6,), (6, 6), (3, 3), (3, 3)
@@ -408,7 +412,8 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T, curvature):
                     s = G[i, G_SAZ]
                     inv_h2 = 1.0 / h2
                     gx, gy, gz = -vy * inv_h2, vx * inv_h2, 0.0
-                    e = wrap(A[2 * i] - math.atan2(vy, vx)) / s
+                    ca, sa = CS[4 * i], CS[4 * i + 1]         # wrap(A - atan2(vy, vx))
+                    e = atan2_small(sa * vx - ca * vy, ca * vx + sa * vy) / s
                     c = e / s
                     if curvature:
                         ch4 = c * inv_h2 * inv_h2                    # Hess_v atan2(vy, vx)
@@ -421,7 +426,8 @@ def evaluate(G, t, q, R, L, A, ml, ma, H, g, row, S, K, T, curvature):
                     inv_r2 = 1.0 / r2
                     inv_hr2 = inv_r2 / h
                     gx, gy, gz = -vx * vz * inv_hr2, -vy * vz * inv_hr2, h * inv_r2
-                    e = wrap(A[2 * i + 1] - math.atan2(vz, h)) / s
+                    ce, se = CS[4 * i + 2], CS[4 * i + 3]     # wrap(A - atan2(vz, h))
+                    e = atan2_small(se * h - ce * vz, ce * h + se * vz) / s
                     c = e / s
                     if curvature:
                         cc3 = c * inv_hr2 * inv_r2 / h2              # Hess_v atan2(vz, h)
@@ -557,6 +563,16 @@ def _add_curvature(S, K, wx, wy, wz, qx, qy, qz):
     S[4, 5] += 0.5 * (wy * qz + qy * wz)
 
 
+@njit(cache=True, error_model='numpy', _nrt=False)
+def angle_cosines(A, ma, CS):
+    """``CS[2 k], CS[2 k + 1] = cos A[k], sin A[k]`` where ``ma[k]``, 0 elsewhere (per solve)."""
+    for k in range(A.shape[0]):
+        c = s = 0.0
+        if ma[k]:
+            c, s = math.cos(A[k]), math.sin(A[k])
+        CS[2 * k], CS[2 * k + 1] = c, s
+
+
 # ------------------------------------------------------------------- Newton
 @njit(cache=True, error_model='numpy', _nrt=False)
 def newton(G, L, A, ml, ma, pose, fit, ws, P):
@@ -573,7 +589,9 @@ def newton(G, L, A, ml, ma, pose, fit, ws, P):
     S, St, K, T = ws[17], ws[18], ws[19], ws[20]
     for k in range(7):
         trial[k] = pose[k]
-    chi2 = evaluate(G, trial[0:3], trial[3:7], R, L, A, ml, ma, H, g, row, S, K, T, True)
+    CS = ws[25]
+    angle_cosines(A, ma, CS)
+    chi2 = evaluate(G, trial[0:3], trial[3:7], R, L, A, CS, ml, ma, H, g, row, S, K, T, True)
     fit[F_CONV] = 0.0
     fit[F_OK] = 0.0
     if not math.isfinite(chi2):
@@ -618,8 +636,8 @@ def newton(G, L, A, ml, ma, pose, fit, ws, P):
         # a step that ends the iteration once taken (small or quadratic) and, refused,
         # either ends it too or is followed by damped steps (which use no curvature):
         # the curvature at its pose is never used
-        chi2_t = evaluate(G, trial[0:3], trial[3:7], R, L, A, ml, ma, Ht, gt, row, St, K, T,
-                          not (small or quadratic))
+        chi2_t = evaluate(G, trial[0:3], trial[3:7], R, L, A, CS, ml, ma, Ht, gt, row, St, K,
+                          T, not (small or quadratic))
         if chi2_t <= chi2:
             chi2 = chi2_t
             for k in range(7):
@@ -654,8 +672,10 @@ def model_matrices(G, pose, L, A, ml, ma):
     """``(chi2, J^T J, J^T e, S)`` at ``pose`` (7,): :func:`evaluate` for tests and tools."""
     H, S = np.empty((6, 6)), np.empty((6, 6))
     g = np.empty(6)
-    chi2 = evaluate(G, pose[0:3].copy(), pose[3:7].copy(), np.empty((3, 3)), L, A, ml, ma,
-                    H, g, np.empty(6), S, np.empty((3, 3)), np.empty((3, 3)), True)
+    CS = np.empty(2 * A.shape[0])
+    angle_cosines(A, ma, CS)
+    chi2 = evaluate(G, pose[0:3].copy(), pose[3:7].copy(), np.empty((3, 3)), L, A, CS, ml,
+                    ma, H, g, np.empty(6), S, np.empty((3, 3)), np.empty((3, 3)), True)
     return chi2, H, g, S
 
 
@@ -1119,13 +1139,13 @@ def fuse_row(G, W, L, A, ml, ma, guess, has_guess, P, thr, fit, cand, best, tria
 
 # ------------------------------------------------------------------- drivers
 @njit(cache=True, error_model='numpy', _nrt=True)
-def _scratch():
+def _scratch(n):
     return (np.empty((3, 3)), np.empty((6, 6)), np.empty(6), np.empty((6, 6)), np.empty(6),
             np.zeros((12, 12)), np.empty(6), np.empty(7), np.empty((12, 12)), np.empty(12),
             np.zeros((12, 12)), np.empty(12), np.empty(12), np.empty((3, 3)),
             np.empty((3, 3)), np.empty(6), np.empty((3, 3)), np.empty((6, 6)),
             np.empty((6, 6)), np.empty((3, 3)), np.zeros((3, 3)), np.empty(7), np.empty(9),
-            np.empty(3), np.empty(6))
+            np.empty(3), np.empty(6), np.empty(4 * n))
 
 
 @njit(cache=True, error_model='numpy', _nrt=True)
@@ -1134,7 +1154,7 @@ def _block(lo, hi, G, W, Z, C, out):
     n = G.shape[0]
     P = C[:N_PARAMS]
     thr = C[N_PARAMS:N_PARAMS + 3 * n + 1]
-    ws = _scratch()
+    ws = _scratch(n)
     passed = np.empty((2 * n, FIT_SIZE))
     fit = np.empty(FIT_SIZE)
     cand = np.empty(FIT_SIZE)
