@@ -368,6 +368,7 @@ def _workspace(geometry):
 
 
 _F64 = np.dtype(np.float64)
+_ndarray = np.ndarray
 
 
 def _lane_vector(values, n, nan):
@@ -407,7 +408,7 @@ assert kf.O_POSE == 0 and kf.O_COV == 3      # the lean lane's (rows, 3) output 
 
 def _packed_constants(geometry, fault_exclusion, false_alarm_rate, guess_margin):
     """
-    Return the lean lane of a parameter set, ``(K, templates, n, shape)``, cached on it.
+    Return the lean lane of a parameter set, ``(K, templates, n, shape, (n,))``, cached.
 
     ``K`` is :func:`.kernels.fusion.pack` of the geometry's table, ``templates``
     :func:`_lane_estimate`'s fields by output key, ``shape`` the output's
@@ -420,7 +421,7 @@ def _packed_constants(geometry, fault_exclusion, false_alarm_rate, guess_margin)
     K.setflags(write=False)
     packed = dict(geometry.__dict__.get('_kernel_packed', _NO_PACKED))
     lane = packed[(fault_exclusion, false_alarm_rate, guess_margin)] = (
-        K, {}, geometry.n, (-(-_out_columns(geometry.n) // 3), 3))
+        K, {}, geometry.n, (-(-_out_columns(geometry.n) // 3), 3), (geometry.n,))
     object.__setattr__(geometry, '_kernel_packed', packed)
     return lane
 
@@ -509,11 +510,18 @@ def _single_fusion(geometry, lengths, angles, initial_guess, fault_exclusion,
         lane = _packed_constants(geometry, fault_exclusion, false_alarm_rate, guess_margin)
         if lane is None:
             return None
-    inputs = _lane_inputs(lane[2], lengths, angles, initial_guess)
-    if inputs is None:
-        return None
+    # plain float64 vectors as they are (inline: the 1 kHz call), any other form copied
+    if not (type(lengths) is _ndarray and lengths.dtype is _F64 and lengths.shape == lane[4]
+            and lengths.flags.carray and type(angles) is _ndarray and angles.dtype is _F64
+            and angles.shape == lane[4] and angles.flags.carray and initial_guess is None):
+        inputs = _lane_inputs(lane[2], lengths, angles, initial_guess)
+        if inputs is None:
+            return None
+        lengths, angles, initial_guess = inputs
+    else:
+        initial_guess = _NAN3
     o = np.empty(lane[3])
-    chi2, key = _fuse_one(lane[0], *inputs, o)
+    chi2, key = _fuse_one(lane[0], lengths, angles, initial_guess, o)
     return _lane_estimate(o, o[0], o[1:4], chi2, key, lane[1], _fusion_fields, lane[2],
                           'fusion')
 

@@ -203,6 +203,7 @@ def _plain(values, size):
 
 
 _F64 = np.dtype(np.float64)       # native float64 (a byte-swapped one is another dtype)
+_ndarray = np.ndarray
 
 
 _NAN7 = np.full(7, np.nan)
@@ -223,13 +224,10 @@ def _single_fusion(g, lengths, angles, initial_guess, fault_exclusion, false_ala
     leaner (views of one output row, the flag arrays shared between estimates
     with the same output flags).
     """
-    n = g.n
-    if not (_plain(lengths, n) and _plain(angles, 2 * n)
-            and (initial_guess is None or _plain(initial_guess, 7))):
-        return None
     key = (fault_exclusion, false_alarm_rate, guess_margin)
     lane = g.__dict__.get('_kernel_packed', _NO_PACKED).get(key)
-    if lane is None:                                # (K, the output fields by key)
+    if lane is None:                       # (K, the output fields by key, n, output size)
+        n = g.n
         C = _CONSTANTS.get((n, fault_exclusion, false_alarm_rate, guess_margin))
         T = g.__dict__.get('_kernel_table')
         if C is None or T is None:
@@ -237,13 +235,21 @@ def _single_fusion(g, lengths, angles, initial_guess, fault_exclusion, false_ala
         K = ks.pack(C, _workspace(g), T)
         K.setflags(write=False)
         packed = dict(g.__dict__.get('_kernel_packed', _NO_PACKED))
-        lane = packed[key] = (K, {})
+        lane = packed[key] = (K, {}, n, (n,), (2 * n,), ks.O_USED + 3 * n)
         object.__setattr__(g, '_kernel_packed', packed)
-    o = np.empty(ks.O_USED + 3 * n)
-    chi2, fkey = ks.fuse_parts(lane[0], lengths, angles,
-                               _NO_GUESS if initial_guess is None else initial_guess, o)
+    # plain vectors only (_plain, inline: this is the 1 kHz call)
+    if not (type(lengths) is _ndarray and lengths.dtype is _F64 and lengths.shape == lane[3]
+            and lengths.flags.carray and type(angles) is _ndarray and angles.dtype is _F64
+            and angles.shape == lane[4] and angles.flags.carray):
+        return None
+    if initial_guess is None:
+        initial_guess = _NO_GUESS
+    elif not _plain(initial_guess, 7):
+        return None
+    o = np.empty(lane[5])
+    chi2, fkey = ks.fuse_parts(lane[0], lengths, angles, initial_guess, o)
     return _lane_estimate(o, o[_POSE], o[_COV].reshape(6, 6), chi2, fkey, lane[1], _fields,
-                          n, 'fusion')
+                          lane[2], 'fusion')
 
 
 def _fields(o, n, method):
