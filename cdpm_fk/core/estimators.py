@@ -511,15 +511,18 @@ def _single_fusion(geometry, lengths, angles, initial_guess, fault_exclusion,
         if lane is None:
             return None
     # plain float64 vectors as they are (inline: the 1 kHz call), any other form copied
-    if not (type(lengths) is _ndarray and lengths.dtype is _F64 and lengths.shape == lane[4]
+    if (type(lengths) is _ndarray and lengths.dtype is _F64 and lengths.shape == lane[4]
             and lengths.flags.carray and type(angles) is _ndarray and angles.dtype is _F64
-            and angles.shape == lane[4] and angles.flags.carray and initial_guess is None):
+            and angles.shape == lane[4] and angles.flags.carray):
+        initial_guess = _NAN3 if initial_guess is None else \
+            _lane_vector(initial_guess, 3, _NAN3)
+        if initial_guess is None:
+            return None
+    else:
         inputs = _lane_inputs(lane[2], lengths, angles, initial_guess)
         if inputs is None:
             return None
         lengths, angles, initial_guess = inputs
-    else:
-        initial_guess = _NAN3
     o = np.empty(lane[3])
     chi2, key = _fuse_one(lane[0], lengths, angles, initial_guess, o)
     return _lane_estimate(o, o[0], o[1:4], chi2, key, lane[1], _fusion_fields, lane[2],
