@@ -39,11 +39,6 @@ def run(script, out, extra):
     return shown, rc, time.perf_counter() - t0
 
 
-def args_quick(extra):
-    """Whether the run is a quick one (``--quick`` among the scripts' extra arguments)."""
-    return '--quick' in extra
-
-
 def parse_args(argv=None):
     """Parse the command line; ``out`` is a resolved Path."""
     ap = argparse.ArgumentParser(description=__doc__.strip().split('\n')[0])
@@ -56,39 +51,51 @@ def parse_args(argv=None):
     return args
 
 
+#: the benchmarks run_all runs, in order: (script, report file, section title)
+BENCHMARKS = (('bench_solvers.py', 'bench_solvers.md', 'Solvers'),
+              ('bench_node.py', 'bench_node.md', 'Node'),
+              ('harness.py', 'harness.md', 'Never confidently wrong'),
+              ('bench_replay.py', 'bench_replay.md', 'Bag replay'),
+              ('bench_compile.py', 'bench_compile.md', 'Compilation'))
+
+
+def script_args(script, quick):
+    """Return the extra command-line arguments run_all gives ``script``."""
+    return {'harness.py': ['--problems', '300' if quick else '3000'],
+            'bench_replay.py': ['--samples', '10000', '--rounds', '2'] if quick else [],
+            'bench_compile.py': ['--rounds', '1']}.get(script, ['--quick'] if quick else [])
+
+
 def main(argv=None):
     """Command line entry point."""
     args = parse_args(argv)
     docs = args.out
     docs.mkdir(parents=True, exist_ok=True)
-    extra = ['--quick'] if args.quick else []
     sections, failed = [], []
-    for script, name, title in (('bench_solvers.py', 'bench_solvers.md', 'Solvers'),
-                                ('bench_node.py', 'bench_node.md', 'Node'),
-                                ('harness.py', 'harness.md', 'Never confidently wrong'),
-                                ('bench_replay.py', 'bench_replay.md', 'Bag replay'),
-                                ('bench_compile.py', 'bench_compile.md', 'Compilation')):
+    for script, name, title in BENCHMARKS:
         if not (ROOT / 'bench' / script).is_file():
             sections.append((title, None, f'`bench/{script}` is not in the repository yet.'))
             continue
         out = docs / name
-        args = {'harness.py': ['--problems', '300' if args_quick(extra) else '3000'],
-                'bench_replay.py': (['--samples', '10000', '--rounds', '2']
-                                    if args_quick(extra) else []),
-                'bench_compile.py': ['--rounds', '1']}.get(script, extra)
-        shown, rc, dt = run(script, out, args)
+        shown, rc, dt = run(script, out, script_args(script, args.quick))
         if rc != 0:
             failed.append(script)
             body = f'`{shown}` failed (exit code {rc}) after {dt:.0f} s.'
         else:
             body = out.read_text() if out.is_file() else f'`{shown}` wrote no report.'
         sections.append((title, shown, body))
+    write_report(docs, sections, args.quick)
+    return 1 if failed else 0
+
+
+def write_report(docs, sections, quick):
+    """Write ``<docs>/benchmarks.md``: the commands, each report, the committed soak report."""
     soak = ROOT / 'docs' / 'soak.md'
     if soak.is_file():           # 10 minutes: not rerun here (bench/soak.py regenerates it)
-        sections.append(('Soak', None, soak.read_text()))
+        sections = list(sections) + [('Soak', None, soak.read_text())]
     lines = ['# Benchmarks', '',
              'Regenerate with `make bench` (= `python bench/run_all.py'
-             + (' --quick' if args.quick else '') + ' --out '
+             + (' --quick' if quick else '') + ' --out '
              + (str(docs.relative_to(ROOT)) if docs.is_relative_to(ROOT) else str(docs))
              + '`), which runs:', '']
     lines += [f'- `{shown}`' for _, shown, _ in sections if shown]
@@ -102,7 +109,6 @@ def main(argv=None):
         lines += ['', text]
     (docs / 'benchmarks.md').write_text('\n'.join(lines) + '\n')
     print(f'wrote {docs / "benchmarks.md"}')
-    return 1 if failed else 0
 
 
 if __name__ == '__main__':

@@ -43,6 +43,40 @@ def test_run_all_writes_under_build_unless_told(argv):
     assert run_all.parse_args(argv + ['--out', str(ROOT / 'docs')]).out == ROOT / 'docs'
 
 
+@pytest.mark.parametrize('quick', [False, True])
+def test_run_all_runs_every_benchmark_and_writes_the_combined_report(
+        quick, tmp_path, monkeypatch):
+    """
+    ``make bench``'s driver end to end, the benchmark scripts stubbed.
+
+    Each stub writes its report; the combined report has every command and
+    every report, and a failing script makes the exit code 1 and says so.
+    """
+    run_all = _run_all()
+    calls = []
+
+    def fake_run(script, out, extra):
+        calls.append((script, list(extra)))
+        if script == 'bench_replay.py':
+            return f'python bench/{script}', 3, 1.0               # one benchmark fails
+        out.write_text(f'# Report of {script}\n\nbody {script}\n')
+        return f'python bench/{script} --out {out.name}', 0, 1.0
+
+    monkeypatch.setattr(run_all, 'run', fake_run)
+    argv = ['--out', str(tmp_path)] + (['--quick'] if quick else [])
+    assert run_all.main(argv) == 1
+    assert [c[0] for c in calls] == [b[0] for b in run_all.BENCHMARKS]
+    assert dict(calls)['harness.py'] == ['--problems', '300' if quick else '3000']
+    assert dict(calls)['bench_solvers.py'] == (['--quick'] if quick else [])
+    report = (tmp_path / 'benchmarks.md').read_text()
+    for script, _, _ in run_all.BENCHMARKS:
+        if script != 'bench_replay.py':
+            assert f'body {script}' in report and f'## Report of {script}' in report
+            assert f'- `python bench/{script} --out' in report
+    assert '`python bench/bench_replay.py` failed (exit code 3)' in report
+    assert ('--quick --out' in report) == quick
+
+
 def test_make_targets_write_the_committed_results():
     make = (ROOT / 'Makefile').read_text()
     assert '-m cdpm_fk.tools.evaluate --out docs' in make
