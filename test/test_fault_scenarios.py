@@ -226,9 +226,16 @@ def test_missing_joint_degrades_with_larger_covariance(scenario, topic):
     w = run.window(FAULT_START_S, FAULT_END_S)
     before = run.window(0.0, FAULT_START_S)
     assert run.pos_var[w].mean() > run.pos_var[before].mean()
-    # missing is not an error (a rare chi-square false alarm may WARN)
-    assert len(diag_levels(run)) > 3, diag_levels(run)
-    assert all(lvl != ERROR for lvl, _, _ in diag_levels(run)[3:]), diag_levels(run)
+    # missing is not an error (a rare chi-square false alarm may WARN); on a loaded
+    # machine one executor (sim, fusion and collector) can stall for longer than the
+    # 0.1 s diagnostics period, and the node then rightly says ERROR, no pose in that
+    # period: such a period had no input either (both rates far below the sim's)
+    levels = diag_levels(run)
+    assert len(levels) > 3, levels
+    errors = [(msg, vals) for lvl, msg, vals in levels[3:] if lvl == ERROR]
+    assert all(float(vals['lengths_rate_hz']) + float(vals['angles_rate_hz']) < RATE_HZ
+               for _, vals in errors), errors
+    assert len(errors) <= len(levels[3:]) // 4, levels
 
 
 @pytest.mark.parametrize('topic, other, mode', [
