@@ -206,8 +206,6 @@ _F64 = np.dtype(np.float64)       # native float64 (a byte-swapped one is anothe
 _ndarray = np.ndarray
 
 
-_NAN7 = np.full(7, np.nan)
-_NAN7.setflags(write=False)
 # the lean lane's "no guess": writeable like a caller's guess (one kernel signature for
 # both); the kernel only reads it
 _NO_GUESS = np.full(7, np.nan)
